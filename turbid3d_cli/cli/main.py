@@ -1,0 +1,90 @@
+"""`turbid3d`: the group owns only -v/-q, --version and error reporting."""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+
+import click
+
+from .. import __version__
+from ..errors import Turbid3dError
+
+#: subcommand name -> module in this package (imported lazily, so --help stays fast)
+COMMANDS = {
+    "patterns": "patterns",
+    "simulate": "simulate",
+    "decode-graycode": "decode_graycode",
+    "calibrate": "calibrate",
+    "scan": "scan",
+    "triangulate": "triangulate",
+    "crosscheck": "crosscheck",
+    "evaluate": "evaluate",
+}
+
+
+class _Group(click.Group):
+    """Lazy subcommands; expected failures become one line and exit status 2."""
+
+    def list_commands(self, ctx):
+        return list(COMMANDS)
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS:
+            return None
+        module = importlib.import_module(f"{__package__}.{COMMANDS[name]}")
+        return module.command
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except Turbid3dError as exc:
+            if ctx.obj and ctx.obj.get("verbose"):
+                raise
+            raise _Failure(str(exc), exc.exit_code) from None
+        except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
+            raise
+        except KeyboardInterrupt:
+            raise click.exceptions.Abort() from None
+        except Exception as exc:  # a bug: say so in one line unless -v asks for more
+            if ctx.obj and ctx.obj.get("verbose"):
+                raise
+            raise _Failure(f"internal error: {type(exc).__name__}: {exc} (rerun with -v for "
+                           f"the traceback, and please report it)", 1) from None
+
+
+class _Failure(click.ClickException):
+    def __init__(self, message, code):
+        super().__init__(message)
+        self.exit_code = code
+
+    def show(self, file=None):
+        click.echo(f"turbid3d: error: {self.format_message()}", err=True)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, "--version", prog_name="turbid3d")
+@click.option("-v", "--verbose", is_flag=True, help="More detail on stderr; tracebacks on error.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars or notes on stderr.")
+@click.pass_context
+def cli(ctx, verbose, quiet):
+    """turbid3d: structured-light 3D you can trust in turbid water.
+
+    Two cameras mirrored about a central projector; every 3D point is checked
+    across the cameras and given a trust class. Each subcommand reads and writes
+    files (TIFF stacks, HDF5, PLY, YAML), so any stage can be rerun on its own.
+    """
+    ctx.ensure_object(dict)
+    ctx.obj["verbose"] = verbose
+    ctx.obj["quiet"] = quiet
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
+                        stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+
+
+def main():
+    cli(prog_name="turbid3d")
+
+
+if __name__ == "__main__":
+    main()

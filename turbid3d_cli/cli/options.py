@@ -1,0 +1,32 @@
+"""Options shared by several commands, declared once."""
+
+from __future__ import annotations
+
+import click
+
+from ..stages.common import Reporter
+
+
+def reporter(ctx) -> Reporter:
+    obj = ctx.find_root().obj or {}
+    return Reporter(quiet=obj.get("quiet", False), verbose=obj.get("verbose", False))
+
+
+rig_argument = click.argument("rig", type=click.Path(exists=True, dir_okay=False))
+output_dir_option = click.option("-o", "--output", "output", required=True,
+                                 type=click.Path(file_okay=False),
+                                 help="Output folder (created if missing).")
+jobs_option = click.option("-j", "--jobs", type=click.IntRange(1, 64), default=None,
+                           help="Worker processes (default: all cores).")
+
+
+def not_built(name, issue):
+    """A registered command whose stage a later issue builds."""
+
+    @click.command(name, context_settings={"ignore_unknown_options": True},
+                   help=f"(not built yet: see issue {issue})")
+    @click.argument("args", nargs=-1, type=click.UNPROCESSED)
+    def command(args):
+        raise click.ClickException(f"'{name}' is not built yet (issue {issue})")
+
+    return command

@@ -1,0 +1,31 @@
+"""Error types that the command line maps to one clear line and a non-zero exit."""
+
+
+class Turbid3dError(Exception):
+    """Base of every expected failure: bad input, bad config, unreadable artifact.
+
+    The message is one line a user can act on: what is wrong, where, what to do.
+    """
+
+    exit_code = 2
+
+
+class ConfigError(Turbid3dError):
+    """A YAML config (rig, scene, calibration, capture) has one or more problems.
+
+    All problems found in the file are reported together.
+    """
+
+    def __init__(self, path, problems):
+        self.path = str(path)
+        self.problems = list(problems)
+        lines = "; ".join(self.problems)
+        super().__init__(f"{self.path}: {len(self.problems)} problem(s): {lines}")
+
+
+class InputError(Turbid3dError):
+    """An input file or folder is missing, unreadable or inconsistent."""
+
+
+class ArtifactError(Turbid3dError):
+    """An artifact is of the wrong kind, an unknown schema, or incomplete."""

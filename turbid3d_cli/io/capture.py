@@ -1,0 +1,113 @@
+"""capture.yaml: what a capture folder holds and what was projected.
+
+A capture is a folder with one image stack per camera (multi-page TIFF, or a folder
+of numbered PNG/TIFF images) in projection order, and capture.yaml:
+
+    kind: turbid3d-capture
+    schema_version: 1
+    sequence: {kind: line_sweep | graycode, projector: [w, h], ...}   # models.Sequence
+    cameras: {cam1: {stack: cam1.tif, bit_depth: 12}, cam2: {...}}
+    water: {ntu: 1.4, ...}            # what is known of the water (optional)
+    truth: truth.h5                   # simulator ground truth (optional)
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .. import __version__
+from ..config import _Reader, load_yaml
+from ..errors import InputError
+from ..models import Sequence
+from .stacks import StackReader
+from .yamlio import write_yaml
+
+KIND = "turbid3d-capture"
+SCHEMA_VERSION = 1
+CAPTURE_FILE = "capture.yaml"
+
+
+@dataclass(frozen=True)
+class Capture:
+    folder: Path
+    sequence: Sequence
+    stacks: dict  # camera name -> Path
+    bit_depth: dict  # camera name -> int
+    water: dict = field(default_factory=dict)
+    truth: Path | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def cameras(self):
+        return list(self.stacks)
+
+    def open(self, camera) -> StackReader:
+        """Open one camera's stack, refusing a frame count that does not match the sequence."""
+        if camera not in self.stacks:
+            raise InputError(f"{self.folder}: capture has no camera {camera!r} "
+                             f"(has {', '.join(self.stacks)})")
+        reader = StackReader(self.stacks[camera])
+        if len(reader) != len(self.sequence):
+            reader.close()
+            raise InputError(f"{self.stacks[camera]}: {len(reader)} frames, but the "
+                             f"{self.sequence.kind} sequence in {self.folder / CAPTURE_FILE} "
+                             f"has {len(self.sequence)}")
+        return reader
+
+
+def write_capture(folder, sequence: Sequence, stacks: dict, bit_depth: dict, *, water=None,
+                  truth=None, extra=None, provenance=None):
+    folder = Path(folder)
+    data = {
+        "kind": KIND,
+        "schema_version": SCHEMA_VERSION,
+        "tool_version": __version__,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "sequence": sequence.to_dict(),
+        "cameras": {c: {"stack": str(stacks[c]), "bit_depth": int(bit_depth[c])}
+                    for c in stacks},
+        "water": water or {},
+    }
+    if truth:
+        data["truth"] = str(truth)
+    if extra:
+        data["extra"] = extra
+    if provenance:
+        data["provenance"] = provenance
+    write_yaml(folder / CAPTURE_FILE, data, "# turbid3d capture description")
+
+
+def read_capture(folder) -> Capture:
+    folder = Path(folder)
+    path = folder / CAPTURE_FILE if folder.is_dir() else folder
+    folder = path.parent
+    if not path.is_file():
+        raise InputError(f"{folder}: not a capture folder (no {CAPTURE_FILE}); point at the "
+                         f"folder that simulate or your acquisition wrote")
+    data = load_yaml(path)
+    r = _Reader(path)
+    top = r.section(data, "", {"kind", "schema_version", "tool_version", "created", "sequence",
+                               "cameras", "water", "truth", "extra", "provenance"})
+    if top.get("kind") != KIND:
+        r.fail("kind", f"expected {KIND!r}, got {top.get('kind')!r}")
+    seq = None
+    try:
+        seq = Sequence.from_dict(top.get("sequence") or {})
+    except (KeyError, TypeError, ValueError) as exc:
+        r.fail("sequence", f"not a valid sequence description ({exc})")
+    cams = r.section(top.get("cameras"), "cameras", {"cam1", "cam2", "cam"})
+    stacks, bits = {}, {}
+    for name, block in cams.items():
+        b = r.section(block, f"cameras.{name}", {"stack", "bit_depth"})
+        stack = r.text(b, "stack", f"cameras.{name}")
+        stacks[name] = (folder / stack) if stack else folder
+        bits[name] = r.number(b, "bit_depth", f"cameras.{name}", 16, lo=1, hi=16, integer=True)
+    if not stacks:
+        r.fail("cameras", "at least one camera is required")
+    r.finish()
+    truth = top.get("truth")
+    return Capture(folder=folder, sequence=seq, stacks=stacks, bit_depth=bits,
+                   water=top.get("water") or {}, truth=(folder / truth) if truth else None,
+                   extra=top.get("extra") or {})

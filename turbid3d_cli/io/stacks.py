@@ -1,0 +1,143 @@
+"""Image stacks: multi-page TIFF (native) and folders of numbered PNG/TIFF files.
+
+Reading streams frame by frame or in small batches, so memory does not grow with the
+number of frames. Uncompressed TIFF stacks are memory-mapped (the page cache does the
+buffering); anything else is decoded page by page.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import tifffile
+
+from ..errors import InputError
+from .atomic import atomic_path
+from .images import read_image
+
+_NUMBER = re.compile(r"(\d+)(?!.*\d)")
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
+
+
+def write_stack(path, frames, *, count, height, width, dtype=np.uint16, bit_depth=None):
+    """Stream `count` frames (an iterable of HxW arrays) into an ImageJ-compatible TIFF.
+
+    The file appears at `path` only after the last frame is written.
+    """
+    dtype = np.dtype(dtype)
+
+    def checked():
+        n = 0
+        for frame in frames:
+            frame = np.asarray(frame)
+            if frame.shape != (height, width):
+                raise ValueError(f"frame {n} has shape {frame.shape}, expected {(height, width)}")
+            n += 1
+            yield frame.astype(dtype, copy=False)
+        if n != count:
+            raise ValueError(f"stack got {n} frames, expected {count}")
+
+    meta = {"axes": "TYX"}
+    if bit_depth and dtype.kind == "u":
+        meta.update(min=0, max=(1 << bit_depth) - 1)
+    with atomic_path(path, suffix=".tif") as tmp:
+        with tifffile.TiffWriter(tmp, imagej=True) as tw:
+            tw.write(checked(), shape=(count, height, width), dtype=dtype, metadata=meta)
+
+
+class StackReader:
+    """Random and sequential access to the frames of one camera's stack.
+
+    `path` is a multi-page TIFF or a folder of numbered PNG/TIFF files (sorted by the
+    last number in the file name). Use as a context manager, or call close().
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self._tif = None
+        self._mm = None
+        self._files = None
+        if self.path.is_dir():
+            files = [p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
+            numbered = [(int(_NUMBER.search(p.stem).group(1)), p) for p in files
+                        if _NUMBER.search(p.stem)]
+            if not numbered:
+                raise InputError(f"{self.path}: no numbered PNG/TIFF images in the folder")
+            numbered.sort()
+            nums = [n for n, _ in numbered]
+            if len(set(nums)) != len(nums):
+                raise InputError(f"{self.path}: two images carry the same frame number")
+            self._files = [p for _, p in numbered]
+            first = read_image(self._files[0])
+            self.shape = (len(self._files),) + first.shape[:2]
+            self.dtype = first.dtype
+        elif self.path.is_file():
+            try:
+                self._tif = tifffile.TiffFile(self.path)
+                series = self._tif.series[0]
+            except Exception as exc:  # tifffile raises many types for broken files
+                raise InputError(f"{self.path}: not a readable TIFF stack ({exc})") from None
+            shape = series.shape
+            if len(shape) == 2:
+                shape = (1,) + shape
+            if len(shape) != 3:
+                raise InputError(f"{self.path}: expected a stack of grey frames, got shape "
+                                 f"{series.shape}")
+            self.shape = tuple(shape)
+            self.dtype = series.dtype
+            try:
+                self._mm = tifffile.memmap(self.path, mode="r").reshape(self.shape)
+            except Exception:  # compressed or tiled: decode page by page
+                self._mm = None
+        else:
+            raise InputError(f"{self.path}: no such image stack (a .tif file or a folder)")
+
+    def __len__(self):
+        return self.shape[0]
+
+    @property
+    def frame_shape(self):
+        return self.shape[1:]
+
+    def frame(self, i) -> np.ndarray:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        if self._mm is not None:
+            return np.asarray(self._mm[i])
+        if self._files is not None:
+            img = read_image(self._files[i])
+            if img.ndim == 3:
+                raise InputError(f"{self._files[i]}: expected a grey image, got colour")
+            if img.shape != self.frame_shape:
+                raise InputError(f"{self._files[i]}: size {img.shape} differs from the first "
+                                 f"frame's {self.frame_shape}")
+            return img
+        return self._tif.pages[i].asarray()
+
+    def batch(self, start, stop) -> np.ndarray:
+        """Frames [start, stop) as one (n, H, W) array."""
+        if self._mm is not None:
+            return np.asarray(self._mm[start:stop])
+        return np.stack([self.frame(i) for i in range(start, stop)])
+
+    def batches(self, size=32):
+        for start in range(0, len(self), size):
+            yield start, self.batch(start, min(start + size, len(self)))
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self.frame(i)
+
+    def close(self):
+        self._mm = None
+        if self._tif is not None:
+            self._tif.close()
+            self._tif = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
