@@ -1,0 +1,65 @@
+"""Calibration board geometry: plain and marked checkerboards (DESIGN §2).
+
+Board frame: origin at the first inner corner, x along the inner-corner columns, y along
+the rows, z into the board (OpenCV's object-point convention, z = 0 on the board).
+Inner corner (i, j), i < inner_cols, j < inner_rows, sits at (i * s, j * s, 0).
+
+Squares are indexed (a, b), a = 0..inner_cols, b = 0..inner_rows; square (a, b) spans
+x in [(a - 1) s, a s], y in [(b - 1) s, b s] and is black where (a + b) is even.
+A one-square white margin surrounds the squares.
+
+The marked board fills the left `marker_fill` fraction of one white square (a, b) =
+`marker_square` with black. The marker breaks the board's symmetry, so every corner
+gets the same identity in every camera whatever the orientation. A detector finds the
+partly filled square, and renumbers the corners so that the marker lies at
+`marker_square`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..config import BoardConfig
+
+
+def object_points(board: BoardConfig) -> np.ndarray:
+    """Inner corners (N, 3) in the board frame, row-major (j outer, i inner), mm."""
+    j, i = np.mgrid[0:board.inner_rows, 0:board.inner_cols]
+    pts = np.stack([i.ravel() * board.square_mm, j.ravel() * board.square_mm,
+                    np.zeros(i.size)], axis=-1)
+    return pts.astype(np.float64)
+
+
+def outline(board: BoardConfig):
+    """(x0, y0, x1, y1): the board's extent (with margin) in the board frame, mm."""
+    s = board.square_mm
+    return (-2 * s, -2 * s, (board.inner_cols + 1) * s, (board.inner_rows + 1) * s)
+
+
+def centre(board: BoardConfig) -> np.ndarray:
+    x0, y0, x1, y1 = outline(board)
+    return np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
+
+
+def albedo(board: BoardConfig, x, y) -> np.ndarray:
+    """Albedo at board coordinates (x, y) in mm; NaN off the board."""
+    s = board.square_mm
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    a = np.floor(x / s).astype(np.int64) + 1
+    b = np.floor(y / s).astype(np.int64) + 1
+    on_squares = (a >= 0) & (a <= board.inner_cols) & (b >= 0) & (b <= board.inner_rows)
+    black = on_squares & ((a + b) % 2 == 0)
+    if board.kind == "marked_checkerboard":
+        ma, mb = board.marker_square
+        fx = x / s - (ma - 1)  # 0..1 across the marker square
+        black |= (a == ma) & (b == mb) & (fx < board.marker_fill)
+    out = np.where(black, board.black_albedo, board.white_albedo)
+    x0, y0, x1, y1 = outline(board)
+    off = (x < x0) | (x > x1) | (y < y0) | (y > y1)
+    return np.where(off, np.nan, out)
+
+
+def marker_is_valid(board: BoardConfig) -> bool:
+    ma, mb = board.marker_square
+    return (ma + mb) % 2 == 1 and 0 <= ma <= board.inner_cols and 0 <= mb <= board.inner_rows
