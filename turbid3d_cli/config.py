@@ -13,7 +13,7 @@ stages write is in camera 1's frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -494,7 +494,6 @@ class AcquisitionConfig:
     seed: int
     ntu: tuple
     exposure: float  # relative to the sensor's reference exposure
-    auto_exposure: bool
     supersample: int
     range_bins: int
     calibration: CalibrationPosesConfig
@@ -616,7 +615,7 @@ def parse_scene(data, path="scene.yaml") -> SceneConfig:
     )
 
     a = r.section(top.get("acquisition"), "acquisition", {
-        "seed", "ntu", "exposure", "auto_exposure", "supersample", "range_bins",
+        "seed", "ntu", "exposure", "supersample", "range_bins",
         "calibration", "marine_snow"})
     ntu = a.get("ntu", [0.3, 1.4, 3.3, 6.0, 8.0])
     if not isinstance(ntu, list) or not ntu:
@@ -647,7 +646,6 @@ def parse_scene(data, path="scene.yaml") -> SceneConfig:
         seed=r.number(a, "seed", "acquisition", 1, lo=0, integer=True),
         ntu=tuple(ntu),
         exposure=r.number(a, "exposure", "acquisition", 1.0, lo=0, lo_open=True, hi=1000),
-        auto_exposure=r.flag(a, "auto_exposure", "acquisition", False),
         supersample=r.number(a, "supersample", "acquisition", 2, lo=1, hi=8, integer=True),
         range_bins=r.number(a, "range_bins", "acquisition", 6, lo=2, hi=32, integer=True),
         calibration=calib,

@@ -1,0 +1,82 @@
+# turbid3d rig: the paper's (Thielemann & Thorstensen, Sensors 2025).
+# Two Basler acA1440-220uc (1440 x 1080, 12 bit) cameras 75 mm either side of a
+# TI DLP LightCrafter 4500 (912 x 1140), aimed at 0.7-1 m. The DMD's diamond pixel
+# layout is modelled by its anisotropic focal lengths (fy = 2 fx); the EVM's vertical
+# throw offset is not (the projector is taken as aimed along its axis).
+#
+# Units: mm, px. The rig frame has the projector's centre at its origin, x right,
+# y down, z forward (OpenCV). Later stages work in camera 1's frame; the simulator
+# converts this nominal placement into the true calibration (calibration_true.yaml).
+name: paper
+
+cameras:
+  cam1:
+    resolution: [1440, 1080]          # width, height (px)
+    focal_px: [2318.0, 2318.0]      # fx, fy in water (px); 6 mm lens, 3.45 um pixels, flat port
+    principal_px: [719.5, 539.5]    # cx, cy (px, pixel-centre convention)
+    # OpenCV k1 k2 p1 p2 k3: the flat port's refraction as radial distortion
+    # (research/optics.md §6: k1 = (n^2-1)/2, k2 = 3(n^2-1)^2/8, k3 = 5(n^2-1)^3/16).
+    distortion: [0.388, 0.226, 0.0, 0.0, 0.147]
+    position_mm: [-75.0, 0.0, 0.0]  # 75 mm left of the projector
+    rotation_deg: [0.0, 4.8, 0.0]   # rx, ry, rz; R = Rz Ry Rx. ry > 0 toes in towards +x (aim ~0.9 m)
+  cam2:
+    resolution: [1440, 1080]
+    focal_px: [2318.0, 2318.0]
+    principal_px: [719.5, 539.5]
+    distortion: [0.388, 0.226, 0.0, 0.0, 0.147]
+    position_mm: [75.0, 0.0, 0.0]   # mirrored about the projector
+    rotation_deg: [0.0, -4.8, 0.0]
+
+projector:
+  resolution: [912, 1140]           # columns, rows (DMD native)
+  focal_px: [1459.0, 2918.0]        # in water; fy = 2 fx for the diamond layout
+  principal_px: [455.5, 569.5]
+  distortion: [0.388, 0.226, 0.0, 0.0, 0.147]
+  position_mm: [0.0, 0.0, 0.0]      # the projector defines the rig frame
+  rotation_deg: [0.0, 0.0, 0.0]
+  line_blur_px: 0.5                 # optics blur of a projected line, Gaussian sigma (projector px)
+
+sensor:                             # EMVA 1288 figures of a Sony IMX273 (research/optics.md §5.1)
+  bit_depth: 12                     # 8, 10, 12, 14 or 16; stacks are stored as uint16 (uint8 for 8)
+  full_well_e: 10500                # saturation capacity (e-)
+  read_noise_e: 2.2                 # temporal dark noise (e- rms)
+  prnu: 0.007                       # photo-response non-uniformity (fraction)
+  dsnu_e: 1.0                       # dark-signal non-uniformity (e- rms)
+  black_level_dn: 4                 # offset (DN)
+  white_level_e: 8000               # e- from a fully lit white Lambertian plane at 1 m, clear water
+
+board:                              # calibration board (DESIGN §2)
+  kind: marked_checkerboard         # or checkerboard (plain)
+  inner_corners: [9, 6]             # columns, rows of inner corners
+  square_mm: 30.0
+  marker_square: [3, 2]             # (a, b) of the partly filled white square; (a + b) must be odd
+  marker_fill: 0.5                  # fraction of that square filled black (its left part)
+  white_albedo: 0.85
+  black_albedo: 0.05
+
+sequences:
+  graycode:                         # each bit with its inverse, then all-white and all-black
+    columns: true
+    rows: true
+  line_sweep:
+    width_px: 1.0                   # line width (projector columns)
+    step_px: 1.0                    # advance per frame (columns)
+    start_px: 0.0                   # first line centre (column)
+    stop_px: null                   # last line centre; null = the last column
+    lines_per_frame: 1              # > 1: several lines per frame, spacing_px apart (docs/sequences.md)
+    spacing_px: 0.0
+
+processing:
+  scan:
+    peaks: 2                        # K strongest peaks per pixel (1..4)
+    threshold: auto                 # auto: threshold_sigma x the capture's measured noise; or DN
+    threshold_sigma: 6.0
+    interpolator: gaussian          # sub-frame refinement: gaussian | parabolic | centroid
+  triangulate:
+    depth_min_mm: 300.0             # depth gate (z in camera 1's frame)
+    depth_max_mm: 2000.0
+  crosscheck:
+    t_mm: 2.0                       # Close / Far threshold (mm); reflects this rig's accuracy
+    t_mode: fixed                   # fixed | depth (t(Z) from the calibration's depth uncertainty)
+    t_sigma: 6.0                    # with t_mode depth: multiples of the predicted uncertainty
+    neighbourhood_px: 1             # search camera 2's pixel and its neighbours within this radius
