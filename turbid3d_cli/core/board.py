@@ -63,3 +63,26 @@ def albedo(board: BoardConfig, x, y) -> np.ndarray:
 def marker_is_valid(board: BoardConfig) -> bool:
     ma, mb = board.marker_square
     return (ma + mb) % 2 == 1 and 0 <= ma <= board.inner_cols and 0 <= mb <= board.inner_rows
+
+
+def board_pose_candidates(board: BoardConfig, rng, *, distance_mm, max_tilt_deg, count):
+    """Random board poses (T_rig_board 4x4) facing the rig: centre at a random distance and
+    lateral offset, tilted about a random in-plane axis, rolled by any angle. The caller
+    keeps those that every device sees whole."""
+    from ..models import make_transform, rotation_xyz_deg
+
+    out = []
+    c_b = centre(board)
+    for _ in range(count):
+        d = rng.uniform(*distance_mm)
+        target = np.array([rng.uniform(-0.25, 0.25) * d, rng.uniform(-0.18, 0.18) * d, d])
+        roll = rng.uniform(-180, 180)
+        tilt = rng.uniform(0.25, 1.0) * max_tilt_deg
+        axis_ang = rng.uniform(0, 2 * np.pi)
+        ax = np.array([np.cos(axis_ang), np.sin(axis_ang), 0.0])
+        K = np.array([[0, -ax[2], ax[1]], [ax[2], 0, -ax[0]], [-ax[1], ax[0], 0]])
+        t = np.radians(tilt)
+        R_tilt = np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * K @ K
+        R = R_tilt @ rotation_xyz_deg(0, 0, roll)
+        out.append(make_transform(R, target - R @ c_b))
+    return out

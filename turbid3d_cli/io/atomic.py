@@ -20,6 +20,7 @@ def atomic_path(final, suffix=None):
                                dir=final.parent)
     os.close(fd)
     tmp = Path(tmp)
+    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs should be shareable
     try:
         yield tmp
         os.replace(tmp, final)
@@ -27,6 +28,12 @@ def atomic_path(final, suffix=None):
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_text(final, text: str):

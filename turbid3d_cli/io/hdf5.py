@@ -78,10 +78,11 @@ class ArtifactWriter:
         ds.attrs["doc"] = doc
         return ds
 
-    def create(self, name, shape, dtype, *, units: str, doc: str, chunks=True, fill=None):
-        """An empty dataset to fill incrementally (streaming)."""
+    def create(self, name, shape, dtype, *, units: str, doc: str, chunks=True, fill=None,
+               compress=True):
+        """An empty dataset to fill incrementally (streaming); lzf keeps it fast."""
         ds = self.file.create_dataset(name, shape=shape, dtype=dtype, chunks=chunks,
-                                      fillvalue=fill)
+                                      fillvalue=fill, compression="lzf" if compress else None)
         ds.attrs["units"] = units
         ds.attrs["doc"] = doc
         return ds

@@ -1,0 +1,390 @@
+"""`simulate`: render calibration and scan captures of the rig in turbid water.
+
+Output folder layout:
+
+    OUT/simulation.yaml                    what was made, with the resolved parameters
+    OUT/calibration_true.yaml              the true calibration (same format as calibrate's)
+    OUT/calibration/pose_NN/capture.yaml   Gray code captures of the board, both cameras
+                           cam1.tif cam2.tif
+                           board_truth.yaml  T_cam1_board and true corner pixels per device
+    OUT/scan_ntu<NTU>/capture.yaml         line-sweep captures of the scene per turbidity
+                     cam1.tif cam2.tif
+                     truth.h5              per-pixel ground truth (kind ground_truth)
+                     components.h5         with --components: noise-free direct, forward
+                                           and backscatter radiance in electrons (per frame)
+
+Rendering is deterministic for a seed: the noise of frame f of camera c of capture k is
+drawn from a generator seeded with (seed, k, c, f), whichever worker renders it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import os
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import RigConfig, SceneConfig, load_rig, load_scene, to_plain
+from ..core import board as board_geom
+from ..core.geometry import in_image, project, transform
+from ..core.render import (FrameRenderer, backscatter_geometry, camera_view, projector_view,
+                           reference_radiance, water_kernels)
+from ..core.rig import T_rig_device, nominal_calibration
+from ..core.scene import NO_SURFACE, Plane, build_primitive, occluded
+from ..core.sensor import Sensor
+from ..core.water import iop_from_ntu
+from ..errors import InputError
+from ..io.calibration import write_calibration
+from ..io.capture import write_capture
+from ..io.hdf5 import ArtifactWriter
+from ..io.stacks import write_stack
+from ..io.yamlio import write_yaml
+from ..models import invert_transform
+from .common import QUIET, Reporter, provenance
+from .sequences import graycode_for, line_sweep_for
+
+CAMERAS = ("cam1", "cam2")
+COMPONENT_DOCS = {
+    "direct": "ballistic direct light",
+    "forward": "projector- and camera-side forward scatter",
+    "backscatter": "single-scatter backscatter of the light sheet",
+}
+
+
+@dataclass(frozen=True)
+class SimulateOptions:
+    ntu: tuple | None = None  # None: the scene's acquisition.ntu
+    poses: int | None = None  # None: the scene's acquisition.calibration.poses; 0: none
+    calib_ntu: float | None = None
+    scans: bool = True
+    components: bool = False
+    seed: int | None = None
+    jobs: int | None = None
+
+
+def ntu_label(ntu: float) -> str:
+    return f"{ntu:g}"
+
+
+def scan_folder_name(ntu: float) -> str:
+    return f"scan_ntu{ntu_label(ntu)}"
+
+
+class BoardPrimitive(Plane):
+    """The calibration board as a scene primitive (albedo from core.board)."""
+
+    def __init__(self, board, T_rig_board):
+        self.board = board
+        self.T_rig_board = T_rig_board
+        self.T_board_rig = invert_transform(T_rig_board)
+        c = transform(T_rig_board, board_geom.centre(board))
+        R = T_rig_board[:3, :3]
+        x0, y0, x1, y1 = board_geom.outline(board)
+        super().__init__(c, R[:, 2], R[:, 1], (x1 - x0, y1 - y0))
+        self.name = "board"
+
+    def albedo_at(self, P):
+        Pb = transform(self.T_board_rig, P)
+        a = board_geom.albedo(self.board, Pb[..., 0], Pb[..., 1])
+        return np.nan_to_num(a, nan=self.board.white_albedo)
+
+
+# --------------------------------------------------------------------------- workers
+
+_JOB = {}  # set before forking the pool; the workers inherit it
+
+
+def _render_task(args):
+    cam, i = args
+    job = _JOB[cam]
+    comp = job["renderer"].render(job["sequence"], i)
+    sensor = job["sensor"]
+    rng = np.random.default_rng([job["seed"], job["capture_id"], job["cam_index"], i])
+    total = sensor.electrons(comp.total)
+    dn = sensor.digitize(total, rng)
+    if not job["components"]:
+        return dn, None
+    return dn, tuple(sensor.electrons(c) for c in (comp.direct, comp.forward, comp.back))
+
+
+def _pool(jobs):
+    if jobs <= 1:
+        return None
+    return mp.get_context("fork").Pool(jobs)
+
+
+def _frames(pool, cam, n):
+    tasks = [(cam, i) for i in range(n)]
+    if pool is None:
+        return map(_render_task, tasks)
+    return pool.imap(_render_task, tasks, chunksize=4)
+
+
+# --------------------------------------------------------------------------- stage
+
+
+class _Rig:
+    """Everything geometric about the rig that does not depend on the scene."""
+
+    def __init__(self, rig: RigConfig):
+        self.cfg = rig
+        self.calibration = nominal_calibration(rig)
+        self.T_rig = {c.name: T_rig_device(c) for c in rig.cameras}
+        self.T_rig["projector"] = T_rig_device(rig.projector)
+
+
+def run(rig_path, scene_path, output, options: SimulateOptions = SimulateOptions(),
+        reporter: Reporter = QUIET) -> dict:
+    rig = load_rig(rig_path)
+    scene = load_scene(scene_path)
+    out = Path(output)
+    out.mkdir(parents=True, exist_ok=True)
+    seed = scene.acquisition.seed if options.seed is None else options.seed
+    jobs = options.jobs or os.cpu_count() or 1
+    r = _Rig(rig)
+    params = {
+        "rig": to_plain(rig), "scene": to_plain(scene), "seed": seed,
+        "options": to_plain(options),
+        "physics": "docs/physics.md; research/optics.md recipe R (direct, projector- and "
+                   "camera-side small-angle forward scatter, single-scatter backscatter, "
+                   "EMVA sensor)",
+    }
+    prov = provenance("simulate", params, [rig_path, scene_path])
+    made = {"calibration": [], "scans": []}
+
+    poses = scene.acquisition.calibration.poses if options.poses is None else options.poses
+    if poses:
+        made["calibration"] = _calibration_captures(r, scene, out, poses, seed, jobs, options,
+                                                    prov, reporter)
+    if options.scans:
+        ntus = scene.acquisition.ntu if options.ntu is None else options.ntu
+        made["scans"] = _scan_captures(r, scene, out, ntus, seed, jobs, options, prov,
+                                       reporter)
+    cal = r.calibration
+    cal = type(cal)(devices=cal.devices, water={"refractive_index": scene.water.refractive_index,
+                                               "salinity_psu": scene.water.salinity_psu,
+                                               "temperature_c": scene.water.temperature_c},
+                    quality={"note": "exact: the simulator's ground truth"},
+                    inputs=prov["inputs"], source="simulator-truth")
+    write_calibration(out / "calibration_true.yaml", cal)
+    write_yaml(out / "simulation.yaml", {"made": made, "provenance": prov},
+               "# turbid3d simulate: what was made")
+    return made
+
+
+def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, seed, jobs, options, prov,
+                          reporter):
+    rig = r.cfg
+    board = rig.board
+    if board.kind == "marked_checkerboard" and not board_geom.marker_is_valid(board):
+        raise InputError(f"{rig.source}: board.marker_square {board.marker_square} must be a "
+                         f"white square ((a + b) odd) on the board")
+    cc = scene.acquisition.calibration
+    ntu = cc.ntu if options.calib_ntu is None else options.calib_ntu
+    iop = iop_from_ntu(ntu, scene.water)
+    rng = np.random.default_rng([seed, 0xCA1B])
+    seq = graycode_for(rig)
+    found = []
+    for T in board_geom.board_pose_candidates(board, rng, distance_mm=cc.distance_mm,
+                                              max_tilt_deg=cc.max_tilt_deg, count=4000):
+        if _pose_ok(r, board, T, cc.max_board_fraction):
+            found.append(T)
+            if len(found) == poses:
+                break
+    if len(found) < poses:
+        raise InputError(f"only {len(found)} of {poses} board poses fit in every device's "
+                         f"view; use a smaller board, a larger distance_mm or fewer poses")
+    made = []
+    for k, T_rig_board in enumerate(found):
+        folder = out / "calibration" / f"pose_{k:02d}"
+        objects = [BoardPrimitive(board, T_rig_board)]
+        views = _render_capture(r, scene, objects, iop, seq, folder, seed, 100000 + k, jobs,
+                                options.components, prov, reporter, label=f"pose {k:02d}",
+                                supersample=max(4, scene.acquisition.supersample))
+        _write_board_truth(r, board, T_rig_board, folder)
+        _write_truth(r, objects, views, folder / "truth.h5", prov)
+        made.append(str(folder.relative_to(out)))
+    return made
+
+
+def _pose_ok(r: _Rig, board, T_rig_board, max_fraction):
+    x0, y0, x1, y1 = board_geom.outline(board)
+    s = board.square_mm
+    corners = np.array([[x0 + s, y0 + s, 0], [x1 - s, y0 + s, 0], [x1 - s, y1 - s, 0],
+                        [x0 + s, y1 - s, 0]], dtype=np.float64)
+    pts = transform(T_rig_board, corners)
+    normal = T_rig_board[:3, 2]
+    for name, dev in r.calibration.devices.items():
+        T_dev_rig = invert_transform(r.T_rig[name])
+        Xd = transform(T_dev_rig, pts)
+        u, v, z = project(dev, Xd)
+        if np.any(z <= 0):
+            return False
+        mu, mv = 0.05 * dev.width, 0.05 * dev.height
+        if np.any((u < mu) | (u > dev.width - mu) | (v < mv) | (v > dev.height - mv)):
+            return False
+        if u.max() - u.min() > max_fraction * dev.width:
+            return False
+        view_dir = pts.mean(axis=0) - r.T_rig[name][:3, 3]
+        view_dir /= np.linalg.norm(view_dir)
+        if abs(view_dir @ normal) < 0.35:  # too oblique for reliable corners
+            return False
+    return True
+
+
+def _write_board_truth(r: _Rig, board, T_rig_board, folder):
+    obj = board_geom.object_points(board)
+    T_cam1_rig = invert_transform(r.T_rig["cam1"])
+    data = {"T_cam1_board": (T_cam1_rig @ T_rig_board).tolist(),
+            "board": to_plain(board), "corners_px": {}}
+    for name, dev in r.calibration.devices.items():
+        Xd = transform(invert_transform(r.T_rig[name]) @ T_rig_board, obj)
+        u, v, _ = project(dev, Xd)
+        data["corners_px"][name] = np.stack([u, v], axis=-1).round(6).tolist()
+    write_yaml(folder / "board_truth.yaml", data,
+               "# turbid3d simulate: true board pose and corner pixels "
+               "(row-major inner corners)")
+
+
+def _scan_captures(r: _Rig, scene: SceneConfig, out, ntus, seed, jobs, options, prov,
+                   reporter):
+    objects = [build_primitive(o) for o in scene.objects]
+    seq = line_sweep_for(r.cfg)
+    made = []
+    views = {}
+    for ntu in ntus:
+        iop = iop_from_ntu(ntu, scene.water)
+        folder = out / scan_folder_name(ntu)
+        capture_id = zlib.crc32(f"scan{ntu:.6g}".encode())
+        views = _render_capture(r, scene, objects, iop, seq, folder, seed, capture_id, jobs,
+                                options.components, prov, reporter,
+                                label=f"NTU {ntu_label(ntu):>4}", views=views,
+                                supersample=scene.acquisition.supersample)
+        _write_truth(r, objects, views, folder / "truth.h5", prov)
+        made.append(str(folder.relative_to(out)))
+    return made
+
+
+def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id, jobs,
+                    components, prov, reporter, *, label, views=None, supersample=2):
+    rig = r.cfg
+    folder = Path(folder)
+    views = {} if views is None else views
+    if "projector" not in views:
+        views["projector"] = projector_view(r.calibration["projector"], r.T_rig["projector"],
+                                            objects, rig.projector.line_blur_px)
+    pv = views["projector"]
+    for ci, cam in enumerate(CAMERAS):
+        if cam not in views:
+            views[cam] = camera_view(r.calibration[cam], r.T_rig[cam], objects, pv,
+                                     supersample=supersample, extent_mm=scene.water.extent_mm)
+        view = views[cam]
+        wk = water_kernels(iop, view, pv, range_bins=scene.acquisition.range_bins)
+        bs = backscatter_geometry(view, pv, wk) if iop.b > 0 else None
+        sensor = Sensor(rig.sensor, (view.height, view.width), seed=seed + 7919 * ci,
+                        exposure=scene.acquisition.exposure,
+                        reference_radiance=reference_radiance())
+        _JOB[cam] = {"renderer": FrameRenderer(view, pv, wk, bs), "sequence": seq,
+                     "sensor": sensor, "seed": seed, "capture_id": capture_id,
+                     "cam_index": ci, "components": components}
+    n = len(seq)
+    dtype = np.uint8 if rig.sensor.bit_depth <= 8 else np.uint16
+    pool = _pool(min(jobs, n))
+    try:
+        for cam in CAMERAS:
+            view = views[cam]
+            H, W = view.height, view.width
+            with contextlib.ExitStack() as stack:
+                sinks = {}
+                if components:
+                    w = stack.enter_context(ArtifactWriter(
+                        folder / f"components_{cam}.h5", "components", prov,
+                        attrs={"water": iop.as_dict(), "camera": cam}))
+                    for key, doc in COMPONENT_DOCS.items():
+                        sinks[key] = w.create(
+                            key, (n, H, W), np.float32, chunks=(1, H, W), units="electrons",
+                            doc=f"noise-free {doc}, mean electrons per pixel "
+                                f"(frame, row, column)")
+
+                def frames(cam=cam, sinks=sinks):
+                    it = _frames(pool, cam, n)
+                    for i, (dn, comp) in enumerate(reporter.progress(
+                            it, length=n, label=f"{label} {cam}")):
+                        if comp is not None:
+                            for key, c in zip(COMPONENT_DOCS, comp):
+                                sinks[key][i] = c
+                        yield dn
+
+                write_stack(folder / f"{cam}.tif", frames(), count=n, height=H, width=W,
+                            dtype=dtype, bit_depth=rig.sensor.bit_depth)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+        _JOB.clear()
+    write_capture(folder, seq, {c: f"{c}.tif" for c in CAMERAS},
+                  {c: rig.sensor.bit_depth for c in CAMERAS},
+                  water=iop.as_dict(), truth="truth.h5",
+                  extra={"simulated": True, "rig": rig.name, "scene": scene.name},
+                  provenance={k: prov[k] for k in ("stage", "tool_version", "command",
+                                                   "created")})
+    return views
+
+
+def _write_truth(r: _Rig, objects, views, path, prov):
+    T_cam1_rig = invert_transform(r.T_rig["cam1"])
+    names = [getattr(o, "name", "") for o in objects]
+    with ArtifactWriter(path, "ground_truth", prov, attrs={"object_names": names}) as w:
+        for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
+            v = views[cam]
+            X = v.point_rig.reshape(-1, 3)
+            surf = v.surface.reshape(-1)
+            P1 = transform(T_cam1_rig, X)
+            P1[~surf] = np.nan
+            T_dev_rig = invert_transform(r.T_rig[cam])
+            depth = transform(T_dev_rig, X)[:, 2]
+            depth[~surf] = np.nan
+            seen = _seen_by(r, objects, X, surf, views[cam], other)
+            sh = (v.height, v.width)
+            g = f"{cam}/"
+            w.put(g + "point_cam1", P1.reshape(sh + (3,)).astype(np.float32), units="mm",
+                  doc="true surface point in camera 1's frame (NaN: open water)")
+            w.put(g + "depth_mm", depth.reshape(sh).astype(np.float32), units="mm",
+                  doc="z of the true surface point in this camera's frame")
+            w.put(g + "range_mm", np.where(v.surface, v.s_mm, np.nan).astype(np.float32),
+                  units="mm", doc="distance along the pixel's ray to the surface")
+            w.put(g + "surface_id", v.obj.astype(np.int16), units="index",
+                  doc="index into the root attribute object_names; -1: open water")
+            w.put(g + "sees_surface", v.surface.astype(np.uint8), units="bool",
+                  doc="the pixel's ray meets a surface")
+            w.put(g + "lit", v.lit.astype(np.uint8), units="bool",
+                  doc="the surface point is inside the projector's field, faces it and is "
+                      "not shadowed")
+            w.put(g + "seen_by_other", seen.reshape(sh).astype(np.uint8), units="bool",
+                  doc="the surface point is visible from the other camera")
+            w.put(g + "projector_u", np.where(v.surface, v.u_s, np.nan).astype(np.float32),
+                  units="px", doc="true projector column of the surface point")
+            w.put(g + "projector_v", np.where(v.surface, v.v_s, np.nan).astype(np.float32),
+                  units="px", doc="true projector row of the surface point")
+            w.put(g + "albedo", np.where(v.surface, v.albedo, np.nan).astype(np.float32),
+                  units="1", doc="diffuse albedo of the surface point (supersampled)")
+
+
+def _seen_by(r: _Rig, objects, X, surf, view, other):
+    dev = r.calibration[other]
+    T_dev_rig = invert_transform(r.T_rig[other])
+    u, v, z = project(dev, transform(T_dev_rig, X))
+    seen = surf & (z > 0) & in_image(dev, u, v)
+    C = r.T_rig[other][:3, 3]
+    idx = np.flatnonzero(seen)
+    if idx.size:
+        to = C - X[idx]
+        dist = np.linalg.norm(to, axis=-1)
+        to /= dist[:, None]
+        # nothing may stand in between (a closed object occludes its own back side)
+        seen[idx] = ~occluded(objects, X[idx] + to * 1e-3, to, dist)
+    return seen
