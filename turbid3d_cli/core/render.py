@@ -351,33 +351,54 @@ def sheet_backscatter(view: CameraView, pv: ProjectorView, iop: IOP, column, wid
     """Closed-form single scattering of a thin vertical sheet (one lit projector column of
     `width_px` at `column`) along every camera ray (research/optics.md §4.2).
 
-    Uses the projector's pinhole model for the sheet (its distortion only bends the
-    broad hump slightly)."""
+    With lens distortion a projector column is a curved surface, not a plane. Along one
+    camera ray the undistorted projector row y/z barely changes, so the column is solved
+    as the plane x/z = x_u(column, y) at the ray's own y/z, refined twice."""
     P = pv.device.K
     fx, cx = P[0, 0], P[0, 2]
     A, B = view.A_proj, view.B_proj
-    a = column - cx
-    num = fx * A[0] - a * A[2]
-    den = a * B[..., 2] - fx * B[..., 0]
+    dist = pv.device.dist
+    xd = (column - cx) / fx
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = num / den
-        X = A + B * s[..., None]
+        y_n = B[..., 1] / B[..., 2]
+        for _ in range(2):
+            a = _undistort_x(xd, y_n, dist)  # plane x = a z in the projector frame
+            s = (a * A[2] - A[0]) / (B[..., 0] - a * B[..., 2])
+            X = A + B * s[..., None]
+            y_n = np.where(X[..., 2] > 0, X[..., 1] / X[..., 2], y_n)
         z = X[..., 2]
+        # |du/ds| in projector columns per mm (pinhole derivative at the crossing)
         dudz = fx * np.abs(B[..., 0] * A[2] - A[0] * B[..., 2]) / (A[2] + s * B[..., 2]) ** 2
         ds_mm = width_px / dudz
-        v = P[1, 1] * X[..., 1] / z + P[1, 2]
+        _, v, _ = project(pv.device, X)
     ok = ((s > NEAR_MM) & (s < view.s_end_mm) & (z > 0) & (v >= -0.5)
           & (v <= pv.device.height - 0.5) & np.isfinite(ds_mm))
     r = np.linalg.norm(X, axis=-1)
-    ok = lit_from_projector(pv, np.full_like(v, column), v, r, ok)
+    ok = lit_from_projector(pv, np.full_like(v, column), np.nan_to_num(v), r, ok)
     inc = X / np.maximum(r, 1e-9)[..., None]
     cos_t = -np.einsum("hwi,hwi->hw", inc, B)
     cgrid, p = phase_lut(iop.backscatter_fraction)
-    ph = np.interp(cos_t, cgrid, p)
+    ph = np.interp(np.nan_to_num(cos_t), cgrid, p)
     r_m = r * MM
     with np.errstate(invalid="ignore", over="ignore"):
         L = iop.b * ph * np.exp(-iop.c * (r_m + s * MM)) / r_m ** 2 * ds_mm * MM
     return np.where(ok, L, 0.0).astype(np.float32)
+
+
+def _undistort_x(xd, y, dist, iterations=4):
+    """Undistorted x whose distorted x (at undistorted y) is xd: 1-D Newton."""
+    x = np.full(np.shape(y), xd, dtype=np.float64)
+    k1, k2, p1, p2, k3 = dist
+    if not np.any(dist):
+        return x
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        f = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x) - xd
+        dr = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+        df = radial + 2 * x * x * dr + 2 * p1 * y + 6 * p2 * x
+        x = x - f / df
+    return x
 
 
 # --------------------------------------------------------------------------- frames
@@ -418,13 +439,29 @@ class FrameRenderer:
         v, wk, pv = self.view, self.wk, self.pv
         bal = np.zeros(v.u_s.shape, np.float32)
         sca = np.zeros(v.u_s.shape, np.float32)
+        table = self.line_scatter_table(width_px) if wk.scatters else None
         for c in columns:
             off = v.u_s - c
             near = np.abs(off) < (width_px / 2 + 5 * max(pv.blur_px, 0.3))
             bal[near] += box_blur_profile(off[near], width_px, pv.blur_px).astype(np.float32)
-            if wk.scatters:
-                sca += self._lsf_lookup(wk.lsf_u, off) * np.float32(width_px)
+            if table is not None:
+                sca += self._lsf_lookup(table, off)
         return bal, sca
+
+    def line_scatter_table(self, width_px):
+        """Scattered irradiance of one projected line (box of `width_px`, optics blur)
+        against the offset from its centre, per projector range bin, on the FINE grid:
+        the line spread function convolved with the line's own profile."""
+        cache = self.__dict__.setdefault("_line_tables", {})
+        if width_px not in cache:
+            wk, pv = self.wk, self.pv
+            half = int(math.ceil(width_px / 2 + 5 * max(pv.blur_px, 0.3)))
+            x = np.arange(-half * FINE, half * FINE + 1) / FINE
+            prof = box_blur_profile(x, width_px, pv.blur_px) / FINE
+            cache[width_px] = np.stack([
+                _fft_convolve_same(row.astype(np.float64), prof) for row in wk.lsf_u
+            ]).astype(np.float32)
+        return cache[width_px]
 
     def _lsf_lookup(self, table, off):
         wk = self.wk
@@ -542,14 +579,16 @@ class FrameRenderer:
                 for c in fr.lines:
                     back += sheet_backscatter(v, self.pv, wk.iop, c, seq.width_px)
 
+                table = self.line_scatter_table(seq.width_px)
+
                 def broad(bs):
                     vals = []
-                    for k in range(wk.lsf_u.shape[0]):
+                    for k in range(table.shape[0]):
                         acc = np.zeros(bs.u.shape, np.float32)
                         for c in fr.lines:
-                            acc += _table_lookup(wk.lsf_u[k], (bs.u - c) * FINE
+                            acc += _table_lookup(table[k], (bs.u - c) * FINE
                                                  + wk.lsf_half * FINE)
-                        vals.append(acc * np.float32(seq.width_px))
+                        vals.append(acc)
                     return self._bin_mix(bs, vals)
 
                 back += self._quadrature_backscatter(None, broad)
