@@ -29,6 +29,7 @@ import numpy as np
 
 from ..models import Device, Sequence
 from . import kernels as K
+from . import render_kernels as RK
 from .geometry import device_rays, in_image, pixels_to_rays, project, rotate, transform
 from .mathutil import box_blur_profile
 from .patterns import frame_profile_1d
@@ -169,22 +170,32 @@ def _supersampled_albedo(device, T_rig_dev, objects, centre_hit, ss):
     """Mean albedo over ss x ss sub-pixel rays that hit the same object as the centre ray
     (antialiased texture and board edges; no blending across depth discontinuities)."""
     base = albedo_of(objects, centre_hit)
-    if ss <= 1:
+    # only textured surfaces vary within a pixel (silhouettes average one object only)
+    textured = [i for i, o in enumerate(objects) if _is_textured(o)]
+    idx = np.flatnonzero(np.isin(centre_hit.obj, textured))
+    if ss <= 1 or idx.size == 0:
         return base
-    H, W = device.height, device.width
-    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
-    total = np.zeros(H * W)
-    count = np.zeros(H * W)
+    W = device.width
+    u = (idx % W).astype(np.float64)
+    v = (idx // W).astype(np.float64)
+    total = np.zeros(idx.size)
+    count = np.zeros(idx.size)
     O = T_rig_dev[:3, 3]
     for dy in (np.arange(ss) + 0.5) / ss - 0.5:
         for dx in (np.arange(ss) + 0.5) / ss - 0.5:
-            d = pixels_to_rays(device, u + dx, v + dy).reshape(-1, 3)
+            d = pixels_to_rays(device, u + dx, v + dy)
             hit = cast(objects, O, rotate(T_rig_dev, d))
-            same = (hit.obj == centre_hit.obj) & np.isfinite(hit.t)
-            a = albedo_of(objects, hit)
-            total += np.where(same, a, 0)
+            same = (hit.obj == centre_hit.obj[idx]) & np.isfinite(hit.t)
+            total += np.where(same, albedo_of(objects, hit), 0)
             count += same
-    return np.where(count > 0, total / np.maximum(count, 1), base)
+    out = base.copy()
+    out[idx] = np.where(count > 0, total / np.maximum(count, 1), base[idx])
+    return out
+
+
+def _is_textured(prim):
+    return hasattr(prim, "board") or (prim.texture_kind != "none"
+                                      and prim.texture_contrast > 0)
 
 
 # --------------------------------------------------------------------------- kernels
@@ -198,8 +209,9 @@ class WaterKernels:
     cam_bins_m: np.ndarray
     cam_k0: np.ndarray  # (H, W) tent index into cam_bins
     cam_w: np.ndarray  # (H, W) tent weight on k0 + 1
-    psf_core: list  # full-resolution core kernels (or full kernels when tail_factor == 1)
-    psf_tail_fft: list  # low-resolution tail kernels, rfft2 on the padded low-res grid
+    psf_core: np.ndarray | None  # full-resolution core shape (unit sum); None if unsplit
+    psf_core_weight: np.ndarray  # per range bin: the core's share of the scattered light
+    psf_tail_fft: list  # per range bin: tail (or whole kernel) rfft2 on the padded grid
     tail_factor: int
     pad_shape: tuple
     proj_bins_m: np.ndarray
@@ -234,7 +246,7 @@ def water_kernels(iop: IOP, view: CameraView, pv: ProjectorView, *, range_bins=6
     lsf_half = lsf_half or int(pw.width)
     tail_factor = max(1, W // 320)
     pad = (_fast_len(2 * H // tail_factor), _fast_len(2 * W // tail_factor))
-    cores, tails = [], []
+    cores, tails, core_sums = [], [], []
     lsf_u = np.zeros((len(proj_bins), 2 * lsf_half * FINE + 1), np.float32)
     lsf_v = np.zeros_like(lsf_u)
     if iop.b > 0:
@@ -243,14 +255,20 @@ def water_kernels(iop: IOP, view: CameraView, pv: ProjectorView, *, range_bins=6
         for R in cam_bins:
             psf = K.psf_2d(iop, R, pitch_cam, size).astype(np.float32)
             core, tail_fft = _split_psf(psf, tail_factor, pad, H, W)
-            cores.append(core)
+            if core is not None:
+                core_sums.append(float(core.sum()))
+                cores.append(core / max(core_sums[-1], 1e-30))
             tails.append(tail_fft)
         for k, R in enumerate(proj_bins):
             _, lu = K.line_spread(iop, R, 1.0 / pw.K[0, 0], lsf_half, oversample=FINE)
             _, lv = K.line_spread(iop, R, 1.0 / pw.K[1, 1], lsf_half, oversample=FINE)
             lsf_u[k] = lu
             lsf_v[k] = lv
-    return WaterKernels(iop, cam_bins, cam_k0, cam_w, cores, tails, tail_factor, pad,
+    # The sharp cores of the range bins differ in weight far more than in shape: one
+    # mean shape, applied once per frame to the weight-mixed image (docs/physics.md).
+    core_shape = np.mean(cores, axis=0).astype(np.float32) if cores else None
+    return WaterKernels(iop, cam_bins, cam_k0, cam_w, core_shape,
+                        np.array(core_sums, np.float32), tails, tail_factor, pad,
                         proj_bins, proj_k0, proj_w, lsf_u, lsf_v, lsf_half)
 
 
@@ -429,6 +447,23 @@ class FrameRenderer:
         self.cam_att = np.where(v.surface, np.exp(-iop.c * v.s_mm * MM), 0).astype(np.float32)
         self.proj_att = np.where(v.lit, np.exp(-iop.c * v.r_p_mm * MM), 0).astype(np.float32)
         self.radiance_scale = (v.brdf * v.illum_geom).astype(np.float32)
+        self._cam_bin_weight = []
+        for k in range(len(wk.cam_bins_m)):
+            wgt = (np.where(wk.cam_k0 == k, 1 - wk.cam_w, 0)
+                   + np.where(wk.cam_k0 == k - 1, wk.cam_w, 0)).astype(np.float32)
+            self._cam_bin_weight.append(wgt if np.any(wgt) else None)
+        # contiguous per-pixel inputs of the compiled kernels
+        # the sheet backscatter is smooth across the image: large sensors evaluate it on
+        # every other pixel and interpolate
+        f = self._sheet_factor = 2 if v.width > 640 else 1
+        self._B = [np.ascontiguousarray(v.B_proj[::f, ::f, k]) for k in range(3)]
+        self._s_end = np.ascontiguousarray(v.s_end_mm[::f, ::f], dtype=np.float64)
+        Pk = pv.device.K
+        self._Kp = np.array([Pk[0, 0], Pk[0, 2], Pk[1, 1], Pk[1, 2]])
+        self._range_map = np.ascontiguousarray(np.minimum(pv.range_map_mm, 1e12))
+        self._cos_grid, self._phase = phase_lut(iop.backscatter_fraction)
+        self._u_s = np.ascontiguousarray(v.u_s, dtype=np.float64)
+        self._lit = np.ascontiguousarray(v.lit)
         # offsets (fine grid) of the 1-D profiles
         self._fine_u = (np.arange(pv.device.width * FINE) + 0.5) / FINE - 0.5
         self._fine_v = (np.arange(pv.device.height * FINE) + 0.5) / FINE - 0.5
@@ -437,16 +472,31 @@ class FrameRenderer:
     def _illumination_line(self, columns, width_px):
         """(ballistic, scattered) irradiance factors per pixel for line frames."""
         v, wk, pv = self.view, self.wk, self.pv
-        bal = np.zeros(v.u_s.shape, np.float32)
-        sca = np.zeros(v.u_s.shape, np.float32)
-        table = self.line_scatter_table(width_px) if wk.scatters else None
-        for c in columns:
-            off = v.u_s - c
-            near = np.abs(off) < (width_px / 2 + 5 * max(pv.blur_px, 0.3))
-            bal[near] += box_blur_profile(off[near], width_px, pv.blur_px).astype(np.float32)
-            if table is not None:
-                sca += self._lsf_lookup(table, off)
+        bal = np.empty(v.u_s.shape, np.float32)
+        sca = np.empty(v.u_s.shape, np.float32)
+        table = (self.line_scatter_table(width_px) if wk.scatters
+                 else np.zeros((2, 2), np.float32))
+        RK.line_illumination_kernel(self._u_s, self._lit, wk.proj_k0, wk.proj_w,
+                                    np.asarray(columns, np.float64), float(width_px),
+                                    float(pv.blur_px), table, float(wk.lsf_half * FINE),
+                                    float(FINE), bal, sca, wk.scatters)
         return bal, sca
+
+    def _sheet(self, column, width_px):
+        out = np.empty(self._s_end.shape, np.float32)
+        iop, pv = self.wk.iop, self.pv
+        RK.sheet_backscatter_kernel(self._B[0], self._B[1], self._B[2], self._s_end,
+                                    np.asarray(self.view.A_proj, np.float64), float(column),
+                                    float(width_px), self._Kp, pv.device.dist,
+                                    pv.device.height, self._range_map, self._cos_grid,
+                                    self._phase, iop.b, iop.c, NEAR_MM, out)
+        if self._sheet_factor > 1:
+            H, W = self.view.height, self.view.width
+            f = self._sheet_factor
+            big = cv2.resize(out, (out.shape[1] * f, out.shape[0] * f),
+                             interpolation=cv2.INTER_LINEAR)
+            out = np.ascontiguousarray(big[:H, :W])
+        return out
 
     def line_scatter_table(self, width_px):
         """Scattered irradiance of one projected line (box of `width_px`, optics blur)
@@ -522,27 +572,26 @@ class FrameRenderer:
         H, W = L_surf.shape
         f = wk.tail_factor
         acc = None
-        core_sum = np.zeros_like(L_surf)
+        core_in = np.zeros_like(L_surf) if f > 1 else None
         for k in range(len(wk.cam_bins_m)):
-            wgt = np.where(wk.cam_k0 == k, 1 - wk.cam_w, 0) + np.where(
-                wk.cam_k0 == k - 1, wk.cam_w, 0)
-            if not np.any(wgt):
+            wgt = self._cam_bin_weight[k]
+            if wgt is None:
                 continue
-            img = (L_surf * wgt).astype(np.float32)
+            img = L_surf * wgt
             if f > 1:
-                core_sum += cv2.filter2D(img, -1, wk.psf_core[k], borderType=cv2.BORDER_CONSTANT)
+                core_in += img * wk.psf_core_weight[k]
                 img = cv2.resize(img, (W // f, H // f), interpolation=cv2.INTER_AREA) * (f * f)
             grid = np.zeros(wk.pad_shape, np.float32)
             grid[:img.shape[0], :img.shape[1]] = img
             spec = np.fft.rfft2(grid) * wk.psf_tail_fft[k]
             acc = spec if acc is None else acc + spec
         if acc is None:
-            return core_sum
+            return np.zeros_like(L_surf)
         out = np.fft.irfft2(acc, s=wk.pad_shape).astype(np.float32)
         if f > 1:
             low = out[:H // f, :W // f] / (f * f)
-            core_sum += cv2.resize(low, (W, H), interpolation=cv2.INTER_LINEAR)
-            return core_sum
+            core = cv2.filter2D(core_in, -1, wk.psf_core, borderType=cv2.BORDER_CONSTANT)
+            return core + cv2.resize(low, (W, H), interpolation=cv2.INTER_LINEAR)
         return out[:H, :W]
 
     # -- backscatter
@@ -577,7 +626,7 @@ class FrameRenderer:
             back = np.zeros(bal.shape, np.float32)
             if wk.scatters:
                 for c in fr.lines:
-                    back += sheet_backscatter(v, self.pv, wk.iop, c, seq.width_px)
+                    back += self._sheet(c, seq.width_px)
 
                 table = self.line_scatter_table(seq.width_px)
 

@@ -133,40 +133,38 @@ class Cylinder(Primitive):
 
     def intersect(self, O, D):
         a = self.axis
+        O = np.broadcast_to(O, D.shape)
         oc = O - self.center
         oc_a = oc @ a
         d_a = D @ a
-        w = oc - oc_a[..., None] * a if oc.ndim > 1 else oc - oc_a * a
-        dp = D - d_a[..., None] * a
-        A = _dot(dp, dp)
-        B = 2 * (_dot(w, dp) if w.ndim > 1 else dp @ w)
-        C = (_dot(w, w) if w.ndim > 1 else w @ w) - self.radius ** 2
+        w = oc - oc_a[:, None] * a
+        dp = D - d_a[:, None] * a
+        A = np.einsum("ij,ij->i", dp, dp)
+        B = 2 * np.einsum("ij,ij->i", w, dp)
+        C = np.einsum("ij,ij->i", w, w) - self.radius ** 2
         disc = B * B - 4 * A * C
-        sq = np.sqrt(np.maximum(disc, 0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            roots = [(-B - sq) / (2 * A), (-B + sq) / (2 * A)]
-        best = np.full(D.shape[:-1], np.inf)
-        normal = np.zeros(D.shape)
+        hit_side = disc >= 0
+        best = np.full(len(D), np.inf)
         half = self.length / 2
-        for t in roots:
-            ok = (disc >= 0) & np.isfinite(t) & (t > EPS) & (np.abs(oc_a + t * d_a) <= half)
-            take = ok & (t < best)
-            best = np.where(take, t, best)
-            P = O + D * np.where(take, t, 0)[..., None]
-            rel = P - self.center
-            radial = rel - _dot(rel, a)[..., None] * a
-            normal = np.where(take[..., None], radial / self.radius, normal)
-        for sign in (-1.0, 1.0):
-            with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sq = np.sqrt(np.where(hit_side, disc, 0))
+            for t in ((-B - sq) / (2 * A), (-B + sq) / (2 * A)):
+                ok = hit_side & (t > EPS) & (np.abs(oc_a + t * d_a) <= half) & (t < best)
+                best = np.where(ok, t, best)
+            side = np.isfinite(best)
+            for sign in (-1.0, 1.0):
                 t = (sign * half - oc_a) / d_a
-            P = O + D * np.where(np.isfinite(t), t, 0)[..., None]
-            rel = P - self.center
-            radial = rel - _dot(rel, a)[..., None] * a
-            ok = np.isfinite(t) & (t > EPS) & (_dot(radial, radial) <= self.radius ** 2)
-            take = ok & (t < best)
-            best = np.where(take, t, best)
-            normal = np.where(take[..., None], sign * a, normal)
-        normal = np.where((_dot(normal, D) > 0)[..., None], -normal, normal)
+                rad = w + t[:, None] * dp  # radial offset at the cap plane
+                ok = (t > EPS) & (np.einsum("ij,ij->i", rad, rad) <= self.radius ** 2) & (
+                    t < best)
+                best = np.where(ok, t, best)
+                side &= ~ok
+        P = O + D * np.where(np.isfinite(best), best, 0)[:, None]
+        rel = P - self.center
+        radial = rel - (rel @ a)[:, None] * a
+        normal = np.where(side[:, None], radial / self.radius,
+                          np.sign(rel @ a)[:, None] * a)
+        normal = np.where((np.einsum("ij,ij->i", normal, D) > 0)[:, None], -normal, normal)
         return best, normal
 
     def local_coords(self, P):
