@@ -59,12 +59,12 @@ class _Reader:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             self.fail(path, f"expected a number, got {value!r}")
             return math.nan if not integer else 0
+        if not math.isfinite(value):
+            self.fail(path, f"expected a finite number, got {value!r}")
+            return 0 if integer else value
         if integer and int(value) != value:
             self.fail(path, f"expected a whole number, got {value!r}")
             return int(value)
-        if not math.isfinite(value):
-            self.fail(path, f"expected a finite number, got {value!r}")
-            return value
         if lo is not None and (value < lo or (lo_open and value == lo)):
             self.fail(path, f"must be {'>' if lo_open else '>='} {lo}, got {value}")
         if hi is not None and value > hi:
@@ -140,6 +140,8 @@ def load_yaml(path) -> Any:
     try:
         with open(path, encoding="utf-8") as fh:
             return yaml.safe_load(fh)
+    except UnicodeDecodeError as exc:
+        raise ConfigError(path, [f"not UTF-8 text ({exc.reason} at byte {exc.start})"]) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "?"
@@ -531,7 +533,7 @@ def _object(r: _Reader, data, where) -> ObjectConfig:
         r.fail(where, "expected a mapping")
         data = {}
     typ = data.get("type")
-    if typ not in _OBJ_KEYS:
+    if not isinstance(typ, str) or typ not in _OBJ_KEYS:
         r.fail(f"{where}.type", f"expected one of {', '.join(_OBJ_KEYS)}, got {typ!r}")
         return None
     d = r.section(data, where, _OBJ_COMMON | _OBJ_KEYS[typ])

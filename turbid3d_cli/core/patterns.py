@@ -24,8 +24,10 @@ def line_sweep_sequence(projector_width, projector_height, *, width_px=1.0, step
     from the depth range in `triangulate` (see docs/sequences.md).
     """
     last = projector_width - 1 if stop_px is None else stop_px
-    span = (last - start_px) if lines_per_frame == 1 else min(spacing_px, last - start_px)
-    count = int(np.floor(span / step_px + 1e-9)) + 1
+    if lines_per_frame == 1:
+        count = int(np.floor((last - start_px) / step_px + 1e-9)) + 1
+    else:  # sweep one spacing, half-open, so no column is lit twice
+        count = int(np.ceil(min(spacing_px, last - start_px + step_px) / step_px - 1e-9))
     return Sequence("line_sweep", projector_width, projector_height, width_px=width_px,
                     step_px=step_px, start_px=start_px, count=count,
                     lines_per_frame=lines_per_frame, spacing_px=spacing_px)

@@ -54,7 +54,17 @@ class ArtifactWriter:
     def __enter__(self):
         self._ctx = atomic_path(self.path, suffix=".h5")
         tmp = self._ctx.__enter__()
-        self.file = h5py.File(tmp, "w")
+        try:
+            self.file = h5py.File(tmp, "w")
+            self._start()
+        except BaseException as exc:
+            if self.file is not None:
+                self.file.close()
+            self._ctx.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+        return self
+
+    def _start(self):
         f = self.file
         f.attrs["kind"] = self.kind
         f.attrs["schema_version"] = SCHEMAS[self.kind]
@@ -66,7 +76,6 @@ class ArtifactWriter:
         g = f.create_group("provenance")
         for k, v in self.provenance.items():
             g.attrs[k] = v if isinstance(v, str) else json.dumps(v, default=_json_default)
-        return self
 
     def put(self, name, data, *, units: str, doc: str, compress=True):
         data = np.asarray(data)

@@ -33,6 +33,10 @@ def write_ply(path, xyz, *, rgb=None, scalars=None, comments=()):
         arr = np.asarray(arr)
         if arr.dtype == np.bool_:
             arr = arr.astype(np.uint8)
+        elif arr.dtype.kind in "iu" and arr.dtype.itemsize == 8:
+            info = np.iinfo(np.int32)
+            if arr.size == 0 or (arr.min() >= info.min and arr.max() <= info.max):
+                arr = arr.astype(np.int32)
         if arr.dtype not in _PLY_TYPES:
             arr = arr.astype(np.float32)
         if len(arr) != n:
@@ -59,10 +63,15 @@ def read_ply(path):
     with open(path, "rb") as fh:
         lines = []
         while True:
-            line = fh.readline().decode("ascii").strip()
+            raw = fh.readline()
+            if not raw:
+                raise ValueError(f"{path}: not a PLY file (no end_header)")
+            line = raw.decode("ascii", errors="replace").strip()
             lines.append(line)
             if line == "end_header":
                 break
+        if lines[0] != "ply" or "format binary_little_endian 1.0" not in lines:
+            raise ValueError(f"{path}: not a binary little-endian PLY file")
         n = 0
         fields = []
         rev = {v: k for k, v in _PLY_TYPES.items()}

@@ -1,0 +1,127 @@
+"""The `turbid3d` group: --version, --help, -q/-v, and how failures are reported."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+import turbid3d_cli
+from turbid3d_cli.cli.main import cli
+from turbid3d_cli.errors import InputError
+
+DEMO_RIG = Path(__file__).resolve().parents[1] / "configs" / "rig_demo.yaml"
+SUBCOMMANDS = ["patterns", "simulate", "decode-graycode", "calibrate", "scan", "triangulate",
+               "crosscheck", "evaluate"]
+
+
+def run(*args):
+    return CliRunner().invoke(cli, list(args), prog_name="turbid3d")
+
+
+def test_version_prints_the_package_version():
+    result = run("--version")
+    assert result.exit_code == 0
+    assert result.stdout == f"turbid3d, version {turbid3d_cli.__version__}\n"
+    # The installed distribution agrees with the package (pyproject.toml's version).
+    assert importlib.metadata.version("turbid3d") == turbid3d_cli.__version__
+
+
+@pytest.mark.parametrize("flag", ["--help", "-h"])
+def test_help_lists_all_eight_subcommands(flag):
+    result = run(flag)
+    assert result.exit_code == 0
+    assert result.stdout.startswith("Usage: turbid3d")
+    commands = result.stdout.split("Commands:")[1].split()
+    for name in SUBCOMMANDS:
+        assert name in commands, name
+    for opt in ("--version", "-v, --verbose", "-q, --quiet"):
+        assert opt in result.stdout
+
+
+@pytest.mark.parametrize("name", SUBCOMMANDS)
+def test_every_subcommand_has_help(name):
+    result = run(name, "--help")
+    assert result.exit_code == 0, result.output
+    assert result.stdout.startswith(f"Usage: turbid3d {name}")
+
+
+def test_unknown_subcommand_is_a_usage_error():
+    result = run("reconstruct")
+    assert result.exit_code == 2
+    assert "No such command" in result.stderr
+    assert "Traceback" not in result.output
+
+
+def test_missing_rig_file_is_a_usage_error(tmp_path):
+    result = run("patterns", str(tmp_path / "nope.yaml"), "-o", str(tmp_path / "out"))
+    assert result.exit_code == 2
+    assert "nope.yaml" in result.stderr
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_quiet_silences_progress_on_stderr(tmp_path):
+    args = ["patterns", str(DEMO_RIG), "--sequence", "graycode"]
+    loud = run(*args, "-o", str(tmp_path / "loud"))
+    quiet = run("-q", *args, "-o", str(tmp_path / "quiet"))
+    assert loud.exit_code == quiet.exit_code == 0
+    assert "graycode" in loud.stderr  # the progress label
+    assert quiet.stderr == ""
+    # Results go to stdout either way, and the outputs are the same.
+    assert quiet.stdout == loud.stdout.replace("loud", "quiet")
+    assert "graycode: 34 frames" in quiet.stdout
+    assert len(list((tmp_path / "quiet" / "graycode").glob("*.png"))) == 34
+
+
+def test_expected_failures_are_one_line_with_exit_code_2(tmp_path, monkeypatch):
+    from turbid3d_cli.stages import patterns
+
+    def fail(*args, **kwargs):
+        raise InputError("capture/cam1.tif: 12 frames, but the sequence has 34")
+
+    monkeypatch.setattr(patterns, "run", fail)
+    result = run("patterns", str(DEMO_RIG), "-o", str(tmp_path / "o"))
+    assert result.exit_code == 2
+    assert result.stdout == ""
+    assert result.stderr == ("turbid3d: error: capture/cam1.tif: 12 frames, but the "
+                             "sequence has 34\n")
+
+
+def test_a_bug_is_one_line_with_exit_code_1_unless_verbose(tmp_path, monkeypatch):
+    from turbid3d_cli.stages import patterns
+
+    def crash(*args, **kwargs):
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(patterns, "run", crash)
+    result = run("patterns", str(DEMO_RIG), "-o", str(tmp_path / "o"))
+    assert result.exit_code == 1
+    (line,) = result.stderr.splitlines()
+    assert line.startswith("turbid3d: error: internal error: ZeroDivisionError")
+    assert "-v" in line
+    assert "Traceback" not in result.output
+    verbose = run("-v", "patterns", str(DEMO_RIG), "-o", str(tmp_path / "o"))
+    assert isinstance(verbose.exception, ZeroDivisionError)
+
+
+def test_real_process_reports_a_bad_config_without_traceback(tmp_path):
+    """The console script, not CliRunner: what a user sees on a real terminal."""
+    data = yaml.safe_load(DEMO_RIG.read_text(encoding="utf-8"))
+    data["sensor"]["bit_depth"] = 13
+    bad = tmp_path / "BAD.yaml"
+    bad.write_text(yaml.safe_dump(data), encoding="utf-8")
+    proc = subprocess.run(
+        [sys.executable, "-c", "from turbid3d_cli.cli.main import main; main()",
+         "patterns", str(bad), "-o", str(tmp_path / "out")],
+        capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert proc.stdout == ""
+    assert proc.stderr.count("\n") == 1
+    assert proc.stderr.startswith(f"turbid3d: error: {bad}: 1 problem(s): sensor.bit_depth")
+    assert "Traceback" not in proc.stderr

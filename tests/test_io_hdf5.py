@@ -1,0 +1,190 @@
+"""HDF5 artifacts (DESIGN §6): provenance, units/doc, and a strict reader."""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+
+import h5py
+import numpy as np
+import pytest
+
+from turbid3d_cli import __version__
+from turbid3d_cli.errors import ArtifactError
+from turbid3d_cli.io.hdf5 import SCHEMAS, ArtifactWriter, read_artifact
+
+PROVENANCE = {
+    "stage": "scan",
+    "command": "turbid3d scan capture -o out",
+    "parameters": {"peaks": 2, "threshold": 3.5, "interpolator": "gaussian"},
+    "inputs": [{"path": "capture/cam1.tif", "sha256": "ab" * 32, "bytes": 1234}],
+    "tool_version": __version__,
+}
+
+
+def write_peaks(path, **extra):
+    rng = np.random.default_rng(1)
+    frame = rng.uniform(0, 255, size=(2, 6, 8)).astype(np.float32)
+    big = rng.integers(0, 4096, size=(80, 90)).astype(np.uint16)  # > 4096 values: compressed
+    with ArtifactWriter(path, "peaks", PROVENANCE,
+                        attrs={"cameras": ["cam1", "cam2"], "shape": [6, 8], "k": 2,
+                               **extra}) as w:
+        w.put("cam1/frame", frame, units="frame", doc="sub-frame peak position")
+        w.put("cam1/amplitude", big, units="DN", doc="peak amplitude after filtering")
+        ds = w.create("cam2/width", (4, 5), np.float64, units="frame", doc="peak width",
+                      fill=np.nan)
+        for row in range(4):  # filled incrementally, as a streaming stage does
+            ds[row] = np.arange(5) + 10 * row
+        w.set_attr("ntu", 1.4, group="cam1")
+    return frame, big
+
+
+def test_round_trip_with_attributes_and_provenance(tmp_path):
+    path = tmp_path / "peaks.h5"
+    frame, big = write_peaks(path)
+    with read_artifact(path, "peaks") as art:
+        np.testing.assert_array_equal(art["cam1/frame"], frame)
+        assert art["cam1/frame"].dtype == np.float32
+        np.testing.assert_array_equal(art["cam1/amplitude"], big)
+        np.testing.assert_array_equal(art["cam2/width"],
+                                      np.arange(5)[None, :] + 10 * np.arange(4)[:, None])
+        assert "cam1/frame" in art and "cam3/frame" not in art
+        assert art.dataset("cam1/frame").attrs["units"] == "frame"
+        assert art.dataset("cam1/amplitude").attrs["doc"] == "peak amplitude after filtering"
+        assert art.dataset("cam1/frame")[1, 2, 3] == frame[1, 2, 3]  # partial read
+        attrs = art.attrs
+        assert attrs["kind"] == "peaks"
+        assert attrs["schema_version"] == SCHEMAS["peaks"]
+        assert attrs["tool_version"] == __version__
+        assert attrs["complete"] is True
+        assert attrs["cameras"] == ["cam1", "cam2"]
+        assert list(attrs["shape"]) == [6, 8]
+        assert attrs["k"] == 2
+        created = dt.datetime.fromisoformat(attrs["created"])
+        assert created.tzinfo is not None
+        assert abs((dt.datetime.now(dt.timezone.utc) - created).total_seconds()) < 300
+        assert art.provenance == PROVENANCE
+
+
+def test_layout_seen_by_plain_h5py(tmp_path):
+    """Every dataset has `units` and `doc`; root attributes and /provenance are there."""
+    path = tmp_path / "peaks.h5"
+    write_peaks(path)
+    with h5py.File(path, "r") as f:
+        for key in ("kind", "schema_version", "tool_version", "created", "complete"):
+            assert key in f.attrs
+        assert bool(f.attrs["complete"])
+        assert "provenance" in f
+        assert f["provenance"].attrs["command"] == PROVENANCE["command"]
+        datasets = []
+        f.visititems(lambda name, obj: datasets.append(obj)
+                     if isinstance(obj, h5py.Dataset) else None)
+        assert len(datasets) == 3
+        for ds in datasets:
+            assert ds.attrs["units"] and ds.attrs["doc"], ds.name
+        assert f["cam1/amplitude"].compression == "gzip"
+        assert f["cam1"].attrs["ntu"] == 1.4
+
+
+def test_missing_dataset_is_an_artifact_error(tmp_path):
+    path = tmp_path / "peaks.h5"
+    write_peaks(path)
+    with read_artifact(path, "peaks") as art:
+        with pytest.raises(ArtifactError, match="no dataset 'cam9/frame'"):
+            art["cam9/frame"]
+
+
+def test_unknown_kind_is_refused_by_the_writer(tmp_path):
+    with pytest.raises(ValueError, match="unknown artifact kind"):
+        ArtifactWriter(tmp_path / "x.h5", "selfies", {})
+
+
+# --------------------------------------------------------------------------- refusals
+
+
+def test_reader_refuses_the_wrong_kind(tmp_path):
+    path = tmp_path / "peaks.h5"
+    write_peaks(path)
+    with pytest.raises(ArtifactError) as ei:
+        read_artifact(path, "points")
+    msg = str(ei.value)
+    assert str(path) in msg and "'peaks'" in msg and "'points'" in msg
+
+
+def test_reader_refuses_an_unknown_schema_version(tmp_path):
+    path = tmp_path / "peaks.h5"
+    write_peaks(path)
+    with h5py.File(path, "r+") as f:
+        f.attrs["schema_version"] = 99
+    with pytest.raises(ArtifactError, match="schema version 99") as ei:
+        read_artifact(path, "peaks")
+    assert "rerun" in str(ei.value)
+
+
+def test_reader_refuses_a_file_without_complete(tmp_path):
+    path = tmp_path / "half.h5"
+    with h5py.File(path, "w") as f:  # what a killed writer would leave, had it no temp file
+        f.attrs["kind"] = "peaks"
+        f.attrs["schema_version"] = SCHEMAS["peaks"]
+        f.attrs["complete"] = False
+        f.create_dataset("cam1/frame", data=np.zeros(3))
+    with pytest.raises(ArtifactError, match="incomplete"):
+        read_artifact(path, "peaks")
+    with h5py.File(path, "r+") as f:
+        del f.attrs["complete"]
+    with pytest.raises(ArtifactError, match="incomplete"):
+        read_artifact(path, "peaks")
+
+
+def test_exception_inside_the_writer_leaves_no_file(tmp_path):
+    path = tmp_path / "peaks.h5"
+    with pytest.raises(RuntimeError, match="stage crashed"):
+        with ArtifactWriter(path, "peaks", PROVENANCE) as w:
+            w.put("cam1/frame", np.zeros((4, 4)), units="frame", doc="x")
+            raise RuntimeError("stage crashed")
+    assert not path.exists()
+    assert os.listdir(tmp_path) == []
+    with pytest.raises(ArtifactError, match="no such file"):
+        read_artifact(path, "peaks")
+
+
+def test_failed_rewrite_keeps_the_previous_artifact(tmp_path):
+    path = tmp_path / "peaks.h5"
+    frame, _ = write_peaks(path)
+    with pytest.raises(RuntimeError):
+        with ArtifactWriter(path, "peaks", PROVENANCE) as w:
+            w.put("cam1/frame", np.ones((1,)), units="frame", doc="x")
+            raise RuntimeError("half way")
+    with read_artifact(path, "peaks") as art:
+        np.testing.assert_array_equal(art["cam1/frame"], frame)
+    assert os.listdir(tmp_path) == ["peaks.h5"]
+
+
+def test_reader_refuses_a_non_hdf5_file(tmp_path):
+    path = tmp_path / "fake.h5"
+    path.write_text("kind: peaks\n")
+    with pytest.raises(ArtifactError, match="not an HDF5 file"):
+        read_artifact(path, "peaks")
+
+
+def test_reader_refuses_a_foreign_hdf5_file(tmp_path):
+    path = tmp_path / "other.h5"
+    with h5py.File(path, "w") as f:
+        f.create_dataset("data", data=np.arange(3))
+    with pytest.raises(ArtifactError, match="not a turbid3d artifact"):
+        read_artifact(path, "peaks")
+
+
+def test_reader_refuses_a_missing_file(tmp_path):
+    with pytest.raises(ArtifactError, match="no such file"):
+        read_artifact(tmp_path / "nope.h5", "peaks")
+    with pytest.raises(ArtifactError, match="no such file"):
+        read_artifact(tmp_path, "peaks")  # a folder is not an artifact
+
+
+def test_failure_while_entering_the_writer_leaves_no_temp_file(tmp_path):
+    writer = ArtifactWriter(tmp_path / "peaks.h5", "peaks", {"parameters": {1, 2}})
+    with pytest.raises(TypeError):
+        with writer:
+            pass
+    assert os.listdir(tmp_path) == []

@@ -1,0 +1,251 @@
+"""Image stacks: ImageJ TIFF round trips, folders of numbered images, atomic writes."""
+
+from __future__ import annotations
+
+import os
+
+import cv2
+import numpy as np
+import pytest
+import tifffile
+
+from turbid3d_cli.errors import InputError
+from turbid3d_cli.io.stacks import StackReader, write_stack
+
+H, W, N = 9, 11, 7
+
+
+def make_frames(dtype, seed=0, n=N, bit_depth=None):
+    rng = np.random.default_rng(seed)
+    if np.dtype(dtype).kind == "f":
+        return rng.standard_normal((n, H, W)).astype(dtype) * 100
+    top = (1 << bit_depth) - 1 if bit_depth else np.iinfo(dtype).max
+    return rng.integers(0, top + 1, size=(n, H, W)).astype(dtype)
+
+
+CASES = [
+    pytest.param(np.uint8, None, id="uint8"),
+    pytest.param(np.uint16, 12, id="uint16-12bit"),
+    pytest.param(np.float32, None, id="float32"),
+]
+
+
+@pytest.mark.parametrize("dtype, bits", CASES)
+def test_round_trip(tmp_path, dtype, bits):
+    data = make_frames(dtype, bit_depth=bits)
+    path = tmp_path / "cam1.tif"
+    write_stack(path, list(data), count=N, height=H, width=W, dtype=dtype, bit_depth=bits)
+    # An independent reader sees the same numbers.
+    np.testing.assert_array_equal(tifffile.imread(path), data)
+    with StackReader(path) as r:
+        assert len(r) == N
+        assert r.shape == (N, H, W)
+        assert r.frame_shape == (H, W)
+        assert r.dtype == np.dtype(dtype)
+        for i in (0, 3, N - 1):
+            f = r.frame(i)
+            assert f.dtype == np.dtype(dtype)
+            np.testing.assert_array_equal(f, data[i])
+        np.testing.assert_array_equal(r.batch(2, 5), data[2:5])
+        starts, parts = zip(*r.batches(size=3))
+        assert starts == (0, 3, 6)
+        assert [len(p) for p in parts] == [3, 3, 1]
+        np.testing.assert_array_equal(np.concatenate(parts), data)
+        np.testing.assert_array_equal(np.stack(list(r)), data)
+
+
+def test_12_bit_values_survive_and_are_not_rescaled(tmp_path):
+    data = np.zeros((3, H, W), np.uint16)
+    data[0] = 4095
+    data[1, 0, 0] = 1
+    path = tmp_path / "s.tif"
+    write_stack(path, data, count=3, height=H, width=W, dtype=np.uint16, bit_depth=12)
+    with StackReader(path) as r:
+        assert r.frame(0).max() == 4095 and r.frame(1)[0, 0] == 1 and r.frame(2).max() == 0
+
+
+@pytest.mark.parametrize("dtype, bits", CASES)
+def test_opens_as_imagej(tmp_path, dtype, bits):
+    path = tmp_path / "stack.tif"
+    write_stack(path, make_frames(dtype, bit_depth=bits), count=N, height=H, width=W,
+                dtype=dtype, bit_depth=bits)
+    with tifffile.TiffFile(path) as tf:
+        assert tf.is_imagej
+        meta = tf.imagej_metadata
+        assert meta["images"] == N
+        assert meta["frames"] == N  # axes TYX: one time point per projector frame
+        assert len(tf.pages) == N
+        assert tf.series[0].shape == (N, H, W)
+        if bits:
+            assert (meta["min"], meta["max"]) == (0, (1 << bits) - 1)
+
+
+def test_streaming_generator_input(tmp_path):
+    data = make_frames(np.uint16, bit_depth=12, n=40)
+    produced = []
+
+    def frames():
+        for i, f in enumerate(data):
+            produced.append(i)
+            yield f.astype(np.float64)  # converted to the stack's dtype on the way
+
+    path = tmp_path / "gen.tif"
+    write_stack(path, frames(), count=40, height=H, width=W, dtype=np.uint16)
+    assert produced == list(range(40))
+    with StackReader(path) as r:
+        assert r.dtype == np.uint16
+        np.testing.assert_array_equal(r.batch(0, 40), data)
+
+
+def test_single_frame_stack(tmp_path):
+    path = tmp_path / "one.tif"
+    data = make_frames(np.uint8, n=1)
+    write_stack(path, data, count=1, height=H, width=W, dtype=np.uint8)
+    with StackReader(path) as r:
+        assert r.shape == (1, H, W)
+        np.testing.assert_array_equal(r.frame(0), data[0])
+
+
+def test_frame_index_out_of_range(tmp_path):
+    path = tmp_path / "s.tif"
+    write_stack(path, make_frames(np.uint8), count=N, height=H, width=W, dtype=np.uint8)
+    with StackReader(path) as r:
+        for i in (N, -1):
+            with pytest.raises(IndexError):
+                r.frame(i)
+
+
+# --------------------------------------------------------------------------- folders
+
+
+def write_numbered(folder, numbers, *, dtype=np.uint16, shape=(H, W), prefix="img_"):
+    folder.mkdir(parents=True, exist_ok=True)
+    for n in numbers:
+        img = np.full(shape, n * 100, dtype=dtype)
+        assert cv2.imwrite(str(folder / f"{prefix}{n}.png"), img)
+
+
+def test_folder_of_pngs_is_read_in_numeric_order(tmp_path):
+    folder = tmp_path / "cam1"
+    numbers = [10, 2, 1, 3, 20, 11]
+    write_numbered(folder, numbers)
+    (folder / "notes.txt").write_text("not an image")
+    # Lexicographic order would be img_1, img_10, img_11, img_2, img_20, img_3.
+    with StackReader(folder) as r:
+        assert len(r) == len(numbers)
+        assert r.shape == (len(numbers), H, W)
+        assert r.dtype == np.uint16
+        values = [int(f[0, 0]) for f in r]
+        assert values == [100 * n for n in sorted(numbers)]
+        np.testing.assert_array_equal(r.batch(1, 3)[:, 0, 0], [200, 300])
+        assert [s for s, _ in r.batches(size=4)] == [0, 4]
+
+
+def test_folder_uses_the_last_number_in_the_name(tmp_path):
+    folder = tmp_path / "cam2"
+    folder.mkdir()
+    for n in (3, 1, 2):
+        cv2.imwrite(str(folder / f"pose01_frame{n:03d}.png"), np.full((H, W), n, np.uint8))
+    with StackReader(folder) as r:
+        assert [int(f[0, 0]) for f in r] == [1, 2, 3]
+        assert r.dtype == np.uint8
+
+
+def test_folder_with_mismatched_sizes_is_an_input_error(tmp_path):
+    folder = tmp_path / "cam1"
+    write_numbered(folder, [1, 2])
+    write_numbered(folder, [3], shape=(H + 1, W))
+    with StackReader(folder) as r:
+        r.frame(0)
+        with pytest.raises(InputError) as ei:
+            list(r)
+    msg = str(ei.value)
+    assert "img_3.png" in msg and "differs" in msg
+
+
+def test_folder_with_duplicate_numbers_is_an_input_error(tmp_path):
+    folder = tmp_path / "cam1"
+    write_numbered(folder, [1, 2])
+    write_numbered(folder, [2], prefix="frame_00")  # frame_002.png: number 2 again
+    with pytest.raises(InputError, match="same frame number"):
+        StackReader(folder)
+
+
+def test_folder_without_numbered_images_is_an_input_error(tmp_path):
+    folder = tmp_path / "empty"
+    folder.mkdir()
+    (folder / "readme.txt").write_text("1 2 3")
+    with pytest.raises(InputError, match="no numbered"):
+        StackReader(folder)
+
+
+def test_colour_images_are_refused(tmp_path):
+    folder = tmp_path / "rgb"
+    folder.mkdir()
+    for n in (1, 2):
+        cv2.imwrite(str(folder / f"{n}.png"), np.zeros((H, W, 3), np.uint8))
+    with StackReader(folder) as r:
+        with pytest.raises(InputError, match="colour"):
+            r.frame(0)
+
+
+def test_missing_and_unreadable_stacks(tmp_path):
+    with pytest.raises(InputError, match="no such image stack"):
+        StackReader(tmp_path / "missing.tif")
+    junk = tmp_path / "junk.tif"
+    junk.write_bytes(b"this is not a tiff at all")
+    with pytest.raises(InputError, match="not a readable TIFF"):
+        StackReader(junk)
+
+
+# --------------------------------------------------------------------------- atomicity
+
+
+def test_failing_generator_leaves_nothing_behind(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    path = out / "cam1.tif"
+
+    def frames():
+        for i in range(N):
+            if i == 4:
+                raise RuntimeError("camera unplugged")
+            yield np.zeros((H, W), np.uint16)
+
+    with pytest.raises(RuntimeError, match="camera unplugged"):
+        write_stack(path, frames(), count=N, height=H, width=W)
+    assert not path.exists()
+    assert os.listdir(out) == []
+
+
+def test_failed_write_keeps_the_previous_file(tmp_path):
+    path = tmp_path / "cam1.tif"
+    old = make_frames(np.uint16, bit_depth=12)
+    write_stack(path, old, count=N, height=H, width=W)
+    before = path.read_bytes()
+
+    def frames():
+        yield np.zeros((H, W), np.uint16)
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError):
+        write_stack(path, frames(), count=N, height=H, width=W)
+    assert path.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == ["cam1.tif"]
+
+
+@pytest.mark.parametrize("given", [N - 2, N + 2])
+def test_wrong_frame_count_raises_and_leaves_nothing(tmp_path, given):
+    path = tmp_path / "cam1.tif"
+    with pytest.raises(ValueError, match=f"got {given} frames, expected {N}"):
+        write_stack(path, make_frames(np.uint16, n=given), count=N, height=H, width=W)
+    assert os.listdir(tmp_path) == []
+
+
+def test_wrong_frame_shape_raises_and_leaves_nothing(tmp_path):
+    path = tmp_path / "cam1.tif"
+    frames = list(make_frames(np.uint16))
+    frames[2] = np.zeros((W, H), np.uint16)
+    with pytest.raises(ValueError, match="frame 2 has shape"):
+        write_stack(path, frames, count=N, height=H, width=W)
+    assert os.listdir(tmp_path) == []
