@@ -111,10 +111,17 @@ def _render_task(args):
     return dn, tuple(sensor.electrons(c) for c in (comp.direct, comp.forward, comp.back))
 
 
+def _single_threaded():
+    # frames are the unit of parallelism: libraries must not add threads of their own
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
 def _pool(jobs):
     if jobs <= 1:
         return None
-    return mp.get_context("fork").Pool(jobs)
+    return mp.get_context("fork").Pool(jobs, initializer=_single_threaded)
 
 
 def _frames(pool, cam, n):
