@@ -86,6 +86,6 @@ acquisition:
     ntu: 0.0                        # calibration in clear water (optionally turbid)
     max_board_fraction: 0.8
   marine_snow:
-    density_per_m3: 0.0             # particles per m^3; not simulated yet: must be 0
+    density_per_m3: 0.0             # particles per m^3 (0: off; lab tank 10-1000; field up to 1e4)
     diameter_mm: [0.1, 2.0]         # power-law size range
     albedo: 0.6

@@ -375,3 +375,24 @@ def test_simulation_is_deterministic(tmp_path):
     sa, sb, sc = (stack(f / "scan_ntu1.4" / "cam2.tif") for f in (a, b, c))
     assert np.array_equal(sa, sb)  # the same seed, whatever the number of workers
     assert not np.array_equal(sa, sc)
+
+
+def test_marine_snow_flashes_in_one_or_two_frames(tmp_path):
+    rig = write_rig(tmp_path / "rig.yaml", scale=0.5)
+    scene = write_scene(tmp_path / "scene.yaml", [], marine_snow={
+        "density_per_m3": 3000.0, "diameter_mm": [0.5, 2.0], "albedo": 0.8})
+    out = tmp_path / "out"
+    simulate.run(rig, scene, out, simulate.SimulateOptions(ntu=(0.3,), poses=0,
+                                                           components=True, jobs=1))
+    snow = components(out / "scan_ntu0.3", "cam1", "marine_snow")
+    n = snow.shape[0]
+    traces = snow.reshape(n, -1)
+    peak = traces.max(axis=0)
+    bright = np.flatnonzero(peak > 0.2 * peak.max())
+    assert bright.size > 3  # particles were seen
+    for j in bright:
+        lit = np.flatnonzero(traces[:, j] > 0.1 * peak[j])
+        assert 1 <= lit.size <= 3 and np.ptp(lit) <= 2  # a sharp spike in time
+    # and it shows in the raw images as spikes above the open-water noise
+    dn = stack(out / "scan_ntu0.3" / "cam1.tif").reshape(n, -1)
+    assert dn[:, bright].max() > 4 + 20

@@ -644,8 +644,6 @@ def parse_scene(data, path="scene.yaml") -> SceneConfig:
         diameter_mm=r.vector(ms, "diameter_mm", mw, 2, default=(0.1, 2.0), lo=0.01, hi=50),
         albedo=r.number(ms, "albedo", mw, 0.6, lo=0, hi=1),
     )
-    if snow.density_per_m3 > 0:
-        r.fail(f"{mw}.density_per_m3", "marine snow is not simulated yet; set it to 0")
     acq = AcquisitionConfig(
         seed=r.number(a, "seed", "acquisition", 1, lo=0, integer=True),
         ntu=tuple(ntu),

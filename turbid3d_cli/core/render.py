@@ -427,17 +427,19 @@ class FrameComponents:
     direct: np.ndarray  # ballistic direct light (radiance)
     forward: np.ndarray  # projector- and camera-side forward scatter
     back: np.ndarray  # backscatter
+    snow: np.ndarray | float = 0.0  # marine snow
 
     @property
     def total(self):
-        return self.direct + self.forward + self.back
+        return self.direct + self.forward + self.back + self.snow
 
 
 class FrameRenderer:
     """Renders any frame of a sequence for one camera, one scene, one water."""
 
     def __init__(self, view: CameraView, pv: ProjectorView, wk: WaterKernels,
-                 bs: BackscatterGeometry | None):
+                 bs: BackscatterGeometry | None, snow=None):
+        self.snow = snow  # core.snow.SnowView or None
         self.view = view
         self.pv = pv
         self.wk = wk
@@ -654,6 +656,7 @@ class FrameRenderer:
             back = np.zeros(bal.shape, np.float32)
             if wk.scatters and np.any(values):
                 back += self._area_backscatter(axis, values, prof)
+        snow = self._snow(seq, fr, i) if self.snow is not None else 0.0
         # sca already carries exp(-G r) - exp(-c r); bal needs exp(-c r)
         E_bal = self.radiance_scale * self.proj_att * bal
         E_sca = self.radiance_scale * np.where(v.lit, sca, 0)
@@ -661,7 +664,28 @@ class FrameRenderer:
         L_surf = E_bal + E_sca
         forward = E_sca * self.cam_att + self._camera_scatter(L_surf)
         return FrameComponents(direct.astype(np.float32), forward.astype(np.float32),
-                               np.asarray(back, np.float32))
+                               np.asarray(back, np.float32), snow)
+
+    def _snow(self, seq, fr, i):
+        from .snow import splat
+
+        sv, pv = self.snow, self.pv
+        if fr.kind == "line":
+            lit = sum(box_blur_profile(sv.u - c, seq.width_px, pv.blur_px) for c in fr.lines)
+        else:
+            axis, values = frame_profile_1d(seq, i)
+            if axis == "all":
+                lit = np.full(sv.u.shape, values)
+            else:
+                coord = sv.u if axis == "u" else sv.v
+                n = len(values)
+                idx = np.clip(np.rint(coord), 0, n - 1).astype(np.intp)
+                inside = (coord > -0.5) & (coord < n - 0.5)
+                lit = np.where(inside, values[idx], 0.0)
+        inside = ((sv.u > -0.5) & (sv.u < pv.device.width - 0.5) & (sv.v > -0.5)
+                  & (sv.v < pv.device.height - 0.5))
+        return splat(sv, np.where(inside, lit, 0).astype(np.float32),
+                     (self.view.height, self.view.width))
 
     def _area_backscatter(self, axis, values, prof):
         bs, wk = self.bs, self.wk

@@ -36,6 +36,7 @@ from ..core.render import (FrameRenderer, backscatter_geometry, camera_view, pro
 from ..core.rig import T_rig_device, nominal_calibration
 from ..core.scene import NO_SURFACE, Plane, build_primitive, occluded
 from ..core.sensor import Sensor
+from ..core.snow import sample_particles, snow_view
 from ..core.water import iop_from_ntu
 from ..errors import InputError
 from ..io.calibration import write_calibration
@@ -52,6 +53,7 @@ COMPONENT_DOCS = {
     "direct": "ballistic direct light",
     "forward": "projector- and camera-side forward scatter",
     "backscatter": "single-scatter backscatter of the light sheet",
+    "marine_snow": "light returned by marine snow",
 }
 
 
@@ -108,7 +110,8 @@ def _render_task(args):
     dn = sensor.digitize(total, rng)
     if not job["components"]:
         return dn, None
-    return dn, tuple(sensor.electrons(c) for c in (comp.direct, comp.forward, comp.back))
+    snow = np.broadcast_to(np.float32(comp.snow), comp.direct.shape)
+    return dn, tuple(sensor.electrons(c) for c in (comp.direct, comp.forward, comp.back, snow))
 
 
 def _single_threaded():
@@ -285,6 +288,12 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
         views["projector"] = projector_view(r.calibration["projector"], r.T_rig["projector"],
                                             objects, rig.projector.line_blur_px)
     pv = views["projector"]
+    snow_cfg = scene.acquisition.marine_snow
+    particles = None
+    if snow_cfg.density_per_m3 > 0:
+        particles = sample_particles(snow_cfg, r.calibration["projector"], r.T_rig["projector"],
+                                     np.random.default_rng([seed, capture_id, 0x5E0]),
+                                     far_mm=scene.water.extent_mm)
     for ci, cam in enumerate(CAMERAS):
         if cam not in views:
             views[cam] = camera_view(r.calibration[cam], r.T_rig[cam], objects, pv,
@@ -295,7 +304,11 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
         sensor = Sensor(rig.sensor, (view.height, view.width), seed=seed + 7919 * ci,
                         exposure=scene.acquisition.exposure,
                         reference_radiance=reference_radiance())
-        _JOB[cam] = {"renderer": FrameRenderer(view, pv, wk, bs), "sequence": seq,
+        sv = None
+        if particles is not None:
+            sv = snow_view(particles, r.calibration[cam], r.T_rig[cam], pv, iop.c,
+                           view.s_end_mm)
+        _JOB[cam] = {"renderer": FrameRenderer(view, pv, wk, bs, sv), "sequence": seq,
                      "sensor": sensor, "seed": seed, "capture_id": capture_id,
                      "cam_index": ci, "components": components}
     n = len(seq)
