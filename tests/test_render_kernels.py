@@ -1,0 +1,66 @@
+"""The compiled per-frame kernels agree with the plain numpy formulas they replace."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import DEFAULT_SCENE, write_rig
+from turbid3d_cli.config import load_rig, load_scene
+from turbid3d_cli.core.mathutil import box_blur_profile
+from turbid3d_cli.core.render import (FrameRenderer, camera_view, projector_view,
+                                      sheet_backscatter, water_kernels)
+from turbid3d_cli.core.scene import build_primitive
+from turbid3d_cli.core.water import iop_from_ntu
+from turbid3d_cli.stages.simulate import _Rig
+
+
+@pytest.fixture(scope="module")
+def renderer(tmp_path_factory):
+    rig = load_rig(write_rig(tmp_path_factory.mktemp("k") / "rig.yaml", scale=0.5))
+    scene = load_scene(DEFAULT_SCENE)
+    r = _Rig(rig)
+    objects = [build_primitive(o) for o in scene.objects]
+    pv = projector_view(r.calibration["projector"], r.T_rig["projector"], objects, 0.5)
+    view = camera_view(r.calibration["cam2"], r.T_rig["cam2"], objects, pv, supersample=1)
+    iop = iop_from_ntu(3.3, scene.water)
+    wk = water_kernels(iop, view, pv)
+    return FrameRenderer(view, pv, wk, None), view, pv, iop
+
+
+@pytest.mark.parametrize("column", [3.0, 40.0, 64.5, 110.25])
+def test_sheet_kernel_matches_numpy(renderer, column):
+    fr, view, pv, iop = renderer
+    ref = sheet_backscatter(view, pv, iop, column, 1.0)
+    got = fr._sheet(column, 1.0)
+    assert (ref > 0).sum() > 100
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-6 * ref.max())
+
+
+@pytest.mark.parametrize("columns", [(20.0,), (64.3,), (30.0, 90.0)])
+def test_line_kernel_matches_numpy(renderer, columns):
+    fr, view, pv, iop = renderer
+    bal, sca = fr._illumination_line(columns, 1.0)
+    ref = np.zeros_like(bal)
+    for c in columns:
+        ref += np.where(view.lit, box_blur_profile(view.u_s - c, 1.0, pv.blur_px), 0)
+    assert ref.max() > 0.5
+    np.testing.assert_allclose(bal, ref, atol=1e-5)
+    assert np.all(sca[view.lit] > 0) and np.all(sca[~view.lit] == 0)
+
+
+def test_line_scatter_conserves_energy(renderer):
+    """Summed over every line position, a pixel receives the whole scattered weight of its
+    projector path, exp(-G r) - exp(-c r) (up to the tails beyond the projector's field)."""
+    from turbid3d_cli.core.kernels import scattered_weight
+
+    fr, view, pv, iop = renderer
+    total = np.zeros(view.u_s.shape)
+    W = pv.device.width
+    for c in range(-W // 2, W + W // 2):
+        total += fr._illumination_line((float(c),), 1.0)[1]
+    centre = view.lit & (np.abs(view.u_s - W / 2) < W / 8)
+    expect = scattered_weight(iop, view.r_p_mm[centre] * 1e-3)
+    ratio = total[centre] / expect
+    assert centre.sum() > 50
+    assert np.all(np.abs(ratio - 1) < 0.05), (ratio.min(), ratio.max())
