@@ -396,3 +396,20 @@ def test_marine_snow_flashes_in_one_or_two_frames(tmp_path):
     # and it shows in the raw images as spikes above the open-water noise
     dn = stack(out / "scan_ntu0.3" / "cam1.tif").reshape(n, -1)
     assert dn[:, bright].max() > 4 + 20
+
+
+def test_png_folder_captures_read_like_tiff(tmp_path):
+    from turbid3d_cli.io.capture import read_capture
+
+    rig = write_rig(tmp_path / "rig.yaml", scale=0.25)
+    scene = write_scene(tmp_path / "scene.yaml", PLANE_SCENE)
+    for fmt in ("tiff", "png"):
+        simulate.run(rig, scene, tmp_path / fmt, simulate.SimulateOptions(
+            ntu=(0.3,), poses=0, jobs=2, stack_format=fmt))
+    a = read_capture(tmp_path / "tiff" / "scan_ntu0.3")
+    b = read_capture(tmp_path / "png" / "scan_ntu0.3")
+    assert b.stacks["cam1"].is_dir() and len(list(b.stacks["cam1"].glob("*.png"))) == len(
+        b.sequence)
+    with a.open("cam1") as ra, b.open("cam1") as rb:
+        for i in (0, len(ra) // 2, len(ra) - 1):
+            assert np.array_equal(ra.frame(i), rb.frame(i))

@@ -32,16 +32,20 @@ def _ntu_list(ctx, param, value):
               help="Also write the noise-free direct, forward-scatter and backscatter "
                    "components (electrons) per capture and camera.")
 @click.option("--seed", type=int, default=None, help="Override the scene's seed.")
+@click.option("--stack-format", type=click.Choice(["tiff", "png"]), default="tiff",
+              show_default=True,
+              help="Camera stacks as multi-page TIFF, or folders of numbered PNGs.")
 @jobs_option
 @click.pass_context
-def command(ctx, rig, scene, output, ntu, poses, calib_ntu, no_scans, components, seed, jobs):
+def command(ctx, rig, scene, output, ntu, poses, calib_ntu, no_scans, components, seed,
+            stack_format, jobs):
     """Render the rig in turbid water: calibration captures (Gray code on a board), line-sweep
     scans of the scene at each NTU, the true calibration and per-pixel ground truth."""
     from ..stages import simulate
 
     opts = simulate.SimulateOptions(ntu=ntu, poses=poses, calib_ntu=calib_ntu,
                                     scans=not no_scans, components=components, seed=seed,
-                                    jobs=jobs)
+                                    jobs=jobs, stack_format=stack_format)
     made = simulate.run(rig, scene, output, opts, reporter=reporter(ctx))
     click.echo(f"calibration_true.yaml -> {output}/calibration_true.yaml")
     for key in ("calibration", "scans"):

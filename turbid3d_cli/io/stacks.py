@@ -7,6 +7,7 @@ buffering); anything else is decoded page by page.
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -45,6 +46,50 @@ def write_stack(path, frames, *, count, height, width, dtype=np.uint16, bit_dept
     with atomic_path(path, suffix=".tif") as tmp:
         with tifffile.TiffWriter(tmp, imagej=True) as tw:
             tw.write(checked(), shape=(count, height, width), dtype=dtype, metadata=meta)
+
+
+def write_folder(path, frames, *, count, height, width, dtype=np.uint16, suffix=".png"):
+    """Stream `count` frames into a folder of numbered images (0000.png, 0001.png, ...),
+    as acquisition software writes them. The folder appears complete or not at all."""
+    import shutil
+    import tempfile
+
+    import cv2
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    try:
+        width_digits = max(4, len(str(count - 1)))
+        n = 0
+        for frame in frames:
+            frame = np.asarray(frame)
+            if frame.shape != (height, width):
+                raise ValueError(f"frame {n} has shape {frame.shape}, expected {(height, width)}")
+            if not cv2.imwrite(str(tmp / f"{n:0{width_digits}d}{suffix}"),
+                               frame.astype(dtype, copy=False)):
+                raise OSError(f"{path}: could not write frame {n}")
+            n += 1
+        if n != count:
+            raise ValueError(f"stack got {n} frames, expected {count}")
+        os.chmod(tmp, 0o777 & ~_umask())
+        if path.exists():
+            old = path.with_name(f".{path.name}.old")
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 class StackReader:

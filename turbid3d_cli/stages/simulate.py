@@ -42,7 +42,7 @@ from ..errors import InputError
 from ..io.calibration import write_calibration
 from ..io.capture import write_capture
 from ..io.hdf5 import ArtifactWriter
-from ..io.stacks import write_stack
+from ..io.stacks import write_folder, write_stack
 from ..io.yamlio import write_yaml
 from ..models import invert_transform
 from .common import QUIET, Reporter, provenance
@@ -66,6 +66,7 @@ class SimulateOptions:
     components: bool = False
     seed: int | None = None
     jobs: int | None = None
+    stack_format: str = "tiff"  # "tiff": cam1.tif; "png": cam1/0000.png ...
 
 
 def ntu_label(ntu: float) -> str:
@@ -214,7 +215,8 @@ def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, seed, jobs, o
         objects = [BoardPrimitive(board, T_rig_board)]
         views = _render_capture(r, scene, objects, iop, seq, folder, seed, 100000 + k, jobs,
                                 options.components, prov, reporter, label=f"pose {k:02d}",
-                                supersample=max(4, scene.acquisition.supersample))
+                                supersample=max(4, scene.acquisition.supersample),
+                                stack_format=options.stack_format)
         _write_board_truth(r, board, T_rig_board, folder)
         _write_truth(r, objects, views, folder / "truth.h5", prov)
         made.append(str(folder.relative_to(out)))
@@ -273,14 +275,16 @@ def _scan_captures(r: _Rig, scene: SceneConfig, out, ntus, seed, jobs, options, 
         views = _render_capture(r, scene, objects, iop, seq, folder, seed, capture_id, jobs,
                                 options.components, prov, reporter,
                                 label=f"NTU {ntu_label(ntu):>4}", views=views,
-                                supersample=scene.acquisition.supersample)
+                                supersample=scene.acquisition.supersample,
+                                stack_format=options.stack_format)
         _write_truth(r, objects, views, folder / "truth.h5", prov)
         made.append(str(folder.relative_to(out)))
     return made
 
 
 def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id, jobs,
-                    components, prov, reporter, *, label, views=None, supersample=2):
+                    components, prov, reporter, *, label, views=None, supersample=2,
+                    stack_format="tiff"):
     rig = r.cfg
     folder = Path(folder)
     views = {} if views is None else views
@@ -339,14 +343,19 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
                                 sinks[key][i] = c
                         yield dn
 
-                write_stack(folder / f"{cam}.tif", frames(), count=n, height=H, width=W,
-                            dtype=dtype, bit_depth=rig.sensor.bit_depth)
+                if stack_format == "png":
+                    write_folder(folder / cam, frames(), count=n, height=H, width=W,
+                                 dtype=dtype)
+                else:
+                    write_stack(folder / f"{cam}.tif", frames(), count=n, height=H, width=W,
+                                dtype=dtype, bit_depth=rig.sensor.bit_depth)
     finally:
         if pool is not None:
             pool.close()
             pool.join()
         _JOB.clear()
-    write_capture(folder, seq, {c: f"{c}.tif" for c in CAMERAS},
+    write_capture(folder, seq, {c: (f"{c}.tif" if stack_format == "tiff" else c)
+                                for c in CAMERAS},
                   {c: rig.sensor.bit_depth for c in CAMERAS},
                   water=iop.as_dict(), truth="truth.h5",
                   extra={"simulated": True, "rig": rig.name, "scene": scene.name},
