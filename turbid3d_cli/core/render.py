@@ -316,8 +316,6 @@ def _kernel_fft(kern, pad):
 class BackscatterGeometry:
     """Static per-ray quantities for the backscatter terms."""
 
-    # closed-form sheet (full resolution)
-    valid: np.ndarray
     # quadrature samples at low resolution: (h, w, S)
     factor: int
     low_shape: tuple
@@ -360,7 +358,7 @@ def backscatter_geometry(view: CameraView, pv: ProjectorView, wk: WaterKernels,
     w_brd = base * np.exp(-iop.G * s * MM)
     k0, tw = K.tent_weights(wk.proj_bins_m, r_m)
     return BackscatterGeometry(
-        valid=np.ones((H, W), bool), factor=f, low_shape=(h, w), u=u.astype(np.float32),
+        factor=f, low_shape=(h, w), u=u.astype(np.float32),
         v=v.astype(np.float32), inside=inside, k0=k0, w=tw,
         weight_ballistic=w_bal.astype(np.float32), weight_broad=w_brd.astype(np.float32))
 
@@ -514,24 +512,6 @@ class FrameRenderer:
                 _fft_convolve_same(row.astype(np.float64), prof) for row in wk.lsf_u
             ]).astype(np.float32)
         return cache[width_px]
-
-    def _lsf_lookup(self, table, off):
-        wk = self.wk
-        x = off * FINE + wk.lsf_half * FINE
-        n = table.shape[1]
-        i0 = np.clip(np.floor(x).astype(np.intp), 0, n - 2)
-        fr = np.clip(x - i0, 0, 1).astype(np.float32)
-        out = np.zeros(off.shape, np.float32)
-        for k in range(table.shape[0]):
-            wgt = np.where(wk.proj_k0 == k, 1 - wk.proj_w, 0) + np.where(
-                wk.proj_k0 == k - 1, wk.proj_w, 0)
-            if not np.any(wgt):
-                continue
-            row = table[k]
-            val = row[i0] * (1 - fr) + row[i0 + 1] * fr
-            out += wgt * val
-        inside = (x >= 0) & (x <= n - 1)
-        return np.where(inside, out, 0).astype(np.float32)
 
     def _area_profiles(self, axis, values):
         """Pattern profile on the fine grid: (ballistic blurred, per-bin scattered)."""
