@@ -21,13 +21,13 @@ import numpy as np
 from .mathutil import bessel_j0
 from .water import IOP, ff_phase, theta_grid
 
-PSI_MAX = 2.0e4  # cycles/rad: beyond ~10x the Nyquist frequency of any rig here
+PSI_MAX = 5.0e3  # cycles/rad: 4x the Nyquist frequency of the paper's cameras
 
 
 @lru_cache(maxsize=8)
-def sigma_table(n, mu, cutoff, n_psi=600):
+def sigma_table(n, mu, cutoff, n_psi=300):
     """(psi, Sigma(psi)) on a grid 0..PSI_MAX (log-spaced above 1 cycle/rad)."""
-    th = theta_grid(cutoff, n_log=2000, n_lin=40000)
+    th = theta_grid(cutoff, n_log=2000, n_lin=16000)
     w = 2 * np.pi * ff_phase(th, n, mu) * th  # small-angle: sin(theta) ~ theta
     # trapezoid weights on the non-uniform grid
     dt = np.diff(th)
@@ -60,8 +60,10 @@ def scattered_mtf(iop: IOP, R_m, psi):
     """D(psi, R) - exp(-c R): the transfer function of the scattered light only."""
     x, I = i_table(iop.ff_n, iop.ff_mu, iop.cutoff_rad)
     a = np.abs(psi)
-    # Beyond the table, the integral of Sigma has converged: I ~ const / psi.
-    Ipsi = np.where(a <= x[-1], np.interp(a, x, I), I[-1] * x[-1] / np.maximum(a, 1e-9))
+    # Beyond the table Sigma, and so I, fall as a power of psi: extend the last decade's.
+    slope = np.log(I[-1] / np.interp(x[-1] / 10, x, I)) / np.log(10.0)
+    Ipsi = np.where(a <= x[-1], np.interp(a, x, I),
+                    I[-1] * (np.maximum(a, x[-1]) / x[-1]) ** slope)
     return np.exp(-iop.c * R_m) * np.expm1(iop.b_f * R_m * Ipsi)
 
 
