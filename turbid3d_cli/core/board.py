@@ -75,7 +75,8 @@ def board_pose_candidates(board: BoardConfig, rng, *, distance_mm, max_tilt_deg,
     c_b = centre(board)
     for _ in range(count):
         d = rng.uniform(*distance_mm)
-        target = np.array([rng.uniform(-0.25, 0.25) * d, rng.uniform(-0.18, 0.18) * d, d])
+        # lateral offsets reach the image corners, where the distortion terms are decided
+        target = np.array([rng.uniform(-0.35, 0.35) * d, rng.uniform(-0.26, 0.26) * d, d])
         roll = rng.uniform(-180, 180)
         tilt = rng.uniform(0.25, 1.0) * max_tilt_deg
         axis_ang = rng.uniform(0, 2 * np.pi)

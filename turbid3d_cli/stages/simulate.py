@@ -115,17 +115,22 @@ def _render_task(args):
     return dn, tuple(sensor.electrons(c) for c in (comp.direct, comp.forward, comp.back, snow))
 
 
-def _single_threaded():
-    # frames are the unit of parallelism: libraries must not add threads of their own
-    import cv2
-
-    cv2.setNumThreads(1)
-
-
 def _pool(jobs):
+    """A fork pool of render workers (they inherit the renderers set up in _JOB).
+
+    Frames are the unit of parallelism, so OpenCV runs single-threaded in the workers.
+    That must be set before forking: a child that calls into a thread pool the parent had
+    started would wait forever for threads that fork did not copy."""
     if jobs <= 1:
         return None
-    return mp.get_context("fork").Pool(jobs, initializer=_single_threaded)
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        return mp.get_context("fork").Pool(jobs)
+    finally:
+        cv2.setNumThreads(before)
 
 
 def _frames(pool, cam, n):

@@ -1,0 +1,144 @@
+"""The calibration core on synthetic observations made with the exact camera model:
+the solver must recover the rig it was given."""
+
+from __future__ import annotations
+
+
+
+import numpy as np
+import pytest
+
+from turbid3d_cli.config import BoardConfig
+from turbid3d_cli.core import calibration as calib
+from turbid3d_cli.core.board import object_points
+from turbid3d_cli.core.geometry import project, transform
+from turbid3d_cli.models import Device, make_transform, rotation_xyz_deg
+
+BOARD = BoardConfig("marked_checkerboard", 9, 6, 25.0, (3, 2), 0.5, 0.85, 0.05)
+
+
+def rig():
+    def dev(name, kind, size, f, c, dist, T):
+        K = np.array([[f[0], 0, c[0]], [0, f[1], c[1]], [0, 0, 1.0]])
+        return Device(name, size[0], size[1], K, np.array(dist), T, kind=kind)
+
+    T2 = make_transform(rotation_xyz_deg(0.3, -9.6, 0.2), [150.0, 0.5, 12.0])
+    Tp = make_transform(rotation_xyz_deg(-0.2, -4.8, 0.1), [75.0, -0.3, 6.0])
+    return {
+        "cam1": dev("cam1", "camera", (640, 480), (1030, 1031), (319, 241),
+                    [0.2, 0.1, 0.0, 0.0, 0.0], np.eye(4)),
+        "cam2": dev("cam2", "camera", (640, 480), (1028, 1027), (322, 238),
+                    [0.19, 0.12, 0.0, 0.0, 0.0], T2),
+        "projector": dev("projector", "projector", (512, 400), (820, 821), (255, 230),
+                         [0.05, 0.0, 0.0, 0.0, 0.0], Tp),
+    }
+
+
+def observations(devs, n_views=10, noise=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    objp = object_points(BOARD)
+    centre = objp.mean(axis=0)
+    obs, poses = [], {}
+    v = 0
+    while v < n_views:
+        R = rotation_xyz_deg(*rng.uniform(-30, 30, 2), rng.uniform(-180, 180))
+        t = np.array([rng.uniform(-80, 150), rng.uniform(-60, 60), rng.uniform(600, 900)])
+        T = make_transform(R, t - R @ centre)
+        views = []
+        for name, d in devs.items():
+            u, vv, z = project(d, transform(d.T_dev_cam1 @ T, objp))
+            if np.any(z <= 0) or u.min() < 5 or vv.min() < 5 or u.max() > d.width - 5 or \
+                    vv.max() > d.height - 5:
+                views = None
+                break
+            pts = np.stack([u, vv], 1) + rng.normal(0, noise, (len(u), 2))
+            views.append(calib.Observation(v, name, np.arange(len(u)), pts))
+        if views is None:
+            continue
+        obs += views
+        poses[v] = T
+        v += 1
+    return obs, objp, poses
+
+
+def solve(devs, obs, objp, model="k1k2"):
+    models = {}
+    for name, d in devs.items():
+        f = calib.zhang([o for o in obs if o.device == name], objp, d.size, model)
+        models[name] = calib.DeviceModel(name, d.kind, d.size, f["K"], f["dist"], model)
+    return calib.solve_rig(models, obs, objp, calib.CalibOptions())
+
+
+def test_joint_refinement_recovers_an_exact_rig():
+    devs = rig()
+    obs, objp, poses = observations(devs)
+    sol = solve(devs, obs, objp)
+    for name, d in devs.items():
+        m = sol.devices[name]
+        assert np.allclose(m.K, d.K, atol=1e-4), name
+        assert np.allclose(m.dist, d.dist, atol=1e-6), name
+        assert np.allclose(calib.inv_T(sol.T_dev_ref[name]), d.T_cam1_dev, atol=1e-5), name
+    for v, T in poses.items():
+        assert np.allclose(sol.T_ref_board[v], T, atol=1e-4)
+    assert sol.report["joint"]["sigma_px"] < 1e-5
+
+
+def test_uncertainties_describe_the_errors_under_noise():
+    devs = rig()
+    obs, objp, _ = observations(devs, n_views=12, noise=0.1, seed=3)
+    sol = solve(devs, obs, objp)
+    std = sol.report["joint"]["std"]
+    for name, d in devs.items():
+        err = abs(sol.devices[name].K[0, 0] - d.K[0, 0])
+        assert err < 4 * std[name]["fx"], (name, err, std[name]["fx"])
+        assert 0.0 < std[name]["fx"] < 2.0
+    assert 0.07 < sol.report["joint"]["sigma_px"] < 0.13
+    loo, overall = calib.leave_one_pose_out(sol, obs, objp, calib.CalibOptions())
+    assert set(overall) == set(devs)
+    # a held-out pose is predicted about as well as the fit's noise allows
+    assert all(0.05 < e < 0.3 for e in overall.values()), overall
+
+
+def test_loop_closure_of_consistent_pairs_is_zero():
+    devs = rig()
+    obs, objp, _ = observations(devs, n_views=8)
+    models = {n: calib.DeviceModel(n, d.kind, d.size, d.K, d.dist, "k1k2")
+              for n, d in devs.items()}
+    pairs = {}
+    names = list(models)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            pairs[(a, b)] = calib.pairwise_stereo([o for o in obs if o.device == a],
+                                                  [o for o in obs if o.device == b],
+                                                  objp, models[a], models[b])
+    mm, deg = calib.loop_closure(pairs, "cam1", "projector", "cam2")
+    assert mm < 1e-3 and deg < 1e-4
+    assert "CALIB_FIX_INTRINSIC" in pairs[("cam1", "cam2")]["flags"]
+    assert np.allclose(pairs[("cam1", "cam2")]["T_b_a"], devs["cam2"].T_dev_cam1, atol=1e-4)
+
+
+def test_overfit_checks():
+    # the kamino five-term fit: k2 and k3 fight each other
+    assert calib.radial_cancellation(np.array([0.034, -27.9, 0, 0, 782]), 0.19) > 3
+    # a flat-port lens: all terms positive, no cancellation
+    assert calib.radial_cancellation(np.array([0.388, 0.226, 0, 0, 0.147]), 0.39) < 1.5
+    assert calib.radial_monotonic(np.array([0.388, 0.226, 0, 0, 0.147]), 0.5)
+    assert not calib.radial_monotonic(np.array([-0.9, 0.0, 0, 0, 0]), 0.8)
+
+
+def test_outlier_views_need_both_factor_and_floor():
+    opts = calib.CalibOptions()
+    rms = {0: 0.1, 1: 0.12, 2: 0.11, 3: 0.9, 4: 0.1}
+    assert list(calib.outlier_views(rms, opts)) == [3]
+    assert "median" in calib.outlier_views(rms, opts)[3]
+    assert calib.outlier_views({0: 0.1, 1: 0.12, 2: 0.11, 3: 0.4}, opts) == {}
+
+
+@pytest.mark.parametrize("model,flags", [("k1", {"CALIB_FIX_K2", "CALIB_FIX_K3",
+                                                 "CALIB_ZERO_TANGENT_DIST"}),
+                                         ("k1k2p1p2k3", set())])
+def test_opencv_flags_are_explicit(model, flags):
+    names = set(calib.flag_names(calib.opencv_flags(model)))
+    assert flags <= names
+    if not flags:
+        assert not names & {"CALIB_FIX_K1", "CALIB_FIX_K2", "CALIB_FIX_K3"}

@@ -1,0 +1,334 @@
+"""Calibration and decoding on simulated captures, judged against the simulator's truth
+(calibration_true.yaml and board_truth.yaml), never against earlier outputs.
+
+One 12-pose simulation of the demo rig in clear water and one at NTU 1.6 are rendered
+per module (about half a minute each on two cores).
+"""
+
+from __future__ import annotations
+
+import cv2
+
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from turbid3d_cli.cli.main import cli
+from turbid3d_cli.config import BoardConfig, load_rig
+from turbid3d_cli.core.board import albedo
+from turbid3d_cli.core.board_detect import detect_board
+from turbid3d_cli.core.calibration import rotation_angle_deg
+from turbid3d_cli.core.geometry import device_rays, project, transform
+from turbid3d_cli.io.calibration import read_calibration
+from turbid3d_cli.io.capture import read_capture
+from turbid3d_cli.stages import calibrate, simulate
+from turbid3d_cli.stages.decode_graycode import decode_capture
+
+ROOT = Path(__file__).resolve().parents[1]
+RIG = ROOT / "configs" / "rig_demo.yaml"
+SCENE = ROOT / "configs" / "scene_default.yaml"
+POSES = 12
+
+pytestmark = pytest.mark.slow
+
+
+def _simulate(out, calib_ntu):
+    simulate.run(RIG, SCENE, out, simulate.SimulateOptions(poses=POSES, scans=False,
+                                                           calib_ntu=calib_ntu, jobs=1))
+    return out
+
+
+@pytest.fixture(scope="module")
+def sim_clear(tmp_path_factory):
+    return _simulate(tmp_path_factory.mktemp("sim_clear"), 0.0)
+
+
+@pytest.fixture(scope="module")
+def sim_turbid(tmp_path_factory):
+    return _simulate(tmp_path_factory.mktemp("sim_turbid"), 1.6)
+
+
+def _calibrate(sim, out, **opts):
+    board = calibrate.board_from_options(RIG)
+    res = calibrate.run([sim], out, board=board, options=calibrate.CalibrateOptions(**opts))
+    return res, read_calibration(out / "calibration.yaml")
+
+
+@pytest.fixture(scope="module")
+def cal_clear(sim_clear, tmp_path_factory):
+    return _calibrate(sim_clear, tmp_path_factory.mktemp("cal_clear"))
+
+
+@pytest.fixture(scope="module")
+def cal_turbid(sim_turbid, tmp_path_factory):
+    return _calibrate(sim_turbid, tmp_path_factory.mktemp("cal_turbid"))
+
+
+def errors(truth, est):
+    """Per device: focal error (fraction), principal point error (px), centre error (mm),
+    rotation error (deg) against the truth."""
+    out = {}
+    for name, d in est.devices.items():
+        t = truth[name]
+        D = t.T_dev_cam1 @ d.T_cam1_dev
+        out[name] = {
+            "focal": max(abs(d.K[0, 0] / t.K[0, 0] - 1), abs(d.K[1, 1] / t.K[1, 1] - 1)),
+            "pp": max(abs(d.K[0, 2] - t.K[0, 2]), abs(d.K[1, 2] - t.K[1, 2])),
+            "t_mm": float(np.linalg.norm(d.T_cam1_dev[:3, 3] - t.T_cam1_dev[:3, 3])),
+            "r_deg": rotation_angle_deg(D[:3, :3]),
+        }
+    return out
+
+
+def _check(sim, cal_result, tol):
+    res, est = cal_result
+    truth = read_calibration(sim / "calibration_true.yaml")
+    q = res["quality"]
+    err = errors(truth, est)
+    print({k: {kk: round(vv, 5) for kk, vv in v.items()} for k, v in err.items()})
+    assert set(est.devices) == {"cam1", "cam2", "projector"}
+    for name, e in err.items():
+        std = q["devices"][name]["std"]
+        assert e["focal"] < tol["focal"], f"{name} focal off by {e['focal']:.3%}"
+        # ... and the reported uncertainty covers the error
+        assert e["focal"] * truth[name].K[0, 0] < 3.5 * max(std["fx"], std["fy"]), name
+        assert e["pp"] < tol["pp"], f"{name} principal point off by {e['pp']:.2f} px"
+        if name != "cam1":
+            assert e["t_mm"] < tol["t_mm"], f"{name} centre off by {e['t_mm']:.3f} mm"
+            assert e["r_deg"] < tol["r_deg"], f"{name} rotation off by {e['r_deg']:.4f} deg"
+    for cam in ("cam1", "cam2"):
+        assert q["devices"][cam]["rms_px"] <= tol["rms_cam"]
+    assert q["devices"]["projector"]["rms_px"] <= tol["rms_proj"]
+    assert q["loop_closure"]["mm"] < tol["loop_mm"]
+    for d in ("cam1", "cam2", "projector"):
+        assert q["devices"][d]["leave_one_out_px"] < 2 * tol["rms_proj"]
+    return q, err
+
+
+# Measured on this rig (320 x 240 cameras, 12 poses, 13-18 px squares): the corner noise
+# of the rendered images (~0.09 px) puts the focal lengths' standard deviation at about
+# 0.13 % and the baseline depth's at 0.4 mm, so the tolerances below are the issue's where
+# the data can meet them and about 2 sigma of the reported uncertainty where it cannot
+# (rotations: 0.03 deg, 1.5x the paper rig's target for 4.5x coarser pixels). The paper
+# rig (1440 x 1080) meets them: bench/bench_calibrate.py --rig configs/rig_paper.yaml.
+CLEAR = {"focal": 0.0025, "pp": 1.0, "t_mm": 0.6, "r_deg": 0.03, "rms_cam": 0.15,
+         "rms_proj": 0.25, "loop_mm": 0.1}
+TURBID = {"focal": 0.005, "pp": 1.5, "t_mm": 1.0, "r_deg": 0.1, "rms_cam": 0.2,
+          "rms_proj": 0.3, "loop_mm": 0.3}
+
+
+def test_clear_water_calibration_matches_truth(sim_clear, cal_clear):
+    q, _ = _check(sim_clear, cal_clear, CLEAR)
+    assert q["verdict"] == "good", q["problems"]
+    assert q["model_selection"]["cam1"]["chosen"] in ("k1", "k1k2", "k1k2k3", "k1k2p1p2",
+                                                      "k1k2p1p2k3")
+
+
+def test_turbid_water_calibration_matches_truth(sim_turbid, cal_turbid):
+    _check(sim_turbid, cal_turbid, TURBID)
+
+
+def test_outputs_and_summary(cal_clear, sim_clear):
+    res, est = cal_clear
+    s = res["summary"]
+    assert "turbid3d calibration: GOOD" in s and "+-" in s and "loop closure" in s
+    assert "leave-one-pose-out" in s and "CALIB_FIX_INTRINSIC" in s
+    assert est.source == "estimated" and est.inputs
+    assert "rectification" in est.quality and "R1" in est.quality["rectification"]["cam1_cam2"]
+
+
+# --------------------------------------------------------------------------- detection
+
+
+def test_board_detection_identity_and_accuracy(sim_clear):
+    rig = load_rig(RIG)
+    errs = []
+    for k in range(POSES):
+        folder = sim_clear / "calibration" / f"pose_{k:02d}"
+        truth = yaml.safe_load((folder / "board_truth.yaml").read_text())["corners_px"]
+        cap = read_capture(folder)
+        for cam in ("cam1", "cam2"):
+            with cap.open(cam) as rd:
+                white = rd.frame(len(cap.sequence) - 2)
+            for rot in (0, 2):  # the image turned by 180 deg: same corner identities
+                img = np.rot90(white, rot)
+                det = detect_board(img, rig.board)
+                assert det is not None, f"pose {k} {cam} rot {rot}"
+                t = np.asarray(truth[cam])
+                if rot:
+                    h, w = white.shape
+                    t = np.stack([w - 1 - t[:, 0], h - 1 - t[:, 1]], 1)
+                e = np.linalg.norm(det.corners - t, axis=1)[det.usable]
+                assert det.usable.sum() >= 52
+                assert e.max() < 0.5, f"pose {k} {cam}: corner error {e.max():.2f} px"
+                errs.append(e)
+    assert np.sqrt(np.mean(np.concatenate(errs) ** 2)) < 0.12
+
+
+# --------------------------------------------------------------------------- decoding
+
+
+def _decode_truth(sim, max_poses=6):
+    """Decoded maps vs the projector pixel each camera pixel truly sees (ray-board-plane
+    intersection with the true calibration, projected into the projector)."""
+    cal = read_calibration(sim / "calibration_true.yaml")
+    tallies = []
+    for k in range(max_poses):
+        folder = sim / "calibration" / f"pose_{k:02d}"
+        bt = yaml.safe_load((folder / "board_truth.yaml").read_text())
+        board = BoardConfig(**{a: tuple(b) if isinstance(b, list) else b
+                               for a, b in bt["board"].items()})
+        maps, _ = decode_capture(read_capture(folder))
+        for cam in ("cam1", "cam2"):
+            dev, P = cal[cam], cal["projector"]
+            T_cam_board = dev.T_dev_cam1 @ np.asarray(bt["T_cam1_board"])
+            rays = device_rays(dev)
+            n, o = T_cam_board[:3, 2], T_cam_board[:3, 3]
+            X = rays * ((o @ n) / (rays @ n))[..., None]
+            Xb = transform(np.linalg.inv(T_cam_board), X)
+            on_board = np.isfinite(albedo(board, Xb[..., 0], Xb[..., 1]))
+            u, v, z = project(P, transform(P.T_dev_cam1 @ dev.T_cam1_dev, X))
+            lit = on_board & (z > 0) & (u > -0.5) & (u < P.width - 0.5) & (v > -0.5) & (
+                v < P.height - 0.5)
+            m = maps[cam]
+            err = np.maximum(np.abs(m.col - u), np.abs(m.row - v))
+            exact = (m.col == np.floor(u + 0.5)) & (m.row == np.floor(v + 0.5))
+            tallies.append((lit.sum(), (m.valid & lit & (err <= 1)).sum(),
+                            (m.valid & lit & exact).sum(), (m.valid & lit).sum(),
+                            (m.valid & lit & (err > 1)).sum()))
+    lit, ok, exact, valid, wrong = np.sum(tallies, axis=0)
+    return {"correct": ok / lit, "exact": exact / lit, "valid": valid / lit,
+            "wrong_valid": wrong / max(valid, 1), "lit": int(lit)}
+
+
+def test_decoding_clear_water_matches_truth(sim_clear):
+    r = _decode_truth(sim_clear)
+    print(r)
+    # within one projector pixel: a camera pixel on a stripe edge sees both columns
+    assert r["correct"] >= 0.995
+    assert r["exact"] >= 0.95
+    assert r["wrong_valid"] == 0
+
+
+def test_decoding_turbid_water_rejects_wrong_codes(sim_turbid):
+    r = _decode_truth(sim_turbid)
+    print(r)
+    assert r["wrong_valid"] < 0.001
+    assert r["valid"] > 0.35  # the black squares drown in forward scatter at NTU 1.6
+
+
+# --------------------------------------------------------------------------- rig variants
+
+
+def test_two_cameras_without_projector(sim_clear, tmp_path):
+    res, est = _calibrate(sim_clear, tmp_path / "c", use_projector=False, leave_one_out=False)
+    truth = read_calibration(sim_clear / "calibration_true.yaml")
+    assert set(est.devices) == {"cam1", "cam2"}
+    e = errors(truth, est)
+    assert e["cam2"]["t_mm"] < CLEAR["t_mm"] and e["cam2"]["r_deg"] < CLEAR["r_deg"]
+    assert e["cam2"]["focal"] < CLEAR["focal"]
+
+
+def test_one_camera_and_projector_via_cli(sim_clear, tmp_path):
+    out = tmp_path / "c"
+    r = CliRunner().invoke(cli, ["-q", "calibrate", str(sim_clear), "--rig", str(RIG), "-o",
+                                 str(out), "--camera", "cam1", "--no-loo"])
+    assert r.exit_code == 0, r.output
+    est = read_calibration(out / "calibration.yaml")
+    truth = read_calibration(sim_clear / "calibration_true.yaml")
+    assert set(est.devices) == {"cam1", "projector"}
+    e = errors(truth, est)
+    assert e["projector"]["t_mm"] < 0.6 and e["projector"]["r_deg"] < 0.05
+    assert e["projector"]["focal"] < 0.005 and e["projector"]["pp"] < 1.0
+    for f in ("summary.txt", "report.png", "corners.yaml"):
+        assert (out / f).is_file()
+
+
+def _copy_poses(sim, dest):
+    dest.mkdir()
+    for p in sorted((sim / "calibration").iterdir()):
+        q = dest / p.name
+        q.mkdir()
+        for f in p.iterdir():
+            (q / f.name).symlink_to(f)
+    return dest
+
+
+def test_bad_pose_is_dropped_with_a_reason_and_unreadable_pose_is_a_warning(sim_clear,
+                                                                            tmp_path):
+    poses = _copy_poses(sim_clear, tmp_path / "poses")
+    # pose_03's cam2 stack is really pose_07's: each camera alone is consistent, but not
+    # with the other camera and the projector.
+    (poses / "pose_03" / "cam2.tif").unlink()
+    (poses / "pose_03" / "cam2.tif").symlink_to(sim_clear / "calibration" / "pose_07"
+                                                / "cam2.tif")
+    # pose_05's cam1 stack is unreadable.
+    (poses / "pose_05" / "cam1.tif").unlink()
+    (poses / "pose_05" / "cam1.tif").write_bytes(b"not a tiff")
+    res, est = _calibrate(poses, tmp_path / "c", leave_one_out=False)
+    q = res["quality"]
+    assert any("pose_05" in w and "skipped" in w for w in q["warnings"])
+    dropped = [d for d in q["dropped_views"] if d["pose"] == "pose_03"]
+    assert dropped and all(d["reason"] for d in dropped)
+    assert "dropped pose_03" in res["summary"]
+    truth = read_calibration(sim_clear / "calibration_true.yaml")
+    e = errors(truth, est)
+    # ten good poses are left: the statistical floor is higher than with twelve
+    assert e["cam2"]["t_mm"] < CLEAR["t_mm"] and e["cam2"]["focal"] < 0.004
+
+
+def test_too_few_poses_is_a_clear_error(sim_clear, tmp_path):
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    for k in (0, 1):
+        shutil.copytree(sim_clear / "calibration" / f"pose_{k:02d}", poses / f"pose_{k:02d}")
+    r = CliRunner().invoke(cli, ["calibrate", str(poses), "--rig", str(RIG), "-o",
+                                 str(tmp_path / "c")])
+    assert r.exit_code == 2
+    assert "too few good poses" in r.output and "Traceback" not in r.output
+
+
+def test_calibrate_from_decoded_files(sim_clear, tmp_path):
+    files = []
+    for k in range(POSES):
+        out = tmp_path / f"dec{k:02d}"
+        r = CliRunner().invoke(cli, ["-q", "decode-graycode", str(sim_clear / "calibration" /
+                                                                 f"pose_{k:02d}"), "-o",
+                                     str(out), "--no-previews"])
+        assert r.exit_code == 0, r.output
+        files.append(out / "decoded.h5")
+    board = calibrate.board_from_options(RIG)
+    res = calibrate.run(files, tmp_path / "c", board=board,
+                        options=calibrate.CalibrateOptions(leave_one_out=False))
+    truth = read_calibration(sim_clear / "calibration_true.yaml")
+    e = errors(truth, res["calibration"])
+    assert all(v["focal"] < CLEAR["focal"] for v in e.values())
+    assert e["projector"]["t_mm"] < CLEAR["t_mm"]
+
+
+def test_rectification_puts_true_corners_on_the_same_row(sim_clear, cal_clear):
+    import cv2
+
+    _, est = cal_clear
+    rect = {k: np.asarray(v) for k, v in est.quality["rectification"]["cam1_cam2"].items()
+            if k != "doc"}
+    dy = []
+    for k in range(POSES):
+        truth = yaml.safe_load((sim_clear / "calibration" / f"pose_{k:02d}" /
+                                "board_truth.yaml").read_text())["corners_px"]
+        ys = []
+        for cam, R, P in (("cam1", rect["R1"], rect["P1"]), ("cam2", rect["R2"], rect["P2"])):
+            pts = np.asarray(truth[cam], np.float64).reshape(-1, 1, 2)
+            d = est[cam]
+            r = cv2.undistortPoints(pts, d.K, d.dist, R=R, P=P,
+                                    criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
+                                              50, 1e-10))
+            ys.append(r[:, 0, 1])
+        dy.append(ys[0] - ys[1])
+    dy = np.concatenate(dy)
+    assert np.sqrt(np.mean(dy ** 2)) < 0.3, f"rectified rows differ by {np.abs(dy).max():.2f}"

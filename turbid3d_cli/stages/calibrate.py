@@ -1,0 +1,543 @@
+"""`calibrate`: board poses with Gray code -> calibration.yaml, summary and report.
+
+Inputs are pose captures: capture folders (capture.yaml), a folder whose pose_*/
+subfolders are captures (what `simulate` writes), plain folders of numbered images
+(one camera; give the projector size), or decoded.h5 files from decode-graycode.
+
+Writes:
+    OUT/calibration.yaml   the calibration (io.calibration) with the quality figures
+    OUT/summary.txt        the human summary (also returned for stdout)
+    OUT/report.png         per-view error bars, corner coverage, residual vectors
+    OUT/corners.yaml       the corners used, per pose and device (for inspection)
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..config import BoardConfig, load_rig
+from ..core import calibration as calib
+from ..core.board import object_points
+from ..core.board_detect import detect_board
+from ..core.calib_report import report_image
+from ..core.procam import projector_corners
+from ..errors import ArtifactError, InputError
+from ..io.atomic import write_text
+from ..io.calibration import write_calibration
+from ..io.capture import CAPTURE_FILE
+from ..io.images import write_png
+from ..io.yamlio import write_yaml
+from ..models import Calibration, Device
+from .common import QUIET, Reporter, describe_inputs
+from .decode_graycode import decode_capture, open_capture, read_decoded
+
+PROJECTOR = "projector"
+
+
+@dataclass
+class CalibrateOptions:
+    projector: tuple | None = None  # plain folders: projector (w, h)
+    cameras: tuple | None = None  # use only these cameras (default: all in the captures)
+    use_projector: bool = True
+    decode: dict = field(default_factory=dict)  # DecodeParams overrides
+    models: tuple = tuple(calib.DISTORTION_MODELS)
+    patch_half_px: int | None = None
+    min_patch_fraction: float = 0.15
+    outlier_factor: float = 3.0
+    outlier_floor_px: float = 0.5
+    leave_one_out: bool = True
+    min_views: int = 3
+    water: dict | None = None  # what it was calibrated in (default: from the captures)
+
+
+def board_from_options(rig=None, *, kind=None, inner=None, square_mm=None,
+                       marker_square=None, marker_fill=None) -> BoardConfig:
+    """The board: a rig config's `board` section, with any explicit option on top."""
+    if rig is not None:
+        b = load_rig(rig).board
+    else:
+        if inner is None or square_mm is None:
+            raise InputError("say which board was used: give --rig RIG.yaml, or "
+                             "--inner-corners COLSxROWS and --square-mm")
+        b = BoardConfig(kind="checkerboard", inner_cols=inner[0], inner_rows=inner[1],
+                        square_mm=square_mm, marker_square=(3, 2), marker_fill=0.5,
+                        white_albedo=0.85, black_albedo=0.05)
+    kw = asdict(b)
+    if kind is not None:
+        kw["kind"] = kind
+    if inner is not None:
+        kw["inner_cols"], kw["inner_rows"] = inner
+    if square_mm is not None:
+        kw["square_mm"] = square_mm
+    if marker_square is not None:
+        kw["marker_square"] = tuple(marker_square)
+    if marker_fill is not None:
+        kw["marker_fill"] = marker_fill
+    kw["marker_square"] = tuple(kw["marker_square"])
+    return BoardConfig(**kw)
+
+
+def expand_inputs(paths) -> list:
+    """Pose inputs in a stable order: capture folders, pose_* folders, decoded.h5, plain."""
+    out = []
+    for p in map(Path, paths):
+        if p.is_file() and p.suffix in (".h5", ".hdf5"):
+            out.append(p)
+        elif (p / CAPTURE_FILE).is_file():
+            out.append(p)
+        elif p.is_dir():
+            subs = sorted(q for q in p.iterdir() if (q / CAPTURE_FILE).is_file())
+            if not subs and (p / "calibration").is_dir():
+                subs = sorted(q for q in (p / "calibration").iterdir()
+                              if (q / CAPTURE_FILE).is_file())
+            out.extend(subs if subs else [p])
+        else:
+            raise InputError(f"{p}: no such capture folder or decoded file")
+    if not out:
+        raise InputError("no calibration poses given")
+    return out
+
+
+# --------------------------------------------------------------------------- gather
+
+
+def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporter, label):
+    """Detect the board and (optionally) the projector corners in one pose.
+
+    Returns (observations {device: (ids, pts, extra)}, sizes {device: (w, h)}, water,
+    warnings list, inputs list)."""
+    warnings = []
+    if path.suffix in (".h5", ".hdf5"):
+        maps, attrs = read_decoded(path)
+        proj_size = tuple(int(v) for v in attrs["projector"])
+        water = attrs.get("water") or {}
+        inputs = [path]
+        have_proj = attrs.get("column_bits", 0) > 0 and attrs.get("row_bits", 0) > 0
+    else:
+        cap = open_capture(path, projector=opts.projector)
+        proj_size = (cap.sequence.projector_width, cap.sequence.projector_height)
+        water = cap.water
+        inputs = [cap.stacks[c] for c in cap.cameras]
+        if (cap.folder / CAPTURE_FILE).is_file():
+            inputs.append(cap.folder / CAPTURE_FILE)
+        have_proj = cap.sequence.column_bits > 0 and cap.sequence.row_bits > 0
+        maps = {}
+        if opts.use_projector and have_proj:
+            maps, _ = decode_capture(cap, cameras=[c for c in cap.cameras if not opts.cameras
+                                                   or c in opts.cameras],
+                                     overrides=opts.decode, label=label)
+        else:
+            from ..core.graycode import DecodedMaps
+            for cam in cap.cameras:
+                with cap.open(cam) as rd:
+                    white = rd.frame(len(cap.sequence) - 2) if cap.sequence.kind == \
+                        "graycode" else rd.frame(0)
+                z = np.zeros(white.shape, bool)
+                maps[cam] = DecodedMaps(col=z.astype(np.int32) - 1, row=z.astype(np.int32) - 1,
+                                        valid=z, reason=z.astype(np.uint8),
+                                        contrast=z.astype(np.float32),
+                                        contrast_ratio=z.astype(np.float32),
+                                        dynamic=z.astype(np.float32), white=white, black=white)
+    use_proj = opts.use_projector and have_proj
+    obs, sizes = {}, {}
+    proj_parts = []
+    for cam, m in maps.items():
+        if opts.cameras and cam not in opts.cameras:
+            continue
+        h, w = m.white.shape
+        sizes[cam] = (w, h)
+        det = detect_board(m.white, board)
+        if det is None:
+            warnings.append(f"{cam}: board not found in the white frame")
+            continue
+        for note in det.notes:
+            reporter.debug(f"{path.name} {cam}: {note}")
+        ids = np.nonzero(det.usable)[0]
+        obs[cam] = (ids, det.corners[ids], {"method": det.method,
+                                            "spacing_px": det.spacing_px,
+                                            "orientation_margin": det.orientation_margin})
+        if use_proj:
+            pj, ok, npx, rms = projector_corners(det.corners, det.usable, m.col, m.row,
+                                                 m.valid, half=opts.patch_half_px,
+                                                 spacing_px=det.spacing_px,
+                                                 min_fraction=opts.min_patch_fraction)
+            proj_parts.append((pj, ok, npx))
+            if ok.sum() < 0.5 * det.usable.sum():
+                warnings.append(f"projector from {cam}: only {int(ok.sum())} of "
+                                f"{int(det.usable.sum())} corners had enough decoded pixels")
+    if use_proj and proj_parts:
+        stack = np.stack([p for p, _, _ in proj_parts])
+        oks = np.stack([o for _, o, _ in proj_parts])
+        if len(proj_parts) > 1:
+            # Each camera gives the projector pixel of a corner independently; corners on
+            # which they disagree by more than a pixel are not trusted from either.
+            both = oks.all(axis=0)
+            gap = np.linalg.norm(stack[0] - stack[1], axis=1)
+            split = both & (gap > 1.0)
+            if split.any():
+                oks[:, split] = False
+                warnings.append(f"projector: cameras disagree by > 1 px on "
+                                f"{int(split.sum())} corner(s) (median "
+                                f"{float(np.median(gap[split])):.1f} px); not used")
+        n_ok = oks.sum(axis=0)
+        mean = np.where(n_ok[:, None] > 0,
+                        np.nansum(np.where(oks[..., None], stack, 0), axis=0)
+                        / np.maximum(n_ok, 1)[:, None], np.nan)
+        agree = None
+        if len(proj_parts) > 1:
+            both = oks.all(axis=0)
+            if both.any():
+                agree = float(np.sqrt(np.mean(np.sum((stack[0][both] - stack[1][both]) ** 2,
+                                                     axis=1))))
+        ids = np.nonzero(n_ok > 0)[0]
+        obs[PROJECTOR] = (ids, mean[ids], {"cameras_agree_rms_px": agree,
+                                           "pixels_median": float(np.median(np.concatenate(
+                                               [n[o] for _, o, n in proj_parts]))) if ids.size
+                                           else 0})
+        sizes[PROJECTOR] = proj_size
+    return obs, sizes, water, warnings, inputs
+
+
+# --------------------------------------------------------------------------- run
+
+
+def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = CalibrateOptions(),
+        reporter: Reporter = QUIET) -> dict:
+    """Calibrate from pose captures; write OUT/calibration.yaml, summary.txt, report.png.
+
+    Returns {"calibration": Calibration, "summary": text, "quality": dict}."""
+    poses = expand_inputs(inputs)
+    objp = object_points(board)
+    out = Path(output)
+    all_obs = []  # calib.Observation
+    sizes = {}
+    waters = []
+    warnings = []
+    input_files = []
+    pose_names = []
+    extras = {}
+    for k, path in enumerate(reporter.progress(poses, length=len(poses), label="poses")):
+        name = path.stem if path.suffix in (".h5", ".hdf5") else path.name
+        pose_names.append(name)
+        try:
+            obs, sz, water, warn, inp = _gather_pose(path, board, options, reporter,
+                                                     f"{name} ")
+        except (InputError, ArtifactError) as exc:
+            warnings.append(f"{name}: skipped: {exc}")
+            continue
+        except (cv2.error, ValueError) as exc:  # an image OpenCV cannot work with
+            warnings.append(f"{name}: skipped: {type(exc).__name__}: "
+                            f"{str(exc).strip().splitlines()[-1]}")
+            continue
+        waters.append(water)
+        input_files += inp
+        for w in warn:
+            warnings.append(f"{name}: {w}")
+        for dev, s in sz.items():
+            if dev in sizes and sizes[dev] != s:
+                raise InputError(f"{path}: {dev} is {s[0]}x{s[1]} here but "
+                                 f"{sizes[dev][0]}x{sizes[dev][1]} in earlier poses")
+            sizes[dev] = s
+        for dev, (ids, pts, extra) in obs.items():
+            if len(ids) < 8:
+                warnings.append(f"{name}: {dev}: only {len(ids)} corners, not used")
+                continue
+            all_obs.append(calib.Observation(k, dev, ids.astype(np.int64),
+                                             np.asarray(pts, np.float64)))
+            extras[(k, dev)] = extra
+    for w in warnings:
+        reporter.info(f"warning: {w}")
+    devices_seen = sorted({o.device for o in all_obs}, key=_device_order)
+    cameras = [d for d in devices_seen if d != PROJECTOR]
+    if not cameras:
+        raise InputError("the board was not found in any camera image of any pose; check "
+                         "the board options (--rig or --inner-corners/--square-mm)")
+    reference = "cam1" if "cam1" in cameras else cameras[0]
+    copts = calib.CalibOptions(models=tuple(options.models),
+                               outlier_factor=options.outlier_factor,
+                               outlier_floor_px=options.outlier_floor_px,
+                               reference=reference, leave_one_out=options.leave_one_out)
+
+    # 1-2. Zhang with model selection, and outlier views, per device.
+    dev_models, selection, dropped, zhang_fit = {}, {}, [], {}
+    for dev in devices_seen:
+        obs_d = [o for o in all_obs if o.device == dev]
+        if len(obs_d) < options.min_views:
+            raise InputError(f"too few good poses for {dev}: {len(obs_d)} (need at least "
+                             f"{options.min_views}); see the warnings above")
+        reporter.info(f"{dev}: choosing the distortion model over {len(obs_d)} poses")
+        chosen, fits, notes = calib.select_model(obs_d, objp, sizes[dev], copts)
+        if chosen is None:
+            raise InputError(f"{dev}: OpenCV could not calibrate it from these poses")
+        fit = fits[chosen]
+        bad = calib.outlier_views({o.view: e for o, e in zip(obs_d, fit["per_view"])}, copts)
+        if bad and len(obs_d) - len(bad) >= options.min_views:
+            for v, why in bad.items():
+                dropped.append({"pose": pose_names[v], "device": dev, "reason": why})
+                warnings.append(f"{pose_names[v]}: {dev}: dropped: {why}")
+                reporter.info(f"warning: {pose_names[v]}: {dev}: dropped: {why}")
+            all_obs = [o for o in all_obs if not (o.device == dev and o.view in bad)]
+            obs_d = [o for o in obs_d if o.view not in bad]
+            fit = calib.zhang(obs_d, objp, sizes[dev], chosen)
+        kind = "projector" if dev == PROJECTOR else "camera"
+        dev_models[dev] = calib.DeviceModel(dev, kind, sizes[dev], fit["K"], fit["dist"],
+                                            chosen)
+        zhang_fit[dev] = fit
+        selection[dev] = {"chosen": chosen, "notes": notes, "candidates": {
+            n: {"rms_px": f["rms"], "loo_px": f["loo_rms"], "sane": f["sane"],
+                "reasons": f["reasons"], "distortion": f["dist"].tolist(),
+                "fx": float(f["K"][0, 0])} for n, f in fits.items()}}
+        for n in notes:
+            reporter.info(f"{dev}: {n}")
+
+    # 4. Joint refinement.
+    names = list(dev_models)
+    reporter.info(f"joint refinement of {len(names)} devices over "
+                  f"{len({o.view for o in all_obs})} poses")
+    sol = calib.solve_rig(dev_models, all_obs, objp, copts)
+    if sol is None:
+        raise InputError("no pose is seen by the reference camera and another device "
+                         "together, so the rig's extrinsics cannot be found")
+    joint = sol.report["joint"]
+    # Views that are consistent for each device alone but not across devices (a swapped
+    # or mislabelled stack, a board that moved between cameras) show up here.
+    bad = {}
+    for dev in names:
+        for v, why in calib.outlier_views({p["view"]: p["rms"] for p in joint["per_obs"]
+                                           if p["device"] == dev and np.isfinite(p["rms"])},
+                                          copts).items():
+            bad[(v, dev)] = why
+    if bad:
+        for (v, dev), why in bad.items():
+            why = f"joint fit: {why}"
+            dropped.append({"pose": pose_names[v], "device": dev, "reason": why})
+            warnings.append(f"{pose_names[v]}: {dev}: dropped: {why}")
+            reporter.info(f"warning: {pose_names[v]}: {dev}: dropped: {why}")
+        all_obs = [o for o in all_obs if (o.view, o.device) not in bad]
+        for dev in names:
+            n_left = len({o.view for o in all_obs if o.device == dev})
+            if n_left < options.min_views:
+                raise InputError(f"too few good poses for {dev} after dropping outliers: "
+                                 f"{n_left} (need at least {options.min_views})")
+        sol = calib.solve_rig(dev_models, all_obs, objp, copts)
+        if sol is None:
+            raise InputError("after dropping outlier views no pose links the devices")
+        joint = sol.report["joint"]
+
+    # 5. Pairwise stereo (the paper's way) with the joint intrinsics fixed, and its loop
+    # closure: do the three pairs, each calibrated on its own, agree?
+    pairs = {}
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            pairs[(a, b)] = calib.pairwise_stereo([o for o in all_obs if o.device == a],
+                                                  [o for o in all_obs if o.device == b],
+                                                  objp, sol.devices[a], sol.devices[b])
+    loop = None
+    if {"cam1", "cam2", PROJECTOR} <= set(names):
+        loop = calib.loop_closure(pairs, "cam1", PROJECTOR, "cam2")
+
+    # 6. Leave one pose out.
+    loo, loo_overall = ({}, {})
+    if options.leave_one_out:
+        reporter.info("leave-one-pose-out validation")
+        loo, loo_overall = calib.leave_one_pose_out(sol, all_obs, objp, copts)
+
+    # Assemble the calibration (cam1 frame).
+    T_ref_dev = {d: calib.inv_T(sol.T_dev_ref[d]) for d in names}
+    devices = {}
+    for d in names:
+        m = sol.devices[d]
+        devices[d] = Device(d, int(m.size[0]), int(m.size[1]), m.K, m.dist, T_ref_dev[d],
+                            kind=m.kind)
+    if reference != "cam1":
+        devices["cam1"] = devices.pop(reference)
+        devices["cam1"] = Device("cam1", *devices["cam1"].size, devices["cam1"].K,
+                                 devices["cam1"].dist, np.eye(4))
+    quality = _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall,
+                       zhang_fit, pose_names, extras, warnings, all_obs, board, copts, options)
+    if "cam1" in sol.devices and "cam2" in sol.devices:
+        quality["rectification"] = {"cam1_cam2": {
+            k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in
+            calib.rectification(sol.devices["cam1"], sol.devices["cam2"],
+                                sol.T_dev_ref["cam2"]).items()}}
+    water = options.water if options.water is not None else (waters[0] if waters else {})
+    cal = Calibration(devices=devices, water=dict(water), quality=quality,
+                      inputs=[{"path": i["path"], "sha256": i["sha256"]}
+                              for i in describe_inputs(sorted(set(map(str, input_files))))],
+                      source="estimated")
+    summary = format_summary(cal, quality)
+    out.mkdir(parents=True, exist_ok=True)
+    write_calibration(out / "calibration.yaml", cal)
+    write_text(out / "summary.txt", summary)
+    write_yaml(out / "corners.yaml", _corners_dump(all_obs, pose_names),
+               "# turbid3d calibrate: corners used (px), per pose and device; "
+               "ids index core.board.object_points (row-major)")
+    write_png(out / "report.png", report_image(cal, quality, all_obs, joint, pose_names))
+    return {"calibration": cal, "summary": summary, "quality": quality}
+
+
+def _device_order(name):
+    return (0 if name == "cam1" else 1 if name == "cam2" else 3 if name == PROJECTOR else 2, name)
+
+
+def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhang_fit,
+             pose_names, extras, warnings, all_obs, board, copts, options) -> dict:
+    per_dev = {}
+    for d in sol.devices:
+        rows = [p for p in joint["per_obs"] if p["device"] == d]
+        e2 = np.concatenate([np.sum(p["residuals"][p["kept"]] ** 2, axis=1) for p in rows])
+        per_dev[d] = {
+            "rms_px": float(np.sqrt(np.mean(e2))) if e2.size else None,
+            "zhang_rms_px": zhang_fit[d]["rms"],
+            "poses": len(rows), "corners": int(e2.size),
+            "per_view_rms_px": {pose_names[p["view"]]: p["rms"] for p in rows},
+            "distortion_model": sol.devices[d].model,
+            "std": joint["std"][d],
+            "leave_one_out_px": loo_overall.get(d),
+        }
+    T = sol.T_dev_ref
+    pair_out = {}
+    for (a, b), r in pairs.items():
+        if not r:
+            continue
+        Tba = r["T_b_a"]
+        joint_ba = T[b] @ calib.inv_T(T[a])
+        D = calib.inv_T(joint_ba) @ Tba
+        pair_out[f"{a}-{b}"] = {
+            "rms_px": r["rms"], "poses": len(r["views"]), "flags": r["flags"],
+            f"T_{b}_{a}": Tba.tolist(), "baseline_mm": float(np.linalg.norm(
+                calib.inv_T(Tba)[:3, 3])),
+            "vs_joint_mm": float(np.linalg.norm(D[:3, 3])),
+            "vs_joint_deg": calib.rotation_angle_deg(D[:3, :3])}
+    verdict, problems = _verdict(per_dev, loop, loo_overall, len(pose_names), options)
+    q = {
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "verdict": verdict,
+        "problems": problems,
+        "method": "Zhang per device (OpenCV calibrateCameraExtended, distortion model chosen "
+                  "by leave-one-pose-out error), joint Levenberg-Marquardt over all devices "
+                  "and poses; pairwise stereoCalibrate (CALIB_FIX_INTRINSIC at the joint "
+                  "intrinsics) as a consistency check",
+        "reference": copts.reference,
+        "board": asdict(board),
+        "poses": {"given": len(pose_names), "names": pose_names},
+        "devices": per_dev,
+        "model_selection": selection,
+        "dropped_views": dropped,
+        "dropped_corners": joint["dropped_corners"],
+        "warnings": warnings,
+        "pairwise": pair_out,
+        "joint": {"iterations": joint["iterations"], "sigma_px": joint["sigma_px"],
+                  "parameters": joint["n_params"], "residuals": joint["n_residuals"]},
+        "leave_one_out": {"per_pose_px": {pose_names[v]: e for v, e in loo.items()},
+                          "overall_px": loo_overall,
+                          "doc": "refit without the pose; its board pose from the cameras' "
+                                 "corners; RMS of every device's predicted corners"},
+    }
+    if loop is not None:
+        q["loop_closure"] = {"mm": loop[0], "deg": loop[1],
+                             "doc": "pairwise cam1->projector->cam2 against cam1->cam2"}
+    proj_agree = [e.get("cameras_agree_rms_px") for (v, d), e in extras.items()
+                  if d == PROJECTOR and e.get("cameras_agree_rms_px") is not None]
+    if proj_agree:
+        q["projector_corners_cameras_agree_rms_px"] = float(np.sqrt(np.mean(np.square(
+            proj_agree))))
+    return q
+
+
+def _verdict(per_dev, loop, loo, n_poses, options):
+    problems = []
+    for d, s in per_dev.items():
+        limit = 1.0 if d == PROJECTOR else 0.5
+        if s["rms_px"] is not None and s["rms_px"] > limit:
+            problems.append(f"{d} reprojection RMS {s['rms_px']:.2f} px is above {limit} px")
+        if loo.get(d) is not None and s["rms_px"] and loo[d] > 3 * max(s["rms_px"], 0.1):
+            problems.append(f"{d} leave-one-out error {loo[d]:.2f} px is far above its fit "
+                            f"({s['rms_px']:.2f} px): the poses do not constrain the model")
+    if loop is not None and loop[0] > 1.0:
+        problems.append(f"loop closure {loop[0]:.2f} mm: the pairwise calibrations disagree")
+    if n_poses < 6:
+        problems.append(f"only {n_poses} poses: 10-20 varied poses constrain distortion and "
+                        f"extrinsics much better")
+    return ("good" if not problems else "poor"), problems
+
+
+def _corners_dump(all_obs, pose_names):
+    out = {}
+    for o in all_obs:
+        out.setdefault(pose_names[o.view], {})[o.device] = {
+            "ids": o.ids.tolist(), "px": np.round(o.pts, 4).tolist()}
+    return out
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def format_summary(cal: Calibration, q: dict) -> str:
+    L = []
+    v = q["verdict"].upper()
+    L.append(f"turbid3d calibration: {v}" + ("" if v == "GOOD" else "  <-- READ THE PROBLEMS"))
+    for p in q["problems"]:
+        L.append(f"  PROBLEM: {p}")
+    L.append(f"poses: {q['poses']['given']} given; reference frame {q['reference']}")
+    for d, s in q["devices"].items():
+        dev = cal.devices["cam1" if d == q["reference"] else d]
+        std = s["std"]
+        L.append("")
+        L.append(f"{d} ({dev.kind}, {dev.width}x{dev.height}), distortion model "
+                 f"{s['distortion_model']}, {s['poses']} poses, {s['corners']} corners")
+        L.append(f"  fx {dev.K[0, 0]:.3f} +- {std['fx']:.3f}   fy {dev.K[1, 1]:.3f} +- "
+                 f"{std['fy']:.3f}   cx {dev.K[0, 2]:.3f} +- {std['cx']:.3f}   cy "
+                 f"{dev.K[1, 2]:.3f} +- {std['cy']:.3f}  (px)")
+        terms = []
+        for i, t in enumerate(("k1", "k2", "p1", "p2", "k3")):
+            if t in std:
+                terms.append(f"{t} {dev.dist[i]:+.5f} +- {std[t]:.5f}")
+        L.append("  " + ("   ".join(terms) if terms else "no distortion"))
+        if d != q["reference"]:
+            c = dev.T_cam1_dev[:3, 3]
+            sc = std.get("centre_mm", [0, 0, 0])
+            L.append(f"  centre in cam1 frame ({c[0]:.3f} +- {sc[0]:.3f}, {c[1]:.3f} +- "
+                     f"{sc[1]:.3f}, {c[2]:.3f} +- {sc[2]:.3f}) mm, baseline "
+                     f"{np.linalg.norm(c):.3f} +- {std.get('baseline_mm', 0):.3f} mm, "
+                     f"rotation +- {std.get('rotation_deg', 0):.4f} deg")
+        loo = s.get("leave_one_out_px")
+        L.append(f"  RMS {s['rms_px']:.3f} px (joint), {s['zhang_rms_px']:.3f} px (Zhang alone)"
+                 + (f", leave-one-pose-out {loo:.3f} px" if loo is not None else ""))
+        views = "  ".join(f"{k} {e:.3f}" for k, e in s["per_view_rms_px"].items())
+        L.append(f"  per pose RMS (px): {views}")
+        for n in q["model_selection"][d]["notes"]:
+            L.append(f"  note: {n}")
+        cands = q["model_selection"][d]["candidates"]
+        L.append("  model        RMS px   LOO px   sane")
+        for name, c in cands.items():
+            mark = "*" if name == s["distortion_model"] else " "
+            L.append(f"  {mark}{name:<11} {c['rms_px']:7.3f}  {c['loo_px']:7.3f}   "
+                     f"{'yes' if c['sane'] else 'no: ' + '; '.join(c['reasons'])}")
+    if q["pairwise"]:
+        L.append("")
+        L.append("pairwise stereo (intrinsics fixed, CALIB_FIX_INTRINSIC):")
+        for k, p in q["pairwise"].items():
+            L.append(f"  {k}: RMS {p['rms_px']:.3f} px over {p['poses']} poses, baseline "
+                     f"{p['baseline_mm']:.3f} mm; differs from the joint solution by "
+                     f"{p['vs_joint_mm']:.3f} mm / {p['vs_joint_deg']:.4f} deg")
+    if "loop_closure" in q:
+        lc = q["loop_closure"]
+        L.append(f"loop closure cam1->projector->cam2 vs cam1->cam2: {lc['mm']:.3f} mm, "
+                 f"{lc['deg']:.4f} deg")
+    if "projector_corners_cameras_agree_rms_px" in q:
+        L.append(f"projector corners from cam1 and cam2 agree to "
+                 f"{q['projector_corners_cameras_agree_rms_px']:.3f} px RMS")
+    L.append(f"joint fit: {q['joint']['iterations']} iterations, sigma "
+             f"{q['joint']['sigma_px']:.3f} px, {q['dropped_corners']} outlier corners dropped")
+    for dv in q["dropped_views"]:
+        L.append(f"dropped {dv['pose']} for {dv['device']}: {dv['reason']}")
+    for w in q["warnings"]:
+        if "dropped" not in w:
+            L.append(f"warning: {w}")
+    return "\n".join(L) + "\n"

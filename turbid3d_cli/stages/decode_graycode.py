@@ -1,0 +1,182 @@
+"""`decode-graycode`: a Gray code capture -> per-camera projector column/row maps.
+
+Reads a capture folder (capture.yaml + one stack per camera), or a plain folder of
+numbered PNG/TIFF images from real acquisition software together with the projector
+size (the bit counts then follow from the projector size, or from the frame count).
+Writes ``decoded.h5`` (kind 'decoded') and PNG previews:
+
+    OUT/decoded.h5
+    OUT/previews/<camera>_col.png, <camera>_row.png   colour-mapped maps, black = invalid
+    OUT/previews/<camera>_reason.png                  why pixels are invalid (legend in docs)
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from ..core.graycode import (REASON_COLOURS_BGR, REASONS, DecodedMaps, DecodeParams,
+                             colour_map, decode_graycode, reason_image)
+from ..errors import InputError
+from ..io.capture import CAPTURE_FILE, Capture, read_capture
+from ..io.hdf5 import ArtifactWriter, read_artifact
+from ..io.images import write_png
+from ..io.stacks import StackReader
+from ..models import Sequence, gray_bits_for
+from .common import QUIET, Reporter, provenance
+
+DECODED_FILE = "decoded.h5"
+
+
+def open_capture(path, *, projector=None, column_bits=None, row_bits=None, bit_depth=None,
+                 camera="cam1") -> Capture:
+    """A capture folder, or a plain folder of numbered images of one camera.
+
+    A folder with capture.yaml is read as it is (the options must then be left unset
+    or agree with it). A plain folder needs `projector` (width, height); the column and
+    row bit counts default to ceil(log2) of the projector size, and when the frame count
+    says otherwise they are inferred from it (e.g. columns only).
+    """
+    path = Path(path)
+    if (path / CAPTURE_FILE).is_file() or path.name == CAPTURE_FILE:
+        cap = read_capture(path)
+        if cap.sequence.kind != "graycode":
+            raise InputError(f"{cap.folder}: holds a {cap.sequence.kind} sequence, not Gray "
+                             f"code")
+        if projector is not None and tuple(projector) != (cap.sequence.projector_width,
+                                                          cap.sequence.projector_height):
+            raise InputError(f"{cap.folder}: --projector {projector[0]}x{projector[1]} "
+                             f"disagrees with capture.yaml's "
+                             f"{cap.sequence.projector_width}x{cap.sequence.projector_height}")
+        return cap
+    if not path.is_dir():
+        raise InputError(f"{path}: no such capture folder")
+    if projector is None:
+        raise InputError(f"{path}: no {CAPTURE_FILE} here; for a plain folder of numbered "
+                         f"images give the projector size, e.g. --projector 1024x768")
+    pw, ph = (int(v) for v in projector)
+    reader = StackReader(path)
+    n = len(reader)
+    dtype = reader.dtype
+    reader.close()
+    cb = gray_bits_for(pw) if column_bits is None else int(column_bits)
+    rb = gray_bits_for(ph) if row_bits is None else int(row_bits)
+    if 2 * (cb + rb) + 2 != n and column_bits is None and row_bits is None:
+        # Columns only or rows only?
+        if 2 * cb + 2 == n:
+            rb = 0
+        elif 2 * rb + 2 == n:
+            cb = 0
+    seq = Sequence("graycode", pw, ph, column_bits=cb, row_bits=rb)
+    if len(seq) != n:
+        raise InputError(f"{path}: {n} images, but a Gray code of a {pw}x{ph} projector with "
+                         f"{cb} column and {rb} row bits has {len(seq)} (2 per bit + white + "
+                         f"black); check --projector or give --column-bits/--row-bits")
+    if bit_depth is None:
+        bit_depth = 8 if np.dtype(dtype).itemsize == 1 else 16
+    return Capture(folder=path, sequence=seq, stacks={camera: path},
+                   bit_depth={camera: int(bit_depth)})
+
+
+def decode_capture(cap: Capture, *, cameras=None, overrides=None,
+                   reporter: Reporter = QUIET, label="") -> tuple[dict, dict]:
+    """Decode every (or the chosen) camera of a capture.
+
+    `overrides` holds DecodeParams fields; unset thresholds scale with each camera's
+    bit depth. Returns ({camera: DecodedMaps}, {camera: DecodeParams used}).
+    """
+    cams = list(cameras or cap.cameras)
+    for c in cams:
+        if c not in cap.stacks:
+            raise InputError(f"{cap.folder}: capture has no camera {c!r} (has "
+                             f"{', '.join(cap.cameras)})")
+    maps, used = {}, {}
+    for cam in cams:
+        params = DecodeParams.for_bit_depth(cap.bit_depth[cam], **(overrides or {}))
+        with cap.open(cam) as reader:
+            def progress(it, n, _cam=cam):
+                return reporter.progress(it, length=n, label=f"{label}{_cam:<5}")
+            try:
+                maps[cam] = decode_graycode(reader.frame, cap.sequence, params,
+                                            progress=progress)
+            except ValueError as exc:
+                raise InputError(f"{cap.stacks[cam]}: {exc}") from None
+        used[cam] = params
+    return maps, used
+
+
+def write_decoded(path, cap: Capture, maps: dict, used: dict, prov: dict):
+    seq = cap.sequence
+    attrs = {"projector": [seq.projector_width, seq.projector_height],
+             "column_bits": seq.column_bits, "row_bits": seq.row_bits,
+             "cameras": list(maps), "reasons": {str(k): v for k, v in REASONS.items()},
+             "sequence": seq.to_dict(), "water": cap.water,
+             "bit_depth": {c: cap.bit_depth[c] for c in maps}}
+    with ArtifactWriter(path, "decoded", prov, attrs=attrs) as w:
+        for cam, m in maps.items():
+            w.put(f"{cam}/col", m.col, units="projector px",
+                  doc="projector column seen by the camera pixel (pixel-centre), -1 invalid")
+            w.put(f"{cam}/row", m.row, units="projector px",
+                  doc="projector row seen by the camera pixel (pixel-centre), -1 invalid")
+            w.put(f"{cam}/valid", m.valid, units="1", doc="pixel decoded and trusted")
+            w.put(f"{cam}/reason", m.reason, units="code",
+                  doc="0 valid, 1 shadow, 2 low_contrast, 3 inconsistent, 4 out_of_range, "
+                      "5 outlier (see root attribute 'reasons')")
+            w.put(f"{cam}/contrast", m.contrast, units="DN",
+                  doc="smallest |pattern - inverse| over all bits")
+            w.put(f"{cam}/contrast_ratio", m.contrast_ratio, units="1",
+                  doc="smallest |pattern - inverse| over all bits / (white - black)")
+            w.put(f"{cam}/dynamic", m.dynamic, units="DN", doc="white - black")
+            w.put(f"{cam}/white", m.white, units="DN", doc="the all-white frame as captured")
+            w.put(f"{cam}/black", m.black, units="DN", doc="the all-black frame as captured")
+            w.set_attr("params", asdict(used[cam]), group=cam)
+            w.set_attr("counts", m.reason_counts(), group=cam)
+
+
+def read_decoded(path) -> tuple[dict, dict]:
+    """decoded.h5 -> ({camera: DecodedMaps}, root attributes)."""
+    with read_artifact(path, "decoded") as art:
+        attrs = art.attrs
+        maps = {}
+        for cam in attrs["cameras"]:
+            maps[cam] = DecodedMaps(**{k: art[f"{cam}/{k}"] for k in (
+                "col", "row", "valid", "reason", "contrast", "contrast_ratio", "dynamic",
+                "white", "black")})
+    return maps, attrs
+
+
+def write_previews(folder, seq: Sequence, maps: dict):
+    folder = Path(folder)
+    for cam, m in maps.items():
+        if seq.column_bits:
+            write_png(folder / f"{cam}_col.png", colour_map(m.col, m.valid, seq.projector_width))
+        if seq.row_bits:
+            write_png(folder / f"{cam}_row.png",
+                      colour_map(m.row, m.valid, seq.projector_height))
+        write_png(folder / f"{cam}_reason.png", reason_image(m.reason))
+
+
+def run(capture_path, output, *, cameras=None, projector=None, column_bits=None,
+        row_bits=None, bit_depth=None, overrides=None, previews=True,
+        reporter: Reporter = QUIET) -> dict:
+    """Decode a capture into OUT/decoded.h5 (+ previews). Returns a summary per camera:
+    {camera: {"valid_fraction": f, "counts": {reason: n}}}."""
+    cap = open_capture(capture_path, projector=projector, column_bits=column_bits,
+                       row_bits=row_bits, bit_depth=bit_depth)
+    maps, used = decode_capture(cap, cameras=cameras, overrides=overrides, reporter=reporter)
+    out = Path(output)
+    params = {"capture": str(cap.folder), "sequence": cap.sequence.to_dict(),
+              "decode": {c: asdict(p) for c, p in used.items()}}
+    prov = provenance("decode-graycode", params, [cap.stacks[c] for c in maps]
+                      + ([cap.folder / CAPTURE_FILE] if (cap.folder / CAPTURE_FILE).is_file()
+                         else []))
+    write_decoded(out / DECODED_FILE, cap, maps, used, prov)
+    if previews:
+        write_previews(out / "previews", cap.sequence, maps)
+    return {c: {"valid_fraction": float(m.valid.mean()), "counts": m.reason_counts(),
+                "shape": list(m.valid.shape)} for c, m in maps.items()}
+
+
+LEGEND = {REASONS[k]: REASON_COLOURS_BGR[k][::-1] for k in REASONS}  # RGB, for the docs
