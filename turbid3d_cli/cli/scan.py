@@ -1,5 +1,45 @@
-"""`turbid3d scan` (not built yet)."""
+"""`turbid3d scan RIG CAPTURE -o PEAKS.h5`"""
 
-from .options import not_built
+import click
 
-command = not_built("scan", 4)
+from .options import reporter, rig_argument
+
+
+def _threshold(ctx, param, value):
+    if value is None or value == "auto":
+        return value
+    try:
+        v = float(value)
+    except ValueError:
+        raise click.BadParameter(f"expected 'auto' or a number of DN, got {value!r}") from None
+    if not v > 0:
+        raise click.BadParameter("must be positive")
+    return v
+
+
+@click.command("scan")
+@rig_argument
+@click.argument("capture", type=click.Path(exists=True))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Peaks artifact to write (HDF5).")
+@click.option("--peaks", type=click.IntRange(1, 4), default=None,
+              help="K strongest peaks per pixel (default: the rig's processing.scan.peaks).")
+@click.option("--threshold", callback=_threshold, default=None,
+              help="'auto' (threshold_sigma x measured noise) or DN after filtering "
+                   "(default: the rig's).")
+@click.option("--interpolator", type=click.Choice(["gaussian", "parabolic", "centroid"]),
+              default=None, help="Sub-frame refinement (default: the rig's).")
+@click.pass_context
+def command(ctx, rig, capture, output, peaks, threshold, interpolator):
+    """Find the K strongest peaks per pixel of a line-sweep capture, after the
+    spatiotemporal high-pass filter, streaming the stacks (memory independent of the
+    number of frames)."""
+    from ..stages import scan
+
+    opts = scan.ScanOptions(peaks=peaks, threshold=threshold, interpolator=interpolator)
+    summary = scan.run(rig, capture, output, opts, reporter=reporter(ctx))
+    for cam, s in summary.items():
+        click.echo(f"{cam}: {s['peaks_found']} peaks in {s['pixels_with_peaks']} pixels "
+                   f"(noise {s['noise_dn']:.2f} DN, threshold {s['threshold_dn']:.1f} DN, "
+                   f"{s['frames_per_second']:.0f} frames/s)")
+    click.echo(f"peaks -> {output}")

@@ -1,5 +1,27 @@
-"""`turbid3d triangulate` (not built yet)."""
+"""`turbid3d triangulate RIG PEAKS CALIBRATION -o POINTS.h5 [--ply POINTS.ply]`"""
 
-from .options import not_built
+import click
 
-command = not_built("triangulate", 4)
+from .options import reporter, rig_argument
+
+
+@click.command("triangulate")
+@rig_argument
+@click.argument("peaks", type=click.Path(exists=True, dir_okay=False))
+@click.argument("calibration", type=click.Path(exists=True, dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Points artifact to write (HDF5).")
+@click.option("--ply", type=click.Path(dir_okay=False), default=None,
+              help="Also write every valid candidate of both cameras as PLY.")
+@click.pass_context
+def command(ctx, rig, peaks, calibration, output, ply):
+    """Intersect each candidate peak's projector column with its pixel's ray (lens
+    distortion of camera and projector handled exactly), gated by the rig's depth range;
+    points in camera 1's frame."""
+    from ..stages import triangulate
+
+    summary = triangulate.run(rig, peaks, calibration, output, ply=ply, reporter=reporter(ctx))
+    for cam, s in summary.items():
+        click.echo(f"{cam}: {s['valid']} valid candidates "
+                   f"({s['rays_seconds'] + s['solve_seconds']:.2f} s)")
+    click.echo(f"points -> {output}" + (f", {ply}" if ply else ""))

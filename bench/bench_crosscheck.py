@@ -1,0 +1,63 @@
+"""Speed of `crosscheck` for the whole image at the paper rig's resolution.
+
+    python bench/bench_crosscheck.py [--peaks 2] [--radius 1]
+
+Both cameras see a plane at 1 m (candidate 0) plus a scatter candidate 50 mm in front
+(candidate 1; 80 mm behind in camera 2); one direction (camera 1 -> camera 2) and both,
+with the trust table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from turbid3d_cli.config import load_rig
+from turbid3d_cli.core.crosscheck import TRUST_NAMES, crosscheck_camera
+from turbid3d_cli.core.rig import nominal_calibration
+from turbid3d_cli.core.triangulation import camera_rays
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--peaks", type=int, default=2)
+    ap.add_argument("--radius", type=int, default=1)
+    a = ap.parse_args()
+    cal = nominal_calibration(load_rig(ROOT / "configs" / "rig_paper.yaml"))
+    pts = {}
+    for cam in ("cam1", "cam2"):
+        o, r = camera_rays(cal, cam)
+        s = (1000.0 - o[2]) / r[..., 2]
+        p = np.full(r.shape[:2] + (a.peaks, 3), np.nan, np.float32)
+        p[..., 0, :] = o + s[..., None] * r
+        if a.peaks > 1:  # scatter: in front in camera 1, behind in camera 2 (mirrored)
+            off = -50.0 if cam == "cam1" else 80.0
+            p[..., 1, :] = o + (s + off)[..., None] * r
+        pts[cam] = p
+    kw = dict(t_mm=2.0, radius_px=a.radius)
+    crosscheck_camera(pts["cam1"][:4, :4], pts["cam2"], cal["cam2"], cal.T("cam2", "cam1"),
+                      **kw)
+    best1 = best2 = np.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        r1 = crosscheck_camera(pts["cam1"], pts["cam2"], cal["cam2"], cal.T("cam2", "cam1"),
+                               **kw)
+        t1 = time.perf_counter()
+        crosscheck_camera(pts["cam2"], pts["cam1"], cal["cam1"], cal.T("cam1", "cam1"), **kw)
+        t2 = time.perf_counter()
+        best1, best2 = min(best1, t1 - t0), min(best2, t2 - t0)
+    counts = np.bincount(r1["trust"].ravel(), minlength=5)
+    h, w = pts["cam1"].shape[:2]
+    print(f"crosscheck {w} x {h}, K={a.peaks}, radius {a.radius}: camera 1 -> 2 "
+          f"{best1:.3f} s, both directions {best2:.3f} s")
+    print("  classes (camera 1): " + ", ".join(f"{n} {c}" for n, c in zip(TRUST_NAMES,
+                                                                        counts)))
+
+
+if __name__ == "__main__":
+    main()

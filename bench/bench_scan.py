@@ -1,0 +1,133 @@
+"""Speed and memory of `scan` (high-pass + top-K peaks) per camera.
+
+    python bench/bench_scan.py [--frames 900] [--width 1440] [--height 1080] [--peaks 2]
+
+1. from memory: an in-memory uint16 cube fed as overlapping views;
+2. end to end from an uncompressed multi-page TIFF (written first, so it is in the page
+   cache), through the stage's own reader loop (noise estimate included).
+
+The synthetic stack is a line sweeping across the image (every row has a peak in every
+frame, as in a real scan) on a noisy backscatter-like hump. Memory: the scanner's state,
+the tracemalloc peak of the scan, and the peak anonymous RSS (file-backed pages of the
+memory-mapped TIFF are page cache, reported apart).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import threading
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+from turbid3d_cli.core.highpass import design_highpass
+from turbid3d_cli.core.peaks import PeakScanner, block_plan
+from turbid3d_cli.io.stacks import StackReader, write_stack
+from turbid3d_cli.stages.scan import scan_camera
+
+
+def _status(key):
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key):
+            return int(line.split()[1]) * 1024
+    return 0
+
+
+class RssSampler:
+    """Peak RssAnon / RssFile sampled every 5 ms in a thread."""
+
+    def __init__(self):
+        self.anon = self.file = 0
+        self._stop = False
+
+    def __enter__(self):
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+        return self
+
+    def _run(self):
+        while not self._stop:
+            self.anon = max(self.anon, _status("RssAnon"))
+            self.file = max(self.file, _status("RssFile"))
+            time.sleep(0.005)
+
+    def __exit__(self, *exc):
+        self._stop = True
+        self._t.join()
+
+
+def synthetic_frames(n, h, w, seed=0):
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(0, 3, (8, h, w)).astype(np.float32)
+    cols = np.arange(w, dtype=np.float32)
+    for p in range(n):
+        hump = 200 + 300 * np.exp(-0.5 * ((p - n / 2) / (n / 6)) ** 2)
+        line = 600 * np.exp(-0.5 * ((cols - p * w / n) / 0.8) ** 2)
+        yield np.clip(hump + line[None, :] + noise[p % 8], 0, 4095).astype(np.uint16)
+
+
+def bench_memory(cube, design, peaks, threshold, batch=64):
+    n, h, w = cube.shape
+    s = PeakScanner((h, w), n, design, peaks=peaks, threshold=threshold)
+    plan = block_plan(n, design, batch)
+    s.feed(cube[plan[0][0]:plan[0][1]], plan[0][0])  # compile / warm up outside the timing
+    best = 0.0
+    for _ in range(3):
+        s = PeakScanner((h, w), n, design, peaks=peaks, threshold=threshold)
+        t0 = time.perf_counter()
+        for lo, hi in plan:
+            s.feed(cube[lo:hi], lo)
+        best = max(best, n / (time.perf_counter() - t0))
+    return best, s.state_bytes
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=900)
+    ap.add_argument("--width", type=int, default=1440)
+    ap.add_argument("--height", type=int, default=1080)
+    ap.add_argument("--peaks", type=int, default=2)
+    ap.add_argument("--keep", action="store_true", help="keep the temporary TIFF")
+    a = ap.parse_args()
+    n, h, w = a.frames, a.height, a.width
+    # the paper rig's optics: 1 px line, 0.5 px blur, f_projector / f_camera = 1459 / 2318
+    design = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5,
+                             footprint_px=1459 / 2318)
+    print(f"scan benchmark: {w} x {h}, {n} frames, K = {a.peaks}, filter {design.to_dict()}")
+    cube = np.empty((n, h, w), np.uint16)
+    for i, f in enumerate(synthetic_frames(n, h, w)):
+        cube[i] = f
+    fps, state = bench_memory(cube, design, a.peaks, 30.0)
+    print(f"  from memory      : {fps:8.0f} frames/s   (scanner state {state / 2**20:.0f} MB)")
+
+    with tempfile.TemporaryDirectory(dir="/tmp") as tmp:
+        path = Path(tmp) / "cam1.tif"
+        write_stack(path, iter(cube), count=n, height=h, width=w, bit_depth=12)
+        del cube
+        base = _status("RssAnon")  # interpreter, numpy, numba runtime and compiled code
+        for rep in range(2):
+            tracemalloc.start()
+            with RssSampler() as rss, StackReader(path) as reader:
+                t0 = time.perf_counter()
+                pk, info = scan_camera(reader, design, nframes=n, peaks=a.peaks,
+                                       threshold="auto", threshold_sigma=6.0,
+                                       interpolator="gaussian")
+                dt = time.perf_counter() - t0
+            _, peak = tracemalloc.get_traced_memory()
+            tracemalloc.stop()
+        print(f"  from TIFF (total): {n / dt:8.0f} frames/s   ({dt:.2f} s incl. noise "
+              f"estimate and refinement; kernel loop {info['frames_per_second']:.0f} fps)")
+        print(f"  memory           : tracemalloc peak {peak / 2**20:.0f} MB; RssAnon peak "
+              f"{rss.anon / 2**20:.0f} MB = {base / 2**20:.0f} MB before the scan (runtime) + "
+              f"{(rss.anon - base) / 2**20:.0f} MB; page cache of the mapped TIFF (RssFile) "
+              f"{rss.file / 2**20:.0f} MB")
+        found = np.isfinite(pk.position[0]).mean()
+        print(f"  sanity           : {100 * found:.1f} % of pixels with a peak, noise "
+              f"{info['noise_dn']:.2f} DN, threshold {info['threshold_dn']:.1f} DN")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,192 @@
+"""Cross-check: trust table cells, Close/Far/None, projection into camera 2, choice."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from turbid3d_cli.core.crosscheck import (ABSENT, CLOSE, FAR, NONE, TRUSTED0, TRUSTED1,
+                                          UNTRUSTED1, UNTRUSTED2, UNTRUSTED3, choose,
+                                          crosscheck_camera, fuse_points, match_candidates,
+                                          trust_from_matches)
+from turbid3d_cli.core.geometry import project, transform
+from turbid3d_cli.models import Calibration, Device, make_transform, rotation_xyz_deg
+
+A, C, F, N = ABSENT, CLOSE, FAR, NONE
+
+# DESIGN.md §1, rows = candidate 1, columns = candidate 2 (absent, Close, Far, None)
+DESIGN_TABLE = {
+    (A, A): TRUSTED0,
+    (C, A): TRUSTED1, (C, C): UNTRUSTED2, (C, F): TRUSTED1, (C, N): TRUSTED1,
+    (F, A): UNTRUSTED3, (F, C): TRUSTED1, (F, F): UNTRUSTED3, (F, N): UNTRUSTED3,
+    (N, A): UNTRUSTED1, (N, C): TRUSTED1, (N, F): UNTRUSTED3, (N, N): UNTRUSTED1,
+}
+
+
+@pytest.mark.parametrize("cells,expected", sorted(DESIGN_TABLE.items()))
+def test_every_cell_of_the_design_table(cells, expected):
+    assert trust_from_matches(np.array([cells], np.uint8))[0] == expected
+
+
+def _rule_k(classes):
+    """The documented generalisation, stated independently of the implementation."""
+    present = [c for c in classes if c != A]
+    if not present:
+        return TRUSTED0
+    closes = present.count(C)
+    if closes == 1:
+        return TRUSTED1
+    if closes > 1:
+        return UNTRUSTED2
+    return UNTRUSTED3 if F in present else UNTRUSTED1
+
+
+@pytest.mark.parametrize("k", [1, 3, 4])
+def test_generalised_rule_for_every_ordering(k):
+    # candidates are ordered by amplitude: present ones first, absent ones last
+    cases = []
+    for n_present in range(k + 1):
+        for combo in itertools.product((C, F, N), repeat=n_present):
+            cases.append(list(combo) + [A] * (k - n_present))
+    got = trust_from_matches(np.array(cases, np.uint8))
+    want = np.array([_rule_k(c) for c in cases])
+    np.testing.assert_array_equal(got, want)
+    assert len(cases) == sum(3 ** n for n in range(k + 1))
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def _rig():
+    """Two 64 x 48 cameras 150 mm apart, toed in to meet at 1 m, with mild distortion."""
+    K = np.array([[400.0, 0, 31.5], [0, 400.0, 23.5], [0, 0, 1]])
+    dist = np.array([0.05, -0.01, 0.0, 0.0, 0.0])
+    cam1 = Device("cam1", 64, 48, K, dist, np.eye(4))
+    toe = -np.degrees(np.arctan2(150, 1000))
+    T = make_transform(rotation_xyz_deg(0, toe, 0), [150.0, 0, 0])  # cam2 in cam1's frame
+    cam2 = Device("cam2", 64, 48, K, dist, T)
+    return Calibration({"cam1": cam1, "cam2": cam2})
+
+
+def _empty(h=48, w=64, k=2):
+    return np.full((h, w, k, 3), np.nan, np.float32)
+
+
+def _setup(point, other_offsets, *, t=5.0, radius=1, pixel_shift=(0, 0)):
+    cal = _rig()
+    T21 = cal.T("cam2", "cam1")
+    p1 = _empty()
+    p1[10, 20, 0] = point
+    p2 = _empty()
+    u, v, z = project(cal["cam2"], transform(T21, point))
+    m2, n2 = int(round(float(v))) + pixel_shift[0], int(round(float(u))) + pixel_shift[1]
+    for j, off in enumerate(other_offsets):
+        p2[m2, n2, j] = np.asarray(point) + np.asarray(off)
+    res = match_candidates(p1, p2, cal["cam2"], T21, t_mm=t, radius_px=radius)
+    return res, (m2 - pixel_shift[0], n2 - pixel_shift[1]), (u, v)
+
+
+def test_projection_into_camera_2_matches_the_camera_model():
+    X = np.array([12.0, -7.0, 1000.0], np.float32)
+    res, (m2, n2), (u, v) = _setup(X, [(0, 0, 0)])
+    assert tuple(res["pixel"][10, 20, 0]) == (m2, n2)
+    assert abs(n2 - float(u)) <= 0.5 and abs(m2 - float(v)) <= 0.5
+
+
+def test_close_far_none_and_the_closest_wins():
+    X = np.array([12.0, -7.0, 1000.0], np.float32)
+    res, _, _ = _setup(X, [(0, 0, 3.0)])
+    assert res["match"][10, 20, 0] == CLOSE
+    assert res["distance"][10, 20, 0] == pytest.approx(3.0, abs=1e-3)
+    res, _, _ = _setup(X, [(0, 0, 5.0)])  # |d| = t is Far (strict <)
+    assert res["match"][10, 20, 0] == FAR
+    res, _, _ = _setup(X, [(0, 0, 40.0), (1.0, 0, 0)])
+    assert res["match"][10, 20, 0] == CLOSE
+    assert res["distance"][10, 20, 0] == pytest.approx(1.0, abs=1e-3)
+    res, _, _ = _setup(X, [])
+    assert res["match"][10, 20, 0] == NONE and np.isnan(res["distance"][10, 20, 0])
+    assert res["match"][0, 0, 0] == ABSENT
+
+
+def test_neighbourhood_radius():
+    X = np.array([12.0, -7.0, 1000.0], np.float32)
+    res, _, _ = _setup(X, [(0, 0, 1.0)], pixel_shift=(1, 1), radius=1)
+    assert res["match"][10, 20, 0] == CLOSE
+    res, _, _ = _setup(X, [(0, 0, 1.0)], pixel_shift=(1, 1), radius=0)
+    assert res["match"][10, 20, 0] == NONE
+    res, _, _ = _setup(X, [(0, 0, 1.0)], pixel_shift=(2, 0), radius=1)
+    assert res["match"][10, 20, 0] == NONE
+
+
+def test_outside_the_other_image_or_behind_it_is_none():
+    cal = _rig()
+    T21 = cal.T("cam2", "cam1")
+    p1 = _empty()
+    p1[5, 5, 0] = (-300.0, 0.0, 1000.0)  # far left: outside camera 2
+    p1[5, 6, 0] = (150.0, 0.0, -500.0)  # behind camera 2
+    p2 = np.zeros((48, 64, 2, 3), np.float32)  # a candidate everywhere
+    res = match_candidates(p1, p2, cal["cam2"], T21, t_mm=5.0)
+    assert res["match"][5, 5, 0] == NONE and tuple(res["pixel"][5, 5, 0]) == (-1, -1)
+    assert res["match"][5, 6, 0] == NONE
+
+
+def test_depth_dependent_threshold_uses_both_sigmas():
+    cal = _rig()
+    T21 = cal.T("cam2", "cam1")
+    X = np.array([0.0, 0.0, 1000.0], np.float32)
+    p1 = _empty()
+    p1[10, 20, 0] = X
+    u, v, _ = project(cal["cam2"], transform(T21, X))
+    p2 = _empty()
+    p2[int(round(float(v))), int(round(float(u))), 0] = X + (0, 0, 4.0)
+    s1 = np.full(p1.shape[:3], 0.3, np.float32)
+    s2 = np.full(p2.shape[:3], 0.4, np.float32)
+    # t = 6 * sqrt(0.09 + 0.16) = 3.0 < 4 -> Far; t_sigma 10 -> t = 5 -> Close
+    r = match_candidates(p1, p2, cal["cam2"], T21, sigma=s1, other_sigma=s2, t_sigma=6.0)
+    assert r["match"][10, 20, 0] == FAR and r["t_mm"][10, 20, 0] == pytest.approx(3.0)
+    r = match_candidates(p1, p2, cal["cam2"], T21, sigma=s1, other_sigma=s2, t_sigma=10.0)
+    assert r["match"][10, 20, 0] == CLOSE
+
+
+def test_true_surface_is_trusted_and_a_scatter_point_is_not():
+    """A plane seen by both cameras (one true candidate each), plus in camera 1 a second
+    candidate 60 mm in front (scatter): every pixel is Trusted1 and the true one chosen.
+    Pixels are 2.5 mm apart on the plane, so t = 4 mm covers the rounding to a pixel."""
+    cal = _rig()
+    pts = {}
+    for cam in ("cam1", "cam2"):
+        dev = cal[cam]
+        u, v = np.meshgrid(np.arange(64.0), np.arange(48.0))
+        from turbid3d_cli.core.geometry import pixels_to_rays, rotate
+        d = rotate(dev.T_cam1_dev, pixels_to_rays(dev, u, v))
+        o = dev.centre_cam1
+        s = (1000.0 - o[2]) / d[..., 2]  # the plane z = 1000 in camera 1's frame
+        p = _empty()
+        p[..., 0, :] = o + s[..., None] * d
+        pts[cam] = p
+    pts["cam1"][..., 1, :] = pts["cam1"][..., 0, :] * (940.0 / 1000.0)
+    r = crosscheck_camera(pts["cam1"], pts["cam2"], cal["cam2"], cal.T("cam2", "cam1"),
+                          t_mm=4.0, radius_px=1)
+    seen = r["match"][..., 0] != NONE  # pixels whose plane point camera 2 sees
+    assert seen.mean() > 0.5
+    assert np.all(r["trust"][seen] == TRUSTED1)
+    assert np.all(r["chosen"][seen] == 0)
+    np.testing.assert_allclose(r["chosen_point"][seen], pts["cam1"][..., 0, :][seen])
+
+
+def test_choose_and_fuse():
+    pts = np.array([[[[0, 0, 10.0], [0, 0, 20.0]]]], np.float32)
+    match = np.array([[[FAR, CLOSE]]], np.uint8)
+    dist = np.array([[[7.0, 1.0]]], np.float32)
+    idx, p, d = choose(pts, match, dist, np.full_like(dist, 5.0))
+    assert idx[0, 0] == 1 and p[0, 0, 2] == 20.0 and d[0, 0] == 1.0
+    idx, p, d = choose(pts, np.array([[[NONE, NONE]]], np.uint8),
+                       np.full((1, 1, 2), np.nan, np.float32), np.full((1, 1, 2), 5.0))
+    assert idx[0, 0] == 0 and np.isnan(d[0, 0])  # nothing matched: the strongest
+    idx, _, _ = choose(np.full_like(pts, np.nan), np.zeros((1, 1, 2), np.uint8),
+                       np.full((1, 1, 2), np.nan, np.float32), np.full((1, 1, 2), 5.0))
+    assert idx[0, 0] == -1
+    other = np.array([[[[0, 0, 22.0], [np.nan] * 3]]], np.float32)
+    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other,
+                        np.array([[[0, 0]]], np.int32), np.array([[1]], np.int8))
+    assert fused[0, 0, 2] == pytest.approx(21.0)

@@ -1,0 +1,87 @@
+"""Evaluation metrics on hand-built maps with known answers."""
+
+import numpy as np
+import pytest
+
+from turbid3d_cli.core.metrics import (EXCLUDED, NEGATIVE, POSITIVE, fit_plane,
+                                       labels_from_reference, labels_from_truth,
+                                       plane_precision, planar_surfaces, rates, roc_curve,
+                                       statistical_outlier_filter, strongest_peak)
+
+
+def test_labels_from_truth():
+    sees = np.array([1, 1, 1, 0, 1])
+    lit = np.array([1, 1, 0, 0, 1])
+    other = np.array([1, 0, 1, 0, 1])
+    det = np.array([True, True, True, True, False])
+    np.testing.assert_array_equal(labels_from_truth(sees, lit, other),
+                                  [POSITIVE, EXCLUDED, EXCLUDED, NEGATIVE, POSITIVE])
+    np.testing.assert_array_equal(labels_from_truth(sees, lit, other, detectable=det),
+                                  [POSITIVE, EXCLUDED, EXCLUDED, NEGATIVE, EXCLUDED])
+    np.testing.assert_array_equal(labels_from_reference([1, 0, 0], [1, 1, 0]),
+                                  [POSITIVE, EXCLUDED, NEGATIVE])
+
+
+def test_rates_counts_and_wrong_depth():
+    lab = np.array([[POSITIVE, POSITIVE, POSITIVE, NEGATIVE, NEGATIVE, NEGATIVE, EXCLUDED]])
+    rep = np.array([[1, 1, 0, 1, 0, 0, 1]], bool)
+    truth = np.zeros((1, 7, 3))
+    pts = np.zeros((1, 7, 3))
+    pts[0, 1, 2] = 12.0  # reported on a positive but 12 mm off
+    r = rates(rep, lab, points=pts, true_points=truth, tol_mm=5.0)
+    assert (r["TP"], r["FN"], r["FP"], r["TN"]) == (2, 1, 1, 2)
+    assert r["FPR"] == pytest.approx(1 / 3) and r["FNR"] == pytest.approx(1 / 3)
+    assert r["wrong_depth"] == 1 and r["wrong_depth_rate"] == pytest.approx(0.5)
+    assert r["excluded_reported"] == 1
+    tol = np.full((1, 7), 20.0)
+    assert rates(rep, lab, points=pts, true_points=truth, tol_mm=tol)["wrong_depth"] == 0
+
+
+def test_roc_is_monotone_and_spans_the_baseline():
+    rng = np.random.default_rng(0)
+    lab = np.where(rng.random((50, 50)) < 0.3, POSITIVE, NEGATIVE).astype(np.uint8)
+    amp = np.where(lab == POSITIVE, rng.normal(50, 10, lab.shape), rng.normal(20, 10,
+                                                                                lab.shape))
+    fpr, tpr = roc_curve(amp, np.ones_like(lab, bool), lab, np.linspace(-50, 150, 30))
+    assert fpr[0] == 1.0 and tpr[0] == 1.0 and fpr[-1] == 0.0 and tpr[-1] == 0.0
+    assert np.all(np.diff(fpr) <= 0) and np.all(np.diff(tpr) <= 0)
+
+
+def test_strongest_peak_baseline():
+    pts = np.full((1, 2, 2, 3), np.nan)
+    amp = np.array([[[30.0, 10.0], [50.0, 40.0]]])
+    pts[0, 0, 0] = (0, 0, 800)
+    pts[0, 1, 1] = (0, 0, 900)  # candidate 0 of pixel 1 failed the depth gate
+    rep, p0 = strongest_peak(pts, amp, threshold=20.0)
+    np.testing.assert_array_equal(rep, [[True, False]])
+    assert strongest_peak(pts, amp, threshold=35.0)[0].sum() == 0
+
+
+def test_statistical_outlier_filter_removes_isolated_points():
+    h, w = 40, 40
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    pts = np.stack([u * 2.0, v * 2.0, np.full((h, w), 1000.0)], axis=-1)
+    rep = np.ones((h, w), bool)
+    pts[20, 20, 2] = 1100.0  # a spike
+    pts[5, 30, 2] = 880.0
+    kept = statistical_outlier_filter(pts, rep)
+    assert not kept[20, 20] and not kept[5, 30]
+    assert kept.sum() >= rep.sum() - 2 - 2 * 48  # only the spikes and a few neighbours
+
+
+def test_plane_precision_and_planar_surfaces():
+    rng = np.random.default_rng(1)
+    h, w = 30, 30
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    z = 900 + 0.2 * u - 0.1 * v
+    truth = np.stack([u, v, z], axis=-1)
+    sid = np.zeros((h, w), int)
+    sid[:, 15:] = 1
+    truth[:, 15:, 2] += 5 * np.sin(u[:, 15:])  # surface 1 is not a plane
+    assert planar_surfaces(truth, sid, min_points=20) == [0]
+    meas = truth.copy()
+    meas[..., 2] += rng.normal(0, 0.2, (h, w)) + 0.5
+    r = plane_precision(meas, np.ones((h, w), bool), sid, 0, true_points=truth)
+    nrm = fit_plane(truth[sid == 0])[0]
+    assert r["precision_mm"] == pytest.approx(0.2 * abs(nrm[2]), rel=0.2)
+    assert abs(r["offset_mm"]) == pytest.approx(0.5 * abs(nrm[2]), rel=0.1)

@@ -1,0 +1,181 @@
+"""The whole pipeline on the simulator: simulate -> scan -> triangulate -> crosscheck ->
+evaluate, through the command line, checked against the simulator's ground truth.
+
+NTU 0 (the clear-water reference) and 1.4 on the demo rig: ~40 s in all.
+"""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import DEFAULT_SCENE, DEMO_RIG
+
+from turbid3d_cli.cli.main import cli
+from turbid3d_cli.io.hdf5 import read_artifact
+from turbid3d_cli.io.ply import read_ply
+
+NTUS = ("0", "1.4")
+
+
+def run(*args):
+    res = CliRunner().invoke(cli, ["-q", *map(str, args)], prog_name="turbid3d")
+    assert res.exit_code == 0, res.output
+    return res.output
+
+
+def simulate(*args):
+    """In a fresh process: the simulator forks worker processes, and a fork after numba's
+    OpenMP threads have started (any earlier test) can deadlock."""
+    cmd = [sys.executable, "-m", "turbid3d_cli.cli.main", "-q", "simulate", *map(str, args)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("pipeline")
+    sim = out / "sim"
+    simulate(DEMO_RIG, DEFAULT_SCENE, "-o", sim, "--ntu", ",".join(NTUS), "--poses", 0)
+    cal = sim / "calibration_true.yaml"
+    files = {}
+    for ntu in NTUS:
+        d = out / f"ntu{ntu}"
+        cap = sim / f"scan_ntu{ntu}"
+        run("scan", DEMO_RIG, cap, "-o", d / "peaks.h5")
+        run("triangulate", DEMO_RIG, d / "peaks.h5", cal, "-o", d / "points.h5",
+            "--ply", d / "points.ply")
+        run("crosscheck", DEMO_RIG, d / "points.h5", cal, "-o", d / "crosscheck.h5")
+        run("crosscheck", DEMO_RIG, d / "points.h5", cal, "-o", d / "crosscheck_tz.h5",
+            "--t-mode", "depth", "--fuse")
+        files[ntu] = {"dir": d, "capture": cap, "truth": cap / "truth.h5"}
+    ev = out / "eval"
+    table = run("evaluate", DEMO_RIG, *[files[n]["dir"] / f for n in NTUS
+                                        for f in ("crosscheck.h5", "crosscheck_tz.h5")],
+                "-o", ev, "--reference", files["0"]["dir"] / "crosscheck.h5")
+    metrics = json.loads((ev / "metrics.json").read_text())
+    return {"out": out, "files": files, "eval": ev, "table": table, "metrics": metrics,
+            "cal": cal}
+
+
+def _entry(demo, ntu):
+    return next(e for e in demo["metrics"]["ntu"] if e["ntu"] == float(ntu))
+
+
+def test_scan_finds_the_true_column_in_clear_water(demo):
+    f = demo["files"]["0"]
+    with read_artifact(f["dir"] / "peaks.h5", "peaks") as p, \
+            read_artifact(f["truth"], "ground_truth") as t:
+        for cam in ("cam1", "cam2"):
+            ok = (t[f"{cam}/sees_surface"] == 1) & (t[f"{cam}/lit"] == 1)
+            err = p[f"{cam}/column"][..., 0] - t[f"{cam}/projector_u"]
+            assert (np.abs(err[ok]) < 1).mean() > 0.99
+            assert np.nanmedian(np.abs(err[ok])) < 0.1
+            void = t[f"{cam}/sees_surface"] == 0
+            assert np.isfinite(p[f"{cam}/position"][..., 0][void]).mean() < 0.001
+
+
+def test_triangulated_points_lie_on_the_true_surface(demo):
+    f = demo["files"]["0"]
+    with read_artifact(f["dir"] / "points.h5", "points") as p, \
+            read_artifact(f["truth"], "ground_truth") as t:
+        ok = (t["cam1/sees_surface"] == 1) & (t["cam1/lit"] == 1)
+        err = np.linalg.norm(p["cam1/point"][..., 0, :] - t["cam1/point_cam1"], axis=-1)
+        assert np.nanmedian(err[ok]) < 1.0  # mm, at 0.7-1 m with 320 x 240 cameras
+    ply = read_ply(f["dir"] / "points.ply")
+    assert {"x", "y", "z", "amplitude", "candidate", "camera"} <= set(ply)
+
+
+def test_crosscheck_outputs_and_both_directions_agree(demo):
+    d = demo["files"]["1.4"]["dir"]
+    with read_artifact(d / "crosscheck.h5", "crosscheck") as c:
+        agree = c.attrs["agreement"]
+        trust = c["cam1/trust"]
+    for key, counts in agree.items():
+        assert counts["Trusted1"] / max(sum(counts.values()), 1) > 0.8, key
+    trusted = read_ply(d / "crosscheck_trusted.ply")
+    assert len(trusted["x"]) == int((trust == 1).sum())
+    classes = read_ply(d / "crosscheck_classes.ply")
+    assert {"red", "green", "blue", "trust", "candidate", "match"} <= set(classes)
+    assert (d / "crosscheck_classes.png").stat().st_size > 1000
+    with read_artifact(d / "crosscheck_tz.h5", "crosscheck") as c:
+        assert "cam1/fused_point" in c and "cam1/sigma_mm" in c
+
+
+def test_fused_points_are_at_least_as_precise_on_the_plane(demo):
+    d = demo["files"]["0"]["dir"]
+    from turbid3d_cli.core.metrics import plane_precision
+
+    with read_artifact(d / "crosscheck_tz.h5", "crosscheck") as c, \
+            read_artifact(demo["files"]["0"]["truth"], "ground_truth") as t:
+        sid = t["cam1/surface_id"]
+        grey = t.attrs["object_names"].index("grey_plane")
+        rep = c["cam1/trust"] == 1
+        single = plane_precision(c["cam1/chosen_point"], rep, sid, grey)
+        fused = plane_precision(c["cam1/fused_point"], rep, sid, grey)
+    assert fused["precision_mm"] <= single["precision_mm"] * 1.05
+
+
+@pytest.mark.parametrize("labels", ["truth", "reference"])
+def test_crosscheck_beats_the_baselines_at_ntu_1_4(demo, labels):
+    m = _entry(demo, "1.4")["labels"][labels]["methods"]
+    base, sor = m["baseline"], m["baseline+SOR"]
+    assert base["FPR"] > 0.005  # the halo is there
+    # the paper's fixed t: the issue's 50x; t(Z) trades some FPR for FNR (docs/pipeline.md)
+    for name, gain in (("cross-check", 50), ("cross-check t(Z)", 20)):
+        cc = m[name]
+        assert cc["FPR"] * gain <= base["FPR"], (name, cc["FPR"], base["FPR"])
+        assert cc["FPR"] < sor["FPR"], name
+        assert cc["wrong_depth_rate"] < 0.001, name
+
+
+def test_fnr_on_what_the_water_lets_through(demo):
+    """Against the truth positives that are still detectable at NTU 1.4 (the clear-water
+    amplitude after the extra Beer-Lambert loss is above the threshold)."""
+    m = _entry(demo, "1.4")["labels"]["detectable"]["methods"]
+    assert m["cross-check"]["FNR"] <= 0.02
+    assert m["cross-check t(Z)"]["FNR"] <= 0.02
+    clear = _entry(demo, "0")["labels"]["truth"]["methods"]
+    assert clear["baseline"]["FNR"] < 0.01  # every truth positive is measured in clear water
+    assert clear["cross-check"]["FNR"] <= 0.02
+
+
+def test_evaluate_writes_table_metrics_and_figures(demo):
+    print(demo["table"])
+    assert "FPR / FNR in % against truth" in demo["table"]
+    ev = demo["eval"]
+    assert (ev / "metrics.csv").read_text().startswith("ntu,labels,method,FPR")
+    for name in ("roc.png", "rates_vs_ntu.png", "classes_ntu1.4.png", "depth_ntu1.4.png",
+                 "profile_ntu1.4.png"):
+        assert (ev / "figures" / name).stat().st_size > 1000, name
+    read_artifact(ev / "evaluation.h5", "evaluation").close()
+    grey = _entry(demo, "0")["planes"]["grey_plane"]["cross-check"]
+    assert grey["precision_mm"] < 0.5
+
+
+def test_wrong_artifact_kind_is_one_line_exit_2(demo):
+    d = demo["files"]["0"]["dir"]
+    res = CliRunner().invoke(cli, ["triangulate", str(DEMO_RIG), str(d / "points.h5"),
+                                   str(demo["cal"]), "-o", str(d / "x.h5")])
+    assert res.exit_code == 2
+    assert "is a 'points' artifact, expected 'peaks'" in res.output
+    assert not (d / "x.h5").exists()
+
+
+def test_scan_refuses_a_graycode_capture(tmp_path):
+    from turbid3d_cli.core.patterns import graycode_sequence
+    from turbid3d_cli.io.capture import write_capture
+    from turbid3d_cli.io.stacks import write_stack
+
+    seq = graycode_sequence(16, 8, columns=True, rows=False)
+    n = len(seq)
+    write_stack(tmp_path / "cam1.tif", (np.zeros((6, 8), np.uint16) for _ in range(n)),
+                count=n, height=6, width=8)
+    write_capture(tmp_path, seq, {"cam1": "cam1.tif"}, {"cam1": 12})
+    res = CliRunner().invoke(cli, ["scan", str(DEMO_RIG), str(tmp_path), "-o",
+                                   str(tmp_path / "peaks.h5")])
+    assert res.exit_code == 2
+    assert "scan needs a line_sweep capture" in res.output
+    assert not (tmp_path / "peaks.h5").exists()

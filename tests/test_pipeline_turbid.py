@@ -1,0 +1,90 @@
+"""The pipeline at the low and high ends of the paper's range (NTU 0.3 and 3.3), against
+simulator truth. Slow (~1 min): deselect with -m "not slow"."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+from click.testing import CliRunner
+from conftest import DEFAULT_SCENE, DEMO_RIG
+
+from turbid3d_cli.cli.main import cli
+
+pytestmark = pytest.mark.slow
+NTUS = ("0", "0.3", "3.3")
+
+
+def run(*args):
+    res = CliRunner().invoke(cli, ["-q", *map(str, args)], prog_name="turbid3d")
+    assert res.exit_code == 0, res.output
+    return res.output
+
+
+def simulate(*args):
+    """In a fresh process: the simulator forks worker processes, and a fork after numba's
+    OpenMP threads have started (any earlier test) can deadlock."""
+    cmd = [sys.executable, "-m", "turbid3d_cli.cli.main", "-q", "simulate", *map(str, args)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+
+
+@pytest.fixture(scope="module")
+def metrics(tmp_path_factory):
+    out = tmp_path_factory.mktemp("turbid")
+    sim = out / "sim"
+    simulate(DEMO_RIG, DEFAULT_SCENE, "-o", sim, "--ntu", ",".join(NTUS), "--poses", 0)
+    cal = sim / "calibration_true.yaml"
+    ccs = []
+    for ntu in NTUS:
+        d = out / f"ntu{ntu}"
+        run("scan", DEMO_RIG, sim / f"scan_ntu{ntu}", "-o", d / "peaks.h5")
+        run("triangulate", DEMO_RIG, d / "peaks.h5", cal, "-o", d / "points.h5")
+        for mode in ("fixed", "depth"):
+            run("crosscheck", DEMO_RIG, d / "points.h5", cal, "-o", d / f"cc_{mode}.h5",
+                "--t-mode", mode)
+            if ntu != "0":
+                ccs.append(d / f"cc_{mode}.h5")
+    run("evaluate", DEMO_RIG, *ccs, "-o", out / "eval", "--reference", out / "ntu0" /
+        "cc_fixed.h5")
+    m = json.loads((out / "eval" / "metrics.json").read_text())
+    return {e["ntu"]: e["labels"] for e in m["ntu"]}
+
+
+@pytest.mark.parametrize("ntu", [0.3, 3.3])
+def test_trusted_points_are_at_the_right_depth(metrics, ntu):
+    for name in ("cross-check", "cross-check t(Z)"):
+        m = metrics[ntu]["truth"]["methods"][name]
+        assert m["wrong_depth_rate"] < 0.001, name
+    base = metrics[ntu]["truth"]["methods"]["baseline"]
+    assert base["wrong_depth_rate"] >= metrics[ntu]["truth"]["methods"]["cross-check"][
+        "wrong_depth_rate"]
+
+
+@pytest.mark.parametrize("ntu", [0.3, 3.3])
+def test_crosscheck_fpr_is_below_the_baseline_and_the_density_filter(metrics, ntu):
+    m = metrics[ntu]["truth"]["methods"]
+    assert m["cross-check"]["FPR"] <= m["baseline+SOR"]["FPR"]
+    assert m["cross-check"]["FPR"] * 4 <= m["baseline"]["FPR"]
+
+
+@pytest.mark.xfail(reason="at NTU 0.3 the glow of the right rod's specular highlight gives "
+                          "3D-consistent false points (docs/pipeline.md, known limits): "
+                          "gain ~7x, not 50x", strict=False)
+def test_fpr_gain_50x_at_ntu_0_3(metrics):
+    m = metrics[0.3]["truth"]["methods"]
+    assert m["baseline"]["FPR"] > 0.005
+    assert m["cross-check"]["FPR"] * 50 <= m["baseline"]["FPR"]
+
+
+@pytest.mark.xfail(reason="at NTU 3.3 the rods' glow skews the two cameras' peaks "
+                          "differently (Far at t = 5 mm): FNR(detectable) 34 % fixed t, "
+                          "12 % t(Z)", strict=False)
+def test_fnr_2_percent_at_ntu_3_3(metrics):
+    m = metrics[3.3]["detectable"]["methods"]
+    assert min(m["cross-check"]["FNR"], m["cross-check t(Z)"]["FNR"]) <= 0.02
+
+
+def test_depth_mode_keeps_more_true_points_in_turbid_water(metrics):
+    m = metrics[3.3]["detectable"]["methods"]
+    assert m["cross-check t(Z)"]["FNR"] < m["cross-check"]["FNR"]

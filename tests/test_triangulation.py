@@ -1,0 +1,133 @@
+"""Triangulation against analytic geometry (the shared camera model of core.geometry)."""
+
+import numpy as np
+import pytest
+
+from turbid3d_cli.config import load_rig
+from turbid3d_cli.core.geometry import device_rays, project, rotate, transform
+from turbid3d_cli.core.rig import nominal_calibration
+from turbid3d_cli.core.triangulation import (AMBIGUOUS, NO_PEAK, OK, OUT_OF_FIELD,
+                                             OUT_OF_GATE, camera_rays, depth_sigma_mm,
+                                             triangulate_columns)
+from turbid3d_cli.models import Calibration, Device
+
+
+@pytest.fixture(scope="module")
+def cal():
+    from conftest import DEMO_RIG
+
+    return nominal_calibration(load_rig(DEMO_RIG))
+
+
+def _columns_of(cal, cam, depth):
+    """True projector column of the point at range `depth` along every pixel's ray."""
+    o, d = cal[cam].centre_cam1, rotate(cal[cam].T_cam1_dev, device_rays(cal[cam]))
+    X = o + depth[..., None] * d
+    u, v, _ = project(cal.projector, transform(cal.T("projector", "cam1"), X))
+    return X, u, v
+
+
+def test_rays_match_the_geometry_model(cal):
+    for cam in ("cam1", "cam2"):
+        o, r = camera_rays(cal, cam)
+        ref = rotate(cal[cam].T_cam1_dev, device_rays(cal[cam]))
+        np.testing.assert_allclose(r, ref, atol=1e-10)
+        np.testing.assert_allclose(o, cal[cam].centre_cam1)
+
+
+@pytest.mark.parametrize("cam", ["cam1", "cam2"])
+def test_distorted_column_recovers_the_point(cal, cam):
+    """Points at known ranges on each ray, projected with the projector's full distortion:
+    solving for the distorted column returns them (the undistorted plane would not)."""
+    h, w = cal[cam].height, cal[cam].width
+    rng = np.random.default_rng(3)
+    s = rng.uniform(500, 1500, (h, w))
+    X, u, v = _columns_of(cal, cam, s)
+    inside = (v > -0.5) & (v < cal.projector.height - 0.5) & (u > 0) & (u < 255)
+    cols = np.where(inside, u, np.nan)[..., None]
+    o, r = camera_rays(cal, cam)
+    out = triangulate_columns(o, r, cols, cal.projector, cal.T("projector", "cam1"),
+                              depth_range_mm=(100, 5000))
+    ok = out["status"][..., 0] == OK
+    assert ok[inside].all()
+    err = np.linalg.norm(out["points"][..., 0, :] - X, axis=-1)
+    assert np.nanmax(err[inside]) < 1e-3
+    assert np.nanmax(out["residual_px"]) < 1e-5
+    np.testing.assert_allclose(out["projector_row"][..., 0][inside], v[inside], atol=1e-4)
+    assert (out["status"][..., 0][~inside] == NO_PEAK).all()
+
+
+def test_undistorted_projector_is_a_plane_intersection():
+    """Without distortion the solution is the closed-form ray-plane intersection."""
+    K = np.array([[400.0, 0, 127.5], [0, 400.0, 99.5], [0, 0, 1]])
+    proj = Device("projector", 256, 200, K, np.zeros(5),
+                  np.array([[1, 0, 0, 75.0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
+                  kind="projector")
+    cam = Device("cam1", 8, 6, np.array([[300.0, 0, 3.5], [0, 300.0, 2.5], [0, 0, 1]]),
+                 np.zeros(5), np.eye(4))
+    cal = Calibration({"cam1": cam, "projector": proj})
+    o, r = camera_rays(cal, "cam1")
+    u = np.full((6, 8, 1), 100.0)
+    out = triangulate_columns(o, r, u, proj, cal.T("projector", "cam1"),
+                              depth_range_mm=(10, 1e5))
+    # plane in cam1's frame: (x - 75) = xn * z with xn = (100 - 127.5) / 400
+    xn = -27.5 / 400
+    s = 75.0 / (r[..., 0] - xn * r[..., 2])
+    np.testing.assert_allclose(out["points"][..., 0, :], s[..., None] * r, rtol=1e-6)  # float32
+
+
+def test_depth_gate_field_and_status(cal):
+    o, r = camera_rays(cal, "cam1")
+    h, w = r.shape[:2]
+    s = np.full((h, w), 700.0)
+    X, u, v = _columns_of(cal, "cam1", s)
+    cols = np.stack([u, np.full_like(u, np.nan)], axis=-1)
+    out = triangulate_columns(o, r, cols, cal.projector, cal.T("projector", "cam1"),
+                              depth_range_mm=(800, 2000))
+    inside = (v > -0.5) & (v < cal.projector.height - 0.5)
+    assert (out["status"][..., 0][inside] == OUT_OF_GATE).all()
+    assert (out["status"][..., 1] == NO_PEAK).all()
+    assert np.isnan(out["points"][..., 0, :][inside]).all()
+    # rows outside the projector's field: a column solution exists but is not lit
+    outside = ~inside & np.isfinite(u)
+    if outside.any():
+        assert (out["status"][..., 0][outside] == OUT_OF_FIELD).all()
+
+
+def test_several_lines_per_frame_are_resolved_by_the_depth_range(cal):
+    o, r = camera_rays(cal, "cam1")
+    s = np.full(r.shape[:2], 900.0)
+    X, u, v = _columns_of(cal, "cam1", s)
+    spacing = 64.0
+    first = u - spacing  # the peak's frame lights u - 64, u and u + 64
+    cols = first[..., None]
+    out = triangulate_columns(o, r, cols, cal.projector, cal.T("projector", "cam1"),
+                              depth_range_mm=(800, 1000), lines_per_frame=3,
+                              spacing_px=spacing)
+    ok = out["status"][..., 0] == OK
+    assert ok.mean() > 0.5
+    assert (out["line"][..., 0][ok] == 1).all()
+    np.testing.assert_allclose(out["points"][..., 0, :][ok], X[ok], atol=1e-3)
+    wide = triangulate_columns(o, r, cols, cal.projector, cal.T("projector", "cam1"),
+                               depth_range_mm=(100, 5000), lines_per_frame=3,
+                               spacing_px=spacing)
+    assert (wide["status"][..., 0] == AMBIGUOUS).any()
+
+
+def test_depth_sigma_matches_the_triangulation_derivative(cal):
+    """Z^2 / (f B) against the measured dZ/du of the solver near the image centre."""
+    o, r = camera_rays(cal, "cam1")
+    m, n = r.shape[0] // 2, r.shape[1] // 2
+    rr = r[m:m + 1, n:n + 1]
+    for z in (700.0, 1000.0, 1400.0):
+        s = np.array([[z / rr[0, 0, 2]]])
+        X, u, _ = _columns_of(cal, "cam1", np.full(r.shape[:2], s[0, 0]))
+        u0 = u[m, n]
+        cols = np.array([[[u0, u0 + 0.1]]])
+        out = triangulate_columns(o, rr, cols, cal.projector, cal.T("projector", "cam1"),
+                                  depth_range_mm=(100, 5000))
+        dz = abs(out["points"][0, 0, 1, 2] - out["points"][0, 0, 0, 2]) / 0.1
+        B = np.linalg.norm(cal["cam1"].centre_cam1 - cal.projector.centre_cam1)
+        pred = depth_sigma_mm(z, focal_px=cal.projector.K[0, 0], baseline_mm=B,
+                              column_sigma_px=1.0)
+        assert dz == pytest.approx(pred, rel=0.25)

@@ -1,0 +1,324 @@
+"""Cross-check of candidate points between the two cameras (paper Fig. 8, steps 4-5).
+
+For every candidate Z1 of the checked camera (points in camera 1's frame):
+
+1. transform it into the other camera's frame (calibrated T_other_cam1) and project it
+   with the other camera's full model (distortion included) to pixel (m2, n2), rounded
+   to the nearest pixel centre: constant time, no k-d tree;
+2. among the other camera's candidates at (m2, n2) and its neighbours within
+   `radius_px` (a (2r+1)^2 window: tolerance to calibration error and to the rounding),
+   take the closest Z2 (3D distance in mm);
+3. classify: **Close** ``|Z2 - Z1| < t``, **Far** ``>= t``, **None** no candidate in the
+   window, the projection falls outside the other image, or behind the camera.
+
+`t` is fixed (the paper) or per candidate pair, ``t = t_sigma * sqrt(s1^2 + s2^2)`` from
+each candidate's predicted depth uncertainty (`core.triangulation.depth_sigma_mm`); the
+closest Z2 is then the one with the smallest ``|Z2 - Z1| / t``.
+
+Trust classes (DESIGN §1 table, generalised to K <= 4 candidates)
+-----------------------------------------------------------------
+With the candidates' match classes counted per pixel:
+
+    no candidate                      -> Trusted0   (no data: a safe state)
+    exactly one Close                 -> Trusted1   (the others, Far or None, are scatter
+                                                     that the other camera did not confirm)
+    two or more Close                 -> Untrusted2 (no safe choice)
+    no Close, at least one Far        -> Untrusted3 (the cameras disagree)
+    no Close, no Far (only None)      -> Untrusted1 (cannot be verified)
+
+For K = 2 this reproduces every cell of the DESIGN table (e.g. Close+Far -> Trusted1,
+Far+None -> Untrusted3, None+None -> Untrusted1); the tests enumerate all of them and all
+3^K orderings for K = 3, 4. "Nothing contradicts it" means: no second Close candidate.
+
+The chosen point of a pixel is the candidate that minimises the (normalised) distance; if
+no candidate found a match (all None) it is the strongest one. Nothing is deleted:
+filtering is a view of the classes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from ..models import Device
+
+# match classes of one candidate (uint8)
+ABSENT, CLOSE, FAR, NONE = 0, 1, 2, 3
+MATCH_NAMES = ("absent", "Close", "Far", "None")
+
+# trust classes of a pixel (uint8)
+TRUSTED0, TRUSTED1, UNTRUSTED1, UNTRUSTED2, UNTRUSTED3 = 0, 1, 2, 3, 4
+TRUST_NAMES = ("Trusted0", "Trusted1", "Untrusted1", "Untrusted2", "Untrusted3")
+#: paper Fig. 11 colours (RGB): green, blue, brown, dark red, beige
+TRUST_COLOURS = np.array([(40, 90, 220), (0, 170, 0), (140, 85, 30), (130, 0, 0),
+                          (230, 210, 165)], np.uint8)
+
+
+@nb.njit(cache=True, inline="always")
+def _trust_of(match, m, n):
+    k = match.shape[2]
+    n_present = 0
+    n_close = 0
+    n_far = 0
+    for i in range(k):
+        c = match[m, n, i]
+        if c != ABSENT:
+            n_present += 1
+        if c == CLOSE:
+            n_close += 1
+        elif c == FAR:
+            n_far += 1
+    if n_present == 0:
+        return TRUSTED0
+    if n_close == 1:
+        return TRUSTED1
+    if n_close >= 2:
+        return UNTRUSTED2
+    if n_far >= 1:
+        return UNTRUSTED3
+    return UNTRUSTED1
+
+
+@nb.njit(cache=True, parallel=True)
+def _trust(match, out):
+    h, w, _ = match.shape
+    for m in nb.prange(h):
+        for n in range(w):
+            out[m, n] = _trust_of(match, m, n)
+
+
+def trust_from_matches(match):
+    """Combine per-candidate match classes (..., K) uint8 into trust classes (...) uint8.
+
+    >>> trust_from_matches(np.array([[CLOSE, FAR], [FAR, NONE], [NONE, ABSENT]]))
+    array([1, 4, 2], dtype=uint8)
+    """
+    match = np.asarray(match, dtype=np.uint8)
+    shape = match.shape[:-1]
+    m3 = np.ascontiguousarray(match.reshape((1, -1, match.shape[-1])))
+    out = np.empty(m3.shape[:2], np.uint8)
+    _trust(m3, out)
+    return out.reshape(shape)
+
+
+@nb.njit(cache=True, parallel=True)
+def _choose(points, match, distance, tpair, idx, pt, dd):
+    h, w, k, _ = points.shape
+    for m in nb.prange(h):
+        for n in range(w):
+            best = np.inf
+            bi = -1
+            first = -1
+            for i in range(k):
+                if match[m, n, i] == ABSENT:
+                    continue
+                if first < 0:
+                    first = i
+                d = distance[m, n, i]
+                if d == d:
+                    score = d / tpair[m, n, i]
+                    if score < best:
+                        best = score
+                        bi = i
+            if bi < 0:
+                bi = first
+            idx[m, n] = bi
+            if bi < 0:
+                for c in range(3):
+                    pt[m, n, c] = np.nan
+                dd[m, n] = np.nan
+            else:
+                for c in range(3):
+                    pt[m, n, c] = points[m, n, bi, c]
+                dd[m, n] = distance[m, n, bi]
+
+
+@nb.njit(cache=True, parallel=True, fastmath={"contract", "arcp"})
+def _match(p1, sig1, p2, sig2, R, tv, K2, dist2, w2, h2, radius, t_fixed, t_sigma, use_sigma,
+           distance, tpair, match, pix, k2_of):
+    h1, w1, k1n, _ = p1.shape
+    k2n = p2.shape[2]
+    fx, skew, cx, fy, cy = K2[0, 0], K2[0, 1], K2[0, 2], K2[1, 1], K2[1, 2]
+    d_k1, d_k2, d_p1, d_p2, d_k3 = dist2[0], dist2[1], dist2[2], dist2[3], dist2[4]
+    for m in nb.prange(h1):
+        for n in range(w1):
+            for i in range(k1n):
+                X, Y, Z = p1[m, n, i, 0], p1[m, n, i, 1], p1[m, n, i, 2]
+                distance[m, n, i] = np.nan
+                tpair[m, n, i] = np.nan
+                pix[m, n, i, 0] = -1
+                pix[m, n, i, 1] = -1
+                k2_of[m, n, i] = -1
+                if not (X == X):
+                    match[m, n, i] = ABSENT
+                    continue
+                match[m, n, i] = NONE
+                x2 = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z + tv[0]
+                y2 = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z + tv[1]
+                z2 = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + tv[2]
+                if z2 <= 1e-9:
+                    continue
+                xn, yn = x2 / z2, y2 / z2
+                r2 = xn * xn + yn * yn
+                radial = 1.0 + r2 * (d_k1 + r2 * (d_k2 + r2 * d_k3))
+                xd = xn * radial + 2.0 * d_p1 * xn * yn + d_p2 * (r2 + 2.0 * xn * xn)
+                yd = yn * radial + d_p1 * (r2 + 2.0 * yn * yn) + 2.0 * d_p2 * xn * yn
+                u = fx * xd + skew * yd + cx
+                v = fy * yd + cy
+                if not (u > -0.5 and u < w2 - 0.5 and v > -0.5 and v < h2 - 0.5):
+                    continue
+                n2 = int(math.floor(u + 0.5))
+                m2 = int(math.floor(v + 0.5))
+                pix[m, n, i, 0] = m2
+                pix[m, n, i, 1] = n2
+                best = np.inf
+                best_d = np.nan
+                best_t = np.nan
+                best_k = -1
+                for mm in range(max(0, m2 - radius), min(h2, m2 + radius + 1)):
+                    for nn in range(max(0, n2 - radius), min(w2, n2 + radius + 1)):
+                        for j in range(k2n):
+                            qx = p2[mm, nn, j, 0]
+                            if not (qx == qx):
+                                continue
+                            dx = qx - X
+                            dy = p2[mm, nn, j, 1] - Y
+                            dz = p2[mm, nn, j, 2] - Z
+                            d2 = dx * dx + dy * dy + dz * dz
+                            if use_sigma:
+                                s1 = sig1[m, n, i]
+                                s2 = sig2[mm, nn, j]
+                                t2 = t_sigma * t_sigma * (s1 * s1 + s2 * s2)
+                            else:
+                                t2 = t_fixed * t_fixed
+                            score = d2 / t2  # (d / t)^2: no square root in the loop
+                            if score < best:
+                                best = score
+                                best_d = d2
+                                best_t = t2
+                                best_k = (mm * w2 + nn) * k2n + j
+                if best_k >= 0:
+                    distance[m, n, i] = math.sqrt(best_d)
+                    tpair[m, n, i] = math.sqrt(best_t)
+                    k2_of[m, n, i] = best_k
+                    match[m, n, i] = CLOSE if best < 1.0 else FAR
+
+
+def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=None,
+                     sigma=None, other_sigma=None, t_sigma=None, radius_px=1):
+    """Close / Far / None for every candidate of one camera against the other camera.
+
+    Parameters
+    ----------
+    points : (H1, W1, K1, 3) candidates of the checked camera, camera 1's frame (NaN: none)
+    other_points : (H2, W2, K2, 3) the other camera's candidates, camera 1's frame
+    other : the other camera's Device (intrinsics, distortion, size)
+    T_other_cam1 : 4x4, camera 1's frame -> the other camera's frame
+    t_mm : fixed threshold (mm); or give `sigma`, `other_sigma` (per candidate, mm) and
+        `t_sigma` for ``t = t_sigma * sqrt(sigma1^2 + sigma2^2)``
+    radius_px : search the projected pixel and its neighbours within this radius
+
+    Returns
+    -------
+    dict: match (H1, W1, K1) uint8 (ABSENT/CLOSE/FAR/NONE), distance (H1, W1, K1) float32
+    mm to the closest other candidate (NaN for None), t_mm (H1, W1, K1) float32 the
+    threshold used, pixel (H1, W1, K1, 2) int16 (row, col) in the other image (-1 outside),
+    other_index (H1, W1, K1) int32 flat index (m2 * W2 + n2) * K2 + k2 of the closest.
+    """
+    p1 = np.ascontiguousarray(points, dtype=np.float32)
+    p2 = np.ascontiguousarray(other_points, dtype=np.float32)
+    if p1.ndim != 4 or p1.shape[-1] != 3 or p2.ndim != 4 or p2.shape[-1] != 3:
+        raise ValueError("`points` and `other_points` must be (H, W, K, 3)")
+    if p2.shape[:2] != (other.height, other.width):
+        raise ValueError(f"`other_points` is {p2.shape[:2]}, but camera {other.name!r} is "
+                         f"{(other.height, other.width)}")
+    if radius_px < 0:
+        raise ValueError("`radius_px` must be >= 0")
+    use_sigma = t_mm is None
+    if use_sigma:
+        if sigma is None or other_sigma is None or t_sigma is None:
+            raise ValueError("give `t_mm`, or `sigma`, `other_sigma` and `t_sigma`")
+        s1 = np.ascontiguousarray(sigma, dtype=np.float32)
+        s2 = np.ascontiguousarray(other_sigma, dtype=np.float32)
+        if s1.shape != p1.shape[:3] or s2.shape != p2.shape[:3]:
+            raise ValueError("`sigma` arrays must match the candidates' (H, W, K)")
+        tf, ts = 1.0, float(t_sigma)
+    else:
+        if not t_mm > 0:
+            raise ValueError(f"`t_mm` must be positive, got {t_mm}")
+        s1 = np.zeros((1, 1, 1), np.float32)
+        s2 = s1
+        tf, ts = float(t_mm), 0.0
+    T = np.asarray(T_other_cam1, dtype=np.float64)
+    h1, w1, k1 = p1.shape[:3]
+    distance = np.empty((h1, w1, k1), np.float32)
+    tpair = np.empty((h1, w1, k1), np.float32)
+    match = np.empty((h1, w1, k1), np.uint8)
+    pix = np.empty((h1, w1, k1, 2), np.int16)
+    k2_of = np.empty((h1, w1, k1), np.int32)
+    _match(p1, s1, p2, s2, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]),
+           other.K, np.ascontiguousarray(other.dist), other.width, other.height,
+           int(radius_px), tf, ts, use_sigma, distance, tpair, match, pix, k2_of)
+    return {"match": match, "distance": distance, "t_mm": tpair, "pixel": pix,
+            "other_index": k2_of}
+
+
+def choose(points, match, distance, t_mm):
+    """Per pixel: index of the chosen candidate, its point and its distance.
+
+    The chosen candidate minimises distance / t among those with a match; where none
+    matched it is the strongest present one (the first present); -1 with no candidate.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float32)
+    h, w = points.shape[:2]
+    idx = np.empty((h, w), np.int8)
+    pt = np.empty((h, w, 3), np.float32)
+    dd = np.empty((h, w), np.float32)
+    _choose(points, np.ascontiguousarray(match, dtype=np.uint8),
+            np.ascontiguousarray(distance, dtype=np.float32),
+            np.ascontiguousarray(np.broadcast_to(t_mm, distance.shape), dtype=np.float32),
+            idx, pt, dd)
+    return idx, pt, dd
+
+
+def crosscheck_camera(points, other_points, other: Device, T_other_cam1, **kw):
+    """Match, trust class and choice for one camera; see `match_candidates` for `kw`."""
+    res = match_candidates(points, other_points, other, T_other_cam1, **kw)
+    res["trust"] = trust_from_matches(res["match"])
+    res["chosen"], res["chosen_point"], res["chosen_distance"] = choose(
+        np.asarray(points, np.float32), res["match"], res["distance"], res["t_mm"])
+    return res
+
+
+def fuse_points(chosen_point, other_points, other_index, chosen):
+    """Mean of a Trusted1 point and its matched candidate in the other camera.
+
+    `other_index` (H, W, K) from `match_candidates`, `chosen` (H, W) the chosen index.
+    Returns (H, W, 3) float32 (NaN where no match).
+    """
+    op = np.asarray(other_points, np.float32).reshape(-1, 3)
+    safe = np.maximum(chosen, 0)[..., None].astype(np.intp)
+    flat = np.take_along_axis(other_index, safe, axis=2)[..., 0]
+    ok = (chosen >= 0) & (flat >= 0)
+    partner = np.where(ok[..., None], op[np.maximum(flat, 0)], np.nan)
+    return ((chosen_point + partner) / 2).astype(np.float32)
+
+
+def direction_agreement(trust, chosen_pixel, other_trust):
+    """Do the two directions agree? For each Trusted1 pixel of one camera, the class of
+    the other camera's pixel its chosen point projects to (`chosen_pixel` (H, W, 2) row,
+    col; -1 outside). Returns counts {class name: n}."""
+    trust1 = trust
+    trust2 = other_trust
+    m2 = chosen_pixel[..., 0]
+    n2 = chosen_pixel[..., 1]
+    ok = (trust1 == TRUSTED1) & (m2 >= 0)
+    cls = trust2[m2[ok], n2[ok]]
+    return {TRUST_NAMES[c]: int((cls == c).sum()) for c in range(len(TRUST_NAMES))}
+
+
+def class_colours(trust):
+    """RGB (..., 3) uint8 image of trust classes, paper Fig. 11 colours."""
+    return TRUST_COLOURS[np.asarray(trust)]

@@ -1,0 +1,231 @@
+"""Evaluation: labels, rates, depth correctness, plane precision, baselines (DESIGN §4).
+
+A *method's output* is a boolean map of the pixels for which it reports a point, plus the
+points. Every pixel carries a label: positive, negative or excluded (don't care). Then
+
+    FPR = FP / (FP + TN),   FNR = FN / (TP + FN)
+
+and, on the reported positives, the **wrong-depth rate**: the fraction farther than a
+tolerance from the true surface (a presence-only metric hides a point reported at the
+wrong depth on a real surface).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+POSITIVE, NEGATIVE, EXCLUDED = 1, 0, 2
+
+
+# --------------------------------------------------------------------------- labels
+
+
+def boundary_pixels(sees_surface, depth_mm, *, jump_mm):
+    """Pixels on a silhouette: their 3 x 3 neighbourhood holds both a surface and open
+    water, or depths more than `jump_mm` apart. Their truth is that of the centre ray,
+    but their signal mixes both sides."""
+    sees = np.asarray(sees_surface).astype(bool)
+    z = np.where(sees, np.asarray(depth_mm, np.float64), np.nan)
+    h, w = sees.shape
+    ps = np.pad(sees, 1, mode="edge")
+    pz = np.pad(z, 1, mode="edge")
+    any_s = np.zeros((h, w), bool)
+    all_s = np.ones((h, w), bool)
+    zmax = np.full((h, w), -np.inf)
+    zmin = np.full((h, w), np.inf)
+    for dm in range(3):
+        for dn in range(3):
+            s_ = ps[dm:dm + h, dn:dn + w]
+            z_ = pz[dm:dm + h, dn:dn + w]
+            any_s |= s_
+            all_s &= s_
+            zmax = np.fmax(zmax, z_)
+            zmin = np.fmin(zmin, z_)
+    with np.errstate(invalid="ignore"):
+        jump = (zmax - zmin) > jump_mm
+    return (any_s & ~all_s) | jump
+
+
+def labels_from_truth(sees_surface, lit, seen_by_other, *, detectable=None, boundary=None):
+    """Per-pixel labels from simulator truth.
+
+    Positive: the pixel sees a surface that the projector lights and the other camera sees
+    (what clear water measures with both cameras; `detectable` can narrow it further).
+    Negative: the pixel sees void (open water): any point there is false.
+    Excluded: a surface that is not both lit and seen by the other camera (a projector
+    shadow, which forward-scattered light can still light correctly, or a surface hidden
+    from the other camera: no void, yet not verifiable), a positive-by-geometry pixel
+    outside `detectable`, or a `boundary` pixel (see `boundary_pixels`).
+    """
+    sees = np.asarray(sees_surface).astype(bool)
+    lit = np.asarray(lit).astype(bool)
+    other = np.asarray(seen_by_other).astype(bool)
+    lab = np.full(sees.shape, NEGATIVE, np.uint8)
+    lab[sees] = EXCLUDED
+    pos = sees & lit & other
+    if detectable is not None:
+        lab[pos & ~detectable] = EXCLUDED
+        pos = pos & detectable
+    lab[pos] = POSITIVE
+    if boundary is not None:
+        lab[np.asarray(boundary, bool)] = EXCLUDED
+    return lab
+
+
+def labels_from_reference(ref_trusted, ref_reported):
+    """Labels from a clear-water reference processed by the same pipeline (the paper's
+    protocol): positive where the reference is Trusted1, excluded where the reference
+    reports a point that is not verified (e.g. hidden from the other camera), negative
+    elsewhere."""
+    lab = np.full(np.shape(ref_trusted), NEGATIVE, np.uint8)
+    lab[np.asarray(ref_reported, bool)] = EXCLUDED
+    lab[np.asarray(ref_trusted, bool)] = POSITIVE
+    return lab
+
+
+# --------------------------------------------------------------------------- rates
+
+
+def rates(reported, labels, *, points=None, true_points=None, tol_mm=None):
+    """Confusion counts, FPR, FNR and depth correctness of one method's output.
+
+    `reported` (H, W) bool; `labels` (H, W) from `labels_from_*`. With `points`,
+    `true_points` (H, W, 3) and `tol_mm` (scalar or (H, W)), the reported positives are
+    also checked for depth: wrong if |point - truth| > tol_mm.
+    """
+    rep = np.asarray(reported, bool)
+    pos = labels == POSITIVE
+    neg = labels == NEGATIVE
+    tp = int((rep & pos).sum())
+    fn = int((~rep & pos).sum())
+    fp = int((rep & neg).sum())
+    tn = int((~rep & neg).sum())
+    out = {"TP": tp, "FN": fn, "FP": fp, "TN": tn, "reported": int(rep.sum()),
+           "excluded_reported": int((rep & (labels == EXCLUDED)).sum()),
+           "FPR": fp / (fp + tn) if fp + tn else float("nan"),
+           "FNR": fn / (tp + fn) if tp + fn else float("nan")}
+    if points is not None and true_points is not None and tol_mm is not None:
+        sel = rep & pos
+        err = np.linalg.norm(np.asarray(points, np.float64)[sel]
+                             - np.asarray(true_points, np.float64)[sel], axis=-1)
+        tol = np.broadcast_to(np.asarray(tol_mm, np.float64), rep.shape)[sel]
+        wrong = ~(err <= tol)  # NaN counts as wrong
+        dz = np.abs(np.asarray(points)[sel][:, 2] - np.asarray(true_points)[sel][:, 2])
+        good = ~wrong
+        out.update(wrong_depth=int(wrong.sum()),
+                   wrong_depth_rate=float(wrong.mean()) if sel.any() else float("nan"),
+                   depth_error_median_mm=float(np.median(dz[good])) if good.any()
+                   else float("nan"),
+                   depth_error_rms_mm=float(np.sqrt(np.mean(dz[good] ** 2))) if good.any()
+                   else float("nan"),
+                   tolerance_mm=float(np.median(tol)) if sel.any() else float("nan"))
+    return out
+
+
+def roc_curve(amplitude, valid, labels, thresholds):
+    """Baseline ROC: for each amplitude threshold, (FPR, TPR) of 'valid & amplitude >= thr'."""
+    pos = labels == POSITIVE
+    neg = labels == NEGATIVE
+    a = np.where(valid, amplitude, -np.inf)
+    npos, nneg = max(int(pos.sum()), 1), max(int(neg.sum()), 1)
+    fpr, tpr = [], []
+    for t in thresholds:
+        r = a >= t
+        fpr.append(float((r & neg).sum()) / nneg)
+        tpr.append(float((r & pos).sum()) / npos)
+    return np.asarray(fpr), np.asarray(tpr)
+
+
+# --------------------------------------------------------------------------- baselines
+
+
+def strongest_peak(points, amplitude, *, threshold):
+    """The paper's baseline: the strongest candidate (index 0) if it passed the depth gate
+    (finite point) and its amplitude >= threshold. Returns (reported (H, W), points)."""
+    p0 = np.asarray(points)[:, :, 0, :]
+    a0 = np.asarray(amplitude)[:, :, 0]
+    rep = np.isfinite(p0[..., 0]) & (a0 >= threshold)
+    return rep, p0
+
+
+def statistical_outlier_filter(points, reported, *, nb_neighbors=20, std_ratio=2.0,
+                               window=7):
+    """Statistical outlier removal (Open3D/PCL semantics) on an organised cloud.
+
+    Each reported point's mean distance to its `nb_neighbors` nearest reported points is
+    computed among the points of a `window` x `window` pixel neighbourhood (an organised
+    cloud's 3D neighbours are its image neighbours); points whose mean distance exceeds
+    ``mean + std_ratio * std`` over the cloud are removed. Returns the kept mask.
+    """
+    P = np.asarray(points, np.float32)
+    rep = np.asarray(reported, bool)
+    h, w = rep.shape
+    r = window // 2
+    pad = np.pad(np.where(rep[..., None], P, np.nan), ((r, r), (r, r), (0, 0)),
+                 constant_values=np.nan)
+    dists = []
+    for dm in range(-r, r + 1):
+        for dn in range(-r, r + 1):
+            if dm == 0 and dn == 0:
+                continue
+            q = pad[r + dm:r + dm + h, r + dn:r + dn + w]
+            dists.append(np.linalg.norm(q - P, axis=-1))
+    D = np.stack(dists)  # (window^2 - 1, H, W), NaN where no neighbour
+    D = np.where(np.isnan(D), np.inf, D)
+    k = min(int(nb_neighbors), D.shape[0])
+    near = np.partition(D, k - 1, axis=0)[:k]
+    finite = np.isfinite(near)
+    cnt = finite.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_d = np.where(cnt > 0, np.where(finite, near, 0).sum(axis=0) / cnt, np.inf)
+    vals = mean_d[rep & np.isfinite(mean_d)]
+    if vals.size == 0:
+        return np.zeros_like(rep)
+    limit = vals.mean() + std_ratio * vals.std()
+    return rep & (mean_d <= limit)
+
+
+# --------------------------------------------------------------------------- planes
+
+
+def fit_plane(points):
+    """Least-squares plane through (N, 3) points -> (unit normal, centroid, residuals)."""
+    P = np.asarray(points, np.float64)
+    c = P.mean(axis=0)
+    _, _, vt = np.linalg.svd(P - c, full_matrices=False)
+    nrm = vt[-1]
+    return nrm, c, (P - c) @ nrm
+
+
+def planar_surfaces(true_points, surface_id, *, max_rms_mm=0.01, min_points=50):
+    """Surface ids whose true points lie on a plane (RMS residual < max_rms_mm)."""
+    out = []
+    for sid in np.unique(surface_id[surface_id >= 0]):
+        sel = (surface_id == sid) & np.isfinite(true_points[..., 0])
+        if sel.sum() < min_points:
+            continue
+        _, _, res = fit_plane(true_points[sel])
+        if np.sqrt(np.mean(res ** 2)) < max_rms_mm:
+            out.append(int(sid))
+    return out
+
+
+def plane_precision(points, reported, surface_id, sid, *, true_points=None, min_points=30):
+    """Precision on a planar surface: std of the reported points about their own fitted
+    plane (the paper's Fig. 12 measure); with `true_points`, also the mean offset from the
+    true plane. Points more than 5 robust sigmas off the plane are dropped first."""
+    sel = np.asarray(reported, bool) & (surface_id == sid) & np.isfinite(points[..., 0])
+    n = int(sel.sum())
+    if n < min_points:
+        return {"points": n, "precision_mm": float("nan"), "offset_mm": float("nan")}
+    P = points[sel].astype(np.float64)
+    nrm, c, res = fit_plane(P)
+    mad = 1.4826 * np.median(np.abs(res - np.median(res)))
+    keep = np.abs(res - np.median(res)) <= 5 * max(mad, 1e-6)
+    nrm, c, res = fit_plane(P[keep])
+    out = {"points": n, "inliers": int(keep.sum()), "precision_mm": float(res.std())}
+    if true_points is not None:
+        tsel = (surface_id == sid) & np.isfinite(true_points[..., 0])
+        tn, tc, _ = fit_plane(true_points[tsel])
+        out["offset_mm"] = float(np.mean((P[keep] - tc) @ tn))
+    return out

@@ -1,0 +1,278 @@
+"""Camera ray x projector column -> 3D point (paper Fig. 8, step 3).
+
+A peak gives a (sub-pixel) projector column u. Without lens distortion the column is a
+plane through the projector's centre and the point is a ray-plane intersection. With
+distortion (OpenCV k1 k2 p1 p2 k3) the set of points that project to column u is *not* a
+plane: the distorted column depends on the point's row too. We therefore solve, for every
+camera pixel's ray X(s) = C + s d (lens distortion of the camera removed), the scalar
+equation
+
+    u_projector(X(s)) = u        (the full distorted projection, `geometry.project`)
+
+by Newton's method on s, starting from the ray's intersection with the undistorted
+plane x/z = (u - cx) / fx. The derivative du/ds is analytic (chain rule through the
+distortion polynomial); 2-4 steps reach 1e-6 px. The residual |u(X) - u| is recorded,
+and the projector row v of the solution tells whether the point lies inside the
+projector's field at all (a column solution outside it is not a lit point).
+
+Everything is vectorised over candidates in compiled loops (numba); rays are computed
+once per calibration with the same Newton undistortion as `geometry.undistort_normalized`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from ..models import Calibration, Device
+
+# status codes of a candidate (uint8); 0 is a valid point
+OK = 0
+NO_PEAK = 1
+OUT_OF_GATE = 2
+OUT_OF_FIELD = 3
+NO_SOLUTION = 4
+AMBIGUOUS = 5
+STATUS_NAMES = {OK: "ok", NO_PEAK: "no peak", OUT_OF_GATE: "outside the depth gate",
+                OUT_OF_FIELD: "outside the projector's field", NO_SOLUTION: "no solution",
+                AMBIGUOUS: "ambiguous line (several in the depth gate)"}
+
+
+# --------------------------------------------------------------------------- rays
+
+
+@nb.njit(cache=True, inline="always")
+def _distort(x, y, k1, k2, p1, p2, k3):
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return xd, yd
+
+
+@nb.njit(cache=True, parallel=True)
+def _rays(width, height, fx, fy, cx, cy, skew, dist, R, out):
+    k1, k2, p1, p2, k3 = dist[0], dist[1], dist[2], dist[3], dist[4]
+    for m in nb.prange(height):
+        for n in range(width):
+            yd = (m - cy) / fy
+            xd = (n - cx - skew * yd) / fx
+            x, y = xd, yd
+            for _ in range(50):
+                r2 = x * x + y * y
+                radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+                fxd, fyd = _distort(x, y, k1, k2, p1, p2, k3)
+                ex, ey = fxd - xd, fyd - yd
+                if abs(ex) < 1e-13 and abs(ey) < 1e-13:
+                    break
+                j11 = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
+                j12 = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+                j22 = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+                det = j11 * j22 - j12 * j12
+                x -= (j22 * ex - j12 * ey) / det
+                y -= (-j12 * ex + j11 * ey) / det
+            nrm = math.sqrt(x * x + y * y + 1.0)
+            dx, dy, dz = x / nrm, y / nrm, 1.0 / nrm
+            for i in range(3):
+                out[m, n, i] = R[i, 0] * dx + R[i, 1] * dy + R[i, 2] * dz
+
+
+def camera_rays(cal: Calibration, camera: str):
+    """Origin (3,) and unit ray directions (H, W, 3) of every pixel, in camera 1's frame.
+
+    Same model as `geometry.pixels_to_rays` (Newton undistortion), compiled and parallel.
+    """
+    dev: Device = cal[camera]
+    K = dev.K
+    out = np.empty((dev.height, dev.width, 3), np.float64)
+    R = np.ascontiguousarray(dev.T_cam1_dev[:3, :3])
+    _rays(dev.width, dev.height, K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1],
+          np.ascontiguousarray(dev.dist), R, out)
+    return dev.T_cam1_dev[:3, 3].copy(), out
+
+
+# --------------------------------------------------------------------------- solve
+
+
+@nb.njit(cache=True, inline="always")
+def _project_u(X, Y, Z, fx, skew, cx, fy, cy, k1, k2, p1, p2, k3):
+    x = X / Z
+    y = Y / Z
+    xd, yd = _distort(x, y, k1, k2, p1, p2, k3)
+    return fx * xd + skew * yd + cx, fy * yd + cy
+
+
+@nb.njit(cache=True, inline="always")
+def _solve_one(cx_, cy_, cz_, dx, dy, dz, u, pfx, pskew, pcx, pfy, pcy, k1, k2, p1, p2, k3,
+               iterations, tol):
+    """Ray (origin c, direction d, projector frame) meets distorted column u.
+
+    Returns (s, residual_px, v) or s = NaN when there is no solution in front of both.
+    """
+    xn = (u - pcx) / pfx  # the undistorted plane x = xn z (skew ignored for the start)
+    den = dx - xn * dz
+    if abs(den) < 1e-12:
+        return np.nan, np.nan, np.nan
+    s = -(cx_ - xn * cz_) / den
+    res = np.inf
+    v = np.nan
+    for _ in range(iterations):
+        X = cx_ + s * dx
+        Y = cy_ + s * dy
+        Z = cz_ + s * dz
+        if Z <= 1e-9 or s <= 0.0:
+            return np.nan, np.nan, np.nan
+        x = X / Z
+        y = Y / Z
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        uu = pfx * xd + pskew * yd + pcx
+        v = pfy * yd + pcy
+        f = uu - u
+        res = abs(f)
+        if res < tol:
+            break
+        # chain rule: d(x, y)/ds, then d(xd, yd)/d(x, y), then du/ds
+        dxs = (dx * Z - X * dz) / (Z * Z)
+        dys = (dy * Z - Y * dz) / (Z * Z)
+        a11 = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
+        a12 = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+        a22 = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+        dxd = a11 * dxs + a12 * dys
+        dyd = a12 * dxs + a22 * dys
+        dus = pfx * dxd + pskew * dyd
+        if dus == 0.0:
+            return np.nan, np.nan, np.nan
+        s -= f / dus
+    if s <= 0.0:
+        return np.nan, np.nan, np.nan
+    return s, res, v
+
+
+@nb.njit(cache=True, parallel=True)
+def _triangulate(origin, rays, columns, spacing, nlines, Rp, tp, pK, pdist, pw, ph,
+                 zmin, zmax, iterations, tol, points, residual, row, line, status):
+    h, w, k = columns.shape
+    pfx, pskew, pcx = pK[0, 0], pK[0, 1], pK[0, 2]
+    pfy, pcy = pK[1, 1], pK[1, 2]
+    k1, k2, p1, p2, k3 = pdist[0], pdist[1], pdist[2], pdist[3], pdist[4]
+    # camera centre in the projector's frame
+    ocx = Rp[0, 0] * origin[0] + Rp[0, 1] * origin[1] + Rp[0, 2] * origin[2] + tp[0]
+    ocy = Rp[1, 0] * origin[0] + Rp[1, 1] * origin[1] + Rp[1, 2] * origin[2] + tp[1]
+    ocz = Rp[2, 0] * origin[0] + Rp[2, 1] * origin[1] + Rp[2, 2] * origin[2] + tp[2]
+    for m in nb.prange(h):
+        for n in range(w):
+            d0, d1, d2 = rays[m, n, 0], rays[m, n, 1], rays[m, n, 2]
+            dx = Rp[0, 0] * d0 + Rp[0, 1] * d1 + Rp[0, 2] * d2
+            dy = Rp[1, 0] * d0 + Rp[1, 1] * d1 + Rp[1, 2] * d2
+            dz = Rp[2, 0] * d0 + Rp[2, 1] * d1 + Rp[2, 2] * d2
+            for i in range(k):
+                u0 = columns[m, n, i]
+                for c in range(3):
+                    points[m, n, i, c] = np.nan
+                residual[m, n, i] = np.nan
+                row[m, n, i] = np.nan
+                line[m, n, i] = -1
+                if not (u0 == u0):
+                    status[m, n, i] = NO_PEAK
+                    continue
+                found = 0
+                best_status = NO_SOLUTION
+                for j in range(nlines):
+                    u = u0 + j * spacing
+                    s, res, v = _solve_one(ocx, ocy, ocz, dx, dy, dz, u, pfx, pskew, pcx, pfy,
+                                           pcy, k1, k2, p1, p2, k3, iterations, tol)
+                    if not (s == s):
+                        continue
+                    if v < -0.5 or v > ph - 0.5:
+                        if best_status == NO_SOLUTION:
+                            best_status = OUT_OF_FIELD
+                        continue
+                    z = origin[2] + s * d2
+                    if z < zmin or z > zmax:
+                        if best_status != OK:
+                            best_status = OUT_OF_GATE
+                        continue
+                    found += 1
+                    best_status = OK
+                    points[m, n, i, 0] = origin[0] + s * d0
+                    points[m, n, i, 1] = origin[1] + s * d1
+                    points[m, n, i, 2] = z
+                    residual[m, n, i] = res
+                    row[m, n, i] = v
+                    line[m, n, i] = j
+                if found > 1:  # several lines of the frame fall in the gate: refuse to guess
+                    for c in range(3):
+                        points[m, n, i, c] = np.nan
+                    residual[m, n, i] = np.nan
+                    row[m, n, i] = np.nan
+                    line[m, n, i] = -1
+                    status[m, n, i] = AMBIGUOUS
+                else:
+                    status[m, n, i] = best_status
+
+
+def triangulate_columns(origin, rays, columns, projector: Device, T_projector_cam1, *,
+                        depth_range_mm, lines_per_frame=1, spacing_px=0.0, iterations=8,
+                        tol_px=1e-6):
+    """Intersect camera rays with distorted projector columns.
+
+    Parameters
+    ----------
+    origin : (3,) camera centre in camera 1's frame (mm)
+    rays : (H, W, 3) unit ray directions in camera 1's frame
+    columns : (H, W, K) projector column of each candidate (px, pixel-centre; NaN: none).
+        With several lines per frame this is the column of the first line; line j adds
+        ``j * spacing_px`` and the one line whose point lies in the depth gate is kept.
+    projector : the projector Device (inverse camera)
+    T_projector_cam1 : 4x4, camera 1's frame -> projector frame
+    depth_range_mm : (min, max) gate on z in camera 1's frame
+
+    Returns
+    -------
+    dict with points (H, W, K, 3) float32 mm in camera 1's frame (NaN where invalid),
+    residual_px (H, W, K) float32, projector_row (H, W, K) float32, line (H, W, K) int8,
+    status (H, W, K) uint8 (see STATUS_NAMES).
+    """
+    columns = np.ascontiguousarray(columns, dtype=np.float64)
+    if columns.ndim != 3:
+        raise ValueError(f"`columns` must be (H, W, K), got shape {columns.shape}")
+    rays = np.ascontiguousarray(rays, dtype=np.float64)
+    if rays.shape != columns.shape[:2] + (3,):
+        raise ValueError(f"`rays` {rays.shape} does not match `columns` {columns.shape}")
+    zmin, zmax = (float(v) for v in depth_range_mm)
+    if not zmax > zmin:
+        raise ValueError("`depth_range_mm` must be (min, max) with max > min")
+    if lines_per_frame < 1:
+        raise ValueError("`lines_per_frame` must be >= 1")
+    h, w, k = columns.shape
+    T = np.asarray(T_projector_cam1, dtype=np.float64)
+    points = np.empty((h, w, k, 3), np.float32)
+    residual = np.empty((h, w, k), np.float32)
+    row = np.empty((h, w, k), np.float32)
+    line = np.empty((h, w, k), np.int8)
+    status = np.empty((h, w, k), np.uint8)
+    _triangulate(np.asarray(origin, np.float64), rays, columns, float(spacing_px),
+                 int(lines_per_frame), np.ascontiguousarray(T[:3, :3]),
+                 np.ascontiguousarray(T[:3, 3]), projector.K, np.ascontiguousarray(projector.dist),
+                 projector.width, projector.height, zmin, zmax, int(iterations), float(tol_px),
+                 points, residual, row, line, status)
+    return {"points": points, "residual_px": residual, "projector_row": row, "line": line,
+            "status": status}
+
+
+def depth_sigma_mm(z_mm, *, focal_px, baseline_mm, column_sigma_px):
+    """Predicted depth uncertainty of a camera-projector pair: Z^2 / (f B) x sigma_u.
+
+    `focal_px` is the projector's focal length in columns, `baseline_mm` the distance
+    between the camera's and the projector's centres, `column_sigma_px` the uncertainty
+    of the measured column (projector px).
+    """
+    z = np.asarray(z_mm, dtype=np.float64)
+    return z * z / (float(focal_px) * float(baseline_mm)) * np.asarray(column_sigma_px)

@@ -1,0 +1,187 @@
+"""`crosscheck`: candidate points of both cameras -> trust class per pixel (kind 'crosscheck').
+
+Runs `core.crosscheck` from camera 1's side (the reference) and from camera 2's side, and
+reports whether the two directions agree. Writes, next to the HDF5 output:
+
+    <stem>_trusted.ply   camera 1's Trusted1 points (green), chosen candidate
+    <stem>_classes.ply   every camera-1 candidate, coloured by its pixel's trust class
+                         (paper Fig. 11), with scalars trust, candidate, match, amplitude
+    <stem>_classes.png   class maps of camera 1 | camera 2
+
+Threshold t: processing.crosscheck.t_mode ``fixed`` uses t_mm; ``depth`` uses
+``t = t_sigma x sqrt(s1^2 + s2^2)`` with each candidate's predicted depth uncertainty
+``s = Z^2 / (f_p B) x sigma_u``: Z its depth in its camera, f_p the projector's focal
+length (columns), B the camera-projector baseline, and sigma_u its column uncertainty,
+``step_px x sqrt((width x noise / amplitude)^2 + FLOOR^2)`` (position noise of a peak of
+that width and SNR, plus a floor for interpolation bias and calibration).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import load_rig
+from ..core.crosscheck import (TRUST_COLOURS, TRUST_NAMES, TRUSTED1, class_colours,
+                               crosscheck_camera, direction_agreement, fuse_points)
+from ..core.figures import class_map_image
+from ..core.geometry import transform
+from ..core.triangulation import depth_sigma_mm
+from ..errors import InputError
+from ..io.calibration import read_calibration
+from ..io.hdf5 import ArtifactWriter, read_artifact
+from ..io.images import write_png
+from ..io.ply import write_ply
+from ..models import Sequence
+from .common import QUIET, Reporter, provenance
+
+COLUMN_SIGMA_FLOOR_PX = 0.05  # projector px: interpolation bias + calibration floor
+
+
+@dataclass(frozen=True)
+class CrosscheckOptions:
+    """Overrides of the rig's processing.crosscheck (None: the rig's value)."""
+
+    t_mode: str | None = None
+    t_mm: float | None = None
+    t_sigma: float | None = None
+    radius_px: int | None = None
+    fuse: bool = False
+
+
+def candidate_sigma_mm(points, amplitude, width, *, cal, camera, noise_dn, step_px):
+    """Predicted depth uncertainty (mm) of every candidate of one camera (H, W, K)."""
+    dev = cal[camera]
+    proj = cal.projector
+    z = transform(dev.T_dev_cam1, points)[..., 2]
+    baseline = float(np.linalg.norm(dev.centre_cam1 - proj.centre_cam1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frames = width * noise_dn / amplitude
+    sigma_u = step_px * np.sqrt(np.nan_to_num(frames, nan=0.0) ** 2
+                                + (COLUMN_SIGMA_FLOOR_PX / step_px) ** 2)
+    return depth_sigma_mm(z, focal_px=proj.K[0, 0], baseline_mm=baseline,
+                          column_sigma_px=sigma_u).astype(np.float32)
+
+
+def run(rig_path, points_path, calibration_path, output,
+        options: CrosscheckOptions = CrosscheckOptions(), reporter: Reporter = QUIET) -> dict:
+    rig = load_rig(rig_path)
+    cal = read_calibration(calibration_path)
+    cc = rig.processing.crosscheck
+    t_mode = options.t_mode or cc.t_mode
+    t_mm = options.t_mm or cc.t_mm
+    t_sigma = options.t_sigma or cc.t_sigma
+    radius = cc.neighbourhood_px if options.radius_px is None else options.radius_px
+    params = {"t_mode": t_mode, "t_mm": t_mm, "t_sigma": t_sigma, "neighbourhood_px": radius,
+              "fuse": options.fuse, "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
+              "calibration": str(calibration_path), "rig": rig.name}
+    prov = provenance("crosscheck", params, [rig_path, points_path, calibration_path])
+    with read_artifact(points_path, "points") as pts:
+        pattrs = pts.attrs
+        cams = pattrs["cameras"]
+        if not {"cam1", "cam2"} <= set(cams):
+            raise InputError(f"{points_path}: the cross-check needs cam1 and cam2, it holds "
+                             f"{', '.join(cams)}")
+        seq = Sequence.from_dict(pattrs["sequence"])
+        data = {}
+        for cam in ("cam1", "cam2"):
+            if cam not in cal.devices:
+                raise InputError(f"{calibration_path}: has no camera {cam!r}")
+            data[cam] = {k: pts[f"{cam}/{k}"] for k in ("point", "amplitude", "width")}
+            data[cam]["noise_dn"] = float(pts.file[cam].attrs.get("noise_dn", np.nan))
+    if t_mode == "depth":
+        for cam in data:
+            d = data[cam]
+            d["sigma"] = candidate_sigma_mm(d["point"], d["amplitude"], d["width"], cal=cal,
+                                            camera=cam, noise_dn=d["noise_dn"],
+                                            step_px=seq.step_px)
+    res = {}
+    for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
+        kw = ({"t_mm": t_mm} if t_mode == "fixed" else
+              {"sigma": data[cam]["sigma"], "other_sigma": data[other]["sigma"],
+               "t_sigma": t_sigma})
+        res[cam] = crosscheck_camera(data[cam]["point"], data[other]["point"], cal[other],
+                                     cal.T(other, "cam1"), radius_px=radius, **kw)
+        if options.fuse:
+            res[cam]["fused_point"] = fuse_points(res[cam]["chosen_point"],
+                                                  data[other]["point"],
+                                                  res[cam]["other_index"], res[cam]["chosen"])
+    agreement = {}
+    for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
+        r = res[cam]
+        pix = np.take_along_axis(r["pixel"], np.maximum(r["chosen"], 0)[..., None, None]
+                                 .astype(np.intp), axis=2)[..., 0, :]
+        agreement[f"{cam}_trusted1_seen_by_{other}_as"] = direction_agreement(
+            r["trust"], pix, res[other]["trust"])
+    counts = {cam: {TRUST_NAMES[i]: int(c) for i, c in
+                    enumerate(np.bincount(res[cam]["trust"].ravel(),
+                                          minlength=len(TRUST_NAMES)))} for cam in res}
+    attrs = {k: pattrs[k] for k in ("capture", "ntu", "sequence", "peaks", "calibration")
+             if k in pattrs}
+    attrs.update(points=str(Path(points_path).resolve()), trust_names=json.dumps(TRUST_NAMES),
+                 trust_colours_rgb=json.dumps(TRUST_COLOURS.tolist()), t_mode=t_mode,
+                 t_mm=t_mm, t_sigma=t_sigma, neighbourhood_px=radius,
+                 agreement=json.dumps(agreement), class_counts=json.dumps(counts),
+                 cameras=json.dumps(["cam1", "cam2"]))
+    with ArtifactWriter(output, "crosscheck", prov, attrs=attrs) as w:
+        for cam in ("cam1", "cam2"):
+            _write_camera(w, cam, res[cam], data[cam])
+    out = Path(output)
+    stem = out.with_suffix("")
+    _write_plys(stem, res["cam1"], data["cam1"])
+    write_png(f"{stem}_classes.png", class_map_image(res["cam1"]["trust"],
+                                                     res["cam2"]["trust"]))
+    return {"counts": counts, "agreement": agreement, "t_mode": t_mode,
+            "files": [str(out), f"{stem}_trusted.ply", f"{stem}_classes.ply",
+                      f"{stem}_classes.png"]}
+
+
+def _write_camera(w, cam, r, d):
+    g = f"{cam}/"
+    w.put(g + "trust", r["trust"], units="class",
+          doc="trust class per pixel: " + ", ".join(f"{i} {n}" for i, n in
+                                                     enumerate(TRUST_NAMES)))
+    w.put(g + "match", r["match"], units="class",
+          doc="per candidate: 0 absent, 1 Close, 2 Far, 3 None")
+    w.put(g + "distance", r["distance"], units="mm",
+          doc="distance to the closest candidate of the other camera (NaN: None)")
+    w.put(g + "t_mm", r["t_mm"], units="mm", doc="Close/Far threshold used per candidate")
+    w.put(g + "other_pixel", r["pixel"], units="px",
+          doc="(row, col) of the candidate's projection in the other camera (-1: outside)")
+    w.put(g + "chosen", r["chosen"], units="index",
+          doc="chosen candidate (minimises the distance; strongest if none matched; -1)")
+    w.put(g + "chosen_point", r["chosen_point"], units="mm",
+          doc="the chosen candidate's point in camera 1's frame")
+    w.put(g + "chosen_distance", r["chosen_distance"], units="mm",
+          doc="the chosen candidate's distance to the other camera")
+    if "fused_point" in r:
+        w.put(g + "fused_point", r["fused_point"], units="mm",
+              doc="mean of the chosen point and its match in the other camera")
+    w.put(g + "point", d["point"], units="mm", doc="all candidates (camera 1's frame)")
+    w.put(g + "amplitude", d["amplitude"], units="DN", doc="candidate peak amplitude")
+    if "sigma" in d:
+        w.put(g + "sigma_mm", d["sigma"], units="mm", doc="predicted depth uncertainty")
+    w.set_attr("noise_dn", d["noise_dn"], group=cam)
+
+
+def _write_plys(stem, r, d):
+    trusted = r["trust"] == TRUSTED1
+    xyz = r["chosen_point"][trusted]
+    amp = np.take_along_axis(d["amplitude"], np.maximum(r["chosen"], 0)[..., None]
+                             .astype(np.intp), axis=2)[..., 0][trusted]
+    write_ply(f"{stem}_trusted.ply", xyz,
+              rgb=np.broadcast_to(TRUST_COLOURS[TRUSTED1], xyz.shape).astype(np.uint8),
+              scalars={"amplitude": amp.astype(np.float32),
+                       "distance": r["chosen_distance"][trusted]},
+              comments=["turbid3d crosscheck: camera 1 Trusted1 points, camera 1 frame (mm)"])
+    valid = np.isfinite(d["point"][..., 0])
+    trust = np.broadcast_to(r["trust"][..., None], valid.shape)
+    cand = np.broadcast_to(np.arange(valid.shape[2], dtype=np.uint8), valid.shape)
+    write_ply(f"{stem}_classes.ply", d["point"][valid], rgb=class_colours(trust[valid]),
+              scalars={"trust": trust[valid].astype(np.uint8), "candidate": cand[valid],
+                       "match": r["match"][valid], "amplitude": d["amplitude"][valid]},
+              comments=["turbid3d crosscheck: all camera 1 candidates by trust class: "
+                        + ", ".join(f"{i} {n}" for i, n in enumerate(TRUST_NAMES))])

@@ -1,0 +1,426 @@
+"""`evaluate`: cross-check outputs -> FPR/FNR tables, metrics (JSON/CSV) and figures.
+
+Inputs are 'crosscheck' artifacts, one or more per turbidity (several t modes of the same
+capture are evaluated side by side). Labels come from
+
+* **truth**: the simulator's ground truth of the capture (found through the capture
+  folder recorded in the artifacts). Positive = the pixel sees a surface that the
+  projector lights and the other camera sees; negative = the pixel sees open water;
+  excluded = a surface in the projector's shadow (forward scatter lights it, and a point
+  there can be right) or hidden from the other camera, or a silhouette pixel (its 3 x 3
+  neighbourhood mixes surface and water, or depths more than t apart: its signal is
+  mixed, its truth is the centre ray's) (`core.metrics.labels_from_truth`). Points
+  reported on excluded surfaces are still checked for depth ("excluded_wrong_depth" in
+  the JSON). The simulator has no radiometric "measurable" flag; the clear-water run
+  checks that every such pixel is indeed measured in clear water (baseline FNR ~0);
+* **reference**: a clear-water capture processed by the same pipeline (the paper's
+  protocol): positive = Trusted1 there, excluded = reported but not verified there, and
+  its silhouette pixels as above;
+* **detectable** (with truth and a reference): truth positives whose ballistic signal is
+  still above this capture's threshold: the reference's amplitude times the extra
+  Beer-Lambert loss exp(-(c - c_ref)(r_camera + r_projector)). Pixels that no method
+  could measure at this turbidity are excluded, so its FNR is the method's own.
+
+A reported positive is at the **wrong depth** when it is farther from the true point than
+the rig's t or one projector column's depth step at that depth, whichever is larger.
+
+Methods (camera 1, the reference camera): the paper's **baseline** (strongest peak,
+amplitude >= the scan threshold, depth gate), the baseline swept over its amplitude
+threshold (**ROC**), the baseline after a **statistical outlier filter** (Open3D's
+defaults: 20 neighbours, 2 sigma), the **cross-check** (Trusted1 only), and the
+cross-check followed by the same outlier filter.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..config import load_rig
+from ..core import figures
+from ..core.crosscheck import TRUSTED1
+from ..core.metrics import (EXCLUDED, POSITIVE, boundary_pixels, labels_from_reference,
+                            labels_from_truth,
+                            plane_precision, planar_surfaces, rates, roc_curve,
+                            statistical_outlier_filter, strongest_peak)
+from ..errors import InputError
+from ..io.atomic import write_text
+from ..io.calibration import read_calibration
+from ..io.capture import read_capture
+from ..io.hdf5 import ArtifactWriter, read_artifact
+from ..io.images import write_png
+from .common import QUIET, Reporter, provenance
+
+ROC_POINTS = 40
+
+
+def _load(path):
+    with read_artifact(path, "crosscheck") as a:
+        at = a.attrs
+        d = {"path": str(path), "attrs": at, "ntu": float(at.get("ntu", math.nan)),
+             "t_mode": at.get("t_mode", "fixed")}
+        for cam in ("cam1", "cam2"):
+            d[cam] = {k: a[f"{cam}/{k}"] for k in ("trust", "chosen_point", "point",
+                                                    "amplitude")}
+    d["threshold_dn"] = _scan_threshold(at)
+    return d
+
+
+def _scan_threshold(attrs):
+    """The scan threshold of camera 1, from the peaks artifact the chain started from."""
+    p = attrs.get("peaks")
+    if p and Path(p).is_file():
+        with read_artifact(p, "peaks") as pk:
+            return float(pk.file["cam1"].attrs.get("threshold_dn", math.nan))
+    return math.nan
+
+
+def _truth(d):
+    cap = d["attrs"].get("capture")
+    if not cap:
+        return None, {}
+    try:
+        capture = read_capture(cap)
+    except Exception:  # the capture moved: no truth, not an error
+        return None, {}
+    if capture.truth is None or not Path(capture.truth).is_file():
+        return None, capture.water
+    with read_artifact(capture.truth, "ground_truth") as t:
+        truth = {k: t[f"cam1/{k}"] for k in ("point_cam1", "sees_surface", "lit",
+                                              "seen_by_other", "surface_id", "range_mm")}
+        truth["object_names"] = t.attrs.get("object_names", [])
+    return truth, capture.water
+
+
+def _detectable(truth, ref, water, ref_water, threshold, cal):
+    """Truth positives whose reference amplitude survives this water's extra loss."""
+    c = float(water.get("c_per_m", math.nan))
+    c_ref = float(ref_water.get("c_per_m", 0.0))
+    if not (math.isfinite(c) and cal is not None and cal.projector is not None):
+        return None
+    X = truth["point_cam1"]
+    r_proj = np.linalg.norm(X - cal.projector.centre_cam1, axis=-1)
+    path_m = (truth["range_mm"] + r_proj) / 1000.0
+    a_ref = ref["cam1"]["amplitude"][:, :, 0]
+    with np.errstate(invalid="ignore"):
+        predicted = a_ref * np.exp(-(c - c_ref) * path_m)
+        return np.nan_to_num(predicted, nan=0.0) >= threshold
+
+
+def _tolerance(true_points, t_mm, cal):
+    """Wrong-depth tolerance per pixel: the rig's t, or the depth step of one projector
+    column at that depth (Z^2 / (f_p B)), whichever is larger. Finer errors are precision
+    (reported as depth error), not a wrong peak."""
+    if true_points is None or cal is None or cal.projector is None:
+        return t_mm
+    proj = cal.projector
+    base = float(np.linalg.norm(cal["cam1"].centre_cam1 - proj.centre_cam1))
+    z = true_points[..., 2]
+    with np.errstate(invalid="ignore"):
+        return np.fmax(t_mm, z * z / (proj.K[0, 0] * base))
+
+
+def run(rig_path, crosscheck_paths, output, *, reference=None, reporter: Reporter = QUIET):
+    """Evaluate; write OUTPUT/metrics.json, metrics.csv, table.txt, evaluation.h5, figures/.
+
+    Returns (table text, metrics dict).
+    """
+    rig = load_rig(rig_path)
+    tol = rig.processing.crosscheck.t_mm
+    out = Path(output)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    runs = [_load(p) for p in crosscheck_paths]
+    if not runs:
+        raise InputError("evaluate needs at least one crosscheck artifact")
+    ref = _load(reference) if reference else None
+    ref_water = {}
+    if ref is not None:
+        _, ref_water = _truth(ref)
+    cal = None
+    by_ntu = {}
+    for r in runs:
+        by_ntu.setdefault(r["ntu"], []).append(r)
+    metrics = {"tolerance_mm": tol, "ntu": []}
+    rows = []
+    roc_figs, fig_rows = [], {}
+    for ntu in sorted(by_ntu):
+        group = by_ntu[ntu]
+        first = group[0]
+        truth, water = _truth(first)
+        if cal is None and first["attrs"].get("calibration"):
+            try:
+                cal = read_calibration(first["attrs"]["calibration"])
+            except Exception:
+                cal = None
+        label_sets = {}
+        edge = None
+        if truth is not None:
+            edge = boundary_pixels(truth["sees_surface"], truth["point_cam1"][..., 2],
+                                   jump_mm=tol)
+            label_sets["truth"] = labels_from_truth(truth["sees_surface"], truth["lit"],
+                                                    truth["seen_by_other"], boundary=edge)
+        if ref is not None:
+            rrep, _ = strongest_peak(ref["cam1"]["point"], ref["cam1"]["amplitude"],
+                                     threshold=ref["threshold_dn"]
+                                     if math.isfinite(ref["threshold_dn"]) else 0.0)
+            rtrust = ref["cam1"]["trust"] == TRUSTED1
+            label_sets["reference"] = labels_from_reference(rtrust, rrep)
+            label_sets["reference"][boundary_pixels(
+                rtrust, ref["cam1"]["chosen_point"][..., 2], jump_mm=tol)] = EXCLUDED
+            if truth is not None:
+                det = _detectable(truth, ref, water, ref_water, first["threshold_dn"], cal)
+                if det is not None:
+                    label_sets["detectable"] = labels_from_truth(
+                        truth["sees_surface"], truth["lit"], truth["seen_by_other"],
+                        detectable=det, boundary=edge)
+        if not label_sets:
+            raise InputError(f"{first['path']}: no ground truth found through its capture "
+                             f"folder and no --reference given: nothing to evaluate against")
+        thr = first["threshold_dn"]
+        if not math.isfinite(thr):
+            a = first["cam1"]["amplitude"]
+            thr = float(np.nanmin(a)) if np.isfinite(a).any() else 0.0
+        base_rep, base_pts = strongest_peak(first["cam1"]["point"], first["cam1"]["amplitude"],
+                                            threshold=thr)
+        sor_rep = statistical_outlier_filter(base_pts, base_rep)
+        methods = {"baseline": (base_rep, base_pts), "baseline+SOR": (sor_rep, base_pts)}
+        for r in group:
+            name = "cross-check" if r["t_mode"] == "fixed" else "cross-check t(Z)"
+            methods[name] = (r["cam1"]["trust"] == TRUSTED1, r["cam1"]["chosen_point"])
+        for name in [m for m in methods if m.startswith("cross-check")]:
+            rep, pts = methods[name]  # both filters in sequence
+            methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
+        entry = {"ntu": ntu, "threshold_dn": thr, "labels": {}, "files": [r["path"] for r in
+                                                                         group]}
+        for lname, lab in label_sets.items():
+            tp = truth["point_cam1"] if (lname != "reference" and truth is not None) else \
+                (ref["cam1"]["chosen_point"] if ref is not None else None)
+            tol_map = _tolerance(tp, tol, cal)
+            res = {"positives": int((lab == POSITIVE).sum()),
+                   "negatives": int((lab == 0).sum()),
+                   "excluded": int((lab == EXCLUDED).sum()), "methods": {}}
+            for mname, (rep, pts) in methods.items():
+                res["methods"][mname] = rates(rep, lab, points=pts, true_points=tp,
+                                              tol_mm=tol_map)
+                if tp is not None:
+                    exc = np.where(lab == EXCLUDED, POSITIVE, 3).astype(np.uint8)
+                    ex = rates(rep, exc, points=pts, true_points=tp, tol_mm=tol_map)
+                    res["methods"][mname]["excluded_wrong_depth"] = ex.get("wrong_depth")
+                    res["methods"][mname]["excluded_wrong_depth_rate"] = ex.get(
+                        "wrong_depth_rate")
+            a0 = np.where(np.isfinite(first["cam1"]["point"][:, :, 0, 0]),
+                          first["cam1"]["amplitude"][:, :, 0], np.nan)
+            hi = float(np.nanpercentile(a0, 99.5)) if np.isfinite(a0).any() else thr * 10
+            ths = np.geomspace(max(thr, 1e-3), max(hi, thr * 1.01), ROC_POINTS)
+            fpr, tpr = roc_curve(a0, np.isfinite(a0), lab, ths)
+            res["roc"] = {"threshold_dn": ths.tolist(), "FPR": fpr.tolist(), "TPR": tpr.tolist()}
+            entry["labels"][lname] = res
+            for mname, m in res["methods"].items():
+                rows.append({"ntu": ntu, "labels": lname, "method": mname,
+                             **{k: m.get(k) for k in ("FPR", "FNR", "wrong_depth_rate", "TP",
+                                                      "FP", "TN", "FN", "reported",
+                                                      "depth_error_median_mm",
+                                                      "depth_error_rms_mm")}})
+        if truth is not None:
+            entry["planes"] = {}
+            for sid in planar_surfaces(truth["point_cam1"], truth["surface_id"]):
+                nm = (truth["object_names"][sid] if sid < len(truth["object_names"])
+                      else str(sid))
+                entry["planes"][nm] = {
+                    mname: plane_precision(pts, rep & (label_sets["truth"] == POSITIVE),
+                                           truth["surface_id"], sid,
+                                           true_points=truth["point_cam1"])
+                    for mname, (rep, pts) in methods.items()}
+        metrics["ntu"].append(entry)
+        main = "truth" if "truth" in label_sets else "reference"
+        roc_figs.append(_roc_figure(ntu, entry["labels"][main]))
+        fig_rows[ntu] = _ntu_figures(ntu, first, truth, base_rep, base_pts, methods)
+        reporter.info(f"NTU {ntu:g}: evaluated {len(methods)} methods against "
+                      f"{', '.join(label_sets)}")
+    table = format_table(metrics)
+    _write_outputs(out, metrics, rows, table, roc_figs, fig_rows, rig_path, crosscheck_paths,
+                   reference)
+    return table, metrics
+
+
+# --------------------------------------------------------------------------- output
+
+
+def format_table(metrics):
+    """The Table 3 analogue: FPR / FNR (%) per NTU and method, per label set."""
+    buf = io.StringIO()
+    label_names = []
+    for e in metrics["ntu"]:
+        for k in e["labels"]:
+            if k not in label_names:
+                label_names.append(k)
+    for lname in label_names:
+        methods = []
+        for e in metrics["ntu"]:
+            for m in e["labels"].get(lname, {}).get("methods", {}):
+                if m not in methods:
+                    methods.append(m)
+        buf.write(f"\nFPR / FNR in % against {lname} (camera 1); wrong = wrong-depth rate "
+                  f"of reported positives (> max(t = {metrics['tolerance_mm']:g} mm, "
+                  f"one projector column))\n")
+        head = f"{'NTU':>5} |" + "|".join(f" {m:^26} " for m in methods) + "| FPR gain\n"
+        buf.write(head)
+        buf.write(f"{'':>5} |" + "|".join(f" {'FPR':>7} {'FNR':>7} {'wrong':>8} "
+                                         for _ in methods) + "|\n")
+        buf.write("-" * (len(head) - 1) + "\n")
+        for e in metrics["ntu"]:
+            res = e["labels"].get(lname)
+            if not res:
+                continue
+            cells = []
+            for m in methods:
+                r = res["methods"].get(m)
+                if r is None:
+                    cells.append(f" {'':>7} {'':>7} {'':>8} ")
+                    continue
+                cells.append(f" {_pct(r['FPR']):>7} {_pct(r['FNR']):>7} "
+                             f"{_pct(r.get('wrong_depth_rate'), 3):>8} ")
+            base = res["methods"].get("baseline", {}).get("FPR", math.nan)
+            cc = res["methods"].get("cross-check", res["methods"].get("cross-check t(Z)", {}))
+            ccf = cc.get("FPR", math.nan) if cc else math.nan
+            gain = (base / ccf if ccf > 0 else math.inf) if math.isfinite(base) else math.nan
+            gain_s = "inf" if gain == math.inf else ("-" if not math.isfinite(gain) else
+                                                      f"{gain:.0f}x")
+            buf.write(f"{e['ntu']:>5g} |" + "|".join(cells) + f"| {gain_s}\n")
+    for e in metrics["ntu"]:
+        if e.get("planes"):
+            for nm, per in e["planes"].items():
+                s = ", ".join(f"{m} {v['precision_mm']:.3f} mm ({v['points']})"
+                              for m, v in per.items() if math.isfinite(v["precision_mm"]))
+                if s:
+                    buf.write(f"NTU {e['ntu']:g} plane precision on {nm}: {s}\n")
+    return buf.getvalue()
+
+
+def _pct(v, digits=2):
+    if v is None or not isinstance(v, (int, float)) or not math.isfinite(v):
+        return "-"
+    return f"{100 * v:.{digits}f}"
+
+
+def _write_outputs(out, metrics, rows, table, roc_figs, fig_rows, rig_path, paths, reference):
+    write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=_json))
+    buf = io.StringIO()
+    if rows:
+        wr = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        wr.writeheader()
+        wr.writerows(rows)
+    write_text(out / "metrics.csv", buf.getvalue())
+    write_text(out / "table.txt", table)
+    fig = out / "figures"
+    write_png(fig / "roc.png", figures.tile(roc_figs, cols=min(3, len(roc_figs))))
+    write_png(fig / "rates_vs_ntu.png", _rates_figure(metrics))
+    for ntu, imgs in fig_rows.items():
+        for name, img in imgs.items():
+            write_png(fig / f"{name}_ntu{ntu:g}.png", img)
+    inputs = [rig_path] + list(paths) + ([reference] if reference else [])
+    prov = provenance("evaluate", {"reference": str(reference) if reference else None},
+                      inputs)
+    with ArtifactWriter(out / "evaluation.h5", "evaluation", prov,
+                        attrs={"metrics": json.dumps(metrics, default=_json)}) as w:
+        w.put("table", np.bytes_(table), units="text", doc="the Table 3 analogue")
+
+
+def _json(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _roc_figure(ntu, res):
+    ax = figures.Axes((1e-5, 1.0), (0.0, 1.0), logx=True, size=(520, 380),
+                      title=f"ROC, NTU {ntu:g}", xlabel="FPR", ylabel="TPR")
+    roc = res["roc"]
+    fpr = np.maximum(np.asarray(roc["FPR"]), 1e-5)
+    ax.line(fpr, roc["TPR"], colour=figures.PALETTE[1], label="baseline (swept)",
+            marker=False)
+    for i, (m, r) in enumerate(res["methods"].items()):
+        if m == "baseline":
+            continue
+        ax.marker(max(r["FPR"], 1e-5), 1 - r["FNR"], colour=figures.PALETTE[(i + 2) %
+                                                                           len(figures.PALETTE)],
+                  label=m)
+    return ax.render()
+
+
+def _rates_figure(metrics):
+    entries = metrics["ntu"]
+    ntus = [e["ntu"] for e in entries]
+    main = "truth" if entries and "truth" in entries[0]["labels"] else "reference"
+    methods = []
+    for e in entries:
+        for m in e["labels"].get(main, {}).get("methods", {}):
+            if m not in methods:
+                methods.append(m)
+    lo, hi = (min(ntus), max(ntus)) if ntus else (0, 1)
+    if hi <= lo:
+        hi = lo + 1
+    axf = figures.Axes((lo, hi), (1e-5, 1.0), logy=True, title="FPR vs NTU", xlabel="NTU",
+                       ylabel="FPR", size=(560, 380))
+    axn = figures.Axes((lo, hi), (0, 1.0), title="FNR vs NTU", xlabel="NTU", ylabel="FNR",
+                       size=(560, 380))
+    for i, m in enumerate(methods):
+        f = [max(e["labels"][main]["methods"].get(m, {}).get("FPR", np.nan), 1e-5)
+             for e in entries]
+        n = [e["labels"][main]["methods"].get(m, {}).get("FNR", np.nan) for e in entries]
+        col = figures.PALETTE[i % len(figures.PALETTE)]
+        axf.line(ntus, f, colour=col, label=m)
+        axn.line(ntus, n, colour=col, label=m)
+    return figures.tile([axf.render(), axn.render()], cols=2)
+
+
+def _ntu_figures(ntu, run, truth, base_rep, base_pts, methods):
+    imgs = {}
+    imgs["classes"] = figures.class_map_image(run["cam1"]["trust"], run["cam2"]["trust"])
+    z_base = np.where(base_rep, base_pts[..., 2], np.nan)
+    cc_rep, cc_pts = next(v for k, v in methods.items() if k.startswith("cross-check"))
+    z_cc = np.where(cc_rep, cc_pts[..., 2], np.nan)
+    ref = truth["point_cam1"][..., 2] if truth is not None else z_cc
+    fin = np.isfinite(ref)
+    lo = float(np.nanpercentile(ref, 1)) if fin.any() else None
+    hi = float(np.nanpercentile(ref, 99)) if fin.any() else None
+    tiles = [figures.depth_image(z_base, lo=lo, hi=hi, title="baseline"),
+             figures.depth_image(z_cc, lo=lo, hi=hi, title="Trusted1")]
+    if truth is not None:
+        tiles.append(figures.depth_image(ref, lo=lo, hi=hi, title="truth"))
+    imgs["depth"] = figures.tile(tiles, cols=len(tiles))
+    imgs["profile"] = _profile(ntu, run, truth)
+    return imgs
+
+
+def _profile(ntu, run, truth):
+    """Fig. 10 analogue: one image row, every candidate of both cameras, x vs z."""
+    h = run["cam1"]["point"].shape[0]
+    m = h // 2
+    p1 = run["cam1"]["point"][m].reshape(-1, 3)
+    p2 = run["cam2"]["point"][m].reshape(-1, 3)
+    allp = np.concatenate([p1, p2])
+    allp = allp[np.isfinite(allp[:, 0])]
+    if len(allp) == 0:
+        allp = np.array([[0.0, 0.0, 500.0], [1.0, 0.0, 1500.0]])
+    xlo, xhi = np.percentile(allp[:, 0], [0.5, 99.5])
+    zlo, zhi = np.percentile(allp[:, 2], [0.5, 99.5])
+    ax = figures.Axes((xlo - 10, xhi + 10), (zlo - 20, zhi + 20), size=(720, 440),
+                      title=f"row {m}: candidates of both cameras, NTU {ntu:g}",
+                      xlabel="x (mm, camera 1)", ylabel="z (mm)")
+    if truth is not None:
+        t = truth["point_cam1"][m]
+        ax.points(t[:, 0], t[:, 2], colour=(170, 170, 170), label="truth", radius=1)
+    ax.points(p1[:, 0], p1[:, 2], colour=(200, 80, 30), label="camera 1", radius=2)
+    ax.points(p2[:, 0], p2[:, 2], colour=(30, 30, 200), label="camera 2", radius=2)
+    return ax.render()

@@ -1,0 +1,170 @@
+"""`scan`: a line-sweep capture -> candidate peaks per camera pixel (HDF5, kind 'peaks').
+
+For each camera the stack is streamed in overlapping blocks (memory-mapped TIFF blocks
+are views, so nothing is copied) through `core.peaks.PeakScanner`: the high-pass filter
+designed from the line and the optics (`core.highpass.design_highpass`) and the K
+strongest local maxima per pixel. Memory is the scanner's fixed per-pixel state plus one
+block, independent of the number of frames.
+
+Threshold: `processing.scan.threshold` in filtered DN, or ``auto`` =
+``threshold_sigma x`` the noise measured on the capture itself (1.4826 x MAD of the
+filtered signal on a few sampled blocks). ``auto`` follows the sensor, gain and water of
+each capture without tuning; a fixed DN is the paper's choice and is offered for
+comparability.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..config import RigConfig, load_rig
+from ..core.highpass import design_highpass
+from ..core.peaks import NOISE_BANDS, NOISE_ROWS, PeakScanner, block_plan, estimate_noise
+from ..errors import InputError
+from ..io.capture import read_capture
+from ..io.hdf5 import ArtifactWriter
+from .common import QUIET, Reporter, provenance
+
+BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
+NOISE_POSITIONS = 4  # sampled positions along the sweep for the noise estimate
+
+
+@dataclass(frozen=True)
+class ScanOptions:
+    """Overrides of the rig's processing.scan (None: the rig's value)."""
+
+    peaks: int | None = None
+    threshold: float | str | None = None
+    interpolator: str | None = None
+    cameras: tuple | None = None
+
+
+def camera_design(rig: RigConfig, camera: str, sequence):
+    """The high-pass design for one camera of this rig and this line sweep."""
+    try:
+        cam = rig.camera(camera)
+    except KeyError:
+        raise InputError(f"the rig {rig.source} has no camera {camera!r}") from None
+    footprint = rig.projector.fx / cam.fx  # projector columns per camera pixel
+    return design_highpass(width_px=sequence.width_px, step_px=sequence.step_px,
+                           blur_px=rig.projector.line_blur_px, footprint_px=footprint,
+                           rows_half=0)
+
+
+def _noise_blocks(reader, design, nframes):
+    """A few (frames, rows, cols) samples spread over the sweep and the image."""
+    h = reader.frame_shape[0]
+    length = 2 * design.half_window + 9
+    if nframes < length:
+        starts = [0]
+        length = nframes
+    else:
+        starts = np.linspace(0, nframes - length, NOISE_POSITIONS).astype(int)
+    rows = [int(h * (i + 1) / (NOISE_BANDS + 1)) for i in range(NOISE_BANDS)]
+    for s in starts:
+        block = reader.batch(int(s), int(s) + length)
+        for r in rows:
+            lo = max(0, r - NOISE_ROWS // 2)
+            yield np.asarray(block[:, lo:lo + NOISE_ROWS])
+
+
+def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, interpolator,
+                reporter: Reporter = QUIET, label=""):
+    """Stream one camera's stack through the scanner. Returns (Peaks, info dict)."""
+    noise = estimate_noise(_noise_blocks(reader, design, nframes), design)
+    thr = float(threshold_sigma) * noise if threshold == "auto" else float(threshold)
+    scanner = PeakScanner(reader.frame_shape, nframes, design, peaks=peaks, threshold=thr,
+                          interpolator=interpolator)
+    frame_bytes = int(np.prod(reader.frame_shape)) * np.dtype(reader.dtype).itemsize
+    batch = max(design.span, BLOCK_BYTES // max(frame_bytes, 1))
+    plan = block_plan(nframes, design, batch)
+    t0 = time.perf_counter()
+    for lo, hi in reporter.progress(plan, length=len(plan), label=label):
+        scanner.feed(reader.batch(lo, hi), lo)
+    seconds = time.perf_counter() - t0
+    info = {"noise_dn": noise, "threshold_dn": thr,
+            "threshold_rule": (f"auto: {threshold_sigma} x measured noise"
+                               if threshold == "auto" else "fixed (rig config)"),
+            "highpass": design.to_dict(), "seconds": seconds,
+            "frames_per_second": nframes / seconds if seconds > 0 else float("inf"),
+            "state_bytes": scanner.state_bytes}
+    return scanner.result(), info
+
+
+def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
+        reporter: Reporter = QUIET) -> dict:
+    """Scan every camera of a line-sweep capture into one 'peaks' artifact at `output`.
+
+    Returns a summary {camera: {noise_dn, threshold_dn, peaks found, fps, ...}}.
+    """
+    rig = load_rig(rig_path)
+    capture = read_capture(capture_path)
+    seq = capture.sequence
+    if seq.kind != "line_sweep":
+        raise InputError(f"{capture.folder}: scan needs a line_sweep capture, this one holds "
+                         f"a {seq.kind} sequence")
+    sc = rig.processing.scan
+    k = options.peaks or sc.peaks
+    threshold = sc.threshold if options.threshold is None else options.threshold
+    interpolator = options.interpolator or sc.interpolator
+    cameras = options.cameras or tuple(c for c in ("cam1", "cam2") if c in capture.stacks)
+    if not cameras:
+        raise InputError(f"{capture.folder}: the capture has no cam1/cam2 stacks")
+    params = {"peaks": k, "threshold": threshold, "threshold_sigma": sc.threshold_sigma,
+              "interpolator": interpolator, "cameras": list(cameras), "rig": rig.name}
+    stacks = [capture.stacks[c] for c in cameras]
+    prov = provenance("scan", params, [rig_path, capture.folder / "capture.yaml"] + stacks)
+    attrs = {"capture": str(Path(capture.folder).resolve()),
+             "ntu": float(capture.water.get("ntu", float("nan"))),
+             "sequence": json.dumps(seq.to_dict()), "cameras": json.dumps(list(cameras)),
+             "peaks_per_pixel": k, "interpolator": interpolator}
+    summary = {}
+    with ArtifactWriter(output, "peaks", prov, attrs=attrs) as w:
+        for cam in cameras:
+            design = camera_design(rig, cam, seq)
+            with capture.open(cam) as reader:
+                pk, info = scan_camera(reader, design, nframes=len(seq), peaks=k,
+                                       threshold=threshold,
+                                       threshold_sigma=sc.threshold_sigma,
+                                       interpolator=interpolator, reporter=reporter,
+                                       label=f"scan {cam}")
+            _write_camera(w, cam, pk, seq, info)
+            found = np.isfinite(pk.position).sum(axis=0)
+            info.update(pixels_with_peaks=int((found > 0).sum()),
+                        peaks_found=int(found.sum()))
+            summary[cam] = info
+            reporter.info(f"{cam}: noise {info['noise_dn']:.2f} DN, threshold "
+                          f"{info['threshold_dn']:.1f} DN, {info['peaks_found']} peaks, "
+                          f"{info['frames_per_second']:.0f} frames/s")
+    return summary
+
+
+def _hwk(a):
+    """(K, H, W, ...) -> (H, W, K, ...): every artifact stores candidates per pixel."""
+    return np.ascontiguousarray(np.moveaxis(a, 0, 2))
+
+
+def _write_camera(w: ArtifactWriter, cam, pk, seq, info):
+    g = f"{cam}/"
+    w.put(g + "position", _hwk(pk.position), units="frame",
+          doc="sub-frame peak position along the sweep, strongest first (NaN: none)")
+    w.put(g + "column", _hwk(seq.frame_to_column(pk.position).astype(np.float32)),
+          units="projector px",
+          doc="projector column of the (first) line at the peak position")
+    w.put(g + "amplitude", _hwk(pk.amplitude), units="DN",
+          doc="peak height after the high-pass filter (relative to zero)")
+    w.put(g + "width", _hwk(pk.width), units="frame",
+          doc="Gaussian sigma of the peak from its curvature")
+    w.put(g + "frame", _hwk(pk.frame), units="frame",
+          doc="frame of the sample maximum (-1: no peak)")
+    w.put(g + "samples", _hwk(pk.samples), units="DN",
+          doc="filtered samples at frame-1, frame, frame+1 (for re-interpolation)")
+    w.put(g + "count", pk.count, units="1", doc="number of peaks found per pixel")
+    for key in ("noise_dn", "threshold_dn", "threshold_rule"):
+        w.set_attr(key, info[key], group=cam)
+    w.set_attr("highpass", info["highpass"], group=cam)

@@ -1,0 +1,109 @@
+"""`triangulate`: peaks + calibration -> candidate 3D points per camera (kind 'points').
+
+Every candidate peak's projector column is intersected with its pixel's ray, with the
+projector's lens distortion handled exactly (`core.triangulation`), gated by
+processing.triangulate's depth range (z in camera 1's frame). All candidates keep their
+slot (strongest first) with a status code, so later stages can tell "no peak" from
+"out of the gate".
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..config import load_rig
+from ..core.triangulation import STATUS_NAMES, camera_rays, triangulate_columns
+from ..errors import InputError
+from ..io.calibration import read_calibration
+from ..io.hdf5 import ArtifactWriter, read_artifact
+from ..io.ply import write_ply
+from ..models import Sequence
+from .common import QUIET, Reporter, provenance
+
+CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
+
+
+def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
+        reporter: Reporter = QUIET) -> dict:
+    """Write a 'points' artifact (and a PLY of all valid candidates if `ply`)."""
+    rig = load_rig(rig_path)
+    cal = read_calibration(calibration_path)
+    tri = rig.processing.triangulate
+    if cal.projector is None:
+        raise InputError(f"{calibration_path}: the calibration has no projector; "
+                         f"triangulation needs the projector as an inverse camera")
+    params = {"depth_min_mm": tri.depth_min_mm, "depth_max_mm": tri.depth_max_mm,
+              "calibration": str(calibration_path), "rig": rig.name}
+    prov = provenance("triangulate", params, [rig_path, peaks_path, calibration_path])
+    summary = {}
+    with read_artifact(peaks_path, "peaks") as pk:
+        pattrs = pk.attrs
+        seq = Sequence.from_dict(json.loads(pattrs["sequence"]) if isinstance(
+            pattrs["sequence"], str) else pattrs["sequence"])
+        cameras = pattrs["cameras"]
+        attrs = {k: pattrs[k] for k in ("capture", "ntu", "sequence", "peaks_per_pixel")
+                 if k in pattrs}
+        attrs.update(cameras=json.dumps(cameras), peaks=str(Path(peaks_path).resolve()),
+                     calibration=str(Path(calibration_path).resolve()))
+        clouds = []
+        with ArtifactWriter(output, "points", prov, attrs=attrs) as w:
+            for ci, cam in enumerate(cameras):
+                if cam not in cal.devices:
+                    raise InputError(f"{calibration_path}: has no camera {cam!r}")
+                dev = cal[cam]
+                columns = pk[f"{cam}/column"]
+                if columns.shape[:2] != (dev.height, dev.width):
+                    raise InputError(f"{peaks_path}: {cam} peaks are {columns.shape[:2]} "
+                                     f"but the calibrated camera is "
+                                     f"{(dev.height, dev.width)}")
+                t0 = time.perf_counter()
+                origin, rays = camera_rays(cal, cam)
+                t1 = time.perf_counter()
+                out = triangulate_columns(origin, rays, columns, cal.projector,
+                                          cal.T("projector", "cam1"),
+                                          depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm),
+                                          lines_per_frame=seq.lines_per_frame,
+                                          spacing_px=seq.spacing_px)
+                t2 = time.perf_counter()
+                _write_camera(w, cam, out, pk, ci)
+                counts = np.bincount(out["status"].ravel(), minlength=len(STATUS_NAMES))
+                summary[cam] = {"valid": int(counts[0]),
+                                "status": {STATUS_NAMES[i]: int(c) for i, c in
+                                           enumerate(counts)},
+                                "rays_seconds": t1 - t0, "solve_seconds": t2 - t1}
+                w.set_attr("noise_dn", pk.file[cam].attrs.get("noise_dn", np.nan), group=cam)
+                reporter.info(f"{cam}: {counts[0]} valid points ({t2 - t0:.2f} s)")
+                if ply:
+                    ok = out["status"] == 0
+                    cand = np.broadcast_to(np.arange(ok.shape[2], dtype=np.uint8), ok.shape)
+                    clouds.append((out["points"][ok], pk[f"{cam}/amplitude"][ok], cand[ok],
+                                   np.full(int(ok.sum()), ci + 1, np.uint8)))
+    if ply:
+        xyz = np.concatenate([c[0] for c in clouds])
+        write_ply(ply, xyz, scalars={"amplitude": np.concatenate([c[1] for c in clouds]),
+                                     "candidate": np.concatenate([c[2] for c in clouds]),
+                                     "camera": np.concatenate([c[3] for c in clouds])},
+                  comments=["turbid3d triangulate: candidate points in camera 1's frame (mm)"])
+    return summary
+
+
+def _write_camera(w, cam, out, pk, ci):
+    g = f"{cam}/"
+    w.put(g + "point", out["points"], units="mm",
+          doc="candidate point in camera 1's frame, (H, W, K, 3), strongest first "
+              "(NaN: invalid, see status)")
+    w.put(g + "residual_px", out["residual_px"], units="projector px",
+          doc="|projected column - measured column| at the solution")
+    w.put(g + "projector_row", out["projector_row"], units="projector px",
+          doc="projector row of the solution")
+    w.put(g + "line", out["line"], units="index",
+          doc="which line of the frame (lines_per_frame > 1), -1: none")
+    w.put(g + "status", out["status"], units="code",
+          doc="; ".join(f"{k} {v}" for k, v in STATUS_NAMES.items()))
+    for key in CARRIED:
+        ds = pk.dataset(f"{cam}/{key}")
+        w.put(g + key, ds[()], units=ds.attrs["units"], doc=ds.attrs["doc"])
