@@ -23,7 +23,7 @@ install: $(STAMP)
 
 # The whole pipeline on the bundled demo rig and scene (see README "Demo").
 demo: $(STAMP)
-	$(MAKE) --no-print-directory -f demo.mk T3D=$(abspath $(T3D)) OUT=$(DEMO_OUT) \
+	$(MAKE) --no-print-directory -j2 -f demo.mk T3D=$(abspath $(T3D)) OUT=$(DEMO_OUT) \
 		RIG=$(DEMO_RIG) SCENE=$(DEMO_SCENE)
 
 test: $(STAMP)
@@ -33,7 +33,7 @@ test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
 bench: $(STAMP)
-	$(PY) bench/bench_simulate.py
+	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
 
 clean:
 	rm -rf $(DEMO_OUT) .pytest_cache

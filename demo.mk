@@ -1,19 +1,52 @@
-# The demo pipeline, driven by files: a rerun redoes only what changed, and
-# `make -j2 demo` runs independent captures in parallel.
+# The demo pipeline, driven by files: a rerun redoes only what changed, and independent
+# captures run in parallel (the Makefile calls this with -j2).
 # Called from the Makefile with T3D (the turbid3d executable), OUT, RIG and SCENE.
-NTUS  ?= 0.3 1.4 3.3 6 8
-SCANS := $(foreach n,$(NTUS),$(OUT)/scan_ntu$(n)/capture.yaml)
+#
+#   simulate  -> OUT/sim/{calibration/pose_NN, scan_ntuN, calibration_true.yaml}
+#   calibrate -> OUT/cal/calibration.yaml          (estimated from the simulated board poses)
+#   scan -> triangulate -> crosscheck, per NTU     -> OUT/res/ntuN/{peaks,points,crosscheck}.h5
+#   evaluate  -> OUT/eval/{table.txt,metrics.json,metrics.csv,figures/}
+NTUS    ?= 0.3 1.4 3.3 6 8
+REF_NTU ?= 0
+POSES   ?= 12
+SIMJOBS ?= 1
+SIM     := $(OUT)/sim
+CAL     := $(OUT)/cal/calibration.yaml
+ALL_NTU := $(REF_NTU) $(NTUS)
+XCHECKS := $(foreach n,$(NTUS),$(OUT)/res/ntu$(n)/crosscheck.h5)
 
 .PHONY: all
-all: $(OUT)/calibration_true.yaml $(SCANS)
+.SECONDARY:
+
+all: $(OUT)/eval/table.txt
 	@echo
-	@echo "demo: simulated captures in $(OUT)/"
-	@for n in $(NTUS); do ls -1 $(OUT)/scan_ntu$$n; done | sort | uniq -c | sed 's/^/  /'
+	@echo "demo: everything is in $(OUT)/ (eval/table.txt, eval/figures/, res/ntu*/*.ply)"
 
-$(OUT)/calibration_true.yaml: $(RIG) $(SCENE)
-	$(T3D) -q simulate $(RIG) $(SCENE) -o $(OUT) --poses 0 --no-scans
+# ---- simulate: calibration poses once, each scan on its own (parallel under -j)
+$(SIM)/calibration/done: $(RIG) $(SCENE)
+	$(T3D) -q simulate $(RIG) $(SCENE) -o $(SIM) --poses $(POSES) --no-scans -j $(SIMJOBS)
+	touch $@
 
-$(OUT)/scan_ntu%/capture.yaml: $(RIG) $(SCENE)
-	$(T3D) -q simulate $(RIG) $(SCENE) -o $(OUT).parts/ntu$* --poses 0 --ntu $*
-	rm -rf $(OUT)/scan_ntu$* && mkdir -p $(OUT) && mv $(OUT).parts/ntu$*/scan_ntu$* $(OUT)/
-	rm -rf $(OUT).parts/ntu$*
+$(SIM)/scan_ntu%/capture.yaml: $(RIG) $(SCENE)
+	$(T3D) -q simulate $(RIG) $(SCENE) -o $(OUT)/parts/ntu$* --poses 0 --ntu $* -j $(SIMJOBS)
+	rm -rf $(SIM)/scan_ntu$* && mkdir -p $(SIM) && mv $(OUT)/parts/ntu$*/scan_ntu$* $(SIM)/
+	rm -rf $(OUT)/parts/ntu$*
+
+# ---- calibrate from the board poses (the pipeline runs on the estimated calibration)
+$(CAL): $(SIM)/calibration/done $(RIG)
+	$(T3D) -q calibrate $(SIM)/calibration --rig $(RIG) -o $(OUT)/cal
+
+# ---- per capture: scan -> triangulate -> crosscheck
+$(OUT)/res/ntu%/peaks.h5: $(SIM)/scan_ntu%/capture.yaml $(RIG)
+	$(T3D) -q scan $(RIG) $(SIM)/scan_ntu$* -o $@
+
+$(OUT)/res/ntu%/points.h5: $(OUT)/res/ntu%/peaks.h5 $(CAL)
+	$(T3D) -q triangulate $(RIG) $< $(CAL) -o $@
+
+$(OUT)/res/ntu%/crosscheck.h5: $(OUT)/res/ntu%/points.h5 $(CAL)
+	$(T3D) -q crosscheck $(RIG) $< $(CAL) -o $@
+
+# ---- evaluate against the simulator's truth and the clear-water reference
+$(OUT)/eval/table.txt: $(XCHECKS) $(OUT)/res/ntu$(REF_NTU)/crosscheck.h5
+	$(T3D) -q evaluate $(RIG) $(XCHECKS) --reference $(OUT)/res/ntu$(REF_NTU)/crosscheck.h5 \
+		-o $(OUT)/eval
