@@ -39,7 +39,8 @@ def bench(rig_path, scene_path, ntu, frames):
                        supersample=scene.acquisition.supersample)
     t1 = time.perf_counter()
     iop = iop_from_ntu(ntu, scene.water)
-    wk = water_kernels(iop, view, pv, range_bins=scene.acquisition.range_bins)
+    wk = water_kernels(iop, view, pv, range_bins=scene.acquisition.range_bins,
+                           extent_mm=scene.water.extent_mm)
     bs = backscatter_geometry(view, pv, wk) if iop.b > 0 else None
     t2 = time.perf_counter()
     fr = FrameRenderer(view, pv, wk, bs)

@@ -70,16 +70,13 @@ def test_crosscheck_fpr_is_below_the_baseline_and_the_density_filter(metrics, nt
 
 @pytest.mark.xfail(reason="at NTU 0.3 the glow of the right rod's specular highlight gives "
                           "3D-consistent false points (docs/pipeline.md, known limits): "
-                          "gain ~7x, not 50x", strict=False)
+                          "gain ~7x, not 50x", strict=True)
 def test_fpr_gain_50x_at_ntu_0_3(metrics):
     m = metrics[0.3]["truth"]["methods"]
     assert m["baseline"]["FPR"] > 0.005
     assert m["cross-check"]["FPR"] * 50 <= m["baseline"]["FPR"]
 
 
-@pytest.mark.xfail(reason="at NTU 3.3 the rods' glow skews the two cameras' peaks "
-                          "differently (Far at t = 5 mm): FNR(detectable) 34 % fixed t, "
-                          "12 % t(Z)", strict=False)
 def test_fnr_2_percent_at_ntu_3_3(metrics):
     m = metrics[3.3]["detectable"]["methods"]
     assert min(m["cross-check"]["FNR"], m["cross-check t(Z)"]["FNR"]) <= 0.02

@@ -64,3 +64,50 @@ def test_line_scatter_conserves_energy(renderer):
     ratio = total[centre] / expect
     assert centre.sum() > 50
     assert np.all(np.abs(ratio - 1) < 0.05), (ratio.min(), ratio.max())
+
+
+@pytest.fixture(scope="module")
+def open_water(tmp_path_factory):
+    from turbid3d_cli.core.render import backscatter_geometry
+
+    rig = load_rig(write_rig(tmp_path_factory.mktemp("w") / "rig.yaml", scale=0.5))
+    scene = load_scene(DEFAULT_SCENE)
+    r = _Rig(rig)
+    pv = projector_view(r.calibration["projector"], r.T_rig["projector"], [], 0.5)
+    view = camera_view(r.calibration["cam1"], r.T_rig["cam1"], [], pv, supersample=1)
+    iop = iop_from_ntu(3.3, scene.water)
+    wk = water_kernels(iop, view, pv)
+    return FrameRenderer(view, pv, wk, backscatter_geometry(view, pv, wk)), rig
+
+
+def test_line_backscatter_is_a_smooth_hump(open_water):
+    """No spikes in time from the quadrature samples: the backscatter trace of open water
+    departs from its own 5-frame running mean by a small fraction of the hump."""
+    from turbid3d_cli.stages.sequences import line_sweep_for
+
+    fr, rig = open_water
+    seq = line_sweep_for(rig)
+    back = np.stack([fr.render(seq, i).back for i in range(len(seq))])
+    traces = back[:, ::7, ::7].reshape(len(seq), -1)
+    traces = traces[:, traces.max(axis=0) > 0]
+    k = np.ones(5) / 5
+    smooth = np.stack([np.convolve(t, k, mode="same") for t in traces.T], axis=1)
+    resid = np.abs(traces - smooth)[3:-3]
+    assert np.median(resid.max(axis=0) / traces.max(axis=0)) < 0.05
+
+
+def test_white_frame_backscatter_is_the_sum_of_all_lines(open_water):
+    """Area-pattern and line backscatter are the same physics: a white frame's
+    backscatter equals the sum over lines covering every projector column."""
+    from turbid3d_cli.core.patterns import graycode_sequence, line_sweep_sequence
+
+    fr, rig = open_water
+    p = rig.projector
+    lines = line_sweep_sequence(p.width, p.height)
+    total = sum(fr.render(lines, i).back for i in range(len(lines)))
+    gray = graycode_sequence(p.width, p.height)
+    white = fr.render(gray, len(gray) - 2).back
+    m = white > 0.2 * white.max()
+    ratio = total[m] / white[m]
+    assert m.sum() > 100
+    assert 0.85 < np.median(ratio) < 1.15

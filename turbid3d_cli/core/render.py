@@ -77,8 +77,8 @@ def projector_coords(pv: ProjectorView, X_rig):
 def lit_from_projector(pv: ProjectorView, u, v, r_mm, inside, margin_mm=2.0):
     """Whether points in the water at projector coords (u, v), distance r, are reached by
     the projector's light (nothing nearer along that projector ray)."""
-    iu = np.clip(np.rint(u), 0, pv.device.width - 1).astype(np.intp)
-    iv = np.clip(np.rint(v), 0, pv.device.height - 1).astype(np.intp)
+    iu = np.clip(np.rint(np.nan_to_num(u)), 0, pv.device.width - 1).astype(np.intp)
+    iv = np.clip(np.rint(np.nan_to_num(v)), 0, pv.device.height - 1).astype(np.intp)
     return inside & (r_mm < pv.range_map_mm[iv, iu] - margin_mm)
 
 
@@ -148,7 +148,8 @@ def camera_view(device: Device, T_rig_dev, objects, pv: ProjectorView, *, supers
             h /= np.linalg.norm(h, axis=-1, keepdims=True)
             nh = np.clip(np.einsum("ij,ij->i", hit.normal[m], h), 0, 1)
             n_exp = 2.0 / prim.roughness ** 2 - 2.0
-            spec[m] = prim.specular * (n_exp + 2) / (2 * math.pi) * nh ** n_exp
+            # Blinn-Phong normalised as a BRDF ((n + 8) / 8 pi): directional albedo ~1
+            spec[m] = prim.specular * (n_exp + 8) / (8 * math.pi) * nh ** n_exp
     brdf = np.where(surface, brdf + spec, 0.0)
 
     A = transform(pv.T_dev_rig, O)
@@ -220,6 +221,11 @@ class WaterKernels:
     lsf_u: np.ndarray  # (bins, n) scattered line spread along u on the FINE grid
     lsf_v: np.ndarray  # (bins, n) along v
     lsf_half: int  # half width in projector pixels
+    # the same for light reaching the water along the camera rays (backscatter), whose
+    # projector distances span the whole water column, not only the lit surfaces
+    water_bins_m: np.ndarray = None
+    lsf_u_water: np.ndarray = None
+    lsf_v_water: np.ndarray = None
 
     @property
     def scatters(self) -> bool:
@@ -227,7 +233,7 @@ class WaterKernels:
 
 
 def water_kernels(iop: IOP, view: CameraView, pv: ProjectorView, *, range_bins=6,
-                  lsf_half=None) -> WaterKernels:
+                  lsf_half=None, extent_mm=3000.0) -> WaterKernels:
     dev = view.device
     H, W = view.height, view.width
     s = view.s_mm[view.surface] * MM
@@ -249,7 +255,13 @@ def water_kernels(iop: IOP, view: CameraView, pv: ProjectorView, *, range_bins=6
     cores, tails, core_sums = [], [], []
     lsf_u = np.zeros((len(proj_bins), 2 * lsf_half * FINE + 1), np.float32)
     lsf_v = np.zeros_like(lsf_u)
+    water_bins = K.range_bins(NEAR_MM * MM, extent_mm * MM, max(8, range_bins))
+    lsf_u_water = np.zeros((len(water_bins), lsf_u.shape[1]), np.float32)
+    lsf_v_water = np.zeros_like(lsf_u_water)
     if iop.b > 0:
+        for k, R in enumerate(water_bins):
+            lsf_u_water[k] = K.line_spread(iop, R, 1.0 / pw.K[0, 0], lsf_half, oversample=FINE)[1]
+            lsf_v_water[k] = K.line_spread(iop, R, 1.0 / pw.K[1, 1], lsf_half, oversample=FINE)[1]
         pitch_cam = 1.0 / math.sqrt(dev.K[0, 0] * dev.K[1, 1])
         size = int(2 ** math.ceil(math.log2(2 * max(H, W))))
         for R in cam_bins:
@@ -269,7 +281,8 @@ def water_kernels(iop: IOP, view: CameraView, pv: ProjectorView, *, range_bins=6
     core_shape = np.mean(cores, axis=0).astype(np.float32) if cores else None
     return WaterKernels(iop, cam_bins, cam_k0, cam_w, core_shape,
                         np.array(core_sums, np.float32), tails, tail_factor, pad,
-                        proj_bins, proj_k0, proj_w, lsf_u, lsf_v, lsf_half)
+                        proj_bins, proj_k0, proj_w, lsf_u, lsf_v, lsf_half, water_bins,
+                        lsf_u_water, lsf_v_water)
 
 
 def _fast_len(n):
@@ -288,7 +301,7 @@ def _split_psf(psf, factor, pad, H, W, core_radius=8):
     tail = psf.copy()
     tail[c - core_radius:c + core_radius + 1, c - core_radius:c + core_radius + 1] = 0
     n = (psf.shape[0] // factor) * factor
-    off = c - (n // 2 // factor) * factor
+    off = c - (n // 2 // factor) * factor - factor // 2  # blocks centred on the kernel
     t = tail[off:off + n, off:off + n].reshape(n // factor, factor, n // factor, factor)
     low = t.sum(axis=(1, 3))  # energy-preserving pooling
     lc = low.shape[0] // 2
@@ -322,9 +335,11 @@ class BackscatterGeometry:
     u: np.ndarray
     v: np.ndarray
     inside: np.ndarray
+    du: np.ndarray  # projector columns (rows) a sample's segment of the ray spans: lookups
+    dv: np.ndarray  # average over it, so no sample shows as a spike of its own
     k0: np.ndarray
     w: np.ndarray
-    weight_ballistic: np.ndarray  # b p(theta) exp(-c (r + s)) / r^2 ds  (per unit pattern)
+    weight_ballistic: np.ndarray  # b p(theta) exp(-c r - G s) / r^2 ds  (per unit pattern)
     weight_broad: np.ndarray  # b p(theta) exp(-G s) / r^2 ds (times the scattered profile)
 
 
@@ -347,6 +362,10 @@ def backscatter_geometry(view: CameraView, pv: ProjectorView, wk: WaterKernels,
     ds = s * (np.log(s0 + span) - np.log(s0))[..., None] / samples
     X = view.origin_rig + d[:, :, None, :] * s[..., None]
     u, v, r, inside = projector_coords(pv, X)
+    ends = [projector_coords(pv, view.origin_rig + d[:, :, None, :] * (s + sign * ds / 2)[
+        ..., None]) for sign in (-1.0, 1.0)]
+    du = np.abs(np.nan_to_num(ends[1][0] - ends[0][0]))
+    dv = np.abs(np.nan_to_num(ends[1][1] - ends[0][1]))
     inside = lit_from_projector(pv, u, v, r, inside)
     inc = (X - pv.centre) / np.maximum(r, 1e-9)[..., None]
     cos_t = np.einsum("hwsi,hwi->hws", inc, -d)
@@ -354,12 +373,13 @@ def backscatter_geometry(view: CameraView, pv: ProjectorView, wk: WaterKernels,
     ph = np.interp(cos_t, cgrid, p)
     r_m = np.maximum(r, 1.0) * MM
     base = iop.b * ph * ds * MM / r_m ** 2 * inside
-    w_bal = base * np.exp(-iop.c * (r_m + s * MM))
+    w_bal = base * np.exp(-iop.c * r_m - iop.G * s * MM)  # as the sheet: smooth glow kept
     w_brd = base * np.exp(-iop.G * s * MM)
-    k0, tw = K.tent_weights(wk.proj_bins_m, r_m)
+    k0, tw = K.tent_weights(wk.water_bins_m, r_m)
     return BackscatterGeometry(
         factor=f, low_shape=(h, w), u=u.astype(np.float32),
-        v=v.astype(np.float32), inside=inside, k0=k0, w=tw,
+        v=v.astype(np.float32), inside=inside, du=du.astype(np.float32),
+        dv=dv.astype(np.float32), k0=k0, w=tw,
         weight_ballistic=w_bal.astype(np.float32), weight_broad=w_brd.astype(np.float32))
 
 
@@ -383,8 +403,10 @@ def sheet_backscatter(view: CameraView, pv: ProjectorView, iop: IOP, column, wid
             X = A + B * s[..., None]
             y_n = np.where(X[..., 2] > 0, X[..., 1] / X[..., 2], y_n)
         z = X[..., 2]
-        # |du/ds| in projector columns per mm (pinhole derivative at the crossing)
+        # |du/ds| in projector columns per mm: pinhole derivative times the distortion's
+        # d x_d / d x at the crossing (the projector row is constant along the ray)
         dudz = fx * np.abs(B[..., 0] * A[2] - A[0] * B[..., 2]) / (A[2] + s * B[..., 2]) ** 2
+        dudz = dudz * _dxd_dx(a, y_n, dist)
         ds_mm = width_px / dudz
         _, v, _ = project(pv.device, X)
     ok = ((s > NEAR_MM) & (s < view.s_end_mm) & (z > 0) & (v >= -0.5)
@@ -397,8 +419,18 @@ def sheet_backscatter(view: CameraView, pv: ProjectorView, iop: IOP, column, wid
     ph = np.interp(np.nan_to_num(cos_t), cgrid, p)
     r_m = r * MM
     with np.errstate(invalid="ignore", over="ignore"):
-        L = iop.b * ph * np.exp(-iop.c * (r_m + s * MM)) / r_m ** 2 * ds_mm * MM
+        # the camera leg keeps the light forward-scattered within the smooth sheet glow
+        L = iop.b * ph * np.exp(-iop.c * r_m - iop.G * s * MM) / r_m ** 2 * ds_mm * MM
     return np.where(ok, L, 0.0).astype(np.float32)
+
+
+def _dxd_dx(x, y, dist):
+    """d x_distorted / d x at undistorted (x, y)."""
+    k1, k2, p1, p2, k3 = dist
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    dr = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+    return radial + 2 * x * x * dr + 2 * p1 * y + 6 * p2 * x
 
 
 def _undistort_x(xd, y, dist, iterations=4):
@@ -489,7 +521,7 @@ class FrameRenderer:
                                     np.asarray(self.view.A_proj, np.float64), float(column),
                                     float(width_px), self._Kp, pv.device.dist,
                                     pv.device.height, self._range_map, self._cos_grid,
-                                    self._phase, iop.b, iop.c, NEAR_MM, out)
+                                    self._phase, iop.b, iop.c, iop.G, NEAR_MM, out)
         if self._sheet_factor > 1:
             H, W = self.view.height, self.view.width
             f = self._sheet_factor
@@ -498,22 +530,25 @@ class FrameRenderer:
             out = np.ascontiguousarray(big[:H, :W])
         return out
 
-    def line_scatter_table(self, width_px):
+    def line_scatter_table(self, width_px, water=False):
         """Scattered irradiance of one projected line (box of `width_px`, optics blur)
-        against the offset from its centre, per projector range bin, on the FINE grid:
-        the line spread function convolved with the line's own profile."""
+        against the offset from its centre, per projector range bin (the surfaces' bins,
+        or the water column's with `water`), on the FINE grid: the line spread function
+        convolved with the line's own profile."""
         cache = self.__dict__.setdefault("_line_tables", {})
-        if width_px not in cache:
+        key = (width_px, water)
+        if key not in cache:
             wk, pv = self.wk, self.pv
             half = int(math.ceil(width_px / 2 + 5 * max(pv.blur_px, 0.3)))
             x = np.arange(-half * FINE, half * FINE + 1) / FINE
             prof = box_blur_profile(x, width_px, pv.blur_px) / FINE
-            cache[width_px] = np.stack([
-                _fft_convolve_same(row.astype(np.float64), prof) for row in wk.lsf_u
+            rows = wk.lsf_u_water if water else wk.lsf_u
+            cache[key] = np.stack([
+                _fft_convolve_same(row.astype(np.float64), prof) for row in rows
             ]).astype(np.float32)
-        return cache[width_px]
+        return cache[key]
 
-    def _area_profiles(self, axis, values):
+    def _area_profiles(self, axis, values, water=False):
         """Pattern profile on the fine grid: (ballistic blurred, per-bin scattered)."""
         wk, pv = self.wk, self.pv
         vals = np.repeat(values, FINE).astype(np.float64)
@@ -526,7 +561,10 @@ class FrameRenderer:
             bal = vals
         sca = []
         if wk.scatters:
-            table = wk.lsf_u if axis == "u" else wk.lsf_v
+            if water:
+                table = wk.lsf_u_water if axis == "u" else wk.lsf_v_water
+            else:
+                table = wk.lsf_u if axis == "u" else wk.lsf_v
             for k in range(table.shape[0]):
                 # the table is per pixel: x 1/FINE to integrate over the fine grid
                 sca.append(_fft_convolve_same(vals, table[k].astype(np.float64)) / FINE)
@@ -544,7 +582,7 @@ class FrameRenderer:
                 wk.proj_k0 == k - 1, wk.proj_w, 0)
             if np.any(wgt):
                 sca += wgt * np.interp(coord, grid, prof).astype(np.float32)
-        return bal, sca, (grid, bal_prof, sca_prof)
+        return bal, sca
 
     # -- camera side
     def _camera_scatter(self, L_surf):
@@ -610,15 +648,15 @@ class FrameRenderer:
                 for c in fr.lines:
                     back += self._sheet(c, seq.width_px)
 
-                table = self.line_scatter_table(seq.width_px)
+                cum = self._cumulative(self.line_scatter_table(seq.width_px, water=True))
 
                 def broad(bs):
                     vals = []
-                    for k in range(table.shape[0]):
+                    for k in range(cum.shape[0]):
                         acc = np.zeros(bs.u.shape, np.float32)
                         for c in fr.lines:
-                            acc += _table_lookup(table[k], (bs.u - c) * FINE
-                                                 + wk.lsf_half * FINE)
+                            acc += _footprint_mean(cum[k], (bs.u - c) * FINE
+                                                   + wk.lsf_half * FINE, bs.du * FINE / 2)
                         vals.append(acc)
                     return self._bin_mix(bs, vals)
 
@@ -630,12 +668,11 @@ class FrameRenderer:
                 r_m = np.where(v.lit, v.r_p_mm * MM, 1.0)
                 sca = np.where(v.lit, values * K.scattered_weight(wk.iop, r_m), 0)
                 sca = sca.astype(np.float32)
-                prof = None
             else:
-                bal, sca, prof = self._illumination_area(axis, values)
+                bal, sca = self._illumination_area(axis, values)
             back = np.zeros(bal.shape, np.float32)
             if wk.scatters and np.any(values):
-                back += self._area_backscatter(axis, values, prof)
+                back += self._area_backscatter(axis, values)
         snow = self._snow(seq, fr, i) if self.snow is not None else 0.0
         # sca already carries exp(-G r) - exp(-c r); bal needs exp(-c r)
         E_bal = self.radiance_scale * self.proj_att * bal
@@ -667,7 +704,13 @@ class FrameRenderer:
         return splat(sv, np.where(inside, lit, 0).astype(np.float32),
                      (self.view.height, self.view.width))
 
-    def _area_backscatter(self, axis, values, prof):
+    @staticmethod
+    def _cumulative(table):
+        """Running integrals of table rows (in FINE samples), edges at i - 1/2."""
+        t = np.atleast_2d(np.asarray(table, np.float64))
+        return np.concatenate([np.zeros((t.shape[0], 1)), np.cumsum(t, axis=1)], axis=1)
+
+    def _area_backscatter(self, axis, values):
         bs, wk = self.bs, self.wk
         if bs is None:
             return 0.0
@@ -680,30 +723,39 @@ class FrameRenderer:
                 # weight_broad already attenuates by exp(-G s); per-bin weight at range r
                 return np.full(b.u.shape, values, np.float32) * self._broad_total(b)
             return self._quadrature_backscatter(bal, sca)
-        grid, bal_prof, sca_prof = prof
+        bal_prof, sca_prof = self._area_profiles(axis, values, water=True)
+        bal_cum = self._cumulative(bal_prof)[0]
+        sca_cum = self._cumulative(np.array(sca_prof))
         coord_name = "u" if axis == "u" else "v"
 
+        def fine_coords(b):
+            x = getattr(b, coord_name) * FINE + (FINE - 1) / 2  # fine-grid index
+            h = (b.du if axis == "u" else b.dv) * FINE / 2
+            return x, h
+
         def bal(b):
-            return np.interp(getattr(b, coord_name), grid, bal_prof).astype(np.float32)
+            return _footprint_mean(bal_cum, *fine_coords(b))
 
         def sca(b):
-            return self._bin_mix(b, [np.interp(getattr(b, coord_name), grid, p).astype(
-                np.float32) for p in sca_prof])
+            x, h = fine_coords(b)
+            return self._bin_mix(b, [_footprint_mean(c, x, h) for c in sca_cum])
         return self._quadrature_backscatter(bal, sca)
 
     def _broad_total(self, b):
         # total scattered weight along the projector leg, tent-mixed over bins
         iop = self.wk.iop
         return self._bin_mix(b, [np.float32(K.scattered_weight(iop, R))
-                                 * np.ones(b.u.shape, np.float32) for R in self.wk.proj_bins_m])
+                                 * np.ones(b.u.shape, np.float32) for R in self.wk.water_bins_m])
 
 
-def _table_lookup(row, x):
-    n = row.shape[0]
-    i0 = np.clip(np.floor(x).astype(np.intp), 0, n - 2)
-    fr = np.clip(x - i0, 0, 1).astype(np.float32)
-    val = row[i0] * (1 - fr) + row[i0 + 1] * fr
-    return np.where((x >= 0) & (x <= n - 1), val, 0).astype(np.float32)
+def _footprint_mean(cum, x, h):
+    """Mean of a sampled profile over [x - h, x + h] (in sample units), from its running
+    integral `cum` (edges at i - 1/2); zero outside the profile."""
+    h = np.maximum(h, 0.5)
+    edges = np.arange(len(cum)) - 0.5
+    hi = np.interp(x + h, edges, cum)
+    lo = np.interp(x - h, edges, cum)
+    return ((hi - lo) / (2 * h)).astype(np.float32)
 
 
 def _fft_convolve_same(a, kern):

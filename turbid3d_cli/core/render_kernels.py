@@ -31,7 +31,7 @@ def _undistort_x(xd, y, k1, k2, p1, p2, k3):
 
 @njit(cache=True)
 def sheet_backscatter_kernel(Bx, By, Bz, s_end, A, column, width_px, K, dist, proj_h,
-                             range_map, cos_grid, phase, b, c, near_mm, out):
+                             range_map, cos_grid, phase, b, c, G, near_mm, out):
     """Single scattering of the thin sheet of projector column `column` along each ray
     X(s) = A + s B (projector frame, mm). See render.sheet_backscatter."""
     H, W = Bx.shape
@@ -52,6 +52,7 @@ def sheet_backscatter_kernel(Bx, By, Bz, s_end, A, column, width_px, K, dist, pr
                 continue
             y_n = by / bz
             s = 0.0
+            a = xd
             ok = True
             for _ in range(2):
                 a = _undistort_x(xd, y_n, k1, k2, p1, p2, k3)
@@ -98,12 +99,17 @@ def sheet_backscatter_kernel(Bx, By, Bz, s_end, A, column, width_px, K, dist, pr
             fr = min(max(t - k, 0.0), 1.0)
             ph = phase[k] * (1.0 - fr) + phase[k + 1] * fr
             zz = az + s * bz
-            dudz = fx * abs(bx * az - ax * bz) / (zz * zz)
+            # pinhole |du/ds| times d x_d / d x at the crossing
+            r2a = a * a + y_n * y_n
+            rad_a = 1.0 + r2a * (k1 + r2a * (k2 + r2a * k3))
+            dr_a = k1 + r2a * (2.0 * k2 + 3.0 * k3 * r2a)
+            jac = rad_a + 2.0 * a * a * dr_a + 2.0 * p1 * y_n + 6.0 * p2 * a
+            dudz = fx * abs(bx * az - ax * bz) / (zz * zz) * jac
             if dudz <= 0:
                 continue
             ds_m = width_px / dudz * MM
             r_m = r * MM
-            out[i, j] = b * ph * math.exp(-c * (r_m + s * MM)) / (r_m * r_m) * ds_m
+            out[i, j] = b * ph * math.exp(-c * r_m - G * s * MM) / (r_m * r_m) * ds_m
 
 
 @njit(cache=True, inline="always")

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..config import MarineSnowConfig
 from .geometry import in_image, pixels_to_rays, project, rotate, transform
+from .render import lit_from_projector
 
 MM = 1e-3
 PATCH = 3  # splat radius in pixels
@@ -76,8 +77,10 @@ def snow_view(particles: Particles, device, T_rig_dev, pv, c_per_m, s_end_mm) ->
     s = np.linalg.norm(X - T_rig_dev[:3, 3], axis=1)
     ok &= s < s_end_mm[py, px]  # not behind the surface that pixel sees
     Xp = transform(pv.T_dev_rig, X)
-    u_p, v_p, _ = project(pv.device, Xp)
+    u_p, v_p, zp = project(pv.device, Xp)
     r = np.linalg.norm(Xp, axis=1)
+    # only particles the projector's light reaches (not in a surface's shadow)
+    ok &= lit_from_projector(pv, u_p, v_p, r, (zp > 0) & in_image(pv.device, u_p, v_p))
     f = math.sqrt(device.K[0, 0] * device.K[1, 1])
     omega = 1.0 / f ** 2  # pixel solid angle (sr)
     area = math.pi * (particles.diameter_mm * MM) ** 2 / 4

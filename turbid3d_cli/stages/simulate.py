@@ -308,7 +308,8 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
             views[cam] = camera_view(r.calibration[cam], r.T_rig[cam], objects, pv,
                                      supersample=supersample, extent_mm=scene.water.extent_mm)
         view = views[cam]
-        wk = water_kernels(iop, view, pv, range_bins=scene.acquisition.range_bins)
+        wk = water_kernels(iop, view, pv, range_bins=scene.acquisition.range_bins,
+                           extent_mm=scene.water.extent_mm)
         bs = backscatter_geometry(view, pv, wk) if iop.b > 0 else None
         sensor = Sensor(rig.sensor, (view.height, view.width), seed=seed + 7919 * ci,
                         exposure=scene.acquisition.exposure,
