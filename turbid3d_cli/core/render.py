@@ -651,14 +651,11 @@ class FrameRenderer:
                 cum = self._cumulative(self.line_scatter_table(seq.width_px, water=True))
 
                 def broad(bs):
-                    vals = []
-                    for k in range(cum.shape[0]):
-                        acc = np.zeros(bs.u.shape, np.float32)
-                        for c in fr.lines:
-                            acc += _footprint_mean(cum[k], (bs.u - c) * FINE
-                                                   + wk.lsf_half * FINE, bs.du * FINE / 2)
-                        vals.append(acc)
-                    return self._bin_mix(bs, vals)
+                    acc = np.zeros(bs.u.shape, np.float32)
+                    for c in fr.lines:
+                        acc += _binned_footprint_mean(cum, bs.k0, bs.w, (bs.u - c) * FINE
+                                                      + wk.lsf_half * FINE, bs.du * FINE / 2)
+                    return acc
 
                 back += self._quadrature_backscatter(None, broad)
         else:
@@ -737,8 +734,7 @@ class FrameRenderer:
             return _footprint_mean(bal_cum, *fine_coords(b))
 
         def sca(b):
-            x, h = fine_coords(b)
-            return self._bin_mix(b, [_footprint_mean(c, x, h) for c in sca_cum])
+            return _binned_footprint_mean(sca_cum, b.k0, b.w, *fine_coords(b))
         return self._quadrature_backscatter(bal, sca)
 
     def _broad_total(self, b):
@@ -751,11 +747,28 @@ class FrameRenderer:
 def _footprint_mean(cum, x, h):
     """Mean of a sampled profile over [x - h, x + h] (in sample units), from its running
     integral `cum` (edges at i - 1/2); zero outside the profile."""
+    return _binned_footprint_mean(cum[None, :], np.zeros(np.shape(x), np.intp), None, x, h)
+
+
+def _binned_footprint_mean(cum, k0, w, x, h):
+    """_footprint_mean over rows k0 and k0 + 1 of `cum`, mixed with weight w on k0 + 1
+    (tent weights over range bins); w None: row k0 only."""
     h = np.maximum(h, 0.5)
-    edges = np.arange(len(cum)) - 0.5
-    hi = np.interp(x + h, edges, cum)
-    lo = np.interp(x - h, edges, cum)
-    return ((hi - lo) / (2 * h)).astype(np.float32)
+    n = cum.shape[1]
+
+    def integral(rows, y):  # running integral at y (uniform edges: no search needed)
+        p = np.clip(y + 0.5, 0, n - 1)
+        i0 = np.minimum(p.astype(np.intp), n - 2)
+        f = p - i0
+        return cum[rows, i0] * (1 - f) + cum[rows, i0 + 1] * f
+
+    def mean(rows):
+        return (integral(rows, x + h) - integral(rows, x - h)) / (2 * h)
+
+    out = mean(k0)
+    if w is not None:
+        out = out * (1 - w) + mean(k0 + 1) * w
+    return out.astype(np.float32)
 
 
 def _fft_convolve_same(a, kern):
