@@ -45,6 +45,28 @@ def write_scene(path, objects, **acquisition):
     return Path(path)
 
 
+def run_cli(*args):
+    """Run a turbid3d command in-process (quiet); fail the test on a non-zero exit."""
+    from click.testing import CliRunner
+
+    from turbid3d_cli.cli.main import cli
+
+    res = CliRunner().invoke(cli, ["-q", *map(str, args)], prog_name="turbid3d")
+    assert res.exit_code == 0, res.output
+    return res.output
+
+
+def simulate_in_subprocess(*args):
+    """`turbid3d simulate` in a fresh process: the simulator forks worker processes, and a
+    fork after numba's parallel threads have started (any earlier test) can deadlock."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "turbid3d_cli.cli.main", "-q", "simulate", *map(str, args)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+
+
 def stack(path):
     import tifffile
 

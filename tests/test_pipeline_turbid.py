@@ -2,31 +2,17 @@
 simulator truth. Slow (~1 min): deselect with -m "not slow"."""
 
 import json
-import subprocess
-import sys
 
 import pytest
-from click.testing import CliRunner
-from conftest import DEFAULT_SCENE, DEMO_RIG
+from conftest import DEFAULT_SCENE, DEMO_RIG, run_cli, simulate_in_subprocess
 
-from turbid3d_cli.cli.main import cli
 
 pytestmark = pytest.mark.slow
 NTUS = ("0", "0.3", "3.3")
 
 
-def run(*args):
-    res = CliRunner().invoke(cli, ["-q", *map(str, args)], prog_name="turbid3d")
-    assert res.exit_code == 0, res.output
-    return res.output
-
-
-def simulate(*args):
-    """In a fresh process: the simulator forks worker processes, and a fork after numba's
-    OpenMP threads have started (any earlier test) can deadlock."""
-    cmd = [sys.executable, "-m", "turbid3d_cli.cli.main", "-q", "simulate", *map(str, args)]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stderr
+run = run_cli
+simulate = simulate_in_subprocess
 
 
 @pytest.fixture(scope="module")
