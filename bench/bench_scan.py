@@ -6,6 +6,10 @@
 2. end to end from an uncompressed multi-page TIFF (written first, so it is in the page
    cache), through the stage's own reader loop (noise estimate included).
 
+Other processes may share the machine: each figure is the best and the median of
+repeated runs, plus a CPU-time figure (2 x frames / CPU seconds of this process) that
+says what the 2 cores would give if they were ours alone.
+
 The synthetic stack is a line sweeping across the image (every row has a peak in every
 frame, as in a real scan) on a noisy backscatter-like hump. Memory: the scanner's state,
 the tracemalloc peak of the scan, and the peak anonymous RSS (file-backed pages of the
@@ -26,7 +30,7 @@ import numpy as np
 from turbid3d_cli.core.highpass import design_highpass
 from turbid3d_cli.core.peaks import PeakScanner, block_plan
 from turbid3d_cli.io.stacks import StackReader, write_stack
-from turbid3d_cli.stages.scan import scan_camera
+from turbid3d_cli.stages.scan import MAPPED_BATCH, scan_camera
 
 
 def _status(key):
@@ -69,19 +73,27 @@ def synthetic_frames(n, h, w, seed=0):
         yield np.clip(hump + line[None, :] + noise[p % 8], 0, 4095).astype(np.uint16)
 
 
-def bench_memory(cube, design, peaks, threshold, batch=64):
+def _fps(n, walls, cpus):
+    """best / median frames per second, and the best CPU-time figure (frames per second
+    if the 2 cores were ours alone: 2 x frames / CPU seconds)."""
+    return (n / min(walls), n / float(np.median(walls)), 2 * n / min(cpus))
+
+
+def bench_memory(cube, design, peaks, threshold, batch=MAPPED_BATCH, reps=5):
     n, h, w = cube.shape
     s = PeakScanner((h, w), n, design, peaks=peaks, threshold=threshold)
     plan = block_plan(n, design, batch)
     s.feed(cube[plan[0][0]:plan[0][1]], plan[0][0])  # compile / warm up outside the timing
-    best = 0.0
-    for _ in range(3):
+    walls, cpus = [], []
+    for _ in range(reps):
         s = PeakScanner((h, w), n, design, peaks=peaks, threshold=threshold)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for lo, hi in plan:
             s.feed(cube[lo:hi], lo)
-        best = max(best, n / (time.perf_counter() - t0))
-    return best, s.state_bytes
+        s.result()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return _fps(n, walls, cpus), s.state_bytes
 
 
 def main():
@@ -90,7 +102,7 @@ def main():
     ap.add_argument("--width", type=int, default=1440)
     ap.add_argument("--height", type=int, default=1080)
     ap.add_argument("--peaks", type=int, default=2)
-    ap.add_argument("--keep", action="store_true", help="keep the temporary TIFF")
+    ap.add_argument("--reps", type=int, default=3, help="repetitions of the TIFF scan")
     a = ap.parse_args()
     n, h, w = a.frames, a.height, a.width
     # the paper rig's optics: 1 px line, 0.5 px blur, f_projector / f_camera = 1459 / 2318
@@ -100,30 +112,42 @@ def main():
     cube = np.empty((n, h, w), np.uint16)
     for i, f in enumerate(synthetic_frames(n, h, w)):
         cube[i] = f
-    fps, state = bench_memory(cube, design, a.peaks, 30.0)
-    print(f"  from memory      : {fps:8.0f} frames/s   (scanner state {state / 2**20:.0f} MB)")
+    (best, med, cpu), state = bench_memory(cube, design, a.peaks, 30.0)
+    print(f"  from memory      : {best:8.0f} frames/s best, {med:.0f} median "
+          f"(CPU-time figure {cpu:.0f}; scanner state {state / 2**20:.0f} MB)")
 
     with tempfile.TemporaryDirectory(dir="/tmp") as tmp:
         path = Path(tmp) / "cam1.tif"
         write_stack(path, iter(cube), count=n, height=h, width=w, bit_depth=12)
         del cube
+        walls, cpus, anon, peaks_t = [], [], [], []
+        with StackReader(path) as reader:  # warm-up: loads the compiled code of the stage
+            scan_camera(reader, design, nframes=n, peaks=a.peaks, threshold="auto",
+                        threshold_sigma=6.0, interpolator="gaussian")
         base = _status("RssAnon")  # interpreter, numpy, numba runtime and compiled code
-        for rep in range(2):
+        for rep in range(a.reps):
             tracemalloc.start()
             with RssSampler() as rss, StackReader(path) as reader:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 pk, info = scan_camera(reader, design, nframes=n, peaks=a.peaks,
                                        threshold="auto", threshold_sigma=6.0,
                                        interpolator="gaussian")
-                dt = time.perf_counter() - t0
+                walls.append(time.perf_counter() - t0)
+                cpus.append(time.process_time() - c0)
             _, peak = tracemalloc.get_traced_memory()
             tracemalloc.stop()
-        print(f"  from TIFF (total): {n / dt:8.0f} frames/s   ({dt:.2f} s incl. noise "
-              f"estimate and refinement; kernel loop {info['frames_per_second']:.0f} fps)")
-        print(f"  memory           : tracemalloc peak {peak / 2**20:.0f} MB; RssAnon peak "
-              f"{rss.anon / 2**20:.0f} MB = {base / 2**20:.0f} MB before the scan (runtime) + "
-              f"{(rss.anon - base) / 2**20:.0f} MB; page cache of the mapped TIFF (RssFile) "
-              f"{rss.file / 2**20:.0f} MB")
+            anon.append(rss.anon)
+            peaks_t.append(peak)
+            if rep < a.reps - 1:
+                del pk
+        best, med, cpu = _fps(n, walls, cpus)
+        print(f"  from TIFF (total): {best:8.0f} frames/s best, {med:.0f} median "
+              f"(CPU-time figure {cpu:.0f}; {min(walls):.2f} s incl. noise estimate and "
+              f"refinement)")
+        print(f"  memory           : tracemalloc peak {max(peaks_t) / 2**20:.0f} MB; RssAnon "
+              f"peak {max(anon) / 2**20:.0f} MB = {base / 2**20:.0f} MB before the scan "
+              f"(runtime) + {(max(anon) - base) / 2**20:.0f} MB; page cache of the mapped "
+              f"TIFF (RssFile) {rss.file / 2**20:.0f} MB")
         found = np.isfinite(pk.position[0]).mean()
         print(f"  sanity           : {100 * found:.1f} % of pixels with a peak, noise "
               f"{info['noise_dn']:.2f} DN, threshold {info['threshold_dn']:.1f} DN")

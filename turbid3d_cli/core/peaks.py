@@ -21,6 +21,10 @@ Sub-frame refinement happens after the pass from the stored samples
 * ``centroid``: centre of mass of the three samples (flanks clipped at zero).
 
 Width is the Gaussian sigma implied by the curvature at the peak, in frames.
+
+`scan_reference` is the same search written plainly (numpy filter of the whole cube,
+then per pixel in frame order); `tests/test_scan_kernel.py` holds the compiled scanner
+to it (same peaks and counts, positions within 1e-3 frames).
 """
 
 from __future__ import annotations
@@ -105,21 +109,20 @@ def estimate_noise(sample_blocks, design: HighPassDesign):
     """Robust noise (DN, sigma) of the filtered signal: 1.4826 x MAD over samples.
 
     `sample_blocks` is an iterable of (frames, rows, cols) arrays taken from the capture;
-    each is filtered with the reference filter and only frames with a complete ring are
-    used. Peaks are sparse in (pixel, frame), so the median is that of the noise.
+    each is filtered (`highpass_block`, the compiled twin of
+    `core.highpass.highpass_reference`) and only frames with a complete ring are used.
+    Peaks are sparse in (pixel, frame), so the median is that of the noise.
     """
-    from .highpass import highpass_reference
-
-    vals = []
     h = design.half_window
-    for block in sample_blocks:
-        if block.shape[0] <= 2 * h:
-            continue
-        y = highpass_reference(block, design)[h:-h]
-        if design.rows_half:
-            y = y[:, design.rows_half:-design.rows_half] if y.shape[1] > 2 * design.rows_half \
-                else y
-        vals.append(y.ravel())
+    r = design.rows_half
+
+    def filtered(block):
+        y = highpass_block(block, design)[h:-h]
+        if r and y.shape[1] > 2 * r:
+            y = y[:, r:-r]
+        return y.astype(np.float32).ravel()  # float32: a faster median, same MAD
+
+    vals = [filtered(b) for b in sample_blocks if b.shape[0] > 2 * h]
     if not vals:
         raise ValueError("no block long enough to measure the noise")
     v = np.concatenate(vals)
@@ -128,7 +131,66 @@ def estimate_noise(sample_blocks, design: HighPassDesign):
     return max(sigma, 1e-6)
 
 
+def highpass_block(cube, design: HighPassDesign):
+    """`core.highpass.highpass_reference` compiled (float64, same truncation at the
+    borders), for the small sample blocks of the noise estimate."""
+    x = np.ascontiguousarray(cube)
+    if x.ndim != 3:
+        raise ValueError(f"`cube` must be (frames, rows, cols), got shape {x.shape}")
+    if x.dtype.kind not in "ui" or x.dtype.itemsize > 2:
+        x = x.astype(np.float64)
+    return _highpass_block(x, design.guard, design.half_window, design.rows_half,
+                           design.cols_guard, design.cols_half)
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _highpass_block(x, guard, half, rows_half, cols_guard, cols_half):
+    n, h, w = x.shape
+    u = np.empty((n, h, w), np.float64)
+    for m in nb.prange(h):
+        ct = np.zeros((n + 1, w), np.float64)  # prefix sums over frames of the row sums
+        m0 = max(0, m - rows_half)
+        m1 = min(h - 1, m + rows_half)
+        nr = m1 - m0 + 1
+        for p in range(n):
+            for j in range(w):
+                ct[p + 1, j] = ct[p, j]
+            for mm in range(m0, m1 + 1):
+                for j in range(w):
+                    ct[p + 1, j] += x[p, mm, j]
+        for p in range(n):
+            a = max(0, p - half)
+            b = min(n, p + half + 1)
+            ai = max(0, p - guard)
+            bi = min(n, p + guard + 1)
+            inv = 1.0 / (((b - a) - (bi - ai)) * nr)
+            for j in range(w):
+                ring = (ct[b, j] - ct[a, j]) - (ct[bi, j] - ct[ai, j])
+                u[p, m, j] = x[p, m, j] - ring * inv
+    if cols_half == 0:
+        return u
+    y = np.empty((n, h, w), np.float64)
+    for p in nb.prange(n):
+        cp = np.zeros(w + 1, np.float64)
+        for m in range(h):
+            for j in range(w):
+                cp[j + 1] = cp[j] + max(u[p, m, j], 0.0)
+            for j in range(w):
+                a = max(0, j - cols_half)
+                b = min(w, j + cols_half + 1)
+                ai = max(0, j - cols_guard)
+                bi = min(w, j + cols_guard + 1)
+                cnt = (b - a) - (bi - ai)
+                ring = (cp[b] - cp[a]) - (cp[bi] - cp[ai])
+                y[p, m, j] = u[p, m, j] - ring / cnt
+    return y
+
+
 # --------------------------------------------------------------------------- kernel
+
+
+BAND = 16  # image rows per work item: a row's state and ~22 frames of it stay in L2
+CHUNK = 32  # columns per lazily evaluated row-ring chunk
 
 
 @nb.njit(cache=True, inline="always")
@@ -145,7 +207,7 @@ def _parabolic_height(a, b, c):
 
 
 @nb.njit(cache=True, inline="always")
-def _insert(top_f, top_a, top_b, top_c, m, n, f, a, b, c):
+def _insert(top_f, top_s, m, n, f, a, b, c):
     """Insert a committed peak into the pixel's amplitude-ordered top-K."""
     k_n = top_f.shape[0]
     amp = _parabolic_height(a, b, c)
@@ -154,7 +216,8 @@ def _insert(top_f, top_a, top_b, top_c, m, n, f, a, b, c):
         if top_f[j - 1, m, n] < 0:
             j -= 1
             continue
-        other = _parabolic_height(top_a[j - 1, m, n], top_b[j - 1, m, n], top_c[j - 1, m, n])
+        other = _parabolic_height(top_s[j - 1, m, n, 0], top_s[j - 1, m, n, 1],
+                                  top_s[j - 1, m, n, 2])
         if other >= amp:
             break
         j -= 1
@@ -162,142 +225,125 @@ def _insert(top_f, top_a, top_b, top_c, m, n, f, a, b, c):
         return
     for i in range(k_n - 1, j, -1):
         top_f[i, m, n] = top_f[i - 1, m, n]
-        top_a[i, m, n] = top_a[i - 1, m, n]
-        top_b[i, m, n] = top_b[i - 1, m, n]
-        top_c[i, m, n] = top_c[i - 1, m, n]
+        for t in range(3):
+            top_s[i, m, n, t] = top_s[i - 1, m, n, t]
     top_f[j, m, n] = f
-    top_a[j, m, n] = a
-    top_b[j, m, n] = b
-    top_c[j, m, n] = c
-
-
-BAND = 16  # image rows per work item: 16 rows x ~22 frames of history stay in L2
-CHUNK = 128  # columns per vectorised local-maximum test (a hit rescans only its chunk)
+    top_s[j, m, n, 0] = a
+    top_s[j, m, n, 1] = b
+    top_s[j, m, n, 2] = c
 
 
 @nb.njit(cache=True, inline="always")
-def _peaks_in_chunk(m, f, n0, n1, guard, threshold, y2, y1, yc, pend_f, pend_a, pend_b,
-                    pend_c, top_f, top_a, top_b, top_c):
-    """Scalar pass over columns [n0, n1) of row m, which hold a local maximum at frame f."""
-    for n in range(n0, n1):
-        b = y1[m, n]
-        if b > threshold and b > y2[m, n] and b >= yc[m, n]:
-            a = y2[m, n]
-            c = yc[m, n]
-            pf = pend_f[m, n]
-            if pf >= 0 and f - pf <= guard:
-                if _parabolic_height(a, b, c) > _parabolic_height(
-                        pend_a[m, n], pend_b[m, n], pend_c[m, n]):
-                    pend_f[m, n] = f
-                    pend_a[m, n] = a
-                    pend_b[m, n] = b
-                    pend_c[m, n] = c
-            else:
-                if pf >= 0:
-                    _insert(top_f, top_a, top_b, top_c, m, n, pf, pend_a[m, n],
-                            pend_b[m, n], pend_c[m, n])
-                pend_f[m, n] = f
-                pend_a[m, n] = a
-                pend_b[m, n] = b
-                pend_c[m, n] = c
-
-
-@nb.njit(cache=True, inline="always")
-def _add_tap(buf, i, sign, m0, m1, w, acc):
-    """acc[j] += sign * frame row sum; one loop per row (vectorised)."""
-    for mm in range(m0, m1 + 1):
-        r = buf[i, mm]
-        for n in range(w):
-            acc[n] += sign * np.float32(r[n])
-
-
-@nb.njit(cache=True, inline="always")
-def _spatial_ring(u, pre, w, g, half, out):
-    """out[n] = u[n] - mean(max(u[n'], 0) : g < |n' - n| <= half, inside the row).
-
-    On entry pre[0..w) holds max(u, 0); it is used as scratch.
-
-    The ring is two runs of (half - g) samples. For the designed 8-sample runs their sums
-    come from three vectorised doubling passes (s2, s4, s8); other lengths use prefix
-    sums. Edge pixels, whose ring is cut by the image border, are done one by one.
-    """
-    run = half - g
-    lo = half
-    hi = w - half - 1
-    if run == 8 and hi >= lo:
-        # pre[n] <- sum of the 8 samples starting at n (n + 7 < w)
-        for n in range(w - 1):
-            pre[n] = pre[n] + pre[n + 1]
-        for n in range(w - 3):
-            pre[n] = pre[n] + pre[n + 2]
-        for n in range(w - 7):
-            pre[n] = pre[n] + pre[n + 4]
-        inv = np.float32(1.0 / 16.0)
-        for n in range(lo, hi + 1):
-            out[n] = u[n] - (pre[n - half] + pre[n + g + 1]) * inv
+def _candidate(m, n, f, guard, a, b, c, pend_f, pend_s, top_f, top_s):
+    """A local maximum y[f-1] = a < y[f] = b >= y[f+1] = c above the threshold."""
+    pf = pend_f[m, n]
+    if pf >= 0 and f - pf <= guard:
+        if _parabolic_height(a, b, c) > _parabolic_height(
+                pend_s[m, n, 0], pend_s[m, n, 1], pend_s[m, n, 2]):
+            pend_f[m, n] = f
+            pend_s[m, n, 0] = a
+            pend_s[m, n, 1] = b
+            pend_s[m, n, 2] = c
     else:
-        _prefix(pre, w)
-        if hi >= lo:
-            inv = np.float32(1.0 / (2 * run))
-            for n in range(lo, hi + 1):
-                ring = (pre[n + half + 1] - pre[n + g + 1]) + (pre[n - g] - pre[n - half])
-                out[n] = u[n] - np.float32(ring) * inv
+        if pf >= 0:
+            _insert(top_f, top_s, m, n, pf, pend_s[m, n, 0], pend_s[m, n, 1],
+                    pend_s[m, n, 2])
+        pend_f[m, n] = f
+        pend_s[m, n, 0] = a
+        pend_s[m, n, 1] = b
+        pend_s[m, n, 2] = c
+
+
+@nb.njit(cache=True, inline="always")
+def _row_ring_chunk(uring, yring, sl, m, n0, n1, w, g, half, pos, s2, s4, s8):
+    """yring[sl, m, n] = uring[sl, m, n] - mean(max(u[n'], 0) : g < |n' - n| <= half,
+    inside the row) for n in [n0, n1). `pos`, `s2`, `s4`, `s8`: scratch of CHUNK + 2 * half
+    values each (separate arrays, so that the loops vectorise).
+    (Plain indexing, no array views: a view costs two atomic reference counts.)"""
+    if half == 0:
+        for n in range(n0, n1):
+            yring[sl, m, n] = uring[sl, m, n]
+        return
+    if n1 - n0 == CHUNK and n0 >= half and n1 <= w - half:
+        # an interior chunk: fixed trip counts, separate scratch arrays (vectorised)
+        base = n0 - half
+        span = CHUNK + 2 * half
+        for i in range(span):
+            pos[i] = max(uring[sl, m, base + i], np.float32(0))
+        inv = np.float32(1.0 / (2 * (half - g)))
+        if half - g == 8:  # the designed ring: 8-sample runs by three doublings
+            for i in range(span - 1):
+                s2[i] = pos[i] + pos[i + 1]
+            for i in range(span - 3):
+                s4[i] = s2[i] + s2[i + 2]
+            for i in range(span - 7):
+                s8[i] = s4[i] + s4[i + 4]
+            off = half + g + 1
+            for j in range(CHUNK):
+                yring[sl, m, n0 + j] = uring[sl, m, n0 + j] - (s8[j] + s8[j + off]) * inv
         else:
-            lo = w
-            hi = w - 1
-    for n in range(0, min(lo, w)):
-        _spatial_edge(u, w, g, half, out, n)
-    for n in range(max(hi + 1, lo), w):
-        _spatial_edge(u, w, g, half, out, n)
+            for j in range(CHUNK):
+                s8[j] = np.float32(0)
+            for k in range(g + 1, half + 1):
+                for j in range(CHUNK):
+                    s8[j] += pos[half + j - k] + pos[half + j + k]
+            for j in range(CHUNK):
+                yring[sl, m, n0 + j] = uring[sl, m, n0 + j] - s8[j] * inv
+        return
+    for n in range(n0, n1):  # near the border: average what exists
+        acc = np.float32(0)
+        cnt = 0
+        for k in range(max(0, n - half), min(w, n + half + 1)):
+            if abs(k - n) > g:
+                acc += max(uring[sl, m, k], np.float32(0))
+                cnt += 1
+        yring[sl, m, n] = uring[sl, m, n] - (acc / np.float32(cnt) if cnt > 0
+                                             else np.float32(0))
 
 
 @nb.njit(cache=True, inline="always")
-def _prefix(pre, w):
-    """In place: pre[0..w) values -> pre[0..w] exclusive prefix sums (pre[0] = 0)."""
-    acc = np.float32(0)
-    for n in range(w):
-        v = pre[n]
-        pre[n] = acc
-        acc += v
-    pre[w] = acc
-
-
-@nb.njit(cache=True, inline="always")
-def _spatial_edge(u, w, g, half, out, n):
-    """The row ring of a pixel near the border: sum what exists."""
-    acc = np.float32(0)
-    cnt = 0
-    for k in range(max(0, n - half), min(w, n + half + 1)):
-        if abs(k - n) > g:
-            acc += max(u[k], np.float32(0))
-            cnt += 1
-    out[n] = u[n] - (acc / np.float32(cnt) if cnt > 0 else np.float32(0))
+def _ensure_y(uring, yring, ystamp, q, m, c, w, g, half, pos, s2, s4, s8):
+    s = q % 3
+    if ystamp[s, m, c] != q:
+        n0 = c * CHUNK
+        _row_ring_chunk(uring, yring, s, m, n0, min(w, n0 + CHUNK), w, g, half, pos, s2, s4,
+                        s8)
+        ystamp[s, m, c] = q
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
 def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half, cols_guard,
-                cols_half, threshold, ring, yring, pend_f, pend_a, pend_b, pend_c, top_f,
-                top_a, top_b, top_c):
-    """Filter frames [p_begin, p_end) and collect their peaks.
+                cols_half, threshold, acc_all, uring, umax, yring, ystamp, pend_f, pend_s,
+                top_f, top_s):
+    """Filter frames [p_begin, p_end) and collect their peaks (one pass over the data).
 
     `buf` holds frames [buf_start, buf_start + len(buf)), which must include every frame
-    the ring of those outputs touches. `ring` is the running ring sum (outer window minus
-    guard) per pixel, summed over rows m-rows_half..m+rows_half; `yring[p % 3]` holds the
-    filtered frame p. The temporally filtered row of the current frame is then
-    high-passed along the row (`_spatial_ring`). Bands of BAND rows run in parallel;
-    within a band each row runs through all frames, so its state stays in L1.
+    the ring of those outputs touches. Per pixel the state is the running temporal ring
+    sum `acc_all` (int32, exact), the temporally filtered frames u of the last three
+    frames (`uring[p % 3]`) and, per chunk of CHUNK columns, whether u exceeds the
+    threshold anywhere in it (`umax`).
+
+    The row ring can only lower a value (it subtracts a mean of positive parts), so a
+    pixel can only hold a peak above the threshold at frame p where u[p] is above it. The
+    row-ring output y is therefore evaluated lazily, per chunk of CHUNK columns, only for
+    the frames p - 1, p, p + 1 around a chunk whose u exceeds the threshold at p
+    (`yring`, `ystamp` cache it); every other sample costs only the temporal update.
+    Bands of BAND rows run in parallel; within a band each row runs through all frames,
+    so its state stays in L1/L2.
     """
-    h, w = ring.shape
+    h, w = acc_all.shape
+    nch = umax.shape[2]
     nbands = (h + BAND - 1) // BAND
     for band in nb.prange(nbands):
         r0 = band * BAND
         r1 = min(h, r0 + BAND)
-        ub = np.zeros(w, np.float32)  # the temporally filtered row
-        pre = np.zeros(w + 1, np.float32)  # scratch for the row ring
+        pos = np.empty(CHUNK + 2 * cols_half + 8, np.float32)  # row-ring scratch
+        s2 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
+        s4 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
+        s8 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
         for m in range(r0, r1):
             m0 = max(0, m - rows_half)
             m1 = min(h - 1, m + rows_half)
-            acc = ring[m]
             for p in range(p_begin, p_end):
                 ia = p + half - buf_start  # enters the outer window
                 ib = p - half - 1 - buf_start  # leaves it
@@ -309,76 +355,110 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                 has_d = p - guard - 1 >= 0
                 cnt = ((min(nframes - 1, p + half) - max(0, p - half))
                        - (min(nframes - 1, p + guard) - max(0, p - guard)))
-                ix = p - buf_start
-                yc = yring[p % 3]
-                y1 = yring[(p + 2) % 3]
-                y2 = yring[(p + 1) % 3]
-                if has_a and has_b and has_c and has_d:
-                    for mm in range(m0, m1 + 1):
-                        ra = buf[ia, mm]
-                        rb = buf[ib, mm]
-                        rc = buf[ic, mm]
-                        rd = buf[id_, mm]
-                        for n in range(w):
-                            acc[n] += ((np.float32(ra[n]) - np.float32(rb[n]))
-                                       - (np.float32(rc[n]) - np.float32(rd[n])))
-                else:
-                    if has_a:
-                        _add_tap(buf, ia, np.float32(1), m0, m1, w, acc)
-                    if has_b:
-                        _add_tap(buf, ib, np.float32(-1), m0, m1, w, acc)
-                    if has_c:
-                        _add_tap(buf, ic, np.float32(-1), m0, m1, w, acc)
-                    if has_d:
-                        _add_tap(buf, id_, np.float32(1), m0, m1, w, acc)
                 inv = np.float32(1.0 / (cnt * (m1 - m0 + 1))) if cnt > 0 else np.float32(0)
-                xr = buf[ix, m]
-                ycm = yc[m]
-                for n in range(w):
-                    v = np.float32(xr[n]) - acc[n] * inv
-                    ub[n] = v
-                    pre[n] = max(v, np.float32(0))
-                if cols_half > 0:
-                    _spatial_ring(ub, pre, w, cols_guard, cols_half, ycm)
+                ix = p - buf_start
+                sl = p % 3
+                # plain indexing throughout: an array view costs two atomic refcounts
+                if rows_half == 0 and has_a and has_b and has_c and has_d:
+                    for c in range(nch):
+                        n0 = c * CHUNK
+                        k = np.int32(0)
+                        if n0 + CHUNK <= w:  # fixed trip count: vectorised with the flag
+                            for j in range(CHUNK):
+                                n = n0 + j
+                                s = acc_all[m, n] + (
+                                    (np.int32(buf[ia, m, n]) - np.int32(buf[ib, m, n]))
+                                    - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n])))
+                                acc_all[m, n] = s
+                                v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
+                                uring[sl, m, n] = v
+                                k |= np.int32(v > threshold)
+                        else:
+                            for n in range(n0, w):
+                                s = acc_all[m, n] + (
+                                    (np.int32(buf[ia, m, n]) - np.int32(buf[ib, m, n]))
+                                    - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n])))
+                                acc_all[m, n] = s
+                                v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
+                                uring[sl, m, n] = v
+                                k |= np.int32(v > threshold)
+                        umax[sl, m, c] = k
                 else:
-                    for n in range(w):
-                        ycm[n] = ub[n]
+                    for mm in range(m0, m1 + 1):
+                        if has_a:
+                            for n in range(w):
+                                acc_all[m, n] += np.int32(buf[ia, mm, n])
+                        if has_b:
+                            for n in range(w):
+                                acc_all[m, n] -= np.int32(buf[ib, mm, n])
+                        if has_c:
+                            for n in range(w):
+                                acc_all[m, n] -= np.int32(buf[ic, mm, n])
+                        if has_d:
+                            for n in range(w):
+                                acc_all[m, n] += np.int32(buf[id_, mm, n])
+                    for c in range(nch):
+                        n0 = c * CHUNK
+                        k = np.int32(0)
+                        for n in range(n0, min(w, n0 + CHUNK)):
+                            v = np.float32(buf[ix, m, n]) - np.float32(acc_all[m, n]) * inv
+                            uring[sl, m, n] = v
+                            k |= np.int32(v > threshold)
+                        umax[sl, m, c] = k
                 if p < 2:
                     continue
-                y1m = y1[m]
-                y2m = y2[m]
-                for n0 in range(0, w, CHUNK):
+                # local maxima at frame q = p - 1: y[q-1] < y[q] >= y[q+1], y[q] > thr
+                q = p - 1
+                t2 = (q - 1) % 3
+                t1 = q % 3
+                t0 = p % 3
+                for c in range(nch):
+                    if umax[t1, m, c] == 0:
+                        continue
+                    for f in range(q - 1, p + 1):
+                        _ensure_y(uring, yring, ystamp, f, m, c, w, cols_guard, cols_half,
+                                  pos, s2, s4, s8)
+                    n0 = c * CHUNK
                     n1 = min(w, n0 + CHUNK)
-                    k = 0
+                    k = np.int32(0)
+                    if n1 - n0 == CHUNK:
+                        for j in range(CHUNK):
+                            b = yring[t1, m, n0 + j]
+                            k |= np.int32((b > threshold) & (b > yring[t2, m, n0 + j])
+                                          & (b >= yring[t0, m, n0 + j]))
+                    else:
+                        k = np.int32(1)
+                    if k == 0:
+                        continue
                     for n in range(n0, n1):
-                        b = y1m[n]
-                        k += (b > threshold) & (b > y2m[n]) & (b >= ycm[n])
-                    if k > 0:
-                        _peaks_in_chunk(m, p - 1, n0, n1, guard, threshold, y2, y1, yc,
-                                        pend_f, pend_a, pend_b, pend_c, top_f, top_a, top_b,
-                                        top_c)
+                        b = yring[t1, m, n]
+                        a = yring[t2, m, n]
+                        cc = yring[t0, m, n]
+                        if b > threshold and b > a and b >= cc:
+                            _candidate(m, n, q, guard, a, b, cc, pend_f, pend_s, top_f, top_s)
 
 
 @nb.njit(cache=True)
-def _init_ring(buf, nframes, guard, half, rows_half, ring):
+def _init_ring(buf, nframes, guard, half, rows_half, acc_all):
     """Ring sum before frame 0: frames [guard, half) so that p = 0 completes it."""
-    h, w = ring.shape
-    ring[:, :] = 0
+    h, w = acc_all.shape
+    acc_all[:, :] = 0
     for m in range(h):
-        m0 = max(0, m - rows_half)
-        m1 = min(h - 1, m + rows_half)
-        for q in range(guard, min(half, nframes)):
-            _add_tap(buf, q, np.float32(1), m0, m1, w, ring[m])
+        for mm in range(max(0, m - rows_half), min(h - 1, m + rows_half) + 1):
+            for q in range(guard, min(half, nframes)):
+                r = buf[q, mm]
+                for n in range(w):
+                    acc_all[m, n] += np.int32(r[n])
 
 
 @nb.njit(cache=True, parallel=True)
-def _commit_pending(pend_f, pend_a, pend_b, pend_c, top_f, top_a, top_b, top_c):
+def _commit_pending(pend_f, pend_s, top_f, top_s):
     h, w = pend_f.shape
     for m in nb.prange(h):
         for n in range(w):
             if pend_f[m, n] >= 0:
-                _insert(top_f, top_a, top_b, top_c, m, n, pend_f[m, n], pend_a[m, n],
-                        pend_b[m, n], pend_c[m, n])
+                _insert(top_f, top_s, m, n, pend_f[m, n], pend_s[m, n, 0], pend_s[m, n, 1],
+                        pend_s[m, n, 2])
                 pend_f[m, n] = -1
 
 
@@ -403,6 +483,16 @@ class Peaks:
     @property
     def count(self) -> np.ndarray:
         return (self.frame >= 0).sum(axis=0).astype(np.uint8)
+
+
+def _carve(specs):
+    """Arrays of the given (shape, dtype) as views of one allocation (64-byte aligned)."""
+    sizes = [int(np.prod(shape)) * np.dtype(dt).itemsize for shape, dt in specs]
+    offs = np.cumsum([0] + [(z + 63) // 64 * 64 for z in sizes])
+    raw = np.empty(int(offs[-1]) + 64, np.uint8)
+    base = (-raw.ctypes.data) % 64
+    return tuple(raw[base + int(o):base + int(o) + z].view(dt).reshape(shape)
+                 for o, z, (shape, dt) in zip(offs, sizes, specs))
 
 
 class PeakScanner:
@@ -442,22 +532,28 @@ class PeakScanner:
         self.threshold = float(threshold)
         self.interpolator = interpolator
         k = int(peaks)
-        self._ring = np.zeros((h, w), np.float32)
-        self._yring = np.zeros((3, h, w), np.float32)
-        self._pend = (np.full((h, w), -1, np.int32), np.zeros((h, w), np.float32),
-                      np.zeros((h, w), np.float32), np.zeros((h, w), np.float32))
-        self._top = (np.full((k, h, w), -1, np.int32), np.zeros((k, h, w), np.float32),
-                     np.zeros((k, h, w), np.float32), np.zeros((k, h, w), np.float32))
+        nch = (w + CHUNK - 1) // CHUNK
+        # one allocation for the filter's state and one for the peaks' (large blocks are
+        # mapped and unmapped whole: freeing them returns the memory to the system)
+        self._filt = _carve([((h, w), np.int32),  # running temporal ring sum
+                             ((3, h, w), np.float32),  # u of the last three frames
+                             ((3, h, nch), np.int32),  # any u > threshold, per chunk
+                             ((3, h, w), np.float32),  # y, evaluated lazily per chunk
+                             ((3, h, nch), np.int32)])  # frame of each y chunk
+        self._filt[4][...] = -1
+        self._pend = _carve([((h, w), np.int32), ((h, w, 3), np.float32)])
+        self._pend[0][...] = -1
+        self._top = _carve([((k, h, w), np.int32), ((k, h, w, 3), np.float32)])
+        self._top[0][...] = -1
         self._next = 0  # next output frame
         self._fed = 0  # frames received
+        self._result = None
+        self._state_bytes = int(sum(a.nbytes for a in self._filt + self._pend + self._top))
 
     @property
     def state_bytes(self) -> int:
         """Bytes of per-pixel state while streaming (independent of the frame count)."""
-        if self._ring is None:
-            return self._state_bytes
-        arrays = (self._ring, self._yring) + self._pend + self._top
-        return int(sum(a.nbytes for a in arrays))
+        return self._state_bytes
 
     @property
     def next_start(self) -> int:
@@ -475,7 +571,8 @@ class PeakScanner:
                              f"got {block.shape}")
         if not (block.dtype == np.uint16 or block.dtype == np.uint8):
             block = block.astype(np.uint16)
-        block = np.ascontiguousarray(block)
+        if not (block.flags.c_contiguous or block[0].flags.c_contiguous):
+            block = np.ascontiguousarray(block)
         stop = start + block.shape[0]
         if start > self.next_start or start > self._fed:
             raise ValueError(f"block starts at frame {start}, but the filter still needs "
@@ -491,35 +588,184 @@ class PeakScanner:
             raise ValueError(f"block [{start}, {stop}) is too short to advance the filter "
                              f"(needs frames up to {self._next + d.half_window})")
         if self._next == 0:
-            _init_ring(block, self.nframes, d.guard, d.half_window, d.rows_half, self._ring)
+            _init_ring(block, self.nframes, d.guard, d.half_window, d.rows_half,
+                       self._filt[0])
         _scan_block(block, start, self._next, p_end, self.nframes, d.guard, d.half_window,
                     d.rows_half, d.cols_guard, d.cols_half, np.float32(self.threshold),
-                    self._ring, self._yring,
-                    *self._pend, *self._top)
+                    *self._filt, *self._pend, *self._top)
         self._next = p_end
         self._fed = stop
         if last:
             _commit_pending(*self._pend, *self._top)
-            self._state_bytes = self.state_bytes
-            self._ring = self._yring = None  # the filter's state is no longer needed
-            self._pend = ()
+            self._filt = self._pend = ()  # the filter's state is no longer needed
 
     def result(self) -> Peaks:
         if self._fed != self.nframes:
             raise ValueError(f"got {self._fed} of {self.nframes} frames")
-        f, a, b, c = self._top
-        pos, amp, wid = refine_subframe(f, a, b, c, interpolator=self.interpolator)
-        samples = np.stack([a, b, c], axis=-1)
-        frame = f.copy()
-        if frame.shape[0] > 1:
-            # re-order by the refined amplitude (the stream ordered by the parabola's height)
-            key = np.where(np.isnan(amp), -np.inf, amp)
-            order = np.argsort(-key, axis=0, kind="stable").astype(np.int8)
-            pos, amp, wid, frame = (np.take_along_axis(v, order, axis=0)
-                                    for v in (pos, amp, wid, frame))
-            samples = np.take_along_axis(samples, order[..., None], axis=0)
-        samples[frame < 0] = np.nan
-        return Peaks(position=pos, amplitude=amp, width=wid, frame=frame, samples=samples)
+        if self._result is not None:
+            return self._result
+        frame, samples = self._top  # refined and re-ordered in place (no copies)
+        pos, amp, wid = _carve([(frame.shape, np.float32)] * 3)
+        # refine, then re-order by the refined amplitude (the stream ordered by the
+        # parabola's height); samples are NaN where there is no peak
+        _refine_and_order(frame, samples, INTERPOLATORS.index(self.interpolator), pos, amp,
+                          wid)
+        self._top = ()
+        self._result = Peaks(position=pos, amplitude=amp, width=wid, frame=frame,
+                             samples=samples)
+        return self._result
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _clip1(d):
+    if d > 1.0:
+        return np.float32(1.0)
+    if d < -1.0:
+        return np.float32(-1.0)
+    return d
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _refine_and_order(frame, samples, mode, pos, amp, wid):
+    """`refine_subframe` per candidate (float32, same formulas), then a stable sort of
+    each pixel's candidates by decreasing refined amplitude (absent ones last)."""
+    k_n, h, w = frame.shape
+    nan = np.float32(np.nan)
+    for m in nb.prange(h):
+        for n in range(w):
+            for k in range(k_n):
+                f = frame[k, m, n]
+                if f < 0:
+                    pos[k, m, n] = nan
+                    amp[k, m, n] = nan
+                    wid[k, m, n] = nan
+                    samples[k, m, n, 0] = nan
+                    samples[k, m, n, 1] = nan
+                    samples[k, m, n, 2] = nan
+                    continue
+                a = samples[k, m, n, 0]
+                b = samples[k, m, n, 1]
+                c = samples[k, m, n, 2]
+                den = a - np.float32(2) * b + c
+                dp = _clip1(np.float32(0.5) * (a - c) / den)
+                ap = b - np.float32(0.25) * (a - c) * dp
+                wp = np.sqrt(-b / den)
+                if mode == 1:
+                    d, am, wd = dp, ap, wp
+                elif mode == 0:
+                    d, am, wd = dp, ap, wp
+                    if a > 0 and c > 0 and b > 0:
+                        la = np.log(a)
+                        lb = np.log(b)
+                        lc = np.log(c)
+                        dl = la - np.float32(2) * lb + lc
+                        if dl < 0:
+                            d = _clip1(np.float32(0.5) * (la - lc) / dl)
+                            am = np.exp(lb - np.float32(0.25) * (la - lc) * d)
+                            wd = np.sqrt(np.float32(-1) / dl)
+                else:
+                    a0 = max(a, np.float32(0))
+                    c0 = max(c, np.float32(0))
+                    d = (c0 - a0) / (a0 + b + c0)
+                    am, wd = b, wp
+                pos[k, m, n] = np.float32(np.float64(f) + np.float64(d))
+                amp[k, m, n] = am
+                wid[k, m, n] = wd
+            # stable insertion sort by decreasing amplitude, NaN (absent) last
+            for i in range(1, k_n):
+                j = i
+                while j > 0:
+                    ai = amp[j, m, n]
+                    aj = amp[j - 1, m, n]
+                    ki = -np.inf if np.isnan(ai) else ai
+                    kj = -np.inf if np.isnan(aj) else aj
+                    if not ki > kj:
+                        break
+                    t = pos[j, m, n]
+                    pos[j, m, n] = pos[j - 1, m, n]
+                    pos[j - 1, m, n] = t
+                    t = amp[j, m, n]
+                    amp[j, m, n] = amp[j - 1, m, n]
+                    amp[j - 1, m, n] = t
+                    t = wid[j, m, n]
+                    wid[j, m, n] = wid[j - 1, m, n]
+                    wid[j - 1, m, n] = t
+                    tf = frame[j, m, n]
+                    frame[j, m, n] = frame[j - 1, m, n]
+                    frame[j - 1, m, n] = tf
+                    for t3 in range(3):
+                        ts = samples[j, m, n, t3]
+                        samples[j, m, n, t3] = samples[j - 1, m, n, t3]
+                        samples[j - 1, m, n, t3] = ts
+                    j -= 1
+
+
+def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
+                   interpolator="gaussian") -> Peaks:
+    """The straightforward version of `PeakScanner` (tests and documentation).
+
+    The whole cube is filtered in memory by `core.highpass.highpass_reference` (float64),
+    then, per pixel and in frame order: local maxima ``y[q-1] < y[q] >= y[q+1]`` above
+    the threshold; maxima within `design.guard` frames of the pending one are merged into
+    the one with the larger parabolic height; the K largest (by that height, earlier
+    first on ties) are kept, refined by `refine_subframe` and ordered by the refined
+    amplitude. Memory grows with the cube: use it on small cubes only.
+    """
+    from .highpass import highpass_reference
+
+    y = highpass_reference(cube, design)
+    n, h, w = y.shape
+    k_n = int(peaks)
+
+    def height(a, b, c):
+        den = a - 2 * b + c
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = np.clip(0.5 * (a - c) / den, -1.0, 1.0)
+        return np.where(den < 0, b - 0.25 * (a - c) * d, b)
+
+    pend_f = np.full((h, w), -1)
+    pend_s = np.zeros((h, w, 3))
+    out = []  # committed peaks: (pixel, frame, a, b, c), chronological per pixel
+
+    def commit(mask):
+        idx = np.flatnonzero(mask)
+        out.append((idx, pend_f.ravel()[idx], pend_s.reshape(-1, 3)[idx].copy()))
+
+    for q in range(1, n - 1):
+        a, b, c = y[q - 1], y[q], y[q + 1]
+        cand = (b > threshold) & (b > a) & (b >= c)
+        merge = cand & (pend_f >= 0) & (q - pend_f <= design.guard)
+        better = merge & (height(a, b, c) > height(*np.moveaxis(pend_s, -1, 0)))
+        fresh = cand & ~merge
+        commit(fresh & (pend_f >= 0))
+        take = better | fresh
+        pend_f[take] = q
+        pend_s[take] = np.stack([a, b, c], axis=-1)[take]
+    commit(pend_f >= 0)
+    pix = np.concatenate([o[0] for o in out])
+    frm = np.concatenate([o[1] for o in out])
+    smp = np.concatenate([o[2] for o in out])
+    order = np.arange(len(pix))
+    hgt = height(smp[:, 0], smp[:, 1], smp[:, 2])
+    srt = np.lexsort((order, -hgt, pix))  # per pixel: height descending, then time
+    pix, frm, smp = pix[srt], frm[srt], smp[srt]
+    first = np.searchsorted(pix, pix)  # index of the pixel's first peak
+    rank = np.arange(len(pix)) - first
+    keep = rank < k_n
+    frame = np.full((k_n, h * w), -1, np.int32)
+    samples = np.zeros((k_n, h * w, 3), np.float32)
+    frame[rank[keep], pix[keep]] = frm[keep]
+    samples[rank[keep], pix[keep]] = smp[keep]
+    frame = frame.reshape(k_n, h, w)
+    samples = samples.reshape(k_n, h, w, 3)
+    pos, amp, wid = refine_subframe(frame, samples[..., 0], samples[..., 1],
+                                    samples[..., 2], interpolator=interpolator)
+    key = np.where(np.isnan(amp), -np.inf, amp)
+    o = np.argsort(-key, axis=0, kind="stable")
+    pos, amp, wid, frame = (np.take_along_axis(v, o, axis=0) for v in (pos, amp, wid, frame))
+    samples = np.take_along_axis(samples, o[..., None], axis=0)
+    samples[frame < 0] = np.nan
+    return Peaks(position=pos, amplitude=amp, width=wid, frame=frame, samples=samples)
 
 
 def block_plan(nframes, design: HighPassDesign, batch):

@@ -92,6 +92,33 @@ def _umask():
     return mask
 
 
+_MADV_POPULATE_READ = 22  # Linux >= 5.14
+_LIBC = None
+
+
+def populate_pages(view) -> bool:
+    """Pre-fault the pages under a memory-mapped array (madvise MADV_POPULATE_READ).
+
+    Touching a fresh mapping page by page costs a fault per 4 KiB page (several times
+    the cost of reading the data in a virtual machine); this maps them in one call.
+    Returns False (and does nothing) where the system does not support it."""
+    global _LIBC
+    if view.nbytes == 0:
+        return True
+    try:
+        import ctypes
+
+        if _LIBC is None:
+            _LIBC = ctypes.CDLL(None, use_errno=True)
+            _LIBC.madvise.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+        page = os.sysconf("SC_PAGE_SIZE")
+        addr = view.ctypes.data
+        lo = addr - addr % page
+        return _LIBC.madvise(lo, addr + view.nbytes - lo, _MADV_POPULATE_READ) == 0
+    except (OSError, AttributeError, ValueError):
+        return False
+
+
 class StackReader:
     """Random and sequential access to the frames of one camera's stack.
 
@@ -146,6 +173,12 @@ class StackReader:
     def frame_shape(self):
         return self.shape[1:]
 
+    @property
+    def memory_mapped(self) -> bool:
+        """True when `batch` returns views of the memory-mapped file (no copies, so a
+        long batch costs no memory)."""
+        return self._mm is not None
+
     def frame(self, i) -> np.ndarray:
         if not 0 <= i < len(self):
             raise IndexError(i)
@@ -161,10 +194,17 @@ class StackReader:
             return img
         return self._tif.pages[i].asarray()
 
-    def batch(self, start, stop) -> np.ndarray:
-        """Frames [start, stop) as one (n, H, W) array."""
+    def batch(self, start, stop, *, populate=False) -> np.ndarray:
+        """Frames [start, stop) as one (n, H, W) array.
+
+        For a memory-mapped stack this is a view; ``populate=True`` maps its pages in one
+        system call first (`populate_pages`), much cheaper than a page fault per page on
+        the first pass over a freshly written or freshly mapped file."""
         if self._mm is not None:
-            return np.asarray(self._mm[start:stop])
+            view = np.asarray(self._mm[start:stop])
+            if populate:
+                populate_pages(view)
+            return view
         return np.stack([self.frame(i) for i in range(start, stop)])
 
     def batches(self, size=32):

@@ -31,6 +31,7 @@ from ..io.hdf5 import ArtifactWriter
 from .common import QUIET, Reporter, provenance
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
+MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
 NOISE_POSITIONS = 4  # sampled positions along the sweep for the noise estimate
 
 
@@ -81,11 +82,16 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     scanner = PeakScanner(reader.frame_shape, nframes, design, peaks=peaks, threshold=thr,
                           interpolator=interpolator)
     frame_bytes = int(np.prod(reader.frame_shape)) * np.dtype(reader.dtype).itemsize
-    batch = max(design.span, BLOCK_BYTES // max(frame_bytes, 1))
+    mapped = getattr(reader, "memory_mapped", False)
+    if mapped:
+        batch = MAPPED_BATCH  # views of the mapped file: long blocks, few re-read overlaps
+    else:
+        batch = max(design.span, BLOCK_BYTES // max(frame_bytes, 1))
     plan = block_plan(nframes, design, batch)
     t0 = time.perf_counter()
     for lo, hi in reporter.progress(plan, length=len(plan), label=label):
-        scanner.feed(reader.batch(lo, hi), lo)
+        scanner.feed(reader.batch(lo, hi, populate=True) if mapped else reader.batch(lo, hi),
+                     lo)
     seconds = time.perf_counter() - t0
     info = {"noise_dn": noise, "threshold_dn": thr,
             "threshold_rule": (f"auto: {threshold_sigma} x measured noise"

@@ -1,0 +1,111 @@
+"""The compiled streaming scanner (`PeakScanner`) against the straightforward reference
+(`scan_reference`: numpy filter of the whole cube, then per pixel local maxima, merging
+and top-K): same peaks, same counts, positions within 1e-3 frames."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import DEFAULT_SCENE, write_rig
+
+from turbid3d_cli.core.highpass import HighPassDesign, design_highpass, highpass_reference
+from turbid3d_cli.core.peaks import estimate_noise, highpass_block, scan_cube, scan_reference
+
+
+def _assert_same(got, ref):
+    np.testing.assert_array_equal(got.count, ref.count)
+    np.testing.assert_array_equal(got.frame, ref.frame)
+    have = ref.frame >= 0
+    np.testing.assert_array_equal(np.isfinite(got.position), have)
+    np.testing.assert_allclose(got.position[have], ref.position[have], atol=1e-3, rtol=0)
+    np.testing.assert_allclose(got.amplitude[have], ref.amplitude[have], rtol=1e-4,
+                               atol=1e-3)
+    np.testing.assert_allclose(got.width[have], ref.width[have], rtol=1e-3, atol=1e-4)
+    np.testing.assert_allclose(got.samples[have], ref.samples[have], rtol=1e-5, atol=1e-3)
+
+
+def _cube(seed=0, n=150, h=20, w=140):
+    """A line sweeping the row (as in a scan), a weaker echo, a backscatter hump, a halo
+    lighting the whole row now and then, and noise."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n, dtype=np.float64)[:, None, None]
+    cols = np.arange(w)[None, :]
+    true = 12 + 0.9 * cols + 0.3 * np.arange(h)[:, None] + rng.uniform(-0.5, 0.5, (h, w))
+    x = 300 + 500 * np.exp(-0.5 * ((t - n / 2) / 30) ** 2)
+    x = x + 400 * np.exp(-0.5 * ((t - true) / 0.7) ** 2)
+    x = x + 120 * np.exp(-0.5 * ((t - true - 17) / 0.7) ** 2)
+    x = x + 60 * np.exp(-0.5 * ((t - 40) / 0.8) ** 2)
+    x = x + rng.normal(0, 4, x.shape)
+    return np.clip(np.round(x), 0, 4095).astype(np.uint16)
+
+
+@pytest.mark.parametrize("peaks, threshold, interpolator, batch", [
+    (2, 25.0, "gaussian", 64), (4, 8.0, "gaussian", 7), (1, 25.0, "parabolic", 1000),
+    (3, 3.0, "centroid", 33)])
+def test_kernel_equals_reference_on_a_synthetic_cube(peaks, threshold, interpolator, batch):
+    cube = _cube()
+    d = HighPassDesign(guard=2, half_window=10, cols_guard=3, cols_half=11)
+    ref = scan_reference(cube, d, peaks=peaks, threshold=threshold,
+                         interpolator=interpolator)
+    got = scan_cube(cube, d, peaks=peaks, threshold=threshold, interpolator=interpolator,
+                    batch=batch)
+    assert (ref.count > 0).mean() > 0.9
+    _assert_same(got, ref)
+
+
+@pytest.mark.parametrize("design", [
+    HighPassDesign(guard=2, half_window=10),  # temporal ring only
+    HighPassDesign(guard=3, half_window=9, rows_half=1, cols_guard=2, cols_half=7),
+    design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)])
+def test_kernel_equals_reference_for_other_designs(design):
+    """Other ring lengths (not the 8-sample doubling path), rows averaged, no row ring;
+    a width that is not a multiple of the kernel's chunk."""
+    cube = _cube(seed=3, n=90, h=9, w=75)
+    ref = scan_reference(cube, design, peaks=2, threshold=20.0)
+    got = scan_cube(cube, design, peaks=2, threshold=20.0, batch=16)
+    _assert_same(got, ref)
+
+
+def test_compiled_noise_filter_equals_the_reference():
+    cube = _cube(seed=4, n=40, h=6, w=50)
+    for d in (HighPassDesign(2, 10), HighPassDesign(2, 10, rows_half=1, cols_guard=3,
+                                                     cols_half=11)):
+        np.testing.assert_allclose(highpass_block(cube, d), highpass_reference(cube, d),
+                                   atol=1e-9)
+    d = HighPassDesign(2, 10, cols_guard=3, cols_half=11)
+    y = highpass_reference(cube, d)[10:-10]
+    ref_sigma = 1.4826 * np.median(np.abs(y - np.median(y)))
+    assert estimate_noise([cube], d) == pytest.approx(ref_sigma, rel=1e-5)
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    """A small turbid simulated capture (half-resolution demo rig, NTU 3.3). The simulator
+    forks workers: it runs in its own process (see test_pipeline.simulate)."""
+    out = tmp_path_factory.mktemp("kernel")
+    rig = write_rig(out / "rig.yaml", scale=0.5)
+    cmd = [sys.executable, "-m", "turbid3d_cli.cli.main", "-q", "simulate", str(rig),
+           str(DEFAULT_SCENE), "-o", str(out / "sim"), "--ntu", "3.3", "--poses", "0"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    return rig, out / "sim" / "scan_ntu3.3"
+
+
+def test_kernel_equals_reference_on_a_simulated_capture(capture):
+    from turbid3d_cli.config import load_rig
+    from turbid3d_cli.io.capture import read_capture
+    from turbid3d_cli.stages.scan import camera_design
+
+    rig_path, folder = capture
+    rig = load_rig(rig_path)
+    cap = read_capture(folder)
+    for cam in ("cam1", "cam2"):
+        design = camera_design(rig, cam, cap.sequence)
+        with cap.open(cam) as reader:
+            cube = np.array(reader.batch(0, len(reader)))
+        thr = 4.0 * estimate_noise([cube[:, :40], cube[:, -40:]], design)  # many peaks
+        ref = scan_reference(cube, design, peaks=2, threshold=thr)
+        got = scan_cube(cube, design, peaks=2, threshold=thr, batch=40)
+        assert (ref.count > 0).mean() > 0.15 and (ref.count == 2).sum() > 20
+        _assert_same(got, ref)
