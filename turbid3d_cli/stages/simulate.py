@@ -383,7 +383,7 @@ def _write_truth(r: _Rig, objects, views, path, prov):
             T_dev_rig = invert_transform(r.T_rig[cam])
             depth = transform(T_dev_rig, X)[:, 2]
             depth[~surf] = np.nan
-            seen = _seen_by(r, objects, X, surf, views[cam], other)
+            seen = _seen_by(r, objects, X, surf, other)
             sh = (v.height, v.width)
             g = f"{cam}/"
             w.put(g + "point_cam1", P1.reshape(sh + (3,)).astype(np.float32), units="mm",
@@ -409,7 +409,7 @@ def _write_truth(r: _Rig, objects, views, path, prov):
                   units="1", doc="diffuse albedo of the surface point (supersampled)")
 
 
-def _seen_by(r: _Rig, objects, X, surf, view, other):
+def _seen_by(r: _Rig, objects, X, surf, other):
     dev = r.calibration[other]
     T_dev_rig = invert_transform(r.T_rig[other])
     u, v, z = project(dev, transform(T_dev_rig, X))
