@@ -111,3 +111,33 @@ def test_white_frame_backscatter_is_the_sum_of_all_lines(open_water):
     ratio = total[m] / white[m]
     assert m.sum() > 100
     assert 0.85 < np.median(ratio) < 1.15
+
+
+def test_split_psf_path_keeps_the_scattered_energy(tmp_path):
+    """Above 640 px the camera PSF is a full-resolution core plus a low-resolution tail:
+    a point of light still spreads exactly the scattered weight exp(-G s) - exp(-c s),
+    centred on itself."""
+    from turbid3d_cli.core.kernels import scattered_weight
+
+    rig = load_rig(write_rig(tmp_path / "rig.yaml", scale=2.2))  # 704 x 528
+    scene = load_scene(DEFAULT_SCENE)
+    r = _Rig(rig)
+    objects = [build_primitive(o) for o in scene.objects if o.name == "backdrop"]
+    pv = projector_view(r.calibration["projector"], r.T_rig["projector"], objects, 0.5)
+    view = camera_view(r.calibration["cam1"], r.T_rig["cam1"], objects, pv, supersample=1)
+    iop = iop_from_ntu(1.6, scene.water)
+    wk = water_kernels(iop, view, pv)
+    assert wk.tail_factor > 1
+    fr = FrameRenderer(view, pv, wk, None)
+    ys, xs = np.nonzero(view.surface)
+    y, x = int(np.median(ys)), int(np.median(xs))
+    img = np.zeros(view.u_s.shape, np.float32)
+    img[y, x] = 1.0
+    out = fr._camera_scatter(img)
+    expect = scattered_weight(iop, view.s_mm[y, x] * 1e-3)
+    assert out.sum() == pytest.approx(expect, rel=0.06)
+    yy, xx = np.mgrid[0:out.shape[0], 0:out.shape[1]]
+    near = (np.abs(yy - y) < 60) & (np.abs(xx - x) < 60)
+    cy = (out * yy)[near].sum() / out[near].sum()
+    cx = (out * xx)[near].sum() / out[near].sum()
+    assert abs(cy - y) < 1.0 and abs(cx - x) < 1.0

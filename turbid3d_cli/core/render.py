@@ -300,7 +300,7 @@ def _split_psf(psf, factor, pad, H, W, core_radius=8):
     core = psf[c - core_radius:c + core_radius + 1, c - core_radius:c + core_radius + 1].copy()
     tail = psf.copy()
     tail[c - core_radius:c + core_radius + 1, c - core_radius:c + core_radius + 1] = 0
-    n = (psf.shape[0] // factor) * factor
+    n = (psf.shape[0] // factor - 1) * factor  # one block less: room to centre them
     off = c - (n // 2 // factor) * factor - factor // 2  # blocks centred on the kernel
     t = tail[off:off + n, off:off + n].reshape(n // factor, factor, n // factor, factor)
     low = t.sum(axis=(1, 3))  # energy-preserving pooling
