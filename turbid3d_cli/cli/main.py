@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
 import sys
 
 import click
@@ -47,6 +48,9 @@ class _Group(click.Group):
             raise
         except KeyboardInterrupt:
             raise click.exceptions.Abort() from None
+        except BrokenPipeError:  # `turbid3d ... | head`: the reader left; not an error of ours
+            sys.stdout = open(os.devnull, "w")
+            raise click.exceptions.Exit(141) from None
         except Exception as exc:  # a bug: say so in one line unless -v asks for more
             if ctx.obj and ctx.obj.get("verbose"):
                 raise

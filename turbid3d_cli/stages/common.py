@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as _dt
 import hashlib
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -15,6 +16,14 @@ _CHUNK = 8 << 20
 
 
 def sha256_file(path) -> str:
+    """SHA-256 of a file, remembered per (path, size, mtime, inode) in a small cache, so
+    that a rerun or the next stage does not hash a multi-gigabyte stack again."""
+    path = Path(path)
+    st = path.stat()
+    key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{st.st_ino}"
+    cache = _checksum_cache()
+    if key in cache:
+        return cache[key]
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         while True:
@@ -22,7 +31,48 @@ def sha256_file(path) -> str:
             if not block:
                 break
             h.update(block)
-    return h.hexdigest()
+    digest = h.hexdigest()
+    if st.st_size >= _CACHE_MIN_BYTES:
+        cache[key] = digest
+        _remember(key, digest)
+    return digest
+
+
+_CACHE_MIN_BYTES = 16 << 20  # small files are hashed faster than looked up
+_CACHE = None
+
+
+def _cache_file() -> Path:
+    root = os.environ.get("TURBID3D_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "turbid3d")
+    return Path(root) / "sha256.jsonl"
+
+
+def _checksum_cache() -> dict:
+    global _CACHE
+    if _CACHE is None:
+        _CACHE = {}
+        try:
+            with open(_cache_file(), encoding="utf-8") as fh:
+                for line in fh:
+                    try:
+                        rec = json.loads(line)
+                        _CACHE[rec["key"]] = rec["sha256"]
+                    except (ValueError, KeyError, TypeError):
+                        continue  # a torn line from a killed run: ignore it
+        except OSError:
+            pass
+    return _CACHE
+
+
+def _remember(key, digest):
+    try:
+        f = _cache_file()
+        f.parent.mkdir(parents=True, exist_ok=True)
+        with open(f, "a", encoding="utf-8") as fh:  # one short append per entry
+            fh.write(json.dumps({"key": key, "sha256": digest}) + "\n")
+    except OSError:
+        pass  # the cache is an optimisation; a read-only home must not fail a stage
 
 
 def describe_inputs(paths) -> list:
