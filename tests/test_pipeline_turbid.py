@@ -56,7 +56,7 @@ def test_crosscheck_fpr_is_below_the_baseline_and_the_density_filter(metrics, nt
 
 @pytest.mark.xfail(reason="at NTU 0.3 the glow of the right rod's specular highlight gives "
                           "3D-consistent false points (docs/pipeline.md, known limits): "
-                          "gain ~7x, not 50x", strict=True)
+                          "gain ~5x, not 50x", strict=True)
 def test_fpr_gain_50x_at_ntu_0_3(metrics):
     m = metrics[0.3]["truth"]["methods"]
     assert m["baseline"]["FPR"] > 0.005
