@@ -334,7 +334,7 @@ class BackscatterGeometry:
     low_shape: tuple
     u: np.ndarray
     v: np.ndarray
-    inside: np.ndarray
+    r_m: np.ndarray  # projector distance of each sample (m)
     du: np.ndarray  # projector columns (rows) a sample's segment of the ray spans: lookups
     dv: np.ndarray  # average over it, so no sample shows as a spike of its own
     k0: np.ndarray
@@ -378,7 +378,7 @@ def backscatter_geometry(view: CameraView, pv: ProjectorView, wk: WaterKernels,
     k0, tw = K.tent_weights(wk.water_bins_m, r_m)
     return BackscatterGeometry(
         factor=f, low_shape=(h, w), u=u.astype(np.float32),
-        v=v.astype(np.float32), inside=inside, du=du.astype(np.float32),
+        v=v.astype(np.float32), r_m=r_m.astype(np.float32), du=du.astype(np.float32),
         dv=dv.astype(np.float32), k0=k0, w=tw,
         weight_ballistic=w_bal.astype(np.float32), weight_broad=w_brd.astype(np.float32))
 
@@ -479,11 +479,8 @@ class FrameRenderer:
         self.cam_att = np.where(v.surface, np.exp(-iop.c * v.s_mm * MM), 0).astype(np.float32)
         self.proj_att = np.where(v.lit, np.exp(-iop.c * v.r_p_mm * MM), 0).astype(np.float32)
         self.radiance_scale = (v.brdf * v.illum_geom).astype(np.float32)
-        self._cam_bin_weight = []
-        for k in range(len(wk.cam_bins_m)):
-            wgt = (np.where(wk.cam_k0 == k, 1 - wk.cam_w, 0)
-                   + np.where(wk.cam_k0 == k - 1, wk.cam_w, 0)).astype(np.float32)
-            self._cam_bin_weight.append(wgt if np.any(wgt) else None)
+        self._cam_bin_weight = _tent_bin_weights(wk.cam_k0, wk.cam_w, len(wk.cam_bins_m))
+        self._proj_bin_weight = _tent_bin_weights(wk.proj_k0, wk.proj_w, len(wk.proj_bins_m))
         # contiguous per-pixel inputs of the compiled kernels
         # the sheet backscatter is smooth across the image: large sensors evaluate it on
         # every other pixel and interpolate
@@ -577,10 +574,8 @@ class FrameRenderer:
         bal_prof, sca_prof = self._area_profiles(axis, values)
         bal = np.interp(coord, grid, bal_prof).astype(np.float32)
         sca = np.zeros(coord.shape, np.float32)
-        for k, prof in enumerate(sca_prof):
-            wgt = np.where(wk.proj_k0 == k, 1 - wk.proj_w, 0) + np.where(
-                wk.proj_k0 == k - 1, wk.proj_w, 0)
-            if np.any(wgt):
+        for wgt, prof in zip(self._proj_bin_weight, sca_prof):
+            if wgt is not None:
                 sca += wgt * np.interp(coord, grid, prof).astype(np.float32)
         return bal, sca
 
@@ -627,16 +622,9 @@ class FrameRenderer:
         H, W = self.view.height, self.view.width
         f = bs.factor
         big = cv2.resize(L, (L.shape[1] * f, L.shape[0] * f), interpolation=cv2.INTER_LINEAR)
-        # sample centres sit at f//2: shift so the upsampled grid aligns, then crop
+        # samples sit at pixel f*j + f//2, upsampling puts them at f*j + (f-1)/2: a half-pixel
+        # offset for even f, negligible for this smooth field
         return big[:H, :W]
-
-    def _bin_mix(self, bs, values_per_bin):
-        """Tent-mix per-bin values (list of (h, w, S) arrays) by sample range."""
-        out = np.zeros(bs.u.shape, np.float32)
-        for k, val in enumerate(values_per_bin):
-            wgt = np.where(bs.k0 == k, 1 - bs.w, 0) + np.where(bs.k0 == k - 1, bs.w, 0)
-            out += wgt * val
-        return out
 
     def render(self, seq: Sequence, i: int) -> FrameComponents:
         v, wk = self.view, self.wk
@@ -738,10 +726,17 @@ class FrameRenderer:
         return self._quadrature_backscatter(bal, sca)
 
     def _broad_total(self, b):
-        # total scattered weight along the projector leg, tent-mixed over bins
-        iop = self.wk.iop
-        return self._bin_mix(b, [np.float32(K.scattered_weight(iop, R))
-                                 * np.ones(b.u.shape, np.float32) for R in self.wk.water_bins_m])
+        # a uniform field scatters its whole small-angle weight: exp(-G r) - exp(-c r)
+        return K.scattered_weight(self.wk.iop, b.r_m).astype(np.float32)
+
+
+def _tent_bin_weights(k0, w, nbins):
+    """Per range bin, the tent weight of every pixel (None where a bin has none)."""
+    out = []
+    for k in range(nbins):
+        wgt = (np.where(k0 == k, 1 - w, 0) + np.where(k0 == k - 1, w, 0)).astype(np.float32)
+        out.append(wgt if np.any(wgt) else None)
+    return out
 
 
 def _footprint_mean(cum, x, h):
