@@ -73,6 +73,9 @@ processing:
   triangulate:
     depth_min_mm: 300.0             # depth gate (z in camera 1's frame)
     depth_max_mm: 2000.0
+    indirect_ratio: 20.0            # indirect-light test (docs/pipeline.md): a candidate at the
+                                    # projector pixel of one 20x brighter is glow; 0 turns it off
+    indirect_min_px: 3.0            # camera px: nearer candidates are one spot, never glow
   crosscheck:
     t_mm: 5.0                       # Close / Far threshold (mm); reflects this rig's accuracy
     t_mode: fixed                   # fixed | depth (t(Z) from the calibration's depth uncertainty)

@@ -5,8 +5,8 @@ import itertools
 import numpy as np
 import pytest
 
-from turbid3d_cli.core.crosscheck import (ABSENT, CLOSE, FAR, NONE, TRUSTED0, TRUSTED1,
-                                          UNTRUSTED1, UNTRUSTED2, UNTRUSTED3, choose,
+from turbid3d_cli.core.crosscheck import (ABSENT, CLOSE, FAR, INDIRECT, NONE, TRUSTED0,
+                                          TRUSTED1, UNTRUSTED1, UNTRUSTED2, UNTRUSTED3, choose,
                                           crosscheck_camera, fuse_points, match_candidates,
                                           trust_from_matches)
 from turbid3d_cli.core.geometry import project, transform
@@ -190,3 +190,36 @@ def test_choose_and_fuse():
     fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other,
                         np.array([[[0, 0]]], np.int32), np.array([[1]], np.int8))
     assert fused[0, 0, 2] == pytest.approx(21.0)
+
+
+# --------------------------------------------------------------------------- indirect
+
+
+def test_indirect_candidates_take_no_part():
+    """A candidate explained as indirect light is Indirect, counts as absent in the trust
+    table, and is never the other camera's partner."""
+    X = np.array([12.0, -7.0, 1000.0], np.float32)
+    cal = _rig()
+    T21 = cal.T("cam2", "cam1")
+    p1 = _empty()
+    p1[10, 20, 0] = X  # would be Close
+    p1[10, 21, 0] = X + (0, 0, 1.0)  # would be Close, but its partner is indirect
+    p1[10, 21, 1] = X + (0, 0, 80.0)  # Far
+    u, v, _ = project(cal["cam2"], transform(T21, X))
+    p2 = _empty()
+    m2, n2 = int(round(float(v))), int(round(float(u)))
+    p2[m2, n2, 0] = X
+    ind1 = np.zeros(p1.shape[:3], bool)
+    ind1[10, 20, 0] = True
+    r = crosscheck_camera(p1, p2, cal["cam2"], T21, t_mm=5.0, radius_px=1, indirect=ind1)
+    assert r["match"][10, 20, 0] == INDIRECT
+    assert r["trust"][10, 20] == TRUSTED0 and r["chosen"][10, 20] == -1
+    assert r["match"][10, 21, 0] == CLOSE and r["trust"][10, 21] == TRUSTED1
+    ind2 = np.zeros(p2.shape[:3], bool)
+    ind2[m2, n2, 0] = True
+    r = crosscheck_camera(p1, p2, cal["cam2"], T21, t_mm=5.0, radius_px=1,
+                          other_indirect=ind2)
+    assert r["match"][10, 20, 0] == NONE and r["match"][10, 21, 0] == NONE
+    assert r["match"][10, 21, 1] == NONE and r["trust"][10, 21] == UNTRUSTED1
+    assert trust_from_matches(np.array([[INDIRECT, CLOSE]], np.uint8))[0] == TRUSTED1
+    assert trust_from_matches(np.array([[INDIRECT, INDIRECT]], np.uint8))[0] == TRUSTED0

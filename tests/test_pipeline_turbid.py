@@ -3,6 +3,8 @@ simulator truth. Slow (~1 min): deselect with -m "not slow"."""
 
 import json
 
+import h5py
+import numpy as np
 import pytest
 from conftest import DEFAULT_SCENE, DEMO_RIG, run_cli, simulate_in_subprocess
 
@@ -16,7 +18,7 @@ simulate = simulate_in_subprocess
 
 
 @pytest.fixture(scope="module")
-def metrics(tmp_path_factory):
+def turbid_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("turbid")
     sim = out / "sim"
     simulate(DEMO_RIG, DEFAULT_SCENE, "-o", sim, "--ntu", ",".join(NTUS), "--poses", 0)
@@ -34,7 +36,12 @@ def metrics(tmp_path_factory):
     run("evaluate", DEMO_RIG, *ccs, "-o", out / "eval", "--reference", out / "ntu0" /
         "cc_fixed.h5")
     m = json.loads((out / "eval" / "metrics.json").read_text())
-    return {e["ntu"]: e["labels"] for e in m["ntu"]}
+    return out, {e["ntu"]: e["labels"] for e in m["ntu"]}
+
+
+@pytest.fixture(scope="module")
+def metrics(turbid_run):
+    return turbid_run[1]
 
 
 @pytest.mark.parametrize("ntu", [0.3, 3.3])
@@ -54,13 +61,29 @@ def test_crosscheck_fpr_is_below_the_baseline_and_the_density_filter(metrics, nt
     assert m["cross-check"]["FPR"] * 4 <= m["baseline"]["FPR"]
 
 
-@pytest.mark.xfail(reason="at NTU 0.3 the glow of the right rod's specular highlight gives "
-                          "3D-consistent false points (docs/pipeline.md, known limits): "
-                          "gain ~5x, not 50x", strict=True)
 def test_fpr_gain_50x_at_ntu_0_3(metrics):
     m = metrics[0.3]["truth"]["methods"]
     assert m["baseline"]["FPR"] > 0.005
     assert m["cross-check"]["FPR"] * 50 <= m["baseline"]["FPR"]
+
+
+def test_candidates_explained_as_indirect_light_are_false(turbid_run):
+    """The indirect-light test (core.indirect) against the simulator's truth: at NTU 0.3
+    what it explains away is glow in open water or at a wrong depth, hardly ever a true
+    surface point, and it explains the glow that reached the cross-check's FPR."""
+    out, _ = turbid_run
+    with h5py.File(out / "sim" / "scan_ntu0.3" / "truth.h5", "r") as t, \
+            h5py.File(out / "ntu0.3" / "points.h5", "r") as p:
+        sees = t["cam1/sees_surface"][()].astype(bool)
+        truth = t["cam1/point_cam1"][()]
+        pts = p["cam1/point"][()]
+        explained = p["cam1/explained_by"][()] >= 0
+    err = np.linalg.norm(pts - truth[:, :, None, :], axis=-1)
+    true_point = sees[..., None] & (err < 5.0)
+    assert explained.sum() > 100
+    assert (explained & true_point).sum() <= 0.02 * explained.sum()
+    void_glow = explained & ~sees[..., None]
+    assert void_glow.sum() > 0.05 * explained.sum()
 
 
 def test_fnr_2_percent_at_ntu_3_3(metrics):

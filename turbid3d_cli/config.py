@@ -236,6 +236,8 @@ class ScanConfig:
 class TriangulateConfig:
     depth_min_mm: float
     depth_max_mm: float
+    indirect_ratio: float  # core.indirect: the explaining candidate's amplitude ratio; 0 off
+    indirect_min_px: float  # core.indirect: camera pixels closer than this never explain
 
 
 @dataclass(frozen=True)
@@ -386,11 +388,17 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
                               ("gaussian", "parabolic", "centroid"), "gaussian"),
     )
     tr = r.section(p.get("triangulate"), "processing.triangulate",
-                   {"depth_min_mm", "depth_max_mm"})
+                   {"depth_min_mm", "depth_max_mm", "indirect_ratio", "indirect_min_px"})
     tri = TriangulateConfig(
         depth_min_mm=r.number(tr, "depth_min_mm", "processing.triangulate", 300, lo=1),
         depth_max_mm=r.number(tr, "depth_max_mm", "processing.triangulate", 2000, lo=1),
+        indirect_ratio=r.number(tr, "indirect_ratio", "processing.triangulate", 20.0, lo=0,
+                                hi=1e6),
+        indirect_min_px=r.number(tr, "indirect_min_px", "processing.triangulate", 3.0, lo=0,
+                                 hi=1000),
     )
+    if 0 < tri.indirect_ratio < 1:
+        r.fail("processing.triangulate.indirect_ratio", "must be 0 (off) or at least 1")
     if tri.depth_max_mm <= tri.depth_min_mm:
         r.fail("processing.triangulate.depth_max_mm", "must be greater than depth_min_mm")
     cc = r.section(p.get("crosscheck"), "processing.crosscheck",

@@ -11,6 +11,12 @@ For every candidate Z1 of the checked camera (points in camera 1's frame):
 3. classify: **Close** ``|Z2 - Z1| < t``, **Far** ``>= t``, **None** no candidate in the
    window, the projection falls outside the other image, or behind the camera.
 
+Candidates that `core.indirect` explained as indirect light (glow or an interreflection
+of a brighter candidate of the same camera at the same projector pixel) take no part:
+they get the match class **Indirect**, count as absent in the trust table and are never
+the partner of the other camera's candidates. A pixel whose only candidates are indirect
+is Trusted0: it reports nothing, exactly as if the glow had stayed below the threshold.
+
 `t` is fixed (the paper) or per candidate pair, ``t = t_sigma * sqrt(s1^2 + s2^2)`` from
 each candidate's predicted depth uncertainty (`core.triangulation.depth_sigma_mm`); the
 closest Z2 is then the one with the smallest ``|Z2 - Z1| / t``.
@@ -45,8 +51,8 @@ import numpy as np
 from ..models import Device
 
 # match classes of one candidate (uint8)
-ABSENT, CLOSE, FAR, NONE = 0, 1, 2, 3
-MATCH_NAMES = ("absent", "Close", "Far", "None")
+ABSENT, CLOSE, FAR, NONE, INDIRECT = 0, 1, 2, 3, 4
+MATCH_NAMES = ("absent", "Close", "Far", "None", "Indirect")
 
 # trust classes of a pixel (uint8)
 TRUSTED0, TRUSTED1, UNTRUSTED1, UNTRUSTED2, UNTRUSTED3 = 0, 1, 2, 3, 4
@@ -64,7 +70,7 @@ def _trust_of(match, m, n):
     n_far = 0
     for i in range(k):
         c = match[m, n, i]
-        if c != ABSENT:
+        if c != ABSENT and c != INDIRECT:
             n_present += 1
         if c == CLOSE:
             n_close += 1
@@ -112,7 +118,7 @@ def _choose(points, match, distance, tpair, idx, pt, dd):
             bi = -1
             first = -1
             for i in range(k):
-                if match[m, n, i] == ABSENT:
+                if match[m, n, i] == ABSENT or match[m, n, i] == INDIRECT:
                     continue
                 if first < 0:
                     first = i
@@ -136,8 +142,8 @@ def _choose(points, match, distance, tpair, idx, pt, dd):
 
 
 @nb.njit(cache=True, parallel=True, fastmath={"contract", "arcp"})
-def _match(p1, sig1, p2, sig2, R, tv, K2, dist2, w2, h2, radius, t_fixed, t_sigma, use_sigma,
-           distance, tpair, match, pix, k2_of):
+def _match(p1, sig1, p2, sig2, skip1, skip2, R, tv, K2, dist2, w2, h2, radius, t_fixed,
+           t_sigma, use_sigma, distance, tpair, match, pix, k2_of):
     h1, w1, k1n, _ = p1.shape
     k2n = p2.shape[2]
     fx, skew, cx, fy, cy = K2[0, 0], K2[0, 1], K2[0, 2], K2[1, 1], K2[1, 2]
@@ -153,6 +159,9 @@ def _match(p1, sig1, p2, sig2, R, tv, K2, dist2, w2, h2, radius, t_fixed, t_sigm
                 k2_of[m, n, i] = -1
                 if not (X == X):
                     match[m, n, i] = ABSENT
+                    continue
+                if skip1[m, n, i]:
+                    match[m, n, i] = INDIRECT
                     continue
                 match[m, n, i] = NONE
                 x2 = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z + tv[0]
@@ -181,7 +190,7 @@ def _match(p1, sig1, p2, sig2, R, tv, K2, dist2, w2, h2, radius, t_fixed, t_sigm
                     for nn in range(max(0, n2 - radius), min(w2, n2 + radius + 1)):
                         for j in range(k2n):
                             qx = p2[mm, nn, j, 0]
-                            if not (qx == qx):
+                            if not (qx == qx) or skip2[mm, nn, j]:
                                 continue
                             dx = qx - X
                             dy = p2[mm, nn, j, 1] - Y
@@ -207,7 +216,8 @@ def _match(p1, sig1, p2, sig2, R, tv, K2, dist2, w2, h2, radius, t_fixed, t_sigm
 
 
 def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=None,
-                     sigma=None, other_sigma=None, t_sigma=None, radius_px=1):
+                     sigma=None, other_sigma=None, t_sigma=None, radius_px=1,
+                     indirect=None, other_indirect=None):
     """Close / Far / None for every candidate of one camera against the other camera.
 
     Parameters
@@ -219,11 +229,13 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
     t_mm : fixed threshold (mm); or give `sigma`, `other_sigma` (per candidate, mm) and
         `t_sigma` for ``t = t_sigma * sqrt(sigma1^2 + sigma2^2)``
     radius_px : search the projected pixel and its neighbours within this radius
+    indirect, other_indirect : optional (H, W, K) bool, candidates explained as indirect
+        light (`core.indirect`) in this camera and in the other; they take no part
 
     Returns
     -------
-    dict: match (H1, W1, K1) uint8 (ABSENT/CLOSE/FAR/NONE), distance (H1, W1, K1) float32
-    mm to the closest other candidate (NaN for None), t_mm (H1, W1, K1) float32 the
+    dict: match (H1, W1, K1) uint8 (ABSENT/CLOSE/FAR/NONE/INDIRECT), distance (H1, W1, K1)
+    float32 mm to the closest other candidate (NaN for None), t_mm (H1, W1, K1) float32 the
     threshold used, pixel (H1, W1, K1, 2) int16 (row, col) in the other image (-1 outside),
     other_index (H1, W1, K1) int32 flat index (m2 * W2 + n2) * K2 + k2 of the closest.
     """
@@ -251,6 +263,8 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
         s1 = np.zeros((1, 1, 1), np.float32)
         s2 = s1
         tf, ts = float(t_mm), 0.0
+    skip1 = _mask(indirect, p1.shape[:3], "indirect")
+    skip2 = _mask(other_indirect, p2.shape[:3], "other_indirect")
     T = np.asarray(T_other_cam1, dtype=np.float64)
     h1, w1, k1 = p1.shape[:3]
     distance = np.empty((h1, w1, k1), np.float32)
@@ -258,18 +272,29 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
     match = np.empty((h1, w1, k1), np.uint8)
     pix = np.empty((h1, w1, k1, 2), np.int16)
     k2_of = np.empty((h1, w1, k1), np.int32)
-    _match(p1, s1, p2, s2, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]),
+    _match(p1, s1, p2, s2, skip1, skip2, np.ascontiguousarray(T[:3, :3]),
+           np.ascontiguousarray(T[:3, 3]),
            other.K, np.ascontiguousarray(other.dist), other.width, other.height,
            int(radius_px), tf, ts, use_sigma, distance, tpair, match, pix, k2_of)
     return {"match": match, "distance": distance, "t_mm": tpair, "pixel": pix,
             "other_index": k2_of}
 
 
+def _mask(mask, shape, name):
+    if mask is None:
+        return np.zeros(shape, np.bool_)
+    mask = np.ascontiguousarray(mask, dtype=np.bool_)
+    if mask.shape != tuple(shape):
+        raise ValueError(f"`{name}` is {mask.shape}, the candidates are {tuple(shape)}")
+    return mask
+
+
 def choose(points, match, distance, t_mm):
     """Per pixel: index of the chosen candidate, its point and its distance.
 
     The chosen candidate minimises distance / t among those with a match; where none
-    matched it is the strongest present one (the first present); -1 with no candidate.
+    matched it is the strongest present one (the first present, Indirect ones skipped);
+    -1 with no candidate.
     """
     points = np.ascontiguousarray(points, dtype=np.float32)
     h, w = points.shape[:2]

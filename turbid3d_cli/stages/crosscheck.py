@@ -25,8 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from ..config import load_rig
-from ..core.crosscheck import (TRUST_COLOURS, TRUST_NAMES, TRUSTED1, class_colours,
-                               crosscheck_camera, direction_agreement, fuse_points)
+from ..core.crosscheck import (MATCH_NAMES, TRUST_COLOURS, TRUST_NAMES, TRUSTED1,
+                               class_colours, crosscheck_camera, direction_agreement,
+                               fuse_points)
 from ..core.figures import class_map_image
 from ..core.geometry import transform
 from ..core.triangulation import depth_sigma_mm
@@ -91,6 +92,9 @@ def run(rig_path, points_path, calibration_path, output,
             if cam not in cal.devices:
                 raise InputError(f"{calibration_path}: has no camera {cam!r}")
             data[cam] = {k: pts[f"{cam}/{k}"] for k in ("point", "amplitude", "width")}
+            # older artifacts have no indirect-light test: nothing is explained
+            data[cam]["indirect"] = (pts[f"{cam}/explained_by"] >= 0
+                                     if f"{cam}/explained_by" in pts.file else None)
             data[cam]["noise_dn"] = float(pts.file[cam].attrs.get("noise_dn", np.nan))
     if t_mode == "depth":
         for cam in data:
@@ -104,7 +108,9 @@ def run(rig_path, points_path, calibration_path, output,
               {"sigma": data[cam]["sigma"], "other_sigma": data[other]["sigma"],
                "t_sigma": t_sigma})
         res[cam] = crosscheck_camera(data[cam]["point"], data[other]["point"], cal[other],
-                                     cal.T(other, "cam1"), radius_px=radius, **kw)
+                                     cal.T(other, "cam1"), radius_px=radius,
+                                     indirect=data[cam]["indirect"],
+                                     other_indirect=data[other]["indirect"], **kw)
         if options.fuse:
             res[cam]["fused_point"] = fuse_points(res[cam]["chosen_point"],
                                                   data[other]["point"],
@@ -145,7 +151,7 @@ def _write_camera(w, cam, r, d):
           doc="trust class per pixel: " + ", ".join(f"{i} {n}" for i, n in
                                                      enumerate(TRUST_NAMES)))
     w.put(g + "match", r["match"], units="class",
-          doc="per candidate: 0 absent, 1 Close, 2 Far, 3 None")
+          doc="per candidate: " + ", ".join(f"{i} {n}" for i, n in enumerate(MATCH_NAMES)))
     w.put(g + "distance", r["distance"], units="mm",
           doc="distance to the closest candidate of the other camera (NaN: None)")
     w.put(g + "t_mm", r["t_mm"], units="mm", doc="Close/Far threshold used per candidate")

@@ -4,7 +4,10 @@ Every candidate peak's projector column is intersected with its pixel's ray, wit
 projector's lens distortion handled exactly (`core.triangulation`), gated by
 processing.triangulate's depth range (z in camera 1's frame). All candidates keep their
 slot (strongest first) with a status code, so later stages can tell "no peak" from
-"out of the gate".
+"out of the gate". Each valid candidate is then tested for indirect light
+(`core.indirect`: a much stronger candidate of the same camera at the same projector
+pixel explains it); `explained_by` records the explaining candidate, and the cross-check
+leaves explained candidates out.
 """
 
 from __future__ import annotations
@@ -16,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import load_rig
-from ..core.triangulation import STATUS_NAMES, camera_rays, triangulate_columns
+from ..core.indirect import column_tolerance, explained_by, row_tolerance
+from ..core.triangulation import OK, STATUS_NAMES, camera_rays, triangulate_columns
 from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, read_artifact
@@ -36,14 +40,17 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
     if cal.projector is None:
         raise InputError(f"{calibration_path}: the calibration has no projector; "
                          f"triangulation needs the projector as an inverse camera")
-    params = {"depth_min_mm": tri.depth_min_mm, "depth_max_mm": tri.depth_max_mm,
-              "calibration": str(calibration_path), "rig": rig.name}
-    prov = provenance("triangulate", params, [rig_path, peaks_path, calibration_path])
     summary = {}
     with read_artifact(peaks_path, "peaks") as pk:
         pattrs = pk.attrs
         seq = Sequence.from_dict(json.loads(pattrs["sequence"]) if isinstance(
             pattrs["sequence"], str) else pattrs["sequence"])
+        tol_u = column_tolerance(seq.width_px, rig.projector.line_blur_px)
+        params = {"depth_min_mm": tri.depth_min_mm, "depth_max_mm": tri.depth_max_mm,
+                  "indirect_ratio": tri.indirect_ratio, "indirect_min_px": tri.indirect_min_px,
+                  "indirect_tol_columns": tol_u, "calibration": str(calibration_path),
+                  "rig": rig.name}
+        prov = provenance("triangulate", params, [rig_path, peaks_path, calibration_path])
         cameras = pattrs["cameras"]
         attrs = {k: pattrs[k] for k in ("capture", "ntu", "sequence", "peaks_per_pixel")
                  if k in pattrs}
@@ -69,18 +76,35 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                                           lines_per_frame=seq.lines_per_frame,
                                           spacing_px=seq.spacing_px)
                 t2 = time.perf_counter()
+                amplitude = pk[f"{cam}/amplitude"]
+                tol_v = None
+                if tri.indirect_ratio > 0:
+                    valid = out["status"] == OK
+                    u = np.where(valid, columns + out["line"] * seq.spacing_px, np.nan)
+                    tol_v = row_tolerance(out["projector_row"])
+                    out["explained_by"] = explained_by(
+                        u, out["projector_row"], amplitude, tol_u=tol_u, tol_v=tol_v,
+                        min_px=tri.indirect_min_px, ratio=tri.indirect_ratio,
+                        projector_size=(cal.projector.width, cal.projector.height))
+                t3 = time.perf_counter()
                 _write_camera(w, cam, out, pk, ci)
                 counts = np.bincount(out["status"].ravel(), minlength=len(STATUS_NAMES))
+                n_ind = int((out["explained_by"] >= 0).sum()) if "explained_by" in out else 0
                 summary[cam] = {"valid": int(counts[0]),
                                 "status": {STATUS_NAMES[i]: int(c) for i, c in
                                            enumerate(counts)},
-                                "rays_seconds": t1 - t0, "solve_seconds": t2 - t1}
+                                "indirect": n_ind, "indirect_tol_rows": tol_v,
+                                "rays_seconds": t1 - t0, "solve_seconds": t2 - t1,
+                                "indirect_seconds": t3 - t2}
                 w.set_attr("noise_dn", pk.file[cam].attrs.get("noise_dn", np.nan), group=cam)
-                reporter.info(f"{cam}: {counts[0]} valid points ({t2 - t0:.2f} s)")
+                if tol_v is not None:
+                    w.set_attr("indirect_tol_rows", tol_v, group=cam)
+                reporter.info(f"{cam}: {counts[0]} valid points, {n_ind} explained as "
+                              f"indirect light ({t3 - t0:.2f} s)")
                 if ply:
                     ok = out["status"] == 0
                     cand = np.broadcast_to(np.arange(ok.shape[2], dtype=np.uint8), ok.shape)
-                    clouds.append((out["points"][ok], pk[f"{cam}/amplitude"][ok], cand[ok],
+                    clouds.append((out["points"][ok], amplitude[ok], cand[ok],
                                    np.full(int(ok.sum()), ci + 1, np.uint8)))
     if ply:
         xyz = np.concatenate([c[0] for c in clouds])
@@ -104,6 +128,11 @@ def _write_camera(w, cam, out, pk, ci):
           doc="which line of the frame (lines_per_frame > 1), -1: none")
     w.put(g + "status", out["status"], units="code",
           doc="; ".join(f"{k} {v}" for k, v in STATUS_NAMES.items()))
+    if "explained_by" in out:
+        w.put(g + "explained_by", out["explained_by"], units="index",
+              doc="indirect-light test: flat index (m * W + n) * K + k of the stronger "
+                  "candidate of this camera at the same projector pixel that explains this "
+                  "one as glow or interreflection; -1: none")
     for key in CARRIED:
         ds = pk.dataset(f"{cam}/{key}")
         w.put(g + key, ds[()], units=ds.attrs["units"], doc=ds.attrs["doc"])

@@ -1,0 +1,166 @@
+"""Indirect-light test: one projector pixel lights one surface point.
+
+A candidate peak of a camera pixel, triangulated, names the projector pixel (u, v) whose
+light made it: u the projector column of the peak, v the projector row of the solution.
+Direct light from one projector pixel reaches exactly one surface point (the first one
+its ray hits), which the camera sees at one place, spread over a few pixels by the
+optics. So if two candidates of the same camera, far apart in the image, name the same
+projector pixel, at most one of them is direct; the others are light that reached the
+pixel some other way: the camera-side glow (forward scatter and lens flare) around a
+bright line or a specular highlight, or an interreflection. This is the structured-light
+form of the epipolar constraint that primal-dual and epipolar imaging exploit.
+
+Such glow is the one kind of scatter the two-camera cross-check cannot reject by itself:
+both cameras see glow in the same frame around the same bright source, and because the
+cameras are mirrored about the projector, glow a few pixels to one side of the source in
+camera 1 and to the other side in camera 2 triangulates to the same point of the light
+plane in open water (a Trusted1 false point). The test removes it before the cross-check.
+
+Rule: candidate A is *explained* by candidate B of the same camera when
+
+    |u_A - u_B| <= tol_u   (projector columns)
+    |v_A - v_B| <= tol_v   (projector rows)
+    |pixel_A - pixel_B| > min_px   (camera px: farther than the optics spread one point)
+    amplitude_B >= ratio * amplitude_A
+
+The defaults follow from the optics (see `column_tolerance`, `row_tolerance`):
+
+- tol_u: a line cut by an occluding edge (a projector-shadow boundary) lights two real
+  surfaces with the two parts of one beam, whose centroids differ by at least 1.6 sigma
+  for a Gaussian beam of sigma columns (the difference of the truncated means is
+  smallest at the median cut, 2 * 0.798 sigma). Glow reproduces its source's timing, so
+  Delta u ~ 0. tol_u = 0.8 sigma splits the two.
+- tol_v: the projector-row step of one camera row (measured from the data), so the
+  camera pixel nearest to the source's epipolar line is always within reach.
+- ratio: glow and interreflection carry a small fraction of the light they come from
+  (glow tails << 1 %, a matte bounce ~ albedo x form factor); 20 (5 %) keeps a dark real
+  surface beside a bright one from being explained away by chance.
+
+Explained candidates keep their point and amplitude; `core.crosscheck` leaves them out
+of the matching (as if absent): they are neither verified nor contradicting.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+#: minimum separation of a split Gaussian beam's two centroids, in beam sigmas
+SPLIT_BEAM_SEPARATION_SIGMA = 2.0 * math.sqrt(2.0 / math.pi)
+
+
+def column_tolerance(width_px, blur_px):
+    """tol_u (projector columns) for a line `width_px` wide blurred by `blur_px` sigma:
+    half the smallest centroid separation of a split beam."""
+    sigma = math.sqrt(width_px ** 2 / 12.0 + blur_px ** 2)
+    return 0.5 * SPLIT_BEAM_SEPARATION_SIGMA * sigma
+
+
+def row_tolerance(projector_row, *, floor=0.5):
+    """tol_v (projector rows): the median projector-row step between vertically adjacent
+    camera pixels' strongest candidates (at least `floor`)."""
+    v = np.asarray(projector_row, np.float64)
+    v0 = v[..., 0] if v.ndim == 3 else v
+    step = np.abs(np.diff(v0, axis=0))
+    step = step[np.isfinite(step) & (step < 10.0)]  # a depth jump is not a row step
+    return max(floor, float(np.median(step))) if step.size else floor
+
+
+@nb.njit(cache=True)
+def _buckets(u, v, cw, ch, nu, nv):
+    h, w, k = u.shape
+    head = np.full((nv, nu), -1, np.int64)
+    nxt = np.full(h * w * k, -1, np.int64)
+    for m in range(h):
+        for n in range(w):
+            for i in range(k):
+                uu = u[m, n, i]
+                vv = v[m, n, i]
+                if not (uu == uu and vv == vv):
+                    continue
+                iu = int(math.floor(uu / cw)) + 1
+                iv = int(math.floor(vv / ch)) + 1
+                if iu < 0 or iu >= nu or iv < 0 or iv >= nv:
+                    continue
+                idx = (m * w + n) * k + i
+                nxt[idx] = head[iv, iu]
+                head[iv, iu] = idx
+    return head, nxt
+
+
+@nb.njit(cache=True, parallel=True)
+def _explain(u, v, amp, head, nxt, cw, ch, tol_u, tol_v, min_px, ratio, out):
+    h, w, k = u.shape
+    nv, nu = head.shape
+    du = int(math.ceil(tol_u / cw))
+    dv = int(math.ceil(tol_v / ch))
+    min2 = min_px * min_px
+    for m in nb.prange(h):
+        for n in range(w):
+            for i in range(k):
+                out[m, n, i] = -1
+                uu = u[m, n, i]
+                vv = v[m, n, i]
+                if not (uu == uu and vv == vv):
+                    continue
+                need = ratio * amp[m, n, i]
+                iu = int(math.floor(uu / cw)) + 1
+                iv = int(math.floor(vv / ch)) + 1
+                best = np.inf
+                for jv in range(max(0, iv - dv), min(nv, iv + dv + 1)):
+                    for ju in range(max(0, iu - du), min(nu, iu + du + 1)):
+                        j = head[jv, ju]
+                        while j >= 0:
+                            jm = j // (w * k)
+                            jn = (j // k) % w
+                            ji = j % k
+                            d_u = abs(u[jm, jn, ji] - uu)
+                            if (d_u <= tol_u and abs(v[jm, jn, ji] - vv) <= tol_v
+                                    and (jm - m) ** 2 + (jn - n) ** 2 > min2
+                                    and amp[jm, jn, ji] >= need and d_u < best):
+                                best = d_u
+                                out[m, n, i] = j
+                            j = nxt[j]
+
+
+def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
+                 projector_size=None):
+    """For every candidate, the candidate of the same camera that explains it as
+    indirect light (see the module doc), or -1.
+
+    Parameters
+    ----------
+    u, v : (H, W, K) projector column and row of each candidate (NaN: no candidate)
+    amplitude : (H, W, K) peak amplitude
+    tol_u, tol_v : projector-pixel tolerances (columns, rows)
+    min_px : camera pixels closer than this never explain each other
+    ratio : the explaining candidate is at least this many times stronger
+    projector_size : (width, height) of the projector, to size the bucket grid (default:
+        from the data)
+
+    Returns (H, W, K) int32 flat index ``(m * W + n) * K + k`` of the explaining
+    candidate (the one closest in u), -1 where none.
+    """
+    u = np.ascontiguousarray(u, np.float32)
+    v = np.ascontiguousarray(v, np.float32)
+    amp = np.ascontiguousarray(amplitude, np.float32)
+    if u.ndim != 3 or u.shape != v.shape or u.shape != amp.shape:
+        raise ValueError("`u`, `v` and `amplitude` must be (H, W, K) arrays of one shape")
+    if not (tol_u > 0 and tol_v > 0 and ratio >= 1 and min_px >= 0):
+        raise ValueError("tolerances must be positive, ratio >= 1, min_px >= 0")
+    ok = np.isfinite(u) & np.isfinite(v)
+    # bad u or v (outside any sensible projector) drop out of the bucket grid
+    if projector_size is None:
+        wp = float(np.max(u[ok])) + 1 if ok.any() else 1.0
+        hp = float(np.max(v[ok])) + 1 if ok.any() else 1.0
+    else:
+        wp, hp = float(projector_size[0]), float(projector_size[1])
+    cw, ch = max(tol_u, 0.25), max(tol_v, 0.25)
+    nu, nv = int(wp / cw) + 3, int(hp / ch) + 3
+    head, nxt = _buckets(u, v, cw, ch, nu, nv)
+    out = np.empty(u.shape, np.int32)
+    _explain(u, v, amp, head, nxt, cw, ch, float(tol_u), float(tol_v), float(min_px),
+             float(ratio), out)
+    return out
