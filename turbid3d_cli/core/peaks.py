@@ -189,7 +189,7 @@ def _highpass_block(x, guard, half, rows_half, cols_guard, cols_half):
 # --------------------------------------------------------------------------- kernel
 
 
-BAND = 16  # image rows per work item: a row's state and ~22 frames of it stay in L2
+BAND = 8  # image rows per work item: the band's ring of frames and state stay in L2
 CHUNK = 32  # columns per lazily evaluated row-ring chunk
 
 
@@ -328,8 +328,10 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
     row-ring output y is therefore evaluated lazily, per chunk of CHUNK columns, only for
     the frames p - 1, p, p + 1 around a chunk whose u exceeds the threshold at p
     (`yring`, `ystamp` cache it); every other sample costs only the temporal update.
-    Bands of BAND rows run in parallel; within a band each row runs through all frames,
-    so its state stays in L1/L2.
+    Bands of BAND rows run in parallel; within a band the frames run in order and each
+    frame's BAND rows one after the other, so every read of the capture is a contiguous
+    run of BAND rows (hardware prefetch) and the band's ring of frames and state stay in
+    L2: only the frame entering the ring comes from memory.
     """
     h, w = acc_all.shape
     nch = umax.shape[2]
@@ -341,23 +343,23 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
         s2 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
         s4 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
         s8 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
-        for m in range(r0, r1):
-            m0 = max(0, m - rows_half)
-            m1 = min(h - 1, m + rows_half)
-            for p in range(p_begin, p_end):
-                ia = p + half - buf_start  # enters the outer window
-                ib = p - half - 1 - buf_start  # leaves it
-                ic = p + guard - buf_start  # enters the guard (leaves the ring)
-                id_ = p - guard - 1 - buf_start  # leaves the guard (enters the ring)
-                has_a = p + half < nframes
-                has_b = p - half - 1 >= 0
-                has_c = p + guard < nframes
-                has_d = p - guard - 1 >= 0
-                cnt = ((min(nframes - 1, p + half) - max(0, p - half))
-                       - (min(nframes - 1, p + guard) - max(0, p - guard)))
+        for p in range(p_begin, p_end):  # frame-major: B rows of a frame are contiguous
+            ia = p + half - buf_start  # enters the outer window
+            ib = p - half - 1 - buf_start  # leaves it
+            ic = p + guard - buf_start  # enters the guard (leaves the ring)
+            id_ = p - guard - 1 - buf_start  # leaves the guard (enters the ring)
+            has_a = p + half < nframes
+            has_b = p - half - 1 >= 0
+            has_c = p + guard < nframes
+            has_d = p - guard - 1 >= 0
+            cnt = ((min(nframes - 1, p + half) - max(0, p - half))
+                   - (min(nframes - 1, p + guard) - max(0, p - guard)))
+            ix = p - buf_start
+            sl = p % 3
+            for m in range(r0, r1):
+                m0 = max(0, m - rows_half)
+                m1 = min(h - 1, m + rows_half)
                 inv = np.float32(1.0 / (cnt * (m1 - m0 + 1))) if cnt > 0 else np.float32(0)
-                ix = p - buf_start
-                sl = p % 3
                 # plain indexing throughout: an array view costs two atomic refcounts
                 if rows_half == 0 and has_a and has_b and has_c and has_d:
                     for c in range(nch):
