@@ -186,10 +186,43 @@ def test_choose_and_fuse():
     idx, _, _ = choose(np.full_like(pts, np.nan), np.zeros((1, 1, 2), np.uint8),
                        np.full((1, 1, 2), np.nan, np.float32), np.full((1, 1, 2), 5.0))
     assert idx[0, 0] == -1
-    other = np.array([[[[0, 0, 22.0], [np.nan] * 3]]], np.float32)
-    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other,
-                        np.array([[[0, 0]]], np.int32), np.array([[1]], np.int8))
-    assert fused[0, 0, 2] == pytest.approx(21.0)
+    other = np.array([[[[0, 0, 22.0], [0, 0, 40.0]]]], np.float32)
+    pixel = np.zeros((1, 1, 2, 2), np.int16)  # both candidates project to pixel (0, 0)
+    one = np.array([[1]], np.int8)
+    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 5.0)
+    assert fused[0, 0, 2] == pytest.approx(21.0)  # the closest there, equal weights
+    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 5.0,
+                        sigma=np.array([[[1.0, 1.0]]]), other_sigma=np.array([[[2.0, 1.0]]]))
+    assert fused[0, 0, 2] == pytest.approx(20.0 + 2.0 * 1 / (1 + 4))  # inverse variances
+    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 1.0)
+    assert fused[0, 0, 2] == pytest.approx(20.0)  # nothing within t there: camera 1 alone
+
+
+def test_fusion_averages_independent_noise():
+    """A plane seen by both cameras with independent depth noise (sigma 1 mm along each
+    ray): the fused points scatter sqrt(2) less about the plane than camera 1's."""
+    from turbid3d_cli.core.geometry import pixels_to_rays, rotate
+    cal = _rig()
+    rng = np.random.default_rng(3)
+    pts = {}
+    for cam in ("cam1", "cam2"):
+        dev = cal[cam]
+        u, v = np.meshgrid(np.arange(64.0), np.arange(48.0))
+        d = rotate(dev.T_cam1_dev, pixels_to_rays(dev, u, v))
+        o = dev.centre_cam1
+        s = (1000.0 - o[2]) / d[..., 2] + rng.normal(0, 1.0, u.shape)
+        p = _empty()
+        p[..., 0, :] = o + s[..., None] * d
+        pts[cam] = p
+    r = crosscheck_camera(pts["cam1"], pts["cam2"], cal["cam2"], cal.T("cam2", "cam1"),
+                          t_mm=5.0, radius_px=1)
+    fused = fuse_points(r["chosen_point"], pts["cam2"], r["pixel"], r["chosen"], r["t_mm"])
+    ok = (r["trust"] == TRUSTED1) & np.isfinite(fused[..., 2])
+    assert ok.sum() > 1000
+    s1 = np.std(r["chosen_point"][ok][:, 2])
+    sf = np.std(fused[ok][:, 2])
+    assert s1 == pytest.approx(1.0, rel=0.1)
+    assert sf == pytest.approx(s1 / np.sqrt(2), rel=0.1)
 
 
 # --------------------------------------------------------------------------- indirect

@@ -20,8 +20,8 @@ from .options import reporter, rig_argument
 @click.option("--radius", type=click.IntRange(0, 3), default=None,
               help="Search radius in camera 2 (px; default: the rig's neighbourhood_px).")
 @click.option("--fuse", is_flag=True,
-              help="Also store the mean of each verified point and its match in the other "
-                   "camera (fused_point).")
+              help="Also store each verified point fused with its match in the other "
+                   "camera, weighted by their predicted depth variances (fused_point).")
 @click.pass_context
 def command(ctx, rig, points, calibration, output, t_mode, t_mm, radius, fuse):
     """Verify every candidate point of each camera in the other camera and give every

@@ -317,18 +317,50 @@ def crosscheck_camera(points, other_points, other: Device, T_other_cam1, **kw):
     return res
 
 
-def fuse_points(chosen_point, other_points, other_index, chosen):
-    """Mean of a Trusted1 point and its matched candidate in the other camera.
+def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
+                other_sigma=None):
+    """A Trusted1 point fused with the other camera's measurement of the same spot.
 
-    `other_index` (H, W, K) from `match_candidates`, `chosen` (H, W) the chosen index.
-    Returns (H, W, 3) float32 (NaN where no match).
+    The partner is the other camera's candidate *at the pixel the chosen point projects
+    to* (`pixel` (H, W, K, 2) from `match_candidates`) that is closest to it, if it is
+    within `t_mm` (scalar or (H, W, K)); else the point stays camera 1's alone. Not the
+    closest in the whole search window: picking the nearest of nine pixels would pick
+    the one whose error best matches this one's, and the average would gain little (on
+    the paper rig's grey plane at NTU 1.6: 0.32 mm instead of 0.26 mm). The partner lies
+    on the surface within half a pixel's footprint of the chosen point.
+
+    Without `sigma` the mean of the two; with `sigma` (H, W, K) and `other_sigma`
+    (H2, W2, K2), each candidate's predicted depth uncertainty, the inverse-variance
+    weighted mean (the minimum-variance combination of two independent measurements).
+    Returns (H, W, 3) float32 (NaN where there is no chosen point).
     """
-    op = np.asarray(other_points, np.float32).reshape(-1, 3)
-    safe = np.maximum(chosen, 0)[..., None].astype(np.intp)
-    flat = np.take_along_axis(other_index, safe, axis=2)[..., 0]
-    ok = (chosen >= 0) & (flat >= 0)
-    partner = np.where(ok[..., None], op[np.maximum(flat, 0)], np.nan)
-    return ((chosen_point + partner) / 2).astype(np.float32)
+    p1 = np.asarray(chosen_point, np.float64)
+    p2 = np.asarray(other_points, np.float64)
+    h, w = p1.shape[:2]
+    safe = np.maximum(chosen, 0).astype(np.intp)
+    pix = np.take_along_axis(np.asarray(pixel), safe[..., None, None], axis=2)[..., 0, :]
+    t = np.broadcast_to(np.asarray(t_mm, np.float64), np.shape(pixel)[:3])
+    t = np.take_along_axis(t, safe[..., None], axis=2)[..., 0]
+    m2, n2 = pix[..., 0].astype(np.intp), pix[..., 1].astype(np.intp)
+    inside = (chosen >= 0) & (m2 >= 0) & (n2 >= 0)
+    cand = p2[np.where(inside, m2, 0), np.where(inside, n2, 0)]  # (H, W, K2, 3)
+    dist = np.linalg.norm(cand - p1[..., None, :], axis=-1)
+    dist = np.where(np.isfinite(dist), dist, np.inf)
+    j = np.argmin(dist, axis=-1)
+    partner = np.take_along_axis(cand, j[..., None, None], axis=2)[..., 0, :]
+    ok = inside & (np.take_along_axis(dist, j[..., None], axis=2)[..., 0] < t)
+    if sigma is None:
+        wgt = np.full((h, w), 0.5)
+    else:
+        s1 = np.take_along_axis(np.asarray(sigma, np.float64), safe[..., None], axis=2)[..., 0]
+        s2 = np.asarray(other_sigma, np.float64)[np.where(inside, m2, 0),
+                                                   np.where(inside, n2, 0), j]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            wgt = s2 * s2 / (s1 * s1 + s2 * s2)  # camera 1's weight
+        wgt = np.where(np.isfinite(wgt), wgt, 0.5)
+    wgt = np.where(ok, wgt, 1.0)[..., None]
+    fused = wgt * p1 + (1.0 - wgt) * np.where(ok[..., None], partner, 0.0)
+    return np.where((chosen >= 0)[..., None], fused, np.nan).astype(np.float32)
 
 
 def direction_agreement(trust, chosen_pixel, other_trust):

@@ -96,7 +96,7 @@ def run(rig_path, points_path, calibration_path, output,
             data[cam]["indirect"] = (pts[f"{cam}/explained_by"] >= 0
                                      if f"{cam}/explained_by" in pts.file else None)
             data[cam]["noise_dn"] = float(pts.file[cam].attrs.get("noise_dn", np.nan))
-    if t_mode == "depth":
+    if t_mode == "depth" or options.fuse:  # t(Z) and the fusion's weights
         for cam in data:
             d = data[cam]
             d["sigma"] = candidate_sigma_mm(d["point"], d["amplitude"], d["width"], cal=cal,
@@ -112,9 +112,10 @@ def run(rig_path, points_path, calibration_path, output,
                                      indirect=data[cam]["indirect"],
                                      other_indirect=data[other]["indirect"], **kw)
         if options.fuse:
-            res[cam]["fused_point"] = fuse_points(res[cam]["chosen_point"],
-                                                  data[other]["point"],
-                                                  res[cam]["other_index"], res[cam]["chosen"])
+            res[cam]["fused_point"] = fuse_points(
+                res[cam]["chosen_point"], data[other]["point"], res[cam]["pixel"],
+                res[cam]["chosen"], res[cam]["t_mm"], sigma=data[cam]["sigma"],
+                other_sigma=data[other]["sigma"])
     agreement = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         r = res[cam]
@@ -165,7 +166,9 @@ def _write_camera(w, cam, r, d):
           doc="the chosen candidate's distance to the other camera")
     if "fused_point" in r:
         w.put(g + "fused_point", r["fused_point"], units="mm",
-              doc="mean of the chosen point and its match in the other camera")
+              doc="the chosen point fused with the other camera's candidate at the pixel "
+                  "it projects to (if Close), weighted by the inverse of their predicted "
+                  "depth variances")
     w.put(g + "point", d["point"], units="mm", doc="all candidates (camera 1's frame)")
     w.put(g + "amplitude", d["amplitude"], units="DN", doc="candidate peak amplitude")
     if "sigma" in d:
