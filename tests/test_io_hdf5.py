@@ -188,3 +188,48 @@ def test_failure_while_entering_the_writer_leaves_no_temp_file(tmp_path):
         with writer:
             pass
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("shape,dtype", [
+    ((1080, 1440, 2, 3), np.float32),  # several chunks, the last one partial
+    ((333, 211, 2), np.int32),
+    ((700, 1300), np.uint16),
+    ((5000,), np.float64),  # one axis
+    ((3, 2000, 1000), np.int8),  # one 2 MB slab per chunk: each chunk is a single slab
+])
+def test_deflated_datasets_are_standard_hdf5_and_read_back_exactly(tmp_path, shape, dtype):
+    """Chunks deflated by the module's thread pool must be what HDF5's own shuffle+deflate
+    pipeline reads (h5py's plain read is the independent decoder), and the parallel reader
+    must return the same array."""
+    rng = np.random.default_rng(7)
+    if np.dtype(dtype).kind == "f":
+        data = rng.normal(0, 100, shape).astype(dtype)
+        data[rng.random(shape) < 0.8] = np.nan  # mostly NaN, as candidates are
+    else:
+        info = np.iinfo(dtype)
+        data = rng.integers(max(info.min, -1000), min(info.max, 1000), shape).astype(dtype)
+        data[rng.random(shape) < 0.8] = 0  # mostly empty, as per-pixel maps are
+    path = tmp_path / "a.h5"
+    with ArtifactWriter(path, "points", PROVENANCE) as w:
+        w.put("cam1/x", data, units="mm", doc="test")
+    with h5py.File(path, "r") as f:
+        ds = f["cam1/x"]
+        assert ds.compression == "gzip" and ds.shuffle and ds.chunks is not None
+        np.testing.assert_array_equal(ds[()], data)  # HDF5's own filters decode it
+    assert os.path.getsize(path) < data.nbytes  # it is compressed
+    with read_artifact(path, "points") as a:
+        np.testing.assert_array_equal(a["cam1/x"], data)
+
+
+def test_reader_falls_back_for_other_layouts(tmp_path):
+    """A dataset written by another tool (HDF5's filters, another chunking) reads too."""
+    data = np.arange(3_000_000, dtype=np.float32).reshape(1000, 3000)
+    path = tmp_path / "b.h5"
+    with ArtifactWriter(path, "points", PROVENANCE) as w:
+        w.put("small", np.arange(10), units="-", doc="test")
+    with h5py.File(path, "a") as f:
+        f.create_dataset("lzf", data=data, compression="lzf", chunks=(100, 300))
+        f.create_dataset("gz", data=data, compression="gzip", chunks=(100, 300), shuffle=True)
+    with read_artifact(path, "points") as a:
+        np.testing.assert_array_equal(a["lzf"], data)
+        np.testing.assert_array_equal(a["gz"], data)

@@ -7,12 +7,22 @@ Layout:
                    {path, sha256, bytes}), tool_version
   datasets         each with `units` and `doc` attributes; nested names ("cam1/frame")
                    become groups.
+
+Large datasets are stored the standard way (chunked along the first axis, HDF5's shuffle
+and deflate filters, readable by any HDF5 tool), but the filters run in this module, on
+all cores: chunks are shuffled and deflated by a thread pool (zlib releases the GIL) and
+written with `write_direct_chunk`; reading the same layout back inflates in parallel
+from `read_direct_chunk`. HDF5's own filter pipeline runs on one core only and was most
+of a full-resolution stage's time.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import json
+import os
+import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import h5py
@@ -79,10 +89,11 @@ class ArtifactWriter:
 
     def put(self, name, data, *, units: str, doc: str, compress=True):
         data = np.asarray(data)
-        kw = {}
-        if compress and data.size > 4096:
-            kw = dict(compression="gzip", compression_opts=1, shuffle=True)
-        ds = self.file.create_dataset(name, data=data, **kw)
+        if compress and data.size > 4096 and data.ndim >= 1 and data.dtype.isnative \
+                and data.dtype.kind in "biuf":
+            ds = _put_deflated(self.file, name, data)
+        else:
+            ds = self.file.create_dataset(name, data=data)
         ds.attrs["units"] = units
         ds.attrs["doc"] = doc
         return ds
@@ -107,6 +118,89 @@ class ArtifactWriter:
         finally:
             self._ctx.__exit__(exc_type, exc, tb)
         return False
+
+
+# --------------------------------------------------------------------------- filters
+
+CHUNK_BYTES = 1 << 20  # ~1 MB chunks: many per dataset (parallel), few per call (overhead)
+DEFLATE_LEVEL = 1  # the fastest deflate; the data are mostly NaN or zero and shrink anyway
+_POOL = None
+
+
+def _pool():
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
+                                   thread_name_prefix="turbid3d-deflate")
+    return _POOL
+
+
+def _chunk_rows(shape, itemsize):
+    row = int(np.prod(shape[1:], dtype=np.int64)) * itemsize
+    return int(max(1, min(shape[0], CHUNK_BYTES // max(row, 1))))
+
+
+def _put_deflated(f, name, data):
+    """`create_dataset(..., chunks, shuffle=True, compression="gzip")`, filters run here."""
+    rows = _chunk_rows(data.shape, data.itemsize)
+    chunk = (rows,) + data.shape[1:]
+    ds = f.create_dataset(name, shape=data.shape, dtype=data.dtype, chunks=chunk,
+                          compression="gzip", compression_opts=DEFLATE_LEVEL, shuffle=True)
+    size = data.itemsize
+
+    def encode(start):
+        block = data[start:start + rows]
+        if block.shape[0] < rows:  # HDF5 stores edge chunks whole
+            pad = np.zeros(chunk, data.dtype)
+            pad[:block.shape[0]] = block
+            block = pad
+        planes = np.ascontiguousarray(block).view(np.uint8).reshape(-1, size).T  # shuffle
+        return zlib.compress(planes.tobytes(), DEFLATE_LEVEL)
+
+    starts = range(0, data.shape[0], rows)
+    zero = (0,) * (data.ndim - 1)
+    for start, payload in zip(starts, _pool().map(encode, starts)):
+        ds.id.write_direct_chunk((start,) + zero, payload)
+    return ds
+
+
+def _read_deflated(ds):
+    """The dataset inflated on all cores if it has `_put_deflated`'s layout, else None."""
+    try:
+        chunks = ds.chunks
+        if (chunks is None or ds.compression != "gzip" or not ds.shuffle or ds.fletcher32
+                or ds.scaleoffset is not None or tuple(chunks[1:]) != tuple(ds.shape[1:])
+                or not ds.dtype.isnative or ds.dtype.kind not in "biuf"
+                or ds.size * ds.dtype.itemsize < 4 * CHUNK_BYTES):
+            return None
+    except (AttributeError, TypeError):
+        return None
+    rows = chunks[0]
+    size = ds.dtype.itemsize
+    n_el = int(np.prod(chunks, dtype=np.int64))
+    out = np.empty(ds.shape, ds.dtype)
+    zero = (0,) * (ds.ndim - 1)
+
+    def decode(item):
+        start, payload = item
+        planes = np.frombuffer(zlib.decompress(payload, bufsize=n_el * size), np.uint8)
+        block = planes.reshape(size, n_el).T.copy().view(ds.dtype).reshape(chunks)
+        stop = min(ds.shape[0], start + rows)
+        out[start:stop] = block[:stop - start]
+
+    def raw():
+        for start in range(0, ds.shape[0], rows):
+            mask, payload = ds.id.read_direct_chunk((start,) + zero)
+            if mask:  # a filter was skipped for this chunk: not our layout
+                raise ValueError("filter mask")
+            yield start, payload
+
+    try:
+        for _ in _pool().map(decode, raw()):
+            pass
+    except (ValueError, OSError, KeyError, zlib.error):
+        return None
+    return out
 
 
 def _attr(v):
@@ -172,7 +266,9 @@ class Artifact:
     def __getitem__(self, name):
         if name not in self.file:
             raise ArtifactError(f"{self.path}: has no dataset {name!r}")
-        return self.file[name][()]
+        ds = self.file[name]
+        out = _read_deflated(ds)
+        return ds[()] if out is None else out
 
     def dataset(self, name):
         return self.file[name]

@@ -135,4 +135,4 @@ def _write_camera(w, cam, out, pk, ci):
                   "one as glow or interreflection; -1: none")
     for key in CARRIED:
         ds = pk.dataset(f"{cam}/{key}")
-        w.put(g + key, ds[()], units=ds.attrs["units"], doc=ds.attrs["doc"])
+        w.put(g + key, pk[f"{cam}/{key}"], units=ds.attrs["units"], doc=ds.attrs["doc"])
