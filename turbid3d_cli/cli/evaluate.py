@@ -1,8 +1,22 @@
-"""`turbid3d evaluate RIG CROSSCHECK.h5... -o DIR [--reference CLEAR.h5]`"""
+"""`turbid3d evaluate RIG CROSSCHECK.h5... -o DIR [--reference CLEAR.h5] [--label PATH=TEXT]`"""
 
 import click
 
+from ..errors import InputError
 from .options import output_dir_option, reporter, rig_argument
+
+
+def _label_pairs(ctx, param, values):
+    """PATH=TEXT -> (PATH, TEXT); split at the last '=', so a path may hold one."""
+    pairs = []
+    for value in values:
+        path, sep, text = value.rpartition("=")
+        if not sep or not path or not text.strip():
+            raise InputError(f"--label {value!r}: expected PATH=TEXT, e.g. "
+                             f"--label dive3/crosscheck.h5=dive3-0412 or "
+                             f"--label ntu1.4/crosscheck.h5=1.4")
+        pairs.append((path, text.strip()))
+    return tuple(pairs)
 
 
 @click.command("evaluate")
@@ -14,15 +28,21 @@ from .options import output_dir_option, reporter, rig_argument
               help="Cross-check of a clear-water capture of the same scene, processed by the "
                    "same pipeline: labels from it (the paper's protocol), besides the "
                    "simulator's truth when the captures carry one.")
+@click.option("--label", "labels", multiple=True, metavar="PATH=TEXT", callback=_label_pairs,
+              help="Name the input PATH TEXT in the table, metrics and figure file names "
+                   "(repeatable). A number is a turbidity in NTU (the rates-vs-NTU figure "
+                   "uses it); other text (e.g. dive3-0412) is a name. Default: the NTU the "
+                   "artifact records, else its file name. Inputs share a label only as t "
+                   "modes of one capture.")
 @click.pass_context
-def command(ctx, rig, crosschecks, output, reference):
+def command(ctx, rig, crosschecks, output, reference, labels):
     """Compare the cross-check with the amplitude baseline (swept: ROC) and a statistical
-    outlier filter: FPR, FNR, wrong-depth rate, depth error and plane precision per NTU.
-    Prints the Table 3 analogue; writes metrics.json, metrics.csv, table.txt,
-    evaluation.h5 and figures/ into the output folder."""
+    outlier filter: FPR, FNR, wrong-depth rate, depth error and plane precision per label
+    (NTU, or a name given with --label). Prints the Table 3 analogue; writes metrics.json,
+    metrics.csv, table.txt, evaluation.h5 and figures/ into the output folder."""
     from ..stages import evaluate
 
-    table, _ = evaluate.run(rig, crosschecks, output, reference=reference,
+    table, _ = evaluate.run(rig, crosschecks, output, reference=reference, labels=labels,
                             reporter=reporter(ctx))
     click.echo(table.rstrip())
     click.echo(f"metrics -> {output}/metrics.json, {output}/metrics.csv; figures -> "

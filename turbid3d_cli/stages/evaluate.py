@@ -1,7 +1,9 @@
 """`evaluate`: cross-check outputs -> FPR/FNR tables, metrics (JSON/CSV) and figures.
 
-Inputs are 'crosscheck' artifacts, one or more per turbidity (several t modes of the same
-capture are evaluated side by side). Labels come from
+Inputs are 'crosscheck' artifacts, grouped by a **label** per input: the user's (`labels`:
+a number is a turbidity in NTU, anything else is free text such as "dive3-0412"), else the
+artifact's recorded NTU (simulated captures), else the file's stem. Several inputs share a
+label only as t modes of one capture (evaluated side by side). Label sets come from
 
 * **truth**: the simulator's ground truth of the capture (found through the capture
   folder recorded in the artifacts). Positive = the pixel sees a surface that the
@@ -37,6 +39,7 @@ import csv
 import io
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +60,8 @@ from ..io.images import write_png
 from .common import QUIET, Reporter, provenance
 
 ROC_POINTS = 40
+#: a label that is a plain decimal number is a turbidity in NTU
+_NUMBER = re.compile(r"(\d+(\.\d*)?|\.\d+)", re.ASCII)
 
 
 def _load(path):
@@ -125,15 +130,98 @@ def _tolerance(true_points, t_mm, cal):
         return np.fmax(t_mm, z * z / (proj.K[0, 0] * base))
 
 
-def run(rig_path, crosscheck_paths, output, *, reference=None, reporter: Reporter = QUIET):
+def _assign_labels(runs, given, reporter):
+    """Each run's label (text) and NTU (float or None): from `given` (PATH, TEXT) pairs, else
+    the artifact's finite `ntu` attribute, else the file's stem (said on stderr)."""
+    by_path = {}
+    for path, text in given:
+        text = str(text).strip()
+        if not text or not text.isprintable():
+            raise InputError(f"--label {path}={text}: the label after '=' must be printable "
+                             f"text or a number (NTU), not empty")
+        key = Path(path).resolve()
+        if not any(Path(r["path"]).resolve() == key for r in runs):
+            raise InputError(f"--label {path}={text}: {path} is not one of the crosscheck "
+                             f"inputs")
+        if by_path.get(key, text) != text:
+            raise InputError(f"--label: {path} is labelled twice ({by_path[key]!r} and "
+                             f"{text!r})")
+        by_path[key] = text
+    for r in runs:
+        text = by_path.get(Path(r["path"]).resolve())
+        if text is not None:
+            ntu = float(text) if _NUMBER.fullmatch(text) else None
+            r["label_from"] = "--label"
+        elif math.isfinite(r["ntu"]):
+            ntu, r["label_from"] = r["ntu"], "its ntu attribute"
+        else:
+            ntu, text, r["label_from"] = None, Path(r["path"]).stem, "its file name"
+            reporter.info(f"{r['path']}: no --label and no NTU recorded: labelled {text!r} "
+                          f"after its file name")
+        r["label"] = f"{ntu:g}" if ntu is not None else text
+        r["label_ntu"] = ntu
+
+
+def _group_by_label(runs):
+    """label -> runs, numeric labels (NTU) ascending, then text labels in input order.
+
+    Runs share a label only as different t modes of one capture (their common baseline and
+    truth come from the capture); anything else is ambiguous and refused."""
+    groups = {}
+    for r in runs:
+        group = groups.setdefault(r["label"], [])
+        for other in group:
+            why = None
+            if other["t_mode"] == r["t_mode"]:
+                why = f"another {r['t_mode']!r} cross-check"
+            elif _source(other) and _source(r) and _source(other) != _source(r):
+                why = "a cross-check of another capture"
+            if why:
+                raise InputError(f"{r['path']}: label {r['label']!r} (from {r['label_from']}) "
+                                 f"is also that of {other['path']}, {why}; inputs share a "
+                                 f"label only as t modes of one capture: give each its own "
+                                 f"--label PATH=TEXT")
+        group.append(r)
+    ntu = {label: group[0]["label_ntu"] for label, group in groups.items()}
+    order = (sorted((k for k in groups if ntu[k] is not None), key=ntu.get)
+             + [k for k in groups if ntu[k] is None])
+    stems = {}
+    for label in order:
+        stem = _file_stem(label, ntu[label])
+        if stem in stems:
+            raise InputError(f"labels {stems[stem]!r} and {label!r} make the same figure file "
+                             f"name {stem!r}: choose labels that differ in letters, digits, "
+                             f"'.', '-' or '_'")
+        stems[stem] = label
+    return {label: groups[label] for label in order}
+
+
+def _source(r):
+    return r["attrs"].get("capture") or r["attrs"].get("points")
+
+
+def _file_stem(label, ntu):
+    """The label in figure file names: ntu<NTU>, or the text with anything but letters,
+    digits, '.', '-' and '_' replaced by '_'."""
+    if ntu is not None:
+        return f"ntu{ntu:g}"
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", label).lstrip(".") or "_"
+
+
+def _title(label, ntu):
+    return f"NTU {label}" if ntu is not None else label
+
+
+def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
+        reporter: Reporter = QUIET):
     """Evaluate; write OUTPUT/metrics.json, metrics.csv, table.txt, evaluation.h5, figures/.
 
-    Returns (table text, metrics dict).
+    `labels`: (PATH, TEXT) pairs naming inputs (see the module doc); every output uses the
+    label. Returns (table text, metrics dict).
     """
     rig = load_rig(rig_path)
     tol = rig.processing.crosscheck.t_mm
     out = Path(output)
-    (out / "figures").mkdir(parents=True, exist_ok=True)
     runs = [_load(p) for p in crosscheck_paths]
     if not runs:
         raise InputError("evaluate needs at least one crosscheck artifact")
@@ -142,15 +230,16 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, reporter: Reporte
     if ref is not None:
         _, ref_water = _truth(ref)
     cal = None
-    by_ntu = {}
-    for r in runs:
-        by_ntu.setdefault(r["ntu"], []).append(r)
+    _assign_labels(runs, labels or (), reporter)
+    groups = _group_by_label(runs)
+    (out / "figures").mkdir(parents=True, exist_ok=True)
     metrics = {"tolerance_mm": tol, "ntu": []}
     rows = []
     roc_figs, fig_rows = [], {}
-    for ntu in sorted(by_ntu):
-        group = by_ntu[ntu]
+    for label, group in groups.items():
         first = group[0]
+        ntu = first["label_ntu"]
+        title = _title(label, ntu)
         truth, water = _truth(first)
         if cal is None and first["attrs"].get("calibration"):
             try:
@@ -195,8 +284,8 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, reporter: Reporte
         for name in [m for m in methods if m.startswith("cross-check")]:
             rep, pts = methods[name]  # both filters in sequence
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
-        entry = {"ntu": ntu, "threshold_dn": thr, "labels": {}, "files": [r["path"] for r in
-                                                                         group]}
+        entry = {"label": label, "ntu": ntu, "threshold_dn": thr, "labels": {},
+                 "files": [r["path"] for r in group]}
         for lname, lab in label_sets.items():
             tp = truth["point_cam1"] if (lname != "reference" and truth is not None) else \
                 (ref["cam1"]["chosen_point"] if ref is not None else None)
@@ -225,7 +314,8 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, reporter: Reporte
                              **{k: m.get(k) for k in ("FPR", "FNR", "wrong_depth_rate", "TP",
                                                       "FP", "TN", "FN", "reported",
                                                       "depth_error_median_mm",
-                                                      "depth_error_rms_mm")}})
+                                                      "depth_error_rms_mm")},
+                             "label": label})
         if truth is not None:
             entry["planes"] = {}
             for sid in planar_surfaces(truth["point_cam1"], truth["surface_id"]):
@@ -238,13 +328,21 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, reporter: Reporte
                     for mname, (rep, pts) in methods.items()}
         metrics["ntu"].append(entry)
         main = "truth" if "truth" in label_sets else "reference"
-        roc_figs.append(_roc_figure(ntu, entry["labels"][main]))
-        fig_rows[ntu] = _ntu_figures(ntu, first, truth, base_rep, base_pts, methods)
-        reporter.info(f"NTU {ntu:g}: evaluated {len(methods)} methods against "
+        roc_figs.append(_roc_figure(title, entry["labels"][main]))
+        fig_rows[_file_stem(label, ntu)] = _label_figures(title, first, truth, base_rep,
+                                                          base_pts, methods)
+        reporter.info(f"{title}: evaluated {len(methods)} methods against "
                       f"{', '.join(label_sets)}")
     table = format_table(metrics)
-    _write_outputs(out, metrics, rows, table, roc_figs, fig_rows, rig_path, crosscheck_paths,
-                   reference)
+    numeric = [e for e in metrics["ntu"] if e["ntu"] is not None]
+    if not numeric:
+        reporter.info("rates_vs_ntu.png: skipped, no label is a number (NTU)")
+    elif len(numeric) < len(metrics["ntu"]):
+        reporter.info(f"rates_vs_ntu.png: drawn from the {len(numeric)} of "
+                      f"{len(metrics['ntu'])} labels that are numbers (NTU)")
+    rates_fig = _rates_figure(numeric) if numeric else None
+    _write_outputs(out, metrics, rows, table, roc_figs, rates_fig, fig_rows, rig_path,
+                   crosscheck_paths, reference, {r["path"]: r["label"] for r in runs})
     return table, metrics
 
 
@@ -252,8 +350,10 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, reporter: Reporte
 
 
 def format_table(metrics):
-    """The Table 3 analogue: FPR / FNR (%) per NTU and method, per label set."""
+    """The Table 3 analogue: FPR / FNR (%) per label (NTU) and method, per label set."""
     buf = io.StringIO()
+    width = max([5] + [len(e["label"]) for e in metrics["ntu"]])
+    first = "NTU" if all(e["ntu"] is not None for e in metrics["ntu"]) else "label"
     label_names = []
     for e in metrics["ntu"]:
         for k in e["labels"]:
@@ -268,9 +368,9 @@ def format_table(metrics):
         buf.write(f"\nFPR / FNR in % against {lname} (camera 1); wrong = wrong-depth rate "
                   f"of reported positives (> max(t = {metrics['tolerance_mm']:g} mm, "
                   f"one projector column))\n")
-        head = f"{'NTU':>5} |" + "|".join(f" {m:^26} " for m in methods) + "| FPR gain\n"
+        head = f"{first:>{width}} |" + "|".join(f" {m:^26} " for m in methods) + "| FPR gain\n"
         buf.write(head)
-        buf.write(f"{'':>5} |" + "|".join(f" {'FPR':>7} {'FNR':>7} {'wrong':>8} "
+        buf.write(f"{'':>{width}} |" + "|".join(f" {'FPR':>7} {'FNR':>7} {'wrong':>8} "
                                          for _ in methods) + "|\n")
         buf.write("-" * (len(head) - 1) + "\n")
         for e in metrics["ntu"]:
@@ -291,14 +391,15 @@ def format_table(metrics):
             gain = (base / ccf if ccf > 0 else math.inf) if math.isfinite(base) else math.nan
             gain_s = "inf" if gain == math.inf else ("-" if not math.isfinite(gain) else
                                                       f"{gain:.0f}x")
-            buf.write(f"{e['ntu']:>5g} |" + "|".join(cells) + f"| {gain_s}\n")
+            buf.write(f"{e['label']:>{width}} |" + "|".join(cells) + f"| {gain_s}\n")
     for e in metrics["ntu"]:
         if e.get("planes"):
             for nm, per in e["planes"].items():
                 s = ", ".join(f"{m} {v['precision_mm']:.3f} mm ({v['points']})"
                               for m, v in per.items() if math.isfinite(v["precision_mm"]))
                 if s:
-                    buf.write(f"NTU {e['ntu']:g} plane precision on {nm}: {s}\n")
+                    buf.write(f"{_title(e['label'], e['ntu'])} plane precision on {nm}: "
+                              f"{s}\n")
     return buf.getvalue()
 
 
@@ -308,7 +409,8 @@ def _pct(v, digits=2):
     return f"{100 * v:.{digits}f}"
 
 
-def _write_outputs(out, metrics, rows, table, roc_figs, fig_rows, rig_path, paths, reference):
+def _write_outputs(out, metrics, rows, table, roc_figs, rates_fig, fig_rows, rig_path, paths,
+                   reference, labels):
     write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=_json))
     buf = io.StringIO()
     if rows:
@@ -319,13 +421,16 @@ def _write_outputs(out, metrics, rows, table, roc_figs, fig_rows, rig_path, path
     write_text(out / "table.txt", table)
     fig = out / "figures"
     write_png(fig / "roc.png", figures.tile(roc_figs, cols=min(3, len(roc_figs))))
-    write_png(fig / "rates_vs_ntu.png", _rates_figure(metrics))
-    for ntu, imgs in fig_rows.items():
+    if rates_fig is not None:
+        write_png(fig / "rates_vs_ntu.png", rates_fig)
+    else:  # a previous run's figure would not be this run's
+        (fig / "rates_vs_ntu.png").unlink(missing_ok=True)
+    for stem, imgs in fig_rows.items():
         for name, img in imgs.items():
-            write_png(fig / f"{name}_ntu{ntu:g}.png", img)
+            write_png(fig / f"{name}_{stem}.png", img)
     inputs = [rig_path] + list(paths) + ([reference] if reference else [])
-    prov = provenance("evaluate", {"reference": str(reference) if reference else None},
-                      inputs)
+    prov = provenance("evaluate", {"reference": str(reference) if reference else None,
+                                   "labels": labels}, inputs)
     with ArtifactWriter(out / "evaluation.h5", "evaluation", prov,
                         attrs={"metrics": json.dumps(metrics, default=_json)}) as w:
         w.put("table", np.bytes_(table), units="text", doc="the Table 3 analogue")
@@ -342,9 +447,9 @@ def _json(o):
 # --------------------------------------------------------------------------- figures
 
 
-def _roc_figure(ntu, res):
+def _roc_figure(title, res):
     ax = figures.Axes((1e-5, 1.0), (0.0, 1.0), logx=True, size=(520, 380),
-                      title=f"ROC, NTU {ntu:g}", xlabel="FPR", ylabel="TPR")
+                      title=f"ROC, {title}", xlabel="FPR", ylabel="TPR")
     roc = res["roc"]
     fpr = np.maximum(np.asarray(roc["FPR"]), 1e-5)
     ax.line(fpr, roc["TPR"], colour=figures.PALETTE[1], label="baseline (swept)",
@@ -358,10 +463,11 @@ def _roc_figure(ntu, res):
     return ax.render()
 
 
-def _rates_figure(metrics):
-    entries = metrics["ntu"]
-    ntus = [e["ntu"] for e in entries]
+def _rates_figure(entries):
+    """FPR and FNR against NTU; `entries` are those whose label is a number (NTU)."""
     main = "truth" if entries and "truth" in entries[0]["labels"] else "reference"
+    entries = [e for e in entries if main in e["labels"]]
+    ntus = [e["ntu"] for e in entries]
     methods = []
     for e in entries:
         for m in e["labels"].get(main, {}).get("methods", {}):
@@ -384,7 +490,7 @@ def _rates_figure(metrics):
     return figures.tile([axf.render(), axn.render()], cols=2)
 
 
-def _ntu_figures(ntu, run, truth, base_rep, base_pts, methods):
+def _label_figures(title, run, truth, base_rep, base_pts, methods):
     imgs = {}
     imgs["classes"] = figures.class_map_image(run["cam1"]["trust"], run["cam2"]["trust"])
     z_base = np.where(base_rep, base_pts[..., 2], np.nan)
@@ -399,11 +505,11 @@ def _ntu_figures(ntu, run, truth, base_rep, base_pts, methods):
     if truth is not None:
         tiles.append(figures.depth_image(ref, lo=lo, hi=hi, title="truth"))
     imgs["depth"] = figures.tile(tiles, cols=len(tiles))
-    imgs["profile"] = _profile(ntu, run, truth)
+    imgs["profile"] = _profile(title, run, truth)
     return imgs
 
 
-def _profile(ntu, run, truth):
+def _profile(title, run, truth):
     """Fig. 10 analogue: one image row, every candidate of both cameras, x vs z."""
     h = run["cam1"]["point"].shape[0]
     m = h // 2
@@ -416,7 +522,7 @@ def _profile(ntu, run, truth):
     xlo, xhi = np.percentile(allp[:, 0], [0.5, 99.5])
     zlo, zhi = np.percentile(allp[:, 2], [0.5, 99.5])
     ax = figures.Axes((xlo - 10, xhi + 10), (zlo - 20, zhi + 20), size=(720, 440),
-                      title=f"row {m}: candidates of both cameras, NTU {ntu:g}",
+                      title=f"row {m}: candidates of both cameras, {title}",
                       xlabel="x (mm, camera 1)", ylabel="z (mm)")
     if truth is not None:
         t = truth["point_cam1"][m]

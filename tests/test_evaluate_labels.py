@@ -1,0 +1,238 @@
+"""`evaluate --label PATH=TEXT`: inputs named by the user (a number is an NTU, anything else
+a name), else by their recorded NTU, else by their file name.
+
+The inputs are small crosscheck artifacts written here, so every rate is known by
+construction: columns 0-11 see a plane at z = 800 mm (Trusted1 in both the clear-water
+reference and the input), columns 12-23 open water, where an input has a scatter candidate
+(z = 600 mm, weaker, Untrusted2) on its first `scatter_rows` rows. Against the reference,
+columns 11 and 12 are the silhouette (excluded), so there are 11 x 20 = 220 positives and
+220 negatives, and the baseline reports 11 * scatter_rows false positives:
+FPR = scatter_rows / 20. The cross-check reports none.
+"""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import DEMO_RIG
+
+from turbid3d_cli.cli.main import cli
+from turbid3d_cli.core.crosscheck import TRUSTED1, UNTRUSTED2
+from turbid3d_cli.io.hdf5 import ArtifactWriter
+from turbid3d_cli.stages.common import provenance
+
+H, W, K = 20, 24, 2
+PLANE_COLS = 12
+
+
+def write_crosscheck(path, *, scatter_rows=0, ntu=None, t_mode="fixed", capture="capture_a"):
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    plane = u < PLANE_COLS
+    scatter = ~plane & (v < scatter_rows)
+    point = np.full((H, W, K, 3), np.nan)
+    amplitude = np.full((H, W, K), np.nan)
+    xy = np.stack([(u - W / 2) * 2.0, (v - H / 2) * 2.0], axis=-1)
+    for where, z_mm, amplitude_dn in ((plane, 800.0, 100.0), (scatter, 600.0, 50.0)):
+        point[where, 0, :2], point[where, 0, 2] = xy[where], z_mm
+        amplitude[where, 0] = amplitude_dn
+    trust = np.where(plane, TRUSTED1, np.where(scatter, UNTRUSTED2, 0)).astype(np.uint8)
+    attrs = {"t_mode": t_mode, "capture": capture}
+    if ntu is not None:
+        attrs["ntu"] = ntu
+    prov = provenance("crosscheck", {}, [])
+    with ArtifactWriter(path, "crosscheck", prov, attrs=attrs) as w:
+        for cam in ("cam1", "cam2"):
+            w.put(f"{cam}/trust", trust, units="class", doc="trust class")
+            w.put(f"{cam}/chosen_point", point[:, :, 0], units="mm", doc="chosen point")
+            w.put(f"{cam}/point", point, units="mm", doc="candidates")
+            w.put(f"{cam}/amplitude", amplitude, units="DN", doc="amplitudes")
+    return path
+
+
+@pytest.fixture
+def ref(tmp_path):
+    return write_crosscheck(tmp_path / "clear.h5", ntu=0.0, capture="clear")
+
+
+def evaluate(tmp_path, ref, *args, quiet=True):
+    argv = (["-q"] if quiet else []) + ["evaluate", str(DEMO_RIG), *map(str, args),
+                                        "--reference", str(ref), "-o", str(tmp_path / "eval")]
+    return CliRunner().invoke(cli, argv, prog_name="turbid3d")
+
+
+def outputs(tmp_path):
+    ev = tmp_path / "eval"
+    metrics = json.loads((ev / "metrics.json").read_text())
+    with open(ev / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    return {e["label"]: e for e in metrics["ntu"]}, rows, ev / "figures"
+
+
+def baseline_fpr(entry):
+    return entry["labels"]["reference"]["methods"]["baseline"]["FPR"]
+
+
+def table_row(stdout, label):
+    """The first table row of `label`: its cells (FPR FNR wrong per method)."""
+    line = next(ln for ln in stdout.splitlines() if ln.split("|")[0].strip() == label)
+    return [c.split() for c in line.split("|")[1:-1]]
+
+
+def assert_one_line_error(res, *fragments):
+    assert res.exit_code == 2, res.output
+    assert res.stdout == ""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("turbid3d: error: "), res.stderr
+    for f in fragments:
+        assert f in lines[0]
+    assert "Traceback" not in res.output
+
+
+def test_text_and_numeric_labels_name_every_output(tmp_path, ref):
+    dive = write_crosscheck(tmp_path / "a.h5", scatter_rows=10)        # FPR 0.5
+    turbid = write_crosscheck(tmp_path / "b.h5", scatter_rows=4, capture="capture_b")  # 0.2
+    res = evaluate(tmp_path, ref, dive, turbid, "--label", f"{dive}=dive3-0412",
+                   "--label", f"{turbid}=1.40", quiet=False)
+    assert res.exit_code == 0, res.output
+    entries, rows, figs = outputs(tmp_path)
+    assert list(entries) == ["1.4", "dive3-0412"]  # numbers (NTU) first, then names
+    assert entries["1.4"]["ntu"] == 1.4 and entries["dive3-0412"]["ntu"] is None
+    assert baseline_fpr(entries["dive3-0412"]) == pytest.approx(0.5)
+    assert baseline_fpr(entries["1.4"]) == pytest.approx(0.2)
+    for e in entries.values():
+        m = e["labels"]["reference"]["methods"]
+        assert m["cross-check"]["FPR"] == 0 and m["cross-check"]["FNR"] == 0
+        assert e["labels"]["reference"]["positives"] == 220
+        assert e["labels"]["reference"]["negatives"] == 220
+    assert entries["dive3-0412"]["files"] == [str(dive)]
+    # the table on stdout: a 'label' column (not every label is an NTU), baseline FPR in %
+    assert "label |" in res.stdout
+    assert table_row(res.stdout, "dive3-0412")[0][0] == "50.00"
+    assert table_row(res.stdout, "1.4")[0][0] == "20.00"
+    base = {(r["label"], r["ntu"]): float(r["FPR"]) for r in rows
+            if r["method"] == "baseline" and r["labels"] == "reference"}
+    assert base == {("1.4", "1.4"): pytest.approx(0.2), ("dive3-0412", ""): pytest.approx(0.5)}
+    for kind in ("classes", "depth", "profile"):
+        assert (figs / f"{kind}_dive3-0412.png").stat().st_size > 1000
+        assert (figs / f"{kind}_ntu1.4.png").stat().st_size > 1000
+    # one numeric label: the NTU figure is drawn from it alone, and says so
+    assert (figs / "rates_vs_ntu.png").stat().st_size > 1000
+    assert ("rates_vs_ntu.png: drawn from the 1 of 2 labels that are numbers (NTU)"
+            in res.stderr)
+
+
+def test_without_labels_the_recorded_ntu_names_the_input(tmp_path, ref):
+    a = write_crosscheck(tmp_path / "a.h5", scatter_rows=2, ntu=3.3)
+    b = write_crosscheck(tmp_path / "b.h5", scatter_rows=6, ntu=0.3, capture="capture_b")
+    c = write_crosscheck(tmp_path / "c.h5", scatter_rows=8, ntu=1.4, capture="capture_c")
+    res = evaluate(tmp_path, ref, a, b, c, "--label", f"{c}=dive3")
+    assert res.exit_code == 0, res.output
+    entries, _, figs = outputs(tmp_path)
+    assert list(entries) == ["0.3", "3.3", "dive3"]  # --label overrides c's recorded NTU
+    assert baseline_fpr(entries["0.3"]) == pytest.approx(0.3)
+    assert baseline_fpr(entries["3.3"]) == pytest.approx(0.1)
+    assert baseline_fpr(entries["dive3"]) == pytest.approx(0.4)
+    assert (figs / "classes_ntu0.3.png").is_file() and (figs / "classes_dive3.png").is_file()
+    assert (figs / "rates_vs_ntu.png").is_file()
+
+
+def test_only_numeric_labels_make_an_ntu_table(tmp_path, ref):
+    a = write_crosscheck(tmp_path / "a.h5", scatter_rows=2, ntu=1.4)
+    res = evaluate(tmp_path, ref, a)
+    assert res.exit_code == 0, res.output
+    assert "  NTU |" in res.stdout and table_row(res.stdout, "1.4")[0][0] == "10.00"
+
+
+def test_no_label_and_no_ntu_falls_back_to_the_file_name(tmp_path, ref):
+    # scan records NaN when the capture says nothing of the water (a real capture)
+    real = write_crosscheck(tmp_path / "dive7.h5", scatter_rows=10, ntu=float("nan"))
+    other = write_crosscheck(tmp_path / "dive8.h5", scatter_rows=4, capture="capture_b")
+    res = evaluate(tmp_path, ref, real, other, quiet=False)
+    assert res.exit_code == 0, res.output
+    assert (f"{real}: no --label and no NTU recorded: labelled 'dive7' after its file name"
+            in res.stderr)
+    assert "labelled 'dive8'" in res.stderr
+    entries, _, figs = outputs(tmp_path)
+    assert list(entries) == ["dive7", "dive8"]
+    assert baseline_fpr(entries["dive7"]) == pytest.approx(0.5)
+    assert (figs / "classes_dive7.png").is_file()
+    # no number among the labels: no NTU axis, one line says why
+    assert not (figs / "rates_vs_ntu.png").exists()
+    assert res.stderr.count("rates_vs_ntu.png") == 1
+    assert "rates_vs_ntu.png: skipped, no label is a number (NTU)" in res.stderr
+
+
+def test_labels_are_sanitised_for_file_names_only(tmp_path, ref):
+    a = write_crosscheck(tmp_path / "a.h5", scatter_rows=2)
+    res = evaluate(tmp_path, ref, a, "--label", f"{a}=dive 3/04:12")
+    assert res.exit_code == 0, res.output
+    entries, rows, figs = outputs(tmp_path)
+    assert list(entries) == ["dive 3/04:12"] and rows[0]["label"] == "dive 3/04:12"
+    assert (figs / "classes_dive_3_04_12.png").is_file()
+
+
+def test_t_modes_of_one_capture_share_a_label(tmp_path, ref):
+    """As before labels: several t modes of the same capture are evaluated side by side."""
+    fixed = write_crosscheck(tmp_path / "fixed.h5", scatter_rows=2, ntu=1.4)
+    depth = write_crosscheck(tmp_path / "depth.h5", scatter_rows=2, ntu=1.4, t_mode="depth")
+    res = evaluate(tmp_path, ref, fixed, depth)
+    assert res.exit_code == 0, res.output
+    entries, _, _ = outputs(tmp_path)
+    assert list(entries) == ["1.4"] and entries["1.4"]["files"] == [str(fixed), str(depth)]
+    assert {"cross-check", "cross-check t(Z)"} <= set(entries["1.4"]["labels"]["reference"]
+                                                      ["methods"])
+
+
+def test_a_duplicate_label_is_one_line_exit_2(tmp_path, ref):
+    a = write_crosscheck(tmp_path / "a.h5", scatter_rows=2)
+    b = write_crosscheck(tmp_path / "b.h5", scatter_rows=4, capture="capture_b")
+    res = evaluate(tmp_path, ref, a, b, "--label", f"{a}=dive3", "--label", f"{b}=dive3")
+    assert_one_line_error(res, str(b), "label 'dive3' (from --label) is also that of",
+                          str(a), "give each its own --label PATH=TEXT")
+    assert not (tmp_path / "eval").exists()
+
+
+def test_the_same_recorded_ntu_twice_is_one_line_exit_2(tmp_path, ref):
+    a = write_crosscheck(tmp_path / "a.h5", ntu=1.4)
+    b = write_crosscheck(tmp_path / "b.h5", ntu=1.4, capture="capture_b", t_mode="depth")
+    res = evaluate(tmp_path, ref, a, b)
+    assert_one_line_error(res, "label '1.4' (from its ntu attribute)",
+                          "a cross-check of another capture")
+
+
+def test_the_same_file_name_twice_is_one_line_exit_2(tmp_path, ref):
+    (tmp_path / "d1").mkdir()
+    (tmp_path / "d2").mkdir()
+    a = write_crosscheck(tmp_path / "d1" / "crosscheck.h5")
+    b = write_crosscheck(tmp_path / "d2" / "crosscheck.h5", capture="capture_b")
+    res = evaluate(tmp_path, ref, a, b)
+    assert_one_line_error(res, "label 'crosscheck' (from its file name)")
+
+
+def test_labels_that_make_one_file_name_are_one_line_exit_2(tmp_path, ref):
+    a = write_crosscheck(tmp_path / "a.h5")
+    b = write_crosscheck(tmp_path / "b.h5", capture="capture_b")
+    res = evaluate(tmp_path, ref, a, b, "--label", f"{a}=dive 3", "--label", f"{b}=dive/3")
+    assert_one_line_error(res, "make the same figure file name 'dive_3'")
+
+
+@pytest.mark.parametrize("option, message", [
+    ("dive3", "--label 'dive3': expected PATH=TEXT"),
+    ("{a}=", "expected PATH=TEXT"),
+    ("=dive3", "expected PATH=TEXT"),
+    ("{tmp}/nope.h5=dive3", "nope.h5 is not one of the crosscheck inputs"),
+    ("{ref}=clear", "clear.h5 is not one of the crosscheck inputs"),
+])
+def test_a_malformed_label_is_one_line_exit_2(tmp_path, ref, option, message):
+    a = write_crosscheck(tmp_path / "a.h5")
+    res = evaluate(tmp_path, ref, a, "--label", option.format(a=a, tmp=tmp_path, ref=ref))
+    assert_one_line_error(res, message)
+    assert not (tmp_path / "eval").exists()
+
+
+def test_one_input_labelled_twice_differently_is_one_line_exit_2(tmp_path, ref):
+    a = write_crosscheck(tmp_path / "a.h5")
+    res = evaluate(tmp_path, ref, a, "--label", f"{a}=x", "--label", f"{a}=y")
+    assert_one_line_error(res, "is labelled twice ('x' and 'y')")
