@@ -44,7 +44,7 @@ $(OUT)/res/ntu%/points.h5: $(OUT)/res/ntu%/peaks.h5 $(CAL)
 	$(T3D) -q triangulate $(RIG) $< $(CAL) -o $@
 
 $(OUT)/res/ntu%/crosscheck.h5: $(OUT)/res/ntu%/points.h5 $(CAL)
-	$(T3D) -q crosscheck $(RIG) $< $(CAL) -o $@
+	$(T3D) -q crosscheck $(RIG) $< $(CAL) -o $@ --fuse
 
 # ---- evaluate against the simulator's truth and the clear-water reference
 $(OUT)/eval/table.txt: $(XCHECKS) $(OUT)/res/ntu$(REF_NTU)/crosscheck.h5

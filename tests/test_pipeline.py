@@ -92,7 +92,7 @@ def test_crosscheck_outputs_and_both_directions_agree(demo):
         assert "cam1/fused_point" in c and "cam1/sigma_mm" in c
 
 
-def test_fused_points_are_at_least_as_precise_on_the_plane(demo):
+def test_fused_points_are_more_precise_on_the_plane(demo):
     d = demo["files"]["0"]["dir"]
     from turbid3d_cli.core.metrics import plane_precision
 
@@ -103,7 +103,7 @@ def test_fused_points_are_at_least_as_precise_on_the_plane(demo):
         rep = c["cam1/trust"] == 1
         single = plane_precision(c["cam1/chosen_point"], rep, sid, grey)
         fused = plane_precision(c["cam1/fused_point"], rep, sid, grey)
-    assert fused["precision_mm"] <= single["precision_mm"] * 1.05
+    assert fused["precision_mm"] <= single["precision_mm"] * 0.85  # ~1/sqrt(2): independent noise
 
 
 @pytest.mark.parametrize("labels", ["truth", "reference"])

@@ -334,33 +334,54 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     weighted mean (the minimum-variance combination of two independent measurements).
     Returns (H, W, 3) float32 (NaN where there is no chosen point).
     """
-    p1 = np.asarray(chosen_point, np.float64)
-    p2 = np.asarray(other_points, np.float64)
-    h, w = p1.shape[:2]
-    safe = np.maximum(chosen, 0).astype(np.intp)
-    pix = np.take_along_axis(np.asarray(pixel), safe[..., None, None], axis=2)[..., 0, :]
-    t = np.broadcast_to(np.asarray(t_mm, np.float64), np.shape(pixel)[:3])
-    t = np.take_along_axis(t, safe[..., None], axis=2)[..., 0]
-    m2, n2 = pix[..., 0].astype(np.intp), pix[..., 1].astype(np.intp)
-    inside = (chosen >= 0) & (m2 >= 0) & (n2 >= 0)
-    cand = p2[np.where(inside, m2, 0), np.where(inside, n2, 0)]  # (H, W, K2, 3)
-    dist = np.linalg.norm(cand - p1[..., None, :], axis=-1)
-    dist = np.where(np.isfinite(dist), dist, np.inf)
-    j = np.argmin(dist, axis=-1)
-    partner = np.take_along_axis(cand, j[..., None, None], axis=2)[..., 0, :]
-    ok = inside & (np.take_along_axis(dist, j[..., None], axis=2)[..., 0] < t)
-    if sigma is None:
-        wgt = np.full((h, w), 0.5)
-    else:
-        s1 = np.take_along_axis(np.asarray(sigma, np.float64), safe[..., None], axis=2)[..., 0]
-        s2 = np.asarray(other_sigma, np.float64)[np.where(inside, m2, 0),
-                                                   np.where(inside, n2, 0), j]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            wgt = s2 * s2 / (s1 * s1 + s2 * s2)  # camera 1's weight
-        wgt = np.where(np.isfinite(wgt), wgt, 0.5)
-    wgt = np.where(ok, wgt, 1.0)[..., None]
-    fused = wgt * p1 + (1.0 - wgt) * np.where(ok[..., None], partner, 0.0)
-    return np.where((chosen >= 0)[..., None], fused, np.nan).astype(np.float32)
+    p1 = np.ascontiguousarray(chosen_point, np.float32)
+    p2 = np.ascontiguousarray(other_points, np.float32)
+    pix = np.ascontiguousarray(pixel, np.int16)
+    t = np.ascontiguousarray(np.broadcast_to(np.asarray(t_mm, np.float32), pix.shape[:3]))
+    weighted = sigma is not None
+    s1 = np.ascontiguousarray(sigma if weighted else np.ones(pix.shape[:3]), np.float32)
+    s2 = np.ascontiguousarray(other_sigma if weighted else np.ones(p2.shape[:3]), np.float32)
+    out = np.empty(p1.shape, np.float32)
+    _fuse(p1, p2, pix, np.ascontiguousarray(chosen, np.int8), t, s1, s2, weighted, out)
+    return out
+
+
+@nb.njit(cache=True, parallel=True)
+def _fuse(p1, p2, pix, chosen, t, s1, s2, weighted, out):
+    h, w = chosen.shape
+    k2n = p2.shape[2]
+    for m in nb.prange(h):
+        for n in range(w):
+            c = chosen[m, n]
+            if c < 0:
+                for i in range(3):
+                    out[m, n, i] = np.nan
+                continue
+            x, y, z = p1[m, n, 0], p1[m, n, 1], p1[m, n, 2]
+            out[m, n, 0], out[m, n, 1], out[m, n, 2] = x, y, z
+            m2, n2 = pix[m, n, c, 0], pix[m, n, c, 1]
+            if m2 < 0 or n2 < 0:
+                continue
+            best = np.inf
+            bj = -1
+            for j in range(k2n):
+                dx = p2[m2, n2, j, 0] - x
+                dy = p2[m2, n2, j, 1] - y
+                dz = p2[m2, n2, j, 2] - z
+                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                if d < best:  # NaN never is
+                    best = d
+                    bj = j
+            if bj < 0 or not best < t[m, n, c]:
+                continue
+            wgt = 0.5
+            if weighted:
+                a = s1[m, n, c] * s1[m, n, c]
+                b = s2[m2, n2, bj] * s2[m2, n2, bj]
+                if a + b > 0 and a + b < np.inf:
+                    wgt = b / (a + b)  # camera 1's weight: the other's variance share
+            for i in range(3):
+                out[m, n, i] = wgt * p1[m, n, i] + (1.0 - wgt) * p2[m2, n2, bj, i]
 
 
 def direction_agreement(trust, chosen_pixel, other_trust):

@@ -29,7 +29,6 @@ from ..core.crosscheck import (MATCH_NAMES, TRUST_COLOURS, TRUST_NAMES, TRUSTED1
                                class_colours, crosscheck_camera, direction_agreement,
                                fuse_points)
 from ..core.figures import class_map_image
-from ..core.geometry import transform
 from ..core.triangulation import depth_sigma_mm
 from ..errors import InputError
 from ..io.calibration import read_calibration
@@ -57,7 +56,8 @@ def candidate_sigma_mm(points, amplitude, width, *, cal, camera, noise_dn, step_
     """Predicted depth uncertainty (mm) of every candidate of one camera (H, W, K)."""
     dev = cal[camera]
     proj = cal.projector
-    z = transform(dev.T_dev_cam1, points)[..., 2]
+    T = dev.T_dev_cam1
+    z = np.asarray(points, np.float32) @ T[2, :3].astype(np.float32) + np.float32(T[2, 3])
     baseline = float(np.linalg.norm(dev.centre_cam1 - proj.centre_cam1))
     with np.errstate(invalid="ignore", divide="ignore"):
         frames = width * noise_dn / amplitude

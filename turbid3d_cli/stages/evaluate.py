@@ -72,6 +72,8 @@ def _load(path):
         for cam in ("cam1", "cam2"):
             d[cam] = {k: a[f"{cam}/{k}"] for k in ("trust", "chosen_point", "point",
                                                     "amplitude")}
+            if f"{cam}/fused_point" in a:  # crosscheck --fuse
+                d[cam]["fused_point"] = a[f"{cam}/fused_point"]
     d["threshold_dn"] = _scan_threshold(at)
     return d
 
@@ -281,7 +283,10 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
         for r in group:
             name = "cross-check" if r["t_mode"] == "fixed" else "cross-check t(Z)"
             methods[name] = (r["cam1"]["trust"] == TRUSTED1, r["cam1"]["chosen_point"])
-        for name in [m for m in methods if m.startswith("cross-check")]:
+            if "fused_point" in r["cam1"]:  # the same points, fused with camera 2's
+                methods[name + " fused"] = (methods[name][0], r["cam1"]["fused_point"])
+        for name in [m for m in methods if m.startswith("cross-check")
+                     and not m.endswith(" fused")]:
             rep, pts = methods[name]  # both filters in sequence
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
         entry = {"label": label, "ntu": ntu, "threshold_dn": thr, "labels": {},

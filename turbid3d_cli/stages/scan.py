@@ -151,8 +151,9 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
 
 
 def _hwk(a):
-    """(K, H, W, ...) -> (H, W, K, ...): every artifact stores candidates per pixel."""
-    return np.ascontiguousarray(np.moveaxis(a, 0, 2))
+    """(K, H, W, ...) -> (H, W, K, ...): every artifact stores candidates per pixel. A view:
+    the writer copies it chunk by chunk on its threads."""
+    return np.moveaxis(a, 0, 2)
 
 
 def _write_camera(w: ArtifactWriter, cam, pk, seq, info):
