@@ -70,9 +70,14 @@ def row_tolerance(projector_row, *, floor=0.5):
 
 @nb.njit(cache=True)
 def _buckets(u, v, cw, ch, nu, nv):
+    """Counting sort of the candidates into (row, column) cells of the projector grid:
+    CSR `start` over cells, the candidates' fields packed in cell order (the search reads
+    them contiguously) and each cell's largest amplitude (the search skips a neighbourhood
+    that cannot hold a 'ratio' times stronger candidate without reading its entries)."""
     h, w, k = u.shape
-    head = np.full((nv, nu), -1, np.int64)
-    nxt = np.full(h * w * k, -1, np.int64)
+    ncell = nv * nu
+    cell = np.full(h * w * k, -1, np.int64)
+    count = np.zeros(ncell + 1, np.int64)
     for m in range(h):
         for n in range(w):
             for i in range(k):
@@ -84,45 +89,73 @@ def _buckets(u, v, cw, ch, nu, nv):
                 iv = int(math.floor(vv / ch)) + 1
                 if iu < 0 or iu >= nu or iv < 0 or iv >= nv:
                     continue
-                idx = (m * w + n) * k + i
-                nxt[idx] = head[iv, iu]
-                head[iv, iu] = idx
-    return head, nxt
+                c = iv * nu + iu
+                cell[(m * w + n) * k + i] = c
+                count[c + 1] += 1
+    for c in range(ncell):
+        count[c + 1] += count[c]
+    return cell, count
+
+
+@nb.njit(cache=True)
+def _pack(u, v, amp, cell, start):
+    h, w, k = u.shape
+    total = start[-1]
+    fill = start[:-1].copy()
+    pu = np.empty(total, np.float32)
+    pv = np.empty(total, np.float32)
+    pa = np.empty(total, np.float32)
+    pm = np.empty(total, np.int32)
+    pn = np.empty(total, np.int32)
+    pj = np.empty(total, np.int64)
+    cmax = np.zeros(start.shape[0] - 1, np.float32)
+    for m in range(h):
+        for n in range(w):
+            for i in range(k):
+                j = (m * w + n) * k + i
+                c = cell[j]
+                if c < 0:
+                    continue
+                q = fill[c]
+                fill[c] += 1
+                pu[q], pv[q], pa[q] = u[m, n, i], v[m, n, i], amp[m, n, i]
+                pm[q], pn[q], pj[q] = m, n, j
+                if amp[m, n, i] > cmax[c]:
+                    cmax[c] = amp[m, n, i]
+    return pu, pv, pa, pm, pn, pj, cmax
 
 
 @nb.njit(cache=True, parallel=True)
-def _explain(u, v, amp, head, nxt, cw, ch, tol_u, tol_v, min_px, ratio, out):
+def _explain(u, v, amp, cell, start, pu, pv, pa, pm, pn, pj, cmax, nu, du, dv, tol_u, tol_v,
+             min_px, ratio, out):
     h, w, k = u.shape
-    nv, nu = head.shape
-    du = int(math.ceil(tol_u / cw))
-    dv = int(math.ceil(tol_v / ch))
+    nv = (start.shape[0] - 1) // nu
     min2 = min_px * min_px
     for m in nb.prange(h):
         for n in range(w):
             for i in range(k):
                 out[m, n, i] = -1
+                c = cell[(m * w + n) * k + i]
+                if c < 0:
+                    continue
                 uu = u[m, n, i]
                 vv = v[m, n, i]
-                if not (uu == uu and vv == vv):
-                    continue
                 need = ratio * amp[m, n, i]
-                iu = int(math.floor(uu / cw)) + 1
-                iv = int(math.floor(vv / ch)) + 1
+                iv0 = c // nu
+                iu0 = c % nu
                 best = np.inf
-                for jv in range(max(0, iv - dv), min(nv, iv + dv + 1)):
-                    for ju in range(max(0, iu - du), min(nu, iu + du + 1)):
-                        j = head[jv, ju]
-                        while j >= 0:
-                            jm = j // (w * k)
-                            jn = (j // k) % w
-                            ji = j % k
-                            d_u = abs(u[jm, jn, ji] - uu)
-                            if (d_u <= tol_u and abs(v[jm, jn, ji] - vv) <= tol_v
-                                    and (jm - m) ** 2 + (jn - n) ** 2 > min2
-                                    and amp[jm, jn, ji] >= need and d_u < best):
+                for jv in range(max(0, iv0 - dv), min(nv, iv0 + dv + 1)):
+                    for ju in range(max(0, iu0 - du), min(nu, iu0 + du + 1)):
+                        cc = jv * nu + ju
+                        if cmax[cc] < need:
+                            continue
+                        for q in range(start[cc], start[cc + 1]):
+                            d_u = abs(pu[q] - uu)
+                            if (pa[q] >= need and d_u <= tol_u and abs(pv[q] - vv) <= tol_v
+                                    and d_u < best
+                                    and (pm[q] - m) ** 2 + (pn[q] - n) ** 2 > min2):
                                 best = d_u
-                                out[m, n, i] = j
-                            j = nxt[j]
+                                out[m, n, i] = pj[q]
 
 
 def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
@@ -159,8 +192,10 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
         wp, hp = float(projector_size[0]), float(projector_size[1])
     cw, ch = max(tol_u, 0.25), max(tol_v, 0.25)
     nu, nv = int(wp / cw) + 3, int(hp / ch) + 3
-    head, nxt = _buckets(u, v, cw, ch, nu, nv)
+    cell, start = _buckets(u, v, cw, ch, nu, nv)
+    packed = _pack(u, v, amp, cell, start)
     out = np.empty(u.shape, np.int32)
-    _explain(u, v, amp, head, nxt, cw, ch, float(tol_u), float(tol_v), float(min_px),
+    _explain(u, v, amp, cell, start, *packed, nu, int(math.ceil(tol_u / cw)),
+             int(math.ceil(tol_v / ch)), float(tol_u), float(tol_v), float(min_px),
              float(ratio), out)
     return out
