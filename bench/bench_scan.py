@@ -25,6 +25,7 @@ import time
 import tracemalloc
 from pathlib import Path
 
+import numba as nb
 import numpy as np
 
 from turbid3d_cli.core.highpass import design_highpass
@@ -79,6 +80,49 @@ def _fps(n, walls, cpus):
     return (n / min(walls), n / float(np.median(walls)), 2 * n / min(cpus))
 
 
+@nb.njit(parallel=True, cache=True)
+def _one_pass(cube, out):
+    """Read every sample once, in the scanner's order (bands of 8 rows, frame-major)."""
+    n, h, w = cube.shape
+    for band in nb.prange((h + 7) // 8):
+        for p in range(n):
+            for m in range(band * 8, min(h, band * 8 + 8)):
+                for j in range(w):
+                    out[m, j] += cube[p, m, j]
+
+
+@nb.njit(parallel=True, cache=True)
+def _ring_only(cube, out, half, guard):
+    """The temporal ring's running sum alone (five reads per sample, no output)."""
+    n, h, w = cube.shape
+    for band in nb.prange((h + 7) // 8):
+        for p in range(half + 1, n - half):
+            for m in range(band * 8, min(h, band * 8 + 8)):
+                for j in range(w):
+                    out[m, j] += ((np.int32(cube[p + half, m, j]) - np.int32(cube[p - half - 1, m, j]))
+                                  - (np.int32(cube[p + guard, m, j])
+                                     - np.int32(cube[p - guard - 1, m, j]))
+                                  + np.int32(cube[p, m, j]))
+
+
+def bench_floor(cube, design, reps=3):
+    """frames/s of one read of the cube, and of the temporal ring alone: what this machine
+    allows any scanner of this design."""
+    out = np.zeros(cube.shape[1:], np.int32)
+    _one_pass(cube[:4], out)
+    _ring_only(cube[:30], out, design.half_window, design.guard)
+    t1 = min(_timed(lambda: _one_pass(cube, out)) for _ in range(reps))
+    t2 = min(_timed(lambda: _ring_only(cube, out, design.half_window, design.guard))
+             for _ in range(reps))
+    return cube.shape[0] / t1, cube.shape[0] / t2
+
+
+def _timed(f):
+    t0 = time.perf_counter()
+    f()
+    return time.perf_counter() - t0
+
+
 def bench_memory(cube, design, peaks, threshold, batch=MAPPED_BATCH, reps=5):
     n, h, w = cube.shape
     s = PeakScanner((h, w), n, design, peaks=peaks, threshold=threshold)
@@ -112,6 +156,9 @@ def main():
     cube = np.empty((n, h, w), np.uint16)
     for i, f in enumerate(synthetic_frames(n, h, w)):
         cube[i] = f
+    one, ring = bench_floor(cube, design)
+    print(f"  floor            : one read of the cube {one:8.0f} frames/s; the temporal ring's "
+          f"five reads alone {ring:.0f} frames/s")
     (best, med, cpu), state = bench_memory(cube, design, a.peaks, 30.0)
     print(f"  from memory      : {best:8.0f} frames/s best, {med:.0f} median "
           f"(CPU-time figure {cpu:.0f}; scanner state {state / 2**20:.0f} MB)")

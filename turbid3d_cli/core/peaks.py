@@ -40,6 +40,7 @@ from .highpass import HighPassDesign
 INTERPOLATORS = ("gaussian", "parabolic", "centroid")
 NOISE_BANDS = 3  # row bands sampled by `estimate_noise`
 NOISE_ROWS = 16
+NOISE_SAMPLES = 1 << 20  # samples the median and the MAD are taken over (at most)
 
 
 # --------------------------------------------------------------------------- refinement
@@ -126,6 +127,8 @@ def estimate_noise(sample_blocks, design: HighPassDesign):
     if not vals:
         raise ValueError("no block long enough to measure the noise")
     v = np.concatenate(vals)
+    if v.size > NOISE_SAMPLES:  # a fixed stride: the MAD of 2^20 samples is good to 0.1 %
+        v = v[::v.size // NOISE_SAMPLES]
     med = np.median(v)
     sigma = 1.4826 * float(np.median(np.abs(v - med)))
     return max(sigma, 1e-6)
@@ -407,13 +410,15 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                             uring[sl, m, n] = v
                             k |= np.int32(v > threshold)
                         umax[sl, m, c] = k
-                if p < 2:
-                    continue
-                # local maxima at frame q = p - 1: y[q-1] < y[q] >= y[q+1], y[q] > thr
-                q = p - 1
-                t2 = (q - 1) % 3
-                t1 = q % 3
-                t0 = p % 3
+            if p < 2:
+                continue
+            # local maxima at frame q = p - 1: y[q-1] < y[q] >= y[q+1], y[q] > thr (a
+            # second pass over the band's rows: the temporal pass above stays a tight loop)
+            q = p - 1
+            t2 = (q - 1) % 3
+            t1 = q % 3
+            t0 = p % 3
+            for m in range(r0, r1):
                 for c in range(nch):
                     if umax[t1, m, c] == 0:
                         continue
@@ -440,12 +445,13 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                             _candidate(m, n, q, guard, a, b, cc, pend_f, pend_s, top_f, top_s)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, parallel=True)
 def _init_ring(buf, nframes, guard, half, rows_half, acc_all):
     """Ring sum before frame 0: frames [guard, half) so that p = 0 completes it."""
     h, w = acc_all.shape
-    acc_all[:, :] = 0
-    for m in range(h):
+    for m in nb.prange(h):
+        for n in range(w):
+            acc_all[m, n] = 0
         for mm in range(max(0, m - rows_half), min(h - 1, m + rows_half) + 1):
             for q in range(guard, min(half, nframes)):
                 r = buf[q, mm]
