@@ -251,3 +251,15 @@ def test_patterns_command_16_bit_and_one_sequence(tmp_path):
     assert white.dtype == np.uint16 and np.all(white == 65535)
     desc = yaml.safe_load((out / "graycode" / "sequence.yaml").read_text(encoding="utf-8"))
     assert desc["bit_depth"] == 16
+
+
+def test_a_multi_line_sweep_over_one_spacing_is_cyclic():
+    from turbid3d_cli.core.patterns import line_sweep_sequence
+
+    seq = line_sweep_sequence(256, 200, lines_per_frame=8, spacing_px=32.0)
+    assert len(seq) == 32 and seq.cyclic
+    # the frame after the last lights what frame 0 lit, one line on
+    nxt = [c + seq.step_px for c in seq.line_columns(len(seq) - 1)]
+    assert nxt[:-1] == list(seq.line_columns(0)[1:])
+    assert not line_sweep_sequence(256, 200).cyclic  # one line: the sweep has two ends
+    assert not line_sweep_sequence(256, 200, lines_per_frame=8, spacing_px=31.5).cyclic

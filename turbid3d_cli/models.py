@@ -172,6 +172,14 @@ class Sequence:
         base = self.start_px + i * self.step_px
         return tuple(base + j * self.spacing_px for j in range(self.lines_per_frame))
 
+    @property
+    def cyclic(self) -> bool:
+        """A multi-line sweep that covers exactly one spacing: the frame after the last
+        lights what frame 0 lit, shifted by one line, so the sweep wraps around and a
+        column lit in its first or last frame has neighbours on both sides in time."""
+        return (self.kind == "line_sweep" and self.lines_per_frame > 1 and self.count > 2
+                and abs(self.count * self.step_px - self.spacing_px) <= 1e-6 * self.spacing_px)
+
     def frame_to_column(self, frame_pos):
         """Sub-frame position(s) -> projector column of the first line (line sweep only)."""
         return self.start_px + np.asarray(frame_pos) * self.step_px

@@ -315,8 +315,9 @@ def _ensure_y(uring, yring, ystamp, q, m, c, w, g, half, pos, s2, s4, s8):
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half, cols_guard,
-                cols_half, threshold, acc_all, uring, umax, yring, ystamp, pend_f, pend_s,
+def _scan_block(buf, buf_start, p_begin, p_end, nframes, det_lo, det_hi, guard, half, rows_half,
+                cols_guard, cols_half, threshold, acc_all, uring, umax, yring, ystamp, pend_f,
+                pend_s,
                 top_f, top_s):
     """Filter frames [p_begin, p_end) and collect their peaks (one pass over the data).
 
@@ -415,6 +416,8 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
             # local maxima at frame q = p - 1: y[q-1] < y[q] >= y[q+1], y[q] > thr (a
             # second pass over the band's rows: the temporal pass above stays a tight loop)
             q = p - 1
+            if q < det_lo or q >= det_hi:  # outside the frames peaks may be at
+                continue
             t2 = (q - 1) % 3
             t1 = q % 3
             t0 = p % 3
@@ -510,7 +513,9 @@ class PeakScanner:
     [start, start + len(block)). Consecutive blocks overlap: each must begin at or before
     `next_start`, the first frame the filter still needs (`design.span` - 1 frames before
     the frames not yet fed). Overlapping views of a memory-mapped stack cost nothing.
-    Then call `result()`.
+    Then call `result()`. `detect` = (lo, hi) limits the peaks to frames [lo, hi); the
+    frames outside only feed the filter (a cyclic sweep is scanned with copies of its
+    other end before and after it).
 
     >>> import numpy as np
     >>> from turbid3d_cli.core.highpass import HighPassDesign
@@ -524,7 +529,7 @@ class PeakScanner:
     """
 
     def __init__(self, shape, nframes, design: HighPassDesign, *, peaks=2, threshold,
-                 interpolator="gaussian"):
+                 interpolator="gaussian", detect=None):
         if not 1 <= int(peaks) <= 4:
             raise ValueError(f"`peaks` must be 1..4, got {peaks}")
         if not threshold > 0:
@@ -539,6 +544,11 @@ class PeakScanner:
         self.design = design
         self.threshold = float(threshold)
         self.interpolator = interpolator
+        lo, hi = (0, self.nframes) if detect is None else (int(detect[0]), int(detect[1]))
+        if not 0 <= lo < hi <= self.nframes:
+            raise ValueError(f"`detect` must be a frame range inside [0, {self.nframes}), "
+                             f"got {detect}")
+        self.detect = (lo, hi)
         k = int(peaks)
         nch = (w + CHUNK - 1) // CHUNK
         # one allocation for the filter's state and one for the peaks' (large blocks are
@@ -598,9 +608,9 @@ class PeakScanner:
         if self._next == 0:
             _init_ring(block, self.nframes, d.guard, d.half_window, d.rows_half,
                        self._filt[0])
-        _scan_block(block, start, self._next, p_end, self.nframes, d.guard, d.half_window,
-                    d.rows_half, d.cols_guard, d.cols_half, np.float32(self.threshold),
-                    *self._filt, *self._pend, *self._top)
+        _scan_block(block, start, self._next, p_end, self.nframes, *self.detect, d.guard,
+                    d.half_window, d.rows_half, d.cols_guard, d.cols_half,
+                    np.float32(self.threshold), *self._filt, *self._pend, *self._top)
         self._next = p_end
         self._fed = stop
         if last:

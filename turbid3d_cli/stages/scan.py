@@ -75,31 +75,57 @@ def _noise_blocks(reader, design, nframes):
 
 
 def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, interpolator,
-                reporter: Reporter = QUIET, label=""):
-    """Stream one camera's stack through the scanner. Returns (Peaks, info dict)."""
+                cyclic=False, reporter: Reporter = QUIET, label=""):
+    """Stream one camera's stack through the scanner. Returns (Peaks, info dict).
+
+    `cyclic` (a multi-line sweep over exactly one spacing, `Sequence.cyclic`): the stack
+    is scanned with its last frames before it and its first frames after it, peaks only
+    in the real frames, so columns lit in the first or last frame are found too (their
+    temporal neighbours are at the other end). Positions are then those of the real
+    frames: in [-0.5, nframes - 0.5)."""
     noise = estimate_noise(_noise_blocks(reader, design, nframes), design)
     thr = float(threshold_sigma) * noise if threshold == "auto" else float(threshold)
-    scanner = PeakScanner(reader.frame_shape, nframes, design, peaks=peaks, threshold=thr,
-                          interpolator=interpolator)
+    wrap = min(design.half_window + 2, nframes) if cyclic else 0  # the ring + one frame
+    total = nframes + 2 * wrap
+    scanner = PeakScanner(reader.frame_shape, total, design, peaks=peaks, threshold=thr,
+                          interpolator=interpolator, detect=(wrap, wrap + nframes))
     frame_bytes = int(np.prod(reader.frame_shape)) * np.dtype(reader.dtype).itemsize
     mapped = getattr(reader, "memory_mapped", False)
-    if mapped:
+    if cyclic:
+        batch = max(design.span, 32)  # short blocks: only those at the seams are copies
+    elif mapped:
         batch = MAPPED_BATCH  # views of the mapped file: long blocks, few re-read overlaps
     else:
         batch = max(design.span, BLOCK_BYTES // max(frame_bytes, 1))
-    plan = block_plan(nframes, design, batch)
+    plan = block_plan(total, design, batch)
     t0 = time.perf_counter()
     for lo, hi in reporter.progress(plan, length=len(plan), label=label):
-        scanner.feed(reader.batch(lo, hi, populate=True) if mapped else reader.batch(lo, hi),
-                     lo)
+        scanner.feed(_frames(reader, lo - wrap, hi - wrap, nframes, mapped), lo)
     seconds = time.perf_counter() - t0
     info = {"noise_dn": noise, "threshold_dn": thr,
             "threshold_rule": (f"auto: {threshold_sigma} x measured noise"
                                if threshold == "auto" else "fixed (rig config)"),
             "highpass": design.to_dict(), "seconds": seconds,
             "frames_per_second": nframes / seconds if seconds > 0 else float("inf"),
-            "state_bytes": scanner.state_bytes}
-    return scanner.result(), info
+            "state_bytes": scanner.state_bytes, "cyclic": bool(cyclic)}
+    pk = scanner.result()
+    if wrap:  # back to the real frames' numbering
+        pk.position[...] -= wrap
+        pk.frame[pk.frame >= 0] -= wrap
+    return pk, info
+
+
+def _frames(reader, lo, hi, nframes, mapped):
+    """Frames [lo, hi) of the stack, indices taken modulo `nframes` (a cyclic sweep); a
+    view where the range does not cross the seam."""
+    parts = []
+    while lo < hi:
+        r = lo % nframes
+        run = min(hi - lo, nframes - r)
+        parts.append(reader.batch(r, r + run, populate=True) if mapped
+                     else reader.batch(r, r + run))
+        lo += run
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
@@ -137,8 +163,8 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                 pk, info = scan_camera(reader, design, nframes=len(seq), peaks=k,
                                        threshold=threshold,
                                        threshold_sigma=sc.threshold_sigma,
-                                       interpolator=interpolator, reporter=reporter,
-                                       label=f"scan {cam}")
+                                       interpolator=interpolator, cyclic=seq.cyclic,
+                                       reporter=reporter, label=f"scan {cam}")
             _write_camera(w, cam, pk, seq, info)
             found = np.isfinite(pk.position).sum(axis=0)
             info.update(pixels_with_peaks=int((found > 0).sum()),
