@@ -196,6 +196,20 @@ def test_choose_and_fuse():
     assert fused[0, 0, 2] == pytest.approx(20.0 + 2.0 * 1 / (1 + 4))  # inverse variances
     fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 1.0)
     assert fused[0, 0, 2] == pytest.approx(20.0)  # nothing within t there: camera 1 alone
+    glow = np.array([[[True, False]]])
+    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 30.0,
+                        other_indirect=glow)
+    assert fused[0, 0, 2] == pytest.approx(30.0)  # the indirect candidate is no partner
+    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 5.0,
+                        trusted=np.array([[False]]))
+    assert fused[0, 0, 2] == pytest.approx(20.0)  # not Trusted1: not fused
+    # t(Z), the partner 1 mm away: t_sigma 2 gives t = 2.83 (fused), t_sigma 0.5 0.71 (not)
+    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 0.0,
+                        sigma=np.ones((1, 1, 2)), other_sigma=np.ones((1, 1, 2)), t_sigma=2.0)
+    assert fused[0, 0, 2] == pytest.approx(21.0)
+    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 0.0,
+                        sigma=np.ones((1, 1, 2)), other_sigma=np.ones((1, 1, 2)), t_sigma=0.5)
+    assert fused[0, 0, 2] == pytest.approx(20.0)
 
 
 def test_fusion_averages_independent_noise():
@@ -216,7 +230,7 @@ def test_fusion_averages_independent_noise():
         pts[cam] = p
     r = crosscheck_camera(pts["cam1"], pts["cam2"], cal["cam2"], cal.T("cam2", "cam1"),
                           t_mm=5.0, radius_px=1)
-    fused = fuse_points(r["chosen_point"], pts["cam2"], r["pixel"], r["chosen"], r["t_mm"])
+    fused = fuse_points(r["chosen_point"], pts["cam2"], r["pixel"], r["chosen"], 5.0)
     ok = (r["trust"] == TRUSTED1) & np.isfinite(fused[..., 2])
     assert ok.sum() > 1000
     s1 = np.std(r["chosen_point"][ok][:, 2])

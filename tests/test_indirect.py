@@ -47,6 +47,17 @@ def test_what_is_not_explained(change, why):
     assert e[5, n, 0] == -1, why
 
 
+def test_candidates_at_the_projector_border_take_part():
+    """A cyclic scan gives columns down to -0.5; rows may be slightly outside too."""
+    u, v, a = _grid()
+    u[5, 10, 0], v[5, 10, 0], a[5, 10, 0] = -0.48, -0.4, 4000.0
+    u[5, 25, 0], v[5, 25, 0], a[5, 25, 0] = -0.45, -0.3, 9.0
+    for size in (None, (100, 60)):
+        e = explained_by(u, v, a, tol_u=0.3, tol_v=1.0, min_px=3, ratio=20,
+                         projector_size=size)
+        assert e[5, 25, 0] == _flat(5, 10, 0)
+
+
 def test_the_closest_in_column_explains():
     u, v, a = _grid()
     u[2, 2, 0], v[2, 2, 0], a[2, 2, 0] = 100.25, 50.0, 1000.0

@@ -11,7 +11,8 @@ import pytest
 
 from turbid3d_cli import __version__
 from turbid3d_cli.errors import ArtifactError
-from turbid3d_cli.io.hdf5 import SCHEMAS, ArtifactWriter, read_artifact
+from turbid3d_cli.io.hdf5 import (CHUNK_BYTES, SCHEMAS, ArtifactWriter, _read_deflated,
+                                  read_artifact)
 
 PROVENANCE = {
     "stage": "scan",
@@ -216,6 +217,8 @@ def test_deflated_datasets_are_standard_hdf5_and_read_back_exactly(tmp_path, sha
         ds = f["cam1/x"]
         assert ds.compression == "gzip" and ds.shuffle and ds.chunks is not None
         np.testing.assert_array_equal(ds[()], data)  # HDF5's own filters decode it
+        if data.nbytes >= 4 * CHUNK_BYTES:  # large enough for the parallel reader
+            np.testing.assert_array_equal(_read_deflated(ds), data)
     assert os.path.getsize(path) < data.nbytes  # it is compressed
     with read_artifact(path, "points") as a:
         np.testing.assert_array_equal(a["cam1/x"], data)
@@ -230,6 +233,15 @@ def test_reader_falls_back_for_other_layouts(tmp_path):
     with h5py.File(path, "a") as f:
         f.create_dataset("lzf", data=data, compression="lzf", chunks=(100, 300))
         f.create_dataset("gz", data=data, compression="gzip", chunks=(100, 300), shuffle=True)
+        rows = f.create_dataset("rows", shape=data.shape, dtype=data.dtype, chunks=(100, 3000),
+                                compression="gzip", shuffle=True, fillvalue=-1.0)
+        rows[:300] = data[:300]  # chunks never written: the parallel reader must step aside
+        deflate_first = f.create_dataset("deflate_only", data=data, chunks=(100, 3000),
+                                         compression="gzip")
+        assert _read_deflated(rows) is None and _read_deflated(deflate_first) is None
+    expected = np.where(np.arange(1000)[:, None] < 300, data, -1.0)
     with read_artifact(path, "points") as a:
         np.testing.assert_array_equal(a["lzf"], data)
         np.testing.assert_array_equal(a["gz"], data)
+        np.testing.assert_array_equal(a["rows"], expected)
+        np.testing.assert_array_equal(a["deflate_only"], data)

@@ -68,3 +68,57 @@ def test_columns_lit_at_the_ends_of_the_sweep_are_measured(multiline):
     seam = pos & ((offset < 1.0) | (offset > SPACING - 1.0))
     assert seam.sum() > 500
     assert ((res["trust"] == 1) & seam).sum() >= 0.95 * seam.sum()
+
+
+def _short_stack(tmp_path, n, lit):
+    """A 12 x 40 stack of `n` frames: column c < 24 is lit in frame lit[c] (a Gaussian
+    pulse in time of sigma 0.6 frames, wrapping around the sweep's end), the others see
+    open water; on a flat background."""
+    from turbid3d_cli.io.stacks import write_stack
+
+    rng = np.random.default_rng(2)
+    t = np.arange(n)[:, None]
+    d = np.abs(t - np.asarray(lit)[None, :])
+    d = np.minimum(d, n - d)  # cyclic distance
+    pulse = 800.0 * np.exp(-0.5 * (d / 0.6) ** 2) * (np.arange(40) < 24)  # (n, 40)
+    cube = 100.0 + pulse[:, None, :] + rng.normal(0, 2.0, (n, 12, 40))
+    path = tmp_path / "cam1.tif"
+    write_stack(path, iter(np.clip(cube, 0, 4095).astype(np.uint16)), count=n, height=12,
+                width=40, bit_depth=12)
+    return path
+
+
+@pytest.mark.parametrize("n", [12, 30])
+def test_a_short_cyclic_sweep_is_scanned_whole(tmp_path, n):
+    """Sweeps about as short as the filter's window (21 frames here) are what multi-line
+    patterns make; each column's pulse, including those at frame 0 and n - 1, is found
+    at its frame, and the noise is that of the open-water pixels."""
+    from turbid3d_cli.core.highpass import HighPassDesign
+    from turbid3d_cli.io.stacks import StackReader
+    from turbid3d_cli.stages.scan import scan_camera
+
+    lit = np.arange(40) % n
+    with StackReader(_short_stack(tmp_path, n, lit)) as reader:
+        pk, info = scan_camera(reader, HighPassDesign(2, 10), nframes=n, peaks=2,
+                               threshold="auto", threshold_sigma=6.0,
+                               interpolator="gaussian", cyclic=True)
+    assert info["noise_dn"] == pytest.approx(2.0, rel=0.15)  # the added noise
+    pos = pk.position[0][:, :24]  # (12, 24)
+    err = np.abs(pos - lit[None, :24])
+    err = np.minimum(err, n - err)
+    assert np.all(err < 0.15)  # with n = 12 the ring holds the line twice: a small bias
+
+
+def test_a_short_sweep_that_does_not_wrap_needs_a_fixed_threshold(tmp_path):
+    from turbid3d_cli.core.highpass import HighPassDesign
+    from turbid3d_cli.errors import InputError
+    from turbid3d_cli.io.stacks import StackReader
+    from turbid3d_cli.stages.scan import scan_camera
+
+    with StackReader(_short_stack(tmp_path, 12, np.arange(40) % 12)) as reader:
+        with pytest.raises(InputError, match="too few to measure the noise"):
+            scan_camera(reader, HighPassDesign(2, 10), nframes=12, peaks=2,
+                        threshold="auto", threshold_sigma=6.0, interpolator="gaussian")
+        pk, info = scan_camera(reader, HighPassDesign(2, 10), nframes=12, peaks=2,
+                               threshold=200.0, threshold_sigma=6.0, interpolator="gaussian")
+    assert np.isnan(info["noise_dn"]) and np.isfinite(pk.position[0][:, :24]).mean() > 0.5

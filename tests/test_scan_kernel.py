@@ -10,7 +10,8 @@ import pytest
 from conftest import DEFAULT_SCENE, write_rig
 
 from turbid3d_cli.core.highpass import HighPassDesign, design_highpass, highpass_reference
-from turbid3d_cli.core.peaks import estimate_noise, highpass_block, scan_cube, scan_reference
+from turbid3d_cli.core.peaks import (LINE_SIGMA, estimate_noise, highpass_block, scan_cube,
+                                     scan_reference)
 
 
 def _assert_same(got, ref):
@@ -74,9 +75,18 @@ def test_compiled_noise_filter_equals_the_reference():
         np.testing.assert_allclose(highpass_block(cube, d), highpass_reference(cube, d),
                                    atol=1e-9)
     d = HighPassDesign(2, 10, cols_guard=3, cols_half=11)
-    y = highpass_reference(cube, d)[10:-10]
-    ref_sigma = 1.4826 * np.median(np.abs(y - np.median(y)))
-    assert estimate_noise([cube], d) == pytest.approx(ref_sigma, rel=1e-5)
+    full = highpass_reference(cube, d)
+    y = full[10:-10]
+
+    def mad(v):
+        return 1.4826 * np.median(np.abs(v - np.median(v)))
+
+    sigma_d = max(mad(np.diff(cube.astype(np.float64), axis=0)) / np.sqrt(2), 0.5)
+    lit = full.max(axis=0) - np.median(y, axis=0) > LINE_SIGMA * sigma_d  # holds a line
+    assert 0 < lit.mean() < 0.9  # both kinds are there
+    assert estimate_noise([cube], d, exclude_lines=True) == pytest.approx(mad(y[:, ~lit]),
+                                                                          rel=1e-4)
+    assert estimate_noise([cube], d) == pytest.approx(mad(y), rel=1e-4)
 
 
 @pytest.fixture(scope="module")

@@ -318,16 +318,19 @@ def crosscheck_camera(points, other_points, other: Device, T_other_cam1, **kw):
 
 
 def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
-                other_sigma=None):
-    """A Trusted1 point fused with the other camera's measurement of the same spot.
+                other_sigma=None, t_sigma=None, trusted=None, other_indirect=None):
+    """Trusted1 points fused with the other camera's measurement of the same spot.
 
     The partner is the other camera's candidate *at the pixel the chosen point projects
     to* (`pixel` (H, W, K, 2) from `match_candidates`) that is closest to it, if it is
-    within `t_mm` (scalar or (H, W, K)); else the point stays camera 1's alone. Not the
-    closest in the whole search window: picking the nearest of nine pixels would pick
-    the one whose error best matches this one's, and the average would gain little (on
-    the paper rig's grey plane at NTU 1.6: 0.32 mm instead of 0.26 mm). The partner lies
-    on the surface within half a pixel's footprint of the chosen point.
+    Close: within `t_mm` (a scalar), or with `t_sigma` within
+    ``t_sigma * sqrt(s1^2 + s2^2)`` of that pair (t(Z)). Else the point stays camera 1's
+    alone. Not the closest in the whole search window: picking the nearest of nine
+    pixels would pick the one whose error best matches this one's, and the average would
+    gain little (on the paper rig's grey plane at NTU 1.6: 0.32 mm instead of 0.26 mm).
+    The partner lies on the surface within half a pixel's footprint of the chosen point.
+    Candidates in `other_indirect` (H2, W2, K2) are never partners; only pixels in
+    `trusted` (H, W; default all) are fused, the others keep their chosen point.
 
     Without `sigma` the mean of the two; with `sigma` (H, W, K) and `other_sigma`
     (H2, W2, K2), each candidate's predicted depth uncertainty, the inverse-variance
@@ -337,17 +340,23 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     p1 = np.ascontiguousarray(chosen_point, np.float32)
     p2 = np.ascontiguousarray(other_points, np.float32)
     pix = np.ascontiguousarray(pixel, np.int16)
-    t = np.ascontiguousarray(np.broadcast_to(np.asarray(t_mm, np.float32), pix.shape[:3]))
     weighted = sigma is not None
+    if t_sigma is not None and not weighted:
+        raise ValueError("`t_sigma` needs `sigma` and `other_sigma`")
     s1 = np.ascontiguousarray(sigma if weighted else np.ones(pix.shape[:3]), np.float32)
     s2 = np.ascontiguousarray(other_sigma if weighted else np.ones(p2.shape[:3]), np.float32)
+    h, w = p1.shape[:2]
+    fuse = np.ascontiguousarray(np.ones((h, w), bool) if trusted is None else trusted, bool)
+    skip = _mask(other_indirect, p2.shape[:3], "other_indirect")
     out = np.empty(p1.shape, np.float32)
-    _fuse(p1, p2, pix, np.ascontiguousarray(chosen, np.int8), t, s1, s2, weighted, out)
+    _fuse(p1, p2, pix, np.ascontiguousarray(chosen, np.int8),
+          float(t_mm) if t_sigma is None else 0.0,
+          0.0 if t_sigma is None else float(t_sigma), s1, s2, weighted, fuse, skip, out)
     return out
 
 
 @nb.njit(cache=True, parallel=True)
-def _fuse(p1, p2, pix, chosen, t, s1, s2, weighted, out):
+def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, s1, s2, weighted, fuse, skip, out):
     h, w = chosen.shape
     k2n = p2.shape[2]
     for m in nb.prange(h):
@@ -360,11 +369,13 @@ def _fuse(p1, p2, pix, chosen, t, s1, s2, weighted, out):
             x, y, z = p1[m, n, 0], p1[m, n, 1], p1[m, n, 2]
             out[m, n, 0], out[m, n, 1], out[m, n, 2] = x, y, z
             m2, n2 = pix[m, n, c, 0], pix[m, n, c, 1]
-            if m2 < 0 or n2 < 0:
+            if not fuse[m, n] or m2 < 0 or n2 < 0:
                 continue
             best = np.inf
             bj = -1
             for j in range(k2n):
+                if skip[m2, n2, j]:
+                    continue
                 dx = p2[m2, n2, j, 0] - x
                 dy = p2[m2, n2, j, 1] - y
                 dz = p2[m2, n2, j, 2] - z
@@ -372,14 +383,16 @@ def _fuse(p1, p2, pix, chosen, t, s1, s2, weighted, out):
                 if d < best:  # NaN never is
                     best = d
                     bj = j
-            if bj < 0 or not best < t[m, n, c]:
+            if bj < 0:
+                continue
+            a = s1[m, n, c] * s1[m, n, c]
+            b = s2[m2, n2, bj] * s2[m2, n2, bj]
+            t = t_fixed if t_sigma == 0.0 else t_sigma * math.sqrt(a + b)
+            if not best < t:
                 continue
             wgt = 0.5
-            if weighted:
-                a = s1[m, n, c] * s1[m, n, c]
-                b = s2[m2, n2, bj] * s2[m2, n2, bj]
-                if a + b > 0 and a + b < np.inf:
-                    wgt = b / (a + b)  # camera 1's weight: the other's variance share
+            if weighted and a + b > 0 and a + b < np.inf:
+                wgt = b / (a + b)  # camera 1's weight: the other's variance share
             for i in range(3):
                 out[m, n, i] = wgt * p1[m, n, i] + (1.0 - wgt) * p2[m2, n2, bj, i]
 

@@ -69,7 +69,7 @@ def row_tolerance(projector_row, *, floor=0.5):
 
 
 @nb.njit(cache=True)
-def _buckets(u, v, cw, ch, nu, nv):
+def _buckets(u, v, u0, v0, cw, ch, nu, nv):
     """Counting sort of the candidates into (row, column) cells of the projector grid:
     CSR `start` over cells, the candidates' fields packed in cell order (the search reads
     them contiguously) and each cell's largest amplitude (the search skips a neighbourhood
@@ -85,8 +85,8 @@ def _buckets(u, v, cw, ch, nu, nv):
                 vv = v[m, n, i]
                 if not (uu == uu and vv == vv):
                     continue
-                iu = int(math.floor(uu / cw)) + 1
-                iv = int(math.floor(vv / ch)) + 1
+                iu = int(math.floor((uu - u0) / cw))
+                iv = int(math.floor((vv - v0) / ch))
                 if iu < 0 or iu >= nu or iv < 0 or iv >= nv:
                     continue
                 c = iv * nu + iu
@@ -184,15 +184,22 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
     if not (tol_u > 0 and tol_v > 0 and ratio >= 1 and min_px >= 0):
         raise ValueError("tolerances must be positive, ratio >= 1, min_px >= 0")
     ok = np.isfinite(u) & np.isfinite(v)
-    # bad u or v (outside any sensible projector) drop out of the bucket grid
-    if projector_size is None:
-        wp = float(np.max(u[ok])) + 1 if ok.any() else 1.0
-        hp = float(np.max(v[ok])) + 1 if ok.any() else 1.0
-    else:
+    # the grid spans every candidate (a cyclic scan's columns go down to -0.5, a
+    # projector row may be a little outside), with a cell of margin on each side; cells
+    # are at least half a column by one row, so its memory (~20 B a cell) stays that of
+    # the projector's pixels, whatever the tolerances
+    lo_u = min(float(np.min(u[ok])), 0.0) if ok.any() else 0.0
+    lo_v = min(float(np.min(v[ok])), 0.0) if ok.any() else 0.0
+    hi_u = float(np.max(u[ok])) + 1 if ok.any() else 1.0
+    hi_v = float(np.max(v[ok])) + 1 if ok.any() else 1.0
+    if projector_size is not None:  # no wider than the projector (and a little margin)
         wp, hp = float(projector_size[0]), float(projector_size[1])
-    cw, ch = max(tol_u, 0.25), max(tol_v, 0.25)
-    nu, nv = int(wp / cw) + 3, int(hp / ch) + 3
-    cell, start = _buckets(u, v, cw, ch, nu, nv)
+        lo_u, lo_v = max(lo_u, -2.0), max(lo_v, -2.0)
+        hi_u, hi_v = min(max(hi_u, wp), wp + 2.0), min(max(hi_v, hp), hp + 2.0)
+    cw, ch = max(tol_u, 0.5), max(tol_v, 1.0)
+    u0, v0 = lo_u - cw, lo_v - ch
+    nu, nv = int((hi_u - u0) / cw) + 2, int((hi_v - v0) / ch) + 2
+    cell, start = _buckets(u, v, u0, v0, cw, ch, nu, nv)
     packed = _pack(u, v, amp, cell, start)
     out = np.empty(u.shape, np.int32)
     _explain(u, v, amp, cell, start, *packed, nu, int(math.ceil(tol_u / cw)),

@@ -41,6 +41,7 @@ INTERPOLATORS = ("gaussian", "parabolic", "centroid")
 NOISE_BANDS = 3  # row bands sampled by `estimate_noise`
 NOISE_ROWS = 16
 NOISE_SAMPLES = 1 << 20  # samples the median and the MAD are taken over (at most)
+LINE_SIGMA = 8.0  # a filtered peak this many raw-difference sigmas above the median: a line
 
 
 # --------------------------------------------------------------------------- refinement
@@ -106,32 +107,57 @@ def refine_subframe(frame, y_left, y_peak, y_right, *, interpolator="gaussian"):
 # --------------------------------------------------------------------------- noise
 
 
-def estimate_noise(sample_blocks, design: HighPassDesign):
+def estimate_noise(sample_blocks, design: HighPassDesign, *, exclude_lines=False):
     """Robust noise (DN, sigma) of the filtered signal: 1.4826 x MAD over samples.
 
     `sample_blocks` is an iterable of (frames, rows, cols) arrays taken from the capture;
     each is filtered (`highpass_block`, the compiled twin of
     `core.highpass.highpass_reference`) and only frames with a complete ring are used.
-    Peaks are sparse in (pixel, frame), so the median is that of the noise.
+
+    With `exclude_lines`, pixels whose block holds a line are left out: their ring mean
+    contains the line, which pushes the frames around it down by a fraction of its
+    height. A pixel holds a line if its filtered maximum stands LINE_SIGMA x sigma_d
+    above its median, sigma_d the noise of the raw frame-to-frame differences (which the
+    line's shadow in the ring does not reach; coarse for integer data, enough to find
+    lines). `scan` asks for it on short cyclic (multi-line) sweeps, where most pixels are
+    lit in every block and the plain MAD comes out 2-3x too high. On long sweeps few are,
+    the plain MAD is 5-9 % high (demo rig), and that margin is kept: with the exact
+    figure the 6-sigma threshold admits the faint halo just outside bright edges, which
+    both cameras see alike (cross-check FPR at NTU 0.3 on the demo: 0.006 -> 0.04 %).
     """
     h = design.half_window
     r = design.rows_half
-
-    def filtered(block):
-        y = highpass_block(block, design)[h:-h]
+    raw_blocks = [np.asarray(b) for b in sample_blocks]
+    raw_blocks = [b for b in raw_blocks if b.shape[0] > 2 * h]
+    if not raw_blocks:
+        raise ValueError("no block long enough to measure the noise")
+    if not exclude_lines:
+        return _mad_sigma(np.concatenate([highpass_block(b, design)[h:-h].ravel()
+                                          for b in raw_blocks]).astype(np.float32))
+    diffs = np.concatenate([np.diff(b.astype(np.float32), axis=0).ravel()
+                            for b in raw_blocks])
+    sigma_d = max(_mad_sigma(diffs) / math.sqrt(2.0), 0.5)
+    quiet, total = [], 0
+    for b in raw_blocks:
+        y = highpass_block(b, design).astype(np.float32)  # float32: a faster median
         if r and y.shape[1] > 2 * r:
             y = y[:, r:-r]
-        return y.astype(np.float32).ravel()  # float32: a faster median, same MAD
+        core = y[h:-h]
+        lit = (y.max(axis=0) - np.median(core, axis=0)) > LINE_SIGMA * sigma_d
+        quiet.append(core[:, ~lit].ravel())
+        total += core.size
+    v = np.concatenate(quiet)
+    if v.size < 0.1 * total:  # lines everywhere: the plain estimate, too high but safe
+        return _mad_sigma(np.concatenate([highpass_block(b, design)[h:-h].ravel()
+                                          for b in raw_blocks]).astype(np.float32))
+    return _mad_sigma(v)
 
-    vals = [filtered(b) for b in sample_blocks if b.shape[0] > 2 * h]
-    if not vals:
-        raise ValueError("no block long enough to measure the noise")
-    v = np.concatenate(vals)
+
+def _mad_sigma(v):
     if v.size > NOISE_SAMPLES:  # a fixed stride: the MAD of 2^20 samples is good to 0.1 %
         v = v[::v.size // NOISE_SAMPLES]
     med = np.median(v)
-    sigma = 1.4826 * float(np.median(np.abs(v - med)))
-    return max(sigma, 1e-6)
+    return max(1.4826 * float(np.median(np.abs(v - med))), 1e-6)
 
 
 def highpass_block(cube, design: HighPassDesign):
@@ -315,10 +341,9 @@ def _ensure_y(uring, yring, ystamp, q, m, c, w, g, half, pos, s2, s4, s8):
 
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def _scan_block(buf, buf_start, p_begin, p_end, nframes, det_lo, det_hi, guard, half, rows_half,
-                cols_guard, cols_half, threshold, acc_all, uring, umax, yring, ystamp, pend_f,
-                pend_s,
-                top_f, top_s):
+def _scan_block(buf, buf_start, p_begin, p_end, nframes, det_lo, det_hi, guard, half,
+                rows_half, cols_guard, cols_half, threshold, acc_all, uring, umax, yring,
+                ystamp, pend_f, pend_s, top_f, top_s):
     """Filter frames [p_begin, p_end) and collect their peaks (one pass over the data).
 
     `buf` holds frames [buf_start, buf_start + len(buf)), which must include every frame

@@ -89,11 +89,13 @@ class ArtifactWriter:
 
     def put(self, name, data, *, units: str, doc: str, compress=True):
         data = np.asarray(data)
-        if compress and data.size > 4096 and data.ndim >= 1 and data.dtype.isnative \
-                and data.dtype.kind in "biuf":
-            ds = _put_deflated(self.file, name, data)
-        else:
+        if not (compress and data.size > 4096):
             ds = self.file.create_dataset(name, data=data)
+        elif data.ndim >= 1 and data.dtype.isnative and data.dtype.kind in "biuf":
+            ds = _put_deflated(self.file, name, data)
+        else:  # other dtypes: HDF5's own (single-core) filters
+            ds = self.file.create_dataset(name, data=data, compression="gzip",
+                                          compression_opts=DEFLATE_LEVEL, shuffle=True)
         ds.attrs["units"] = units
         ds.attrs["doc"] = doc
         return ds
@@ -124,15 +126,14 @@ class ArtifactWriter:
 
 CHUNK_BYTES = 1 << 20  # ~1 MB chunks: many per dataset (parallel), few per call (overhead)
 DEFLATE_LEVEL = 1  # the fastest deflate; the data are mostly NaN or zero and shrink anyway
-_POOL = None
+_PIPELINE = (h5py.h5z.FILTER_SHUFFLE, h5py.h5z.FILTER_DEFLATE)  # HDF5's order on write
 
 
-def _pool():
-    global _POOL
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
-                                   thread_name_prefix="turbid3d-deflate")
-    return _POOL
+def _workers():
+    """A thread pool for one dataset, gone when it is done: no thread outlives the call
+    (the simulator forks worker processes, and a fork must not copy a live pool)."""
+    return ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
+                              thread_name_prefix="turbid3d-deflate")
 
 
 def _chunk_rows(shape, itemsize):
@@ -148,7 +149,7 @@ def _put_deflated(f, name, data):
                           compression="gzip", compression_opts=DEFLATE_LEVEL, shuffle=True)
     size = data.itemsize
 
-    def encode(start):
+    def encode(start):  # numpy and zlib only: no h5py call leaves this thread
         block = data[start:start + rows]
         if block.shape[0] < rows:  # HDF5 stores edge chunks whole
             pad = np.zeros(chunk, data.dtype)
@@ -159,46 +160,57 @@ def _put_deflated(f, name, data):
 
     starts = range(0, data.shape[0], rows)
     zero = (0,) * (data.ndim - 1)
-    for start, payload in zip(starts, _pool().map(encode, starts)):
-        ds.id.write_direct_chunk((start,) + zero, payload)
+    with _workers() as ex:
+        for start, payload in zip(starts, ex.map(encode, starts)):
+            ds.id.write_direct_chunk((start,) + zero, payload)
     return ds
+
+
+def _our_layout(ds):
+    """Chunked along axis 0 only, filters exactly [shuffle, deflate], a plain dtype."""
+    chunks = ds.chunks
+    if (chunks is None or tuple(chunks[1:]) != tuple(ds.shape[1:]) or not ds.dtype.isnative
+            or ds.dtype.kind not in "biuf"):
+        return False
+    plist = ds.id.get_create_plist()
+    filters = tuple(plist.get_filter(i)[0] for i in range(plist.get_nfilters()))
+    n_chunks = -(-ds.shape[0] // chunks[0])
+    return filters == _PIPELINE and ds.id.get_num_chunks() == n_chunks
 
 
 def _read_deflated(ds):
     """The dataset inflated on all cores if it has `_put_deflated`'s layout, else None."""
     try:
-        chunks = ds.chunks
-        if (chunks is None or ds.compression != "gzip" or not ds.shuffle or ds.fletcher32
-                or ds.scaleoffset is not None or tuple(chunks[1:]) != tuple(ds.shape[1:])
-                or not ds.dtype.isnative or ds.dtype.kind not in "biuf"
-                or ds.size * ds.dtype.itemsize < 4 * CHUNK_BYTES):
+        if ds.size * ds.dtype.itemsize < 4 * CHUNK_BYTES or not _our_layout(ds):
             return None
-    except (AttributeError, TypeError):
+    except (AttributeError, TypeError, ValueError, RuntimeError):
         return None
-    rows = chunks[0]
-    size = ds.dtype.itemsize
+    chunks = ds.chunks
+    rows, dtype, height = chunks[0], ds.dtype, ds.shape[0]
+    size = dtype.itemsize
     n_el = int(np.prod(chunks, dtype=np.int64))
-    out = np.empty(ds.shape, ds.dtype)
+    out = np.empty(ds.shape, dtype)
     zero = (0,) * (ds.ndim - 1)
 
-    def decode(item):
+    def decode(item):  # numpy and zlib only: no h5py call leaves the calling thread
         start, payload = item
         planes = np.frombuffer(zlib.decompress(payload, bufsize=n_el * size), np.uint8)
-        block = planes.reshape(size, n_el).T.copy().view(ds.dtype).reshape(chunks)
-        stop = min(ds.shape[0], start + rows)
+        block = planes.reshape(size, n_el).T.copy().view(dtype).reshape(chunks)
+        stop = min(height, start + rows)
         out[start:stop] = block[:stop - start]
 
     def raw():
-        for start in range(0, ds.shape[0], rows):
+        for start in range(0, height, rows):
             mask, payload = ds.id.read_direct_chunk((start,) + zero)
             if mask:  # a filter was skipped for this chunk: not our layout
                 raise ValueError("filter mask")
             yield start, payload
 
     try:
-        for _ in _pool().map(decode, raw()):
-            pass
-    except (ValueError, OSError, KeyError, zlib.error):
+        with _workers() as ex:
+            for _ in ex.map(decode, raw()):  # map reads every chunk here, then waits
+                pass
+    except (ValueError, OSError, KeyError, RuntimeError, zlib.error):
         return None
     return out
 

@@ -114,8 +114,10 @@ def run(rig_path, points_path, calibration_path, output,
         if options.fuse:
             res[cam]["fused_point"] = fuse_points(
                 res[cam]["chosen_point"], data[other]["point"], res[cam]["pixel"],
-                res[cam]["chosen"], res[cam]["t_mm"], sigma=data[cam]["sigma"],
-                other_sigma=data[other]["sigma"])
+                res[cam]["chosen"], t_mm, sigma=data[cam]["sigma"],
+                other_sigma=data[other]["sigma"],
+                t_sigma=t_sigma if t_mode == "depth" else None,
+                trusted=res[cam]["trust"] == TRUSTED1, other_indirect=data[other]["indirect"])
     agreement = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         r = res[cam]
@@ -166,9 +168,9 @@ def _write_camera(w, cam, r, d):
           doc="the chosen candidate's distance to the other camera")
     if "fused_point" in r:
         w.put(g + "fused_point", r["fused_point"], units="mm",
-              doc="the chosen point fused with the other camera's candidate at the pixel "
-                  "it projects to (if Close), weighted by the inverse of their predicted "
-                  "depth variances")
+              doc="Trusted1: the chosen point fused with the other camera's candidate at "
+                  "the pixel it projects to (if Close), weighted by the inverse of their "
+                  "predicted depth variances; other pixels: the chosen point")
     w.put(g + "point", d["point"], units="mm", doc="all candidates (camera 1's frame)")
     w.put(g + "amplitude", d["amplitude"], units="DN", doc="candidate peak amplitude")
     if "sigma" in d:

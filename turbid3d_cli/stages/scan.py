@@ -57,21 +57,37 @@ def camera_design(rig: RigConfig, camera: str, sequence):
                            rows_half=0)
 
 
-def _noise_blocks(reader, design, nframes):
-    """A few (frames, rows, cols) samples spread over the sweep and the image."""
+def _noise_blocks(reader, design, nframes, cyclic=False):
+    """A few (frames, rows, cols) samples spread over the sweep and the image (a cyclic
+    sweep's samples may wrap around its end, so a short one still gives full blocks)."""
     h = reader.frame_shape[0]
     length = 2 * design.half_window + 9
-    if nframes < length:
+    if cyclic:
+        starts = np.linspace(0, nframes - 1, NOISE_POSITIONS).astype(int)
+    elif nframes < length:
         starts = [0]
         length = nframes
     else:
         starts = np.linspace(0, nframes - length, NOISE_POSITIONS).astype(int)
     rows = [int(h * (i + 1) / (NOISE_BANDS + 1)) for i in range(NOISE_BANDS)]
     for s in starts:
-        block = reader.batch(int(s), int(s) + length)
+        block = _frames(reader, int(s), int(s) + length, nframes, False)
         for r in rows:
             lo = max(0, r - NOISE_ROWS // 2)
             yield np.asarray(block[:, lo:lo + NOISE_ROWS])
+
+
+def _noise(reader, design, nframes, cyclic, threshold):
+    """The filtered signal's noise (DN), or NaN when the sweep is too short to measure it
+    and the threshold is fixed; a short sweep with threshold auto is refused."""
+    if cyclic or nframes > 2 * design.half_window:
+        return estimate_noise(_noise_blocks(reader, design, nframes, cyclic), design,
+                              exclude_lines=cyclic)
+    if threshold == "auto":
+        raise InputError(f"the sweep has {nframes} frames, too few to measure the noise "
+                         f"(the high-pass filter spans {2 * design.half_window + 1}); give "
+                         f"processing.scan.threshold in DN, or sweep more frames")
+    return float("nan")
 
 
 def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, interpolator,
@@ -83,7 +99,7 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     in the real frames, so columns lit in the first or last frame are found too (their
     temporal neighbours are at the other end). Positions are then those of the real
     frames: in [-0.5, nframes - 0.5)."""
-    noise = estimate_noise(_noise_blocks(reader, design, nframes), design)
+    noise = _noise(reader, design, nframes, cyclic, threshold)
     thr = float(threshold_sigma) * noise if threshold == "auto" else float(threshold)
     wrap = min(design.half_window + 2, nframes) if cyclic else 0  # the ring + one frame
     total = nframes + 2 * wrap
@@ -91,8 +107,8 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
                           interpolator=interpolator, detect=(wrap, wrap + nframes))
     frame_bytes = int(np.prod(reader.frame_shape)) * np.dtype(reader.dtype).itemsize
     mapped = getattr(reader, "memory_mapped", False)
-    if cyclic:
-        batch = max(design.span, 32)  # short blocks: only those at the seams are copies
+    if cyclic and mapped:
+        batch = max(design.span, 32)  # short blocks, so the copies at the seams stay small
     elif mapped:
         batch = MAPPED_BATCH  # views of the mapped file: long blocks, few re-read overlaps
     else:
