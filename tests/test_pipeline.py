@@ -90,6 +90,10 @@ def test_crosscheck_outputs_and_both_directions_agree(demo):
     assert (d / "crosscheck_classes.png").stat().st_size > 1000
     with read_artifact(d / "crosscheck_tz.h5", "crosscheck") as c:
         assert "cam1/fused_point" in c and "cam1/sigma_mm" in c
+        fused = c["cam1/fused_point"][c["cam1/trust"] == 1]
+    ply = read_ply(d / "crosscheck_tz_trusted.ply")  # --fuse: the trusted cloud is fused
+    np.testing.assert_allclose(np.stack([ply["x"], ply["y"], ply["z"]], axis=-1), fused,
+                               atol=1e-4)
 
 
 def test_fused_points_are_more_precise_on_the_plane(demo):

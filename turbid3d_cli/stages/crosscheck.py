@@ -3,7 +3,8 @@
 Runs `core.crosscheck` from camera 1's side (the reference) and from camera 2's side, and
 reports whether the two directions agree. Writes, next to the HDF5 output:
 
-    <stem>_trusted.ply   camera 1's Trusted1 points (green), chosen candidate
+    <stem>_trusted.ply   camera 1's Trusted1 points (green), chosen candidate (fused with
+                         camera 2's measurement with --fuse)
     <stem>_classes.ply   every camera-1 candidate, coloured by its pixel's trust class
                          (paper Fig. 11), with scalars trust, candidate, match, amplitude
     <stem>_classes.png   class maps of camera 1 | camera 2
@@ -180,14 +181,17 @@ def _write_camera(w, cam, r, d):
 
 def _write_plys(stem, r, d):
     trusted = r["trust"] == TRUSTED1
-    xyz = r["chosen_point"][trusted]
+    fused = "fused_point" in r  # --fuse: the trusted cloud is the fused one
+    xyz = (r["fused_point"] if fused else r["chosen_point"])[trusted]
     amp = np.take_along_axis(d["amplitude"], np.maximum(r["chosen"], 0)[..., None]
                              .astype(np.intp), axis=2)[..., 0][trusted]
     write_ply(f"{stem}_trusted.ply", xyz,
               rgb=np.broadcast_to(TRUST_COLOURS[TRUSTED1], xyz.shape).astype(np.uint8),
               scalars={"amplitude": amp.astype(np.float32),
                        "distance": r["chosen_distance"][trusted]},
-              comments=["turbid3d crosscheck: camera 1 Trusted1 points, camera 1 frame (mm)"])
+              comments=["turbid3d crosscheck: camera 1 Trusted1 points"
+                        + (", fused with camera 2's" if fused else "")
+                        + ", camera 1 frame (mm)"])
     valid = np.isfinite(d["point"][..., 0])
     trust = np.broadcast_to(r["trust"][..., None], valid.shape)
     cand = np.broadcast_to(np.arange(valid.shape[2], dtype=np.uint8), valid.shape)
