@@ -43,6 +43,7 @@ of the matching (as if absent): they are neither verified nor contradicting.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numba as nb
 import numpy as np
@@ -158,6 +159,16 @@ def _explain(u, v, amp, cell, start, pu, pv, pa, pm, pn, pj, cmax, nu, du, dv, t
                                 out[m, n, i] = pj[q]
 
 
+def _span(a):
+    """(min, max + 1) of the finite values, the low end at most 0; (0, 1) if none."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all NaN
+        lo, hi = np.nanmin(a), np.nanmax(a)
+    if not np.isfinite(lo):
+        return 0.0, 1.0
+    return min(float(lo), 0.0), float(hi) + 1.0
+
+
 def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
                  projector_size=None):
     """For every candidate, the candidate of the same camera that explains it as
@@ -183,15 +194,12 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
         raise ValueError("`u`, `v` and `amplitude` must be (H, W, K) arrays of one shape")
     if not (tol_u > 0 and tol_v > 0 and ratio >= 1 and min_px >= 0):
         raise ValueError("tolerances must be positive, ratio >= 1, min_px >= 0")
-    ok = np.isfinite(u) & np.isfinite(v)
     # the grid spans every candidate (a cyclic scan's columns go down to -0.5, a
     # projector row may be a little outside), with a cell of margin on each side; cells
     # are at least half a column by one row, so its memory (~20 B a cell) stays that of
     # the projector's pixels, whatever the tolerances
-    lo_u = min(float(np.min(u[ok])), 0.0) if ok.any() else 0.0
-    lo_v = min(float(np.min(v[ok])), 0.0) if ok.any() else 0.0
-    hi_u = float(np.max(u[ok])) + 1 if ok.any() else 1.0
-    hi_v = float(np.max(v[ok])) + 1 if ok.any() else 1.0
+    lo_u, hi_u = _span(u)
+    lo_v, hi_v = _span(v)
     if projector_size is not None:  # no wider than the projector (and a little margin)
         wp, hp = float(projector_size[0]), float(projector_size[1])
         lo_u, lo_v = max(lo_u, -2.0), max(lo_v, -2.0)
