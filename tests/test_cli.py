@@ -17,7 +17,7 @@ from turbid3d_cli.errors import InputError
 
 DEMO_RIG = Path(__file__).resolve().parents[1] / "configs" / "rig_demo.yaml"
 SUBCOMMANDS = ["patterns", "simulate", "decode-graycode", "calibrate", "scan", "triangulate",
-               "crosscheck", "evaluate"]
+               "crosscheck", "process", "evaluate"]
 
 
 def run(*args):
@@ -33,7 +33,7 @@ def test_version_prints_the_package_version():
 
 
 @pytest.mark.parametrize("flag", ["--help", "-h"])
-def test_help_lists_all_eight_subcommands(flag):
+def test_help_lists_every_subcommand(flag):
     result = run(flag)
     assert result.exit_code == 0
     assert result.stdout.startswith("Usage: turbid3d")

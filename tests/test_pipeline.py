@@ -171,3 +171,22 @@ def test_scan_refuses_a_graycode_capture(tmp_path):
     assert res.exit_code == 2
     assert "scan needs a line_sweep capture" in res.output
     assert not (tmp_path / "peaks.h5").exists()
+
+
+def test_process_writes_what_the_three_stages_write(demo, tmp_path):
+    """`process` is scan -> triangulate -> crosscheck in one process: the same arrays as
+    the three commands run one by one, and each artifact with its own stage."""
+    f = demo["files"]["1.4"]
+    out = tmp_path / "proc"
+    text = run("process", DEMO_RIG, f["capture"], demo["cal"], "-o", out)
+    assert "crosscheck ->" in text and "seconds:" in text
+    for name, kind, stage, keys in (
+            ("peaks.h5", "peaks", "scan", ("position", "amplitude")),
+            ("points.h5", "points", "triangulate", ("point", "explained_by")),
+            ("crosscheck.h5", "crosscheck", "crosscheck", ("trust", "chosen_point"))):
+        with read_artifact(out / name, kind) as a, read_artifact(f["dir"] / name, kind) as b:
+            assert a.provenance["stage"] == stage
+            for cam in ("cam1", "cam2"):
+                for k in keys:
+                    np.testing.assert_array_equal(a[f"{cam}/{k}"], b[f"{cam}/{k}"])
+    assert (out / "crosscheck_trusted.ply").is_file()

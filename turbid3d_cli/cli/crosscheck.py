@@ -5,6 +5,32 @@ import click
 from .options import reporter, rig_argument
 
 
+def crosscheck_options(f):
+    """--t-mode, --t-mm, --radius, --fuse (shared with `process`)."""
+    for option in reversed([
+        click.option("--t-mode", type=click.Choice(["fixed", "depth"]), default=None,
+                     help="Close/Far threshold: fixed t_mm, or t(Z) from the calibration "
+                          "(default: the rig's)."),
+        click.option("--t-mm", type=click.FloatRange(0, 1000, min_open=True), default=None,
+                     help="Fixed threshold (mm; default: the rig's t_mm)."),
+        click.option("--radius", type=click.IntRange(0, 3), default=None,
+                     help="Search radius in camera 2 (px; default: the rig's "
+                          "neighbourhood_px)."),
+        click.option("--fuse", is_flag=True,
+                     help="Also store each verified point fused with its match in the "
+                          "other camera, weighted by their predicted depth variances "
+                          "(fused_point; the trusted PLY then holds the fused points)."),
+    ]):
+        f = option(f)
+    return f
+
+
+def options_of(t_mode, t_mm, radius, fuse):
+    from ..stages import crosscheck
+
+    return crosscheck.CrosscheckOptions(t_mode=t_mode, t_mm=t_mm, radius_px=radius, fuse=fuse)
+
+
 @click.command("crosscheck")
 @rig_argument
 @click.argument("points", type=click.Path(exists=True, dir_okay=False))
@@ -12,24 +38,19 @@ from .options import reporter, rig_argument
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Cross-check artifact (HDF5); the PLYs and the class-map PNG are written "
                    "beside it (<stem>_trusted.ply, <stem>_classes.ply, <stem>_classes.png).")
-@click.option("--t-mode", type=click.Choice(["fixed", "depth"]), default=None,
-              help="Close/Far threshold: fixed t_mm, or t(Z) from the calibration "
-                   "(default: the rig's).")
-@click.option("--t-mm", type=click.FloatRange(0, 1000, min_open=True), default=None,
-              help="Fixed threshold (mm; default: the rig's t_mm).")
-@click.option("--radius", type=click.IntRange(0, 3), default=None,
-              help="Search radius in camera 2 (px; default: the rig's neighbourhood_px).")
-@click.option("--fuse", is_flag=True,
-              help="Also store each verified point fused with its match in the other "
-                   "camera, weighted by their predicted depth variances (fused_point).")
+@crosscheck_options
 @click.pass_context
 def command(ctx, rig, points, calibration, output, t_mode, t_mm, radius, fuse):
     """Verify every candidate point of each camera in the other camera and give every
     pixel a trust class (Trusted1, Trusted0, Untrusted1/2/3)."""
     from ..stages import crosscheck
 
-    opts = crosscheck.CrosscheckOptions(t_mode=t_mode, t_mm=t_mm, radius_px=radius, fuse=fuse)
-    s = crosscheck.run(rig, points, calibration, output, opts, reporter=reporter(ctx))
+    s = crosscheck.run(rig, points, calibration, output, options_of(t_mode, t_mm, radius, fuse),
+                       reporter=reporter(ctx))
+    echo_summary(s)
+
+
+def echo_summary(s):
     for cam, counts in s["counts"].items():
         click.echo(f"{cam}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     for key, c in s["agreement"].items():

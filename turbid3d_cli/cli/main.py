@@ -21,6 +21,7 @@ COMMANDS = {
     "scan": "scan",
     "triangulate": "triangulate",
     "crosscheck": "crosscheck",
+    "process": "process",
     "evaluate": "evaluate",
 }
 

@@ -38,8 +38,12 @@ def command(ctx, rig, capture, output, peaks, threshold, interpolator):
 
     opts = scan.ScanOptions(peaks=peaks, threshold=threshold, interpolator=interpolator)
     summary = scan.run(rig, capture, output, opts, reporter=reporter(ctx))
+    echo_summary(summary)
+    click.echo(f"peaks -> {output}")
+
+
+def echo_summary(summary):
     for cam, s in summary.items():
         click.echo(f"{cam}: {s['peaks_found']} peaks in {s['pixels_with_peaks']} pixels "
                    f"(noise {s['noise_dn']:.2f} DN, threshold {s['threshold_dn']:.1f} DN, "
                    f"{s['frames_per_second']:.0f} frames/s)")
-    click.echo(f"peaks -> {output}")

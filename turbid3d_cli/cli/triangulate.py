@@ -21,7 +21,11 @@ def command(ctx, rig, peaks, calibration, output, ply):
     from ..stages import triangulate
 
     summary = triangulate.run(rig, peaks, calibration, output, ply=ply, reporter=reporter(ctx))
-    for cam, s in summary.items():
-        click.echo(f"{cam}: {s['valid']} valid candidates "
-                   f"({s['rays_seconds'] + s['solve_seconds']:.2f} s)")
+    echo_summary(summary)
     click.echo(f"points -> {output}" + (f", {ply}" if ply else ""))
+
+
+def echo_summary(summary):
+    for cam, s in summary.items():
+        click.echo(f"{cam}: {s['valid']} valid candidates, {s['indirect']} explained as "
+                   f"indirect light ({s['rays_seconds'] + s['solve_seconds']:.2f} s)")
