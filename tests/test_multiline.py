@@ -88,7 +88,7 @@ def _short_stack(tmp_path, n, lit):
     return path
 
 
-@pytest.mark.parametrize("n", [12, 30])
+@pytest.mark.parametrize("n", [4, 6, 12, 30])
 def test_a_short_cyclic_sweep_is_scanned_whole(tmp_path, n):
     """Sweeps about as short as the filter's window (21 frames here) are what multi-line
     patterns make; each column's pulse, including those at frame 0 and n - 1, is found
@@ -106,7 +106,7 @@ def test_a_short_cyclic_sweep_is_scanned_whole(tmp_path, n):
     pos = pk.position[0][:, :24]  # (12, 24)
     err = np.abs(pos - lit[None, :24])
     err = np.minimum(err, n - err)
-    assert np.all(err < 0.15)  # with n = 12 the ring holds the line twice: a small bias
+    assert np.all(err < 0.1)
 
 
 def test_a_short_sweep_that_does_not_wrap_needs_a_fixed_threshold(tmp_path):

@@ -81,7 +81,8 @@ def test_compiled_noise_filter_equals_the_reference():
     def mad(v):
         return 1.4826 * np.median(np.abs(v - np.median(v)))
 
-    sigma_d = max(mad(np.diff(cube.astype(np.float64), axis=0)) / np.sqrt(2), 0.5)
+    per_pixel = np.median(np.abs(np.diff(cube.astype(np.float64), axis=0)), axis=0)
+    sigma_d = max(np.quantile(per_pixel, 0.1) / 0.6745 / np.sqrt(2), 0.5)
     lit = full.max(axis=0) - np.median(y, axis=0) > LINE_SIGMA * sigma_d  # holds a line
     assert 0 < lit.mean() < 0.9  # both kinds are there
     assert estimate_noise([cube], d, exclude_lines=True) == pytest.approx(mad(y[:, ~lit]),

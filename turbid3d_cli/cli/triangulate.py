@@ -27,5 +27,6 @@ def command(ctx, rig, peaks, calibration, output, ply):
 
 def echo_summary(summary):
     for cam, s in summary.items():
+        seconds = s["rays_seconds"] + s["solve_seconds"] + s["indirect_seconds"]
         click.echo(f"{cam}: {s['valid']} valid candidates, {s['indirect']} explained as "
-                   f"indirect light ({s['rays_seconds'] + s['solve_seconds']:.2f} s)")
+                   f"indirect light ({seconds:.2f} s)")

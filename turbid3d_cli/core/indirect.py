@@ -43,7 +43,6 @@ of the matching (as if absent): they are neither verified nor contradicting.
 from __future__ import annotations
 
 import math
-import warnings
 
 import numba as nb
 import numpy as np
@@ -161,12 +160,10 @@ def _explain(u, v, amp, cell, start, pu, pv, pa, pm, pn, pj, cmax, nu, du, dv, t
 
 def _span(a):
     """(min, max + 1) of the finite values, the low end at most 0; (0, 1) if none."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all NaN
-        lo, hi = np.nanmin(a), np.nanmax(a)
-    if not np.isfinite(lo):
+    finite = a[np.isfinite(a)]
+    if not finite.size:
         return 0.0, 1.0
-    return min(float(lo), 0.0), float(hi) + 1.0
+    return min(float(finite.min()), 0.0), float(finite.max()) + 1.0
 
 
 def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,

@@ -42,6 +42,7 @@ NOISE_BANDS = 3  # row bands sampled by `estimate_noise`
 NOISE_ROWS = 16
 NOISE_SAMPLES = 1 << 20  # samples the median and the MAD are taken over (at most)
 LINE_SIGMA = 8.0  # a filtered peak this many raw-difference sigmas above the median: a line
+QUIET_QUANTILE = 0.1  # the share of pixels assumed unlit in a sample block, at least
 
 
 # --------------------------------------------------------------------------- refinement
@@ -117,39 +118,45 @@ def estimate_noise(sample_blocks, design: HighPassDesign, *, exclude_lines=False
     With `exclude_lines`, pixels whose block holds a line are left out: their ring mean
     contains the line, which pushes the frames around it down by a fraction of its
     height. A pixel holds a line if its filtered maximum stands LINE_SIGMA x sigma_d
-    above its median, sigma_d the noise of the raw frame-to-frame differences (which the
-    line's shadow in the ring does not reach; coarse for integer data, enough to find
-    lines). `scan` asks for it on short cyclic (multi-line) sweeps, where most pixels are
-    lit in every block and the plain MAD comes out 2-3x too high. On long sweeps few are,
+    above its median, sigma_d the noise of the raw frame-to-frame differences of the
+    quietest pixels (which the line's shadow in the ring does not reach; coarse for
+    integer data, enough to find lines). `scan` asks for it on cyclic (multi-line)
+    sweeps, which cover one spacing and so are short: most pixels are lit in every block
+    and the plain MAD comes out 2-3x too high. On long sweeps few are,
     the plain MAD is 5-9 % high (demo rig), and that margin is kept: with the exact
     figure the 6-sigma threshold admits the faint halo just outside bright edges, which
     both cameras see alike (cross-check FPR at NTU 0.3 on the demo: 0.006 -> 0.04 %).
     """
     h = design.half_window
     r = design.rows_half
+
+    def filtered(block):
+        y = highpass_block(block, design).astype(np.float32)  # float32: a faster median
+        return y[:, r:-r] if r and y.shape[1] > 2 * r else y
+
     raw_blocks = [np.asarray(b) for b in sample_blocks]
     raw_blocks = [b for b in raw_blocks if b.shape[0] > 2 * h]
     if not raw_blocks:
         raise ValueError("no block long enough to measure the noise")
+    ys = [filtered(b) for b in raw_blocks]
+    plain = _mad_sigma(np.concatenate([y[h:-h].ravel() for y in ys]))
     if not exclude_lines:
-        return _mad_sigma(np.concatenate([highpass_block(b, design)[h:-h].ravel()
-                                          for b in raw_blocks]).astype(np.float32))
-    diffs = np.concatenate([np.diff(b.astype(np.float32), axis=0).ravel()
-                            for b in raw_blocks])
-    sigma_d = max(_mad_sigma(diffs) / math.sqrt(2.0), 0.5)
+        return plain
+    # sigma_d: the frame-to-frame noise of the quietest pixels (a low quantile over pixels
+    # of each pixel's median |difference|), so that lit pixels, however many, cannot raise it
+    per_pixel = np.concatenate([np.median(np.abs(np.diff(b.astype(np.float32), axis=0)),
+                                          axis=0).ravel() for b in raw_blocks])
+    sigma_d = max(float(np.quantile(per_pixel, QUIET_QUANTILE)) / 0.6745 / math.sqrt(2.0),
+                  0.5)
     quiet, total = [], 0
-    for b in raw_blocks:
-        y = highpass_block(b, design).astype(np.float32)  # float32: a faster median
-        if r and y.shape[1] > 2 * r:
-            y = y[:, r:-r]
+    for y in ys:
         core = y[h:-h]
         lit = (y.max(axis=0) - np.median(core, axis=0)) > LINE_SIGMA * sigma_d
         quiet.append(core[:, ~lit].ravel())
         total += core.size
     v = np.concatenate(quiet)
-    if v.size < 0.1 * total:  # lines everywhere: the plain estimate, too high but safe
-        return _mad_sigma(np.concatenate([highpass_block(b, design)[h:-h].ravel()
-                                          for b in raw_blocks]).astype(np.float32))
+    if v.size < QUIET_QUANTILE * total:  # lines nearly everywhere: too high, but safe
+        return plain
     return _mad_sigma(v)
 
 

@@ -100,6 +100,10 @@ def run(rig_path, points_path, calibration_path, output,
     if t_mode == "depth" or options.fuse:  # t(Z) and the fusion's weights
         for cam in data:
             d = data[cam]
+            if not np.isfinite(d["noise_dn"]):
+                raise InputError(f"{points_path}: {cam} has no measured noise (scanned with "
+                                 f"a fixed threshold on a sweep too short to measure it), "
+                                 f"which t(Z) and --fuse need; use t_mode fixed, no --fuse")
             d["sigma"] = candidate_sigma_mm(d["point"], d["amplitude"], d["width"], cal=cal,
                                             camera=cam, noise_dn=d["noise_dn"],
                                             step_px=seq.step_px)

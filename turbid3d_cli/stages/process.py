@@ -11,6 +11,9 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from ..errors import InputError
+from ..io.calibration import read_calibration
+from ..io.capture import read_capture
 from . import crosscheck, scan, triangulate
 from .common import QUIET, Reporter
 
@@ -18,6 +21,17 @@ from .common import QUIET, Reporter
 def run(rig_path, capture_path, calibration_path, outdir,
         options: crosscheck.CrosscheckOptions = crosscheck.CrosscheckOptions(),
         reporter: Reporter = QUIET) -> dict:
+    capture = read_capture(capture_path)
+    missing = [c for c in ("cam1", "cam2") if c not in capture.stacks]
+    if missing:
+        raise InputError(f"{capture.folder}: has no {' or '.join(missing)} stack; process "
+                         f"cross-checks cam1 against cam2 (scan and triangulate one camera "
+                         f"with the stage commands)")
+    cal = read_calibration(calibration_path)
+    missing = [c for c in ("cam1", "cam2") if c not in cal.devices]
+    if missing or cal.projector is None:
+        raise InputError(f"{calibration_path}: needs cam1, cam2 and the projector; it has "
+                         f"{', '.join(sorted(cal.devices))}")
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     seconds = {}

@@ -101,7 +101,7 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     frames: in [-0.5, nframes - 0.5)."""
     noise = _noise(reader, design, nframes, cyclic, threshold)
     thr = float(threshold_sigma) * noise if threshold == "auto" else float(threshold)
-    wrap = min(design.half_window + 2, nframes) if cyclic else 0  # the ring + one frame
+    wrap = design.half_window + 2 if cyclic else 0  # the ring + one frame (may wrap twice)
     total = nframes + 2 * wrap
     scanner = PeakScanner(reader.frame_shape, total, design, peaks=peaks, threshold=thr,
                           interpolator=interpolator, detect=(wrap, wrap + nframes))
@@ -156,6 +156,9 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     if seq.kind != "line_sweep":
         raise InputError(f"{capture.folder}: scan needs a line_sweep capture, this one holds "
                          f"a {seq.kind} sequence")
+    if len(seq) < 3:
+        raise InputError(f"{capture.folder}: the sweep has {len(seq)} frames; a peak needs "
+                         f"a frame on either side, so scan needs at least 3")
     sc = rig.processing.scan
     k = options.peaks or sc.peaks
     threshold = sc.threshold if options.threshold is None else options.threshold
