@@ -190,3 +190,26 @@ def test_process_writes_what_the_three_stages_write(demo, tmp_path):
                 for k in keys:
                     np.testing.assert_array_equal(a[f"{cam}/{k}"], b[f"{cam}/{k}"])
     assert (out / "crosscheck_trusted.ply").is_file()
+
+
+def test_process_needs_both_cameras_and_says_so_first(demo, tmp_path):
+    """A capture with only cam1: one line naming the capture, before anything is written."""
+    import shutil
+
+    import yaml
+
+    src = demo["files"]["0"]["capture"]
+    cap = tmp_path / "cam1_only"
+    cap.mkdir()
+    shutil.copy(src / "cam1.tif", cap / "cam1.tif")
+    desc = yaml.safe_load((src / "capture.yaml").read_text())
+    del desc["cameras"]["cam2"]
+    desc.pop("truth", None)
+    (cap / "capture.yaml").write_text(yaml.safe_dump(desc))
+    out = tmp_path / "out"
+    res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(cap),
+                                   str(demo["cal"]), "-o", str(out)], prog_name="turbid3d")
+    assert res.exit_code == 2
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "no cam2 stack" in lines[0] and "Traceback" not in res.output
+    assert not out.exists()
