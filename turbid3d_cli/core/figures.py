@@ -138,8 +138,10 @@ class Axes:
             u, _ = self.px(xt, 10 ** self.y0 if self.logy else self.y0)
             if l - 1 <= u <= r + 1:
                 cv2.line(im, (int(u), t), (int(u), b), (235, 235, 235), 1)
-                cv2.putText(im, _fmt(xt), (int(u) - 14, b + 18), FONT, 0.4, BLACK, 1,
-                            cv2.LINE_AA)
+                text = _fmt(xt)
+                (tw, _), _ = cv2.getTextSize(text, FONT, 0.4, 1)
+                cv2.putText(im, text, (int(u) - tw // 2, b + 18), FONT, 0.4, BLACK, 1,
+                            cv2.LINE_AA)  # centred under its grid line
         for yt in self._ticks(self.y0, self.y1, self.logy):
             _, v = self.px(10 ** self.x0 if self.logx else self.x0, yt)
             if t - 1 <= v <= b + 1:

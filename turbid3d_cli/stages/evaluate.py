@@ -483,12 +483,19 @@ def _rates_figure(entries):
         hi = lo + 1
     axf = figures.Axes((lo, hi), (1e-5, 1.0), logy=True, title="FPR vs NTU", xlabel="NTU",
                        ylabel="FPR", size=(560, 380))
-    axn = figures.Axes((lo, hi), (0, 1.0), title="FNR vs NTU", xlabel="NTU", ylabel="FNR",
+    # FNR against what the water leaves detectable, where known: the method's own losses
+    nlab = "detectable" if entries and all("detectable" in e["labels"] for e in entries) \
+        else main
+    fnrs = [m.get("FNR", np.nan) for e in entries
+            for m in e["labels"][nlab]["methods"].values()]
+    top = np.nanmax(fnrs) if np.isfinite(fnrs).any() else 1.0
+    axn = figures.Axes((lo, hi), (0, float(min(1.0, max(0.05, 1.2 * top)))),
+                       title=f"FNR vs NTU ({nlab})", xlabel="NTU", ylabel="FNR",
                        size=(560, 380))
     for i, m in enumerate(methods):
         f = [max(e["labels"][main]["methods"].get(m, {}).get("FPR", np.nan), 1e-5)
              for e in entries]
-        n = [e["labels"][main]["methods"].get(m, {}).get("FNR", np.nan) for e in entries]
+        n = [e["labels"][nlab]["methods"].get(m, {}).get("FNR", np.nan) for e in entries]
         col = figures.PALETTE[i % len(figures.PALETTE)]
         axf.line(ntus, f, colour=col, label=m)
         axn.line(ntus, n, colour=col, label=m)
