@@ -78,8 +78,9 @@ def main():
                 best[k] = min(best.get(k, float("inf")), v)
     three = best["scan"] + best["triangulate"] + best["crosscheck"]
     print(f"TIFF -> verified PLY ({cap}): scan {best['scan']:.2f} s + triangulate "
-          f"{best['triangulate']:.2f} s + crosscheck {best['crosscheck']:.2f} s = {three:.2f} s "
-          f"as three commands; process {best['process']:.2f} s (best of {a.reps})")
+          f"{best['triangulate']:.2f} s + crosscheck {best['crosscheck']:.2f} s = "
+          f"{three:.2f} s as three commands; process {best['process']:.2f} s "
+          f"(best of {a.reps})")
 
 
 if __name__ == "__main__":

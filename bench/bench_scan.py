@@ -99,10 +99,9 @@ def _ring_only(cube, out, half, guard):
         for p in range(half + 1, n - half):
             for m in range(band * 8, min(h, band * 8 + 8)):
                 for j in range(w):
-                    out[m, j] += ((np.int32(cube[p + half, m, j]) - np.int32(cube[p - half - 1, m, j]))
-                                  - (np.int32(cube[p + guard, m, j])
-                                     - np.int32(cube[p - guard - 1, m, j]))
-                                  + np.int32(cube[p, m, j]))
+                    enter = np.int32(cube[p + half, m, j]) - np.int32(cube[p - half - 1, m, j])
+                    leave = np.int32(cube[p + guard, m, j]) - np.int32(cube[p - guard - 1, m, j])
+                    out[m, j] += enter - leave + np.int32(cube[p, m, j])
 
 
 def bench_floor(cube, design, reps=3):

@@ -148,22 +148,32 @@ def test_depth_dependent_threshold_uses_both_sigmas():
     assert r["match"][10, 20, 0] == CLOSE
 
 
+def _plane_candidates(cal, *, noise_mm=0.0, rng=None):
+    """Each camera's candidate 0: its ray's intersection with the plane z = 1000 (camera
+    1's frame), moved along the ray by Gaussian noise of `noise_mm`."""
+    from turbid3d_cli.core.geometry import pixels_to_rays, rotate
+
+    pts = {}
+    for cam in ("cam1", "cam2"):
+        dev = cal[cam]
+        u, v = np.meshgrid(np.arange(64.0), np.arange(48.0))
+        d = rotate(dev.T_cam1_dev, pixels_to_rays(dev, u, v))
+        o = dev.centre_cam1
+        s = (1000.0 - o[2]) / d[..., 2]
+        if noise_mm:
+            s = s + rng.normal(0, noise_mm, u.shape)
+        p = _empty()
+        p[..., 0, :] = o + s[..., None] * d
+        pts[cam] = p
+    return pts
+
+
 def test_true_surface_is_trusted_and_a_scatter_point_is_not():
     """A plane seen by both cameras (one true candidate each), plus in camera 1 a second
     candidate 60 mm in front (scatter): every pixel is Trusted1 and the true one chosen.
     Pixels are 2.5 mm apart on the plane, so t = 4 mm covers the rounding to a pixel."""
     cal = _rig()
-    pts = {}
-    for cam in ("cam1", "cam2"):
-        dev = cal[cam]
-        u, v = np.meshgrid(np.arange(64.0), np.arange(48.0))
-        from turbid3d_cli.core.geometry import pixels_to_rays, rotate
-        d = rotate(dev.T_cam1_dev, pixels_to_rays(dev, u, v))
-        o = dev.centre_cam1
-        s = (1000.0 - o[2]) / d[..., 2]  # the plane z = 1000 in camera 1's frame
-        p = _empty()
-        p[..., 0, :] = o + s[..., None] * d
-        pts[cam] = p
+    pts = _plane_candidates(cal)
     pts["cam1"][..., 1, :] = pts["cam1"][..., 0, :] * (940.0 / 1000.0)
     r = crosscheck_camera(pts["cam1"], pts["cam2"], cal["cam2"], cal.T("cam2", "cam1"),
                           t_mm=4.0, radius_px=1)
@@ -215,19 +225,8 @@ def test_choose_and_fuse():
 def test_fusion_averages_independent_noise():
     """A plane seen by both cameras with independent depth noise (sigma 1 mm along each
     ray): the fused points scatter sqrt(2) less about the plane than camera 1's."""
-    from turbid3d_cli.core.geometry import pixels_to_rays, rotate
     cal = _rig()
-    rng = np.random.default_rng(3)
-    pts = {}
-    for cam in ("cam1", "cam2"):
-        dev = cal[cam]
-        u, v = np.meshgrid(np.arange(64.0), np.arange(48.0))
-        d = rotate(dev.T_cam1_dev, pixels_to_rays(dev, u, v))
-        o = dev.centre_cam1
-        s = (1000.0 - o[2]) / d[..., 2] + rng.normal(0, 1.0, u.shape)
-        p = _empty()
-        p[..., 0, :] = o + s[..., None] * d
-        pts[cam] = p
+    pts = _plane_candidates(cal, noise_mm=1.0, rng=np.random.default_rng(3))
     r = crosscheck_camera(pts["cam1"], pts["cam2"], cal["cam2"], cal.T("cam2", "cam1"),
                           t_mm=5.0, radius_px=1)
     fused = fuse_points(r["chosen_point"], pts["cam2"], r["pixel"], r["chosen"], 5.0)
