@@ -198,10 +198,12 @@ def test_failure_while_entering_the_writer_leaves_no_temp_file(tmp_path):
     ((5000,), np.float64),  # one axis
     ((3, 2000, 1000), np.int8),  # one 2 MB slab per chunk: each chunk is a single slab
 ])
-def test_deflated_datasets_are_standard_hdf5_and_read_back_exactly(tmp_path, shape, dtype):
-    """Chunks deflated by the module's thread pool must be what HDF5's own shuffle+deflate
-    pipeline reads (h5py's plain read is the independent decoder), and the parallel reader
-    must return the same array."""
+@pytest.mark.parametrize("shuffle", [True, False])
+def test_deflated_datasets_are_standard_hdf5_and_read_back_exactly(tmp_path, shape, dtype,
+                                                                    shuffle):
+    """Chunks deflated by the module's thread pool must be what HDF5's own (shuffle+)
+    deflate pipeline reads (h5py's plain read is the independent decoder), and the
+    parallel reader must return the same array."""
     rng = np.random.default_rng(7)
     if np.dtype(dtype).kind == "f":
         data = rng.normal(0, 100, shape).astype(dtype)
@@ -211,11 +213,11 @@ def test_deflated_datasets_are_standard_hdf5_and_read_back_exactly(tmp_path, sha
         data = rng.integers(max(info.min, -1000), min(info.max, 1000), shape).astype(dtype)
         data[rng.random(shape) < 0.8] = 0  # mostly empty, as per-pixel maps are
     path = tmp_path / "a.h5"
-    with ArtifactWriter(path, "points", PROVENANCE) as w:
+    with ArtifactWriter(path, "points", PROVENANCE, shuffle=shuffle) as w:
         w.put("cam1/x", data, units="mm", doc="test")
     with h5py.File(path, "r") as f:
         ds = f["cam1/x"]
-        assert ds.compression == "gzip" and ds.shuffle and ds.chunks is not None
+        assert ds.compression == "gzip" and ds.shuffle == shuffle and ds.chunks is not None
         np.testing.assert_array_equal(ds[()], data)  # HDF5's own filters decode it
         if data.nbytes >= 4 * CHUNK_BYTES:  # large enough for the parallel reader
             np.testing.assert_array_equal(_read_deflated(ds), data)
@@ -236,12 +238,17 @@ def test_reader_falls_back_for_other_layouts(tmp_path):
         rows = f.create_dataset("rows", shape=data.shape, dtype=data.dtype, chunks=(100, 3000),
                                 compression="gzip", shuffle=True, fillvalue=-1.0)
         rows[:300] = data[:300]  # chunks never written: the parallel reader must step aside
-        deflate_first = f.create_dataset("deflate_only", data=data, chunks=(100, 3000),
-                                         compression="gzip")
-        assert _read_deflated(rows) is None and _read_deflated(deflate_first) is None
+        fletcher = f.create_dataset("fletcher", data=data, chunks=(100, 3000),
+                                    compression="gzip", fletcher32=True)
+        assert _read_deflated(rows) is None and _read_deflated(fletcher) is None
+        # HDF5's own deflate (no shuffle) in whole rows is the parallel reader's layout
+        plain = f.create_dataset("deflate_only", data=data, chunks=(100, 3000),
+                                 compression="gzip")
+        np.testing.assert_array_equal(_read_deflated(plain), data)
     expected = np.where(np.arange(1000)[:, None] < 300, data, -1.0)
     with read_artifact(path, "points") as a:
         np.testing.assert_array_equal(a["lzf"], data)
         np.testing.assert_array_equal(a["gz"], data)
         np.testing.assert_array_equal(a["rows"], expected)
         np.testing.assert_array_equal(a["deflate_only"], data)
+        np.testing.assert_array_equal(a["fletcher"], data)

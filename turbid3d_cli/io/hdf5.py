@@ -8,12 +8,15 @@ Layout:
   datasets         each with `units` and `doc` attributes; nested names ("cam1/frame")
                    become groups.
 
-Large datasets are stored the standard way (chunked along the first axis, HDF5's shuffle
-and deflate filters, readable by any HDF5 tool), but the filters run in this module, on
-all cores: chunks are shuffled and deflated by a thread pool (zlib releases the GIL) and
-written with `write_direct_chunk`; reading the same layout back inflates in parallel
-from `read_direct_chunk`. HDF5's own filter pipeline runs on one core only and was most
-of a full-resolution stage's time.
+Large datasets are stored the standard way (chunked along the first axis, HDF5's
+deflate filter, after its shuffle filter unless the writer was asked for none; readable
+by any HDF5 tool), but the filters run in this module, on all cores: chunks are
+(shuffled and) deflated by a thread pool and written with `write_direct_chunk`; reading
+the same layout back inflates in parallel from `read_direct_chunk`. HDF5's own filter
+pipeline runs on one core only and was most of a full-resolution stage's time.
+
+Deflate is ISA-L's (`isal`, when installed; zlib otherwise): the same zlib stream, which
+any inflater reads, made ~5x faster than zlib's level 1 at the same size on these data.
 """
 
 from __future__ import annotations
@@ -31,6 +34,11 @@ import numpy as np
 from .. import __version__
 from ..errors import ArtifactError
 from .atomic import atomic_path
+
+try:  # ISA-L's deflate: a standard zlib stream, ~5x faster than zlib (see the docstring)
+    from isal import isal_zlib as _deflate
+except ImportError:  # pragma: no cover - isal is a dependency; zlib is the fallback
+    _deflate = zlib
 
 #: Known artifact kinds and their current schema versions.
 SCHEMAS = {
@@ -51,13 +59,19 @@ class ArtifactWriter:
     ...     w.put("cam1/frame", frames, units="frame", doc="sub-frame peak position")
     """
 
-    def __init__(self, path, kind, provenance: dict, attrs: dict | None = None):
+    def __init__(self, path, kind, provenance: dict, attrs: dict | None = None,
+                 shuffle: bool = True):
+        """`shuffle=False` leaves out HDF5's byte-shuffle filter: for per-pixel candidate
+        planes that are mostly NaN it shrinks nothing (70.1 against 70.9 MB for the three
+        candidate artifacts of a full-resolution capture) but costs as much as the
+        deflate itself. Dense maps (depth, decoded codes) keep it."""
         if kind not in SCHEMAS:
             raise ValueError(f"unknown artifact kind {kind!r}")
         self.path = Path(path)
         self.kind = kind
         self.provenance = provenance
         self.attrs = attrs or {}
+        self.shuffle = bool(shuffle)
         self._ctx = None
         self.file = None
 
@@ -92,10 +106,11 @@ class ArtifactWriter:
         if not (compress and data.size > 4096):
             ds = self.file.create_dataset(name, data=data)
         elif data.ndim >= 1 and data.dtype.isnative and data.dtype.kind in "biuf":
-            ds = _put_deflated(self.file, name, data)
+            ds = _put_deflated(self.file, name, data, self.shuffle)
         else:  # other dtypes: HDF5's own (single-core) filters
             ds = self.file.create_dataset(name, data=data, compression="gzip",
-                                          compression_opts=DEFLATE_LEVEL, shuffle=True)
+                                          compression_opts=DEFLATE_LEVEL,
+                                          shuffle=self.shuffle)
         ds.attrs["units"] = units
         ds.attrs["doc"] = doc
         return ds
@@ -126,7 +141,8 @@ class ArtifactWriter:
 
 CHUNK_BYTES = 1 << 20  # ~1 MB chunks: many per dataset (parallel), few per call (overhead)
 DEFLATE_LEVEL = 1  # the fastest deflate; the data are mostly NaN or zero and shrink anyway
-_PIPELINE = (h5py.h5z.FILTER_SHUFFLE, h5py.h5z.FILTER_DEFLATE)  # HDF5's order on write
+_SHUFFLED = (h5py.h5z.FILTER_SHUFFLE, h5py.h5z.FILTER_DEFLATE)  # HDF5's order on write
+_PLAIN = (h5py.h5z.FILTER_DEFLATE,)
 
 
 def _workers():
@@ -141,22 +157,26 @@ def _chunk_rows(shape, itemsize):
     return int(max(1, min(shape[0], CHUNK_BYTES // max(row, 1))))
 
 
-def _put_deflated(f, name, data):
-    """`create_dataset(..., chunks, shuffle=True, compression="gzip")`, filters run here."""
+def _put_deflated(f, name, data, shuffle):
+    """`create_dataset(..., chunks, shuffle=shuffle, compression="gzip")`, filters run
+    here."""
     rows = _chunk_rows(data.shape, data.itemsize)
     chunk = (rows,) + data.shape[1:]
     ds = f.create_dataset(name, shape=data.shape, dtype=data.dtype, chunks=chunk,
-                          compression="gzip", compression_opts=DEFLATE_LEVEL, shuffle=True)
+                          compression="gzip", compression_opts=DEFLATE_LEVEL,
+                          shuffle=shuffle)
     size = data.itemsize
 
-    def encode(start):  # numpy and zlib only: no h5py call leaves this thread
+    def encode(start):  # numpy and deflate only: no h5py call leaves this thread
         block = data[start:start + rows]
         if block.shape[0] < rows:  # HDF5 stores edge chunks whole
             pad = np.zeros(chunk, data.dtype)
             pad[:block.shape[0]] = block
             block = pad
-        planes = np.ascontiguousarray(block).view(np.uint8).reshape(-1, size).T  # shuffle
-        return zlib.compress(planes.tobytes(), DEFLATE_LEVEL)
+        block = np.ascontiguousarray(block)
+        if shuffle:
+            block = block.view(np.uint8).reshape(-1, size).T  # byte planes
+        return _deflate.compress(block.tobytes(), DEFLATE_LEVEL)
 
     starts = range(0, data.shape[0], rows)
     zero = (0,) * (data.ndim - 1)
@@ -167,21 +187,27 @@ def _put_deflated(f, name, data):
 
 
 def _our_layout(ds):
-    """Chunked along axis 0 only, filters exactly [shuffle, deflate], a plain dtype."""
+    """None, or whether the chunks are shuffled: chunked along axis 0 only, filters
+    exactly [shuffle, deflate] or [deflate], a plain dtype."""
     chunks = ds.chunks
     if (chunks is None or tuple(chunks[1:]) != tuple(ds.shape[1:]) or not ds.dtype.isnative
             or ds.dtype.kind not in "biuf"):
-        return False
+        return None
     plist = ds.id.get_create_plist()
     filters = tuple(plist.get_filter(i)[0] for i in range(plist.get_nfilters()))
     n_chunks = -(-ds.shape[0] // chunks[0])
-    return filters == _PIPELINE and ds.id.get_num_chunks() == n_chunks
+    if filters not in (_SHUFFLED, _PLAIN) or ds.id.get_num_chunks() != n_chunks:
+        return None
+    return filters == _SHUFFLED
 
 
 def _read_deflated(ds):
     """The dataset inflated on all cores if it has `_put_deflated`'s layout, else None."""
     try:
-        if ds.size * ds.dtype.itemsize < 4 * CHUNK_BYTES or not _our_layout(ds):
+        if ds.size * ds.dtype.itemsize < 4 * CHUNK_BYTES:
+            return None
+        shuffled = _our_layout(ds)
+        if shuffled is None:
             return None
     except (AttributeError, TypeError, ValueError, RuntimeError):
         return None
@@ -192,10 +218,12 @@ def _read_deflated(ds):
     out = np.empty(ds.shape, dtype)
     zero = (0,) * (ds.ndim - 1)
 
-    def decode(item):  # numpy and zlib only: no h5py call leaves the calling thread
+    def decode(item):  # numpy and inflate only: no h5py call leaves the calling thread
         start, payload = item
-        planes = np.frombuffer(zlib.decompress(payload, bufsize=n_el * size), np.uint8)
-        block = planes.reshape(size, n_el).T.copy().view(dtype).reshape(chunks)
+        buf = np.frombuffer(_deflate.decompress(payload, bufsize=n_el * size), np.uint8)
+        if shuffled:
+            buf = buf.reshape(size, n_el).T.copy()
+        block = buf.view(dtype).reshape(chunks)
         stop = min(height, start + rows)
         out[start:stop] = block[:stop - start]
 
@@ -210,7 +238,7 @@ def _read_deflated(ds):
         with _workers() as ex:
             for _ in ex.map(decode, raw()):  # map reads every chunk here, then waits
                 pass
-    except (ValueError, OSError, KeyError, RuntimeError, zlib.error):
+    except (ValueError, OSError, KeyError, RuntimeError, zlib.error, _deflate.error):
         return None
     return out
 

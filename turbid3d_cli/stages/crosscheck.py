@@ -140,7 +140,7 @@ def run(rig_path, points_path, calibration_path, output,
                  t_mm=t_mm, t_sigma=t_sigma, neighbourhood_px=radius,
                  agreement=json.dumps(agreement), class_counts=json.dumps(counts),
                  cameras=json.dumps(["cam1", "cam2"]))
-    with ArtifactWriter(output, "crosscheck", prov, attrs=attrs) as w:
+    with ArtifactWriter(output, "crosscheck", prov, attrs=attrs, shuffle=False) as w:
         for cam in ("cam1", "cam2"):
             _write_camera(w, cam, res[cam], data[cam])
     out = Path(output)

@@ -175,7 +175,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
              "sequence": json.dumps(seq.to_dict()), "cameras": json.dumps(list(cameras)),
              "peaks_per_pixel": k, "interpolator": interpolator}
     summary = {}
-    with ArtifactWriter(output, "peaks", prov, attrs=attrs) as w:
+    with ArtifactWriter(output, "peaks", prov, attrs=attrs, shuffle=False) as w:
         for cam in cameras:
             design = camera_design(rig, cam, seq)
             with capture.open(cam) as reader:

@@ -57,7 +57,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         attrs.update(cameras=json.dumps(cameras), peaks=str(Path(peaks_path).resolve()),
                      calibration=str(Path(calibration_path).resolve()))
         clouds = []
-        with ArtifactWriter(output, "points", prov, attrs=attrs) as w:
+        with ArtifactWriter(output, "points", prov, attrs=attrs, shuffle=False) as w:
             for ci, cam in enumerate(cameras):
                 if cam not in cal.devices:
                     raise InputError(f"{calibration_path}: has no camera {cam!r}")
