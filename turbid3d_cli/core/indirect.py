@@ -61,8 +61,8 @@ def column_tolerance(width_px, blur_px):
 def row_tolerance(projector_row, *, floor=0.5):
     """tol_v (projector rows): the median projector-row step between vertically adjacent
     camera pixels' strongest candidates (at least `floor`)."""
-    v = np.asarray(projector_row, np.float64)
-    v0 = v[..., 0] if v.ndim == 3 else v
+    v = np.asarray(projector_row)
+    v0 = (v[..., 0] if v.ndim == 3 else v).astype(np.float32)
     step = np.abs(np.diff(v0, axis=0))
     step = step[np.isfinite(step) & (step < 10.0)]  # a depth jump is not a row step
     return max(floor, float(np.median(step))) if step.size else floor
@@ -76,7 +76,7 @@ def _buckets(u, v, u0, v0, cw, ch, nu, nv):
     that cannot hold a 'ratio' times stronger candidate without reading its entries)."""
     h, w, k = u.shape
     ncell = nv * nu
-    cell = np.full(h * w * k, -1, np.int64)
+    cell = np.full(h * w * k, -1, np.int32)
     count = np.zeros(ncell + 1, np.int64)
     for m in range(h):
         for n in range(w):
@@ -105,9 +105,7 @@ def _pack(u, v, amp, cell, start):
     pu = np.empty(total, np.float32)
     pv = np.empty(total, np.float32)
     pa = np.empty(total, np.float32)
-    pm = np.empty(total, np.int32)
-    pn = np.empty(total, np.int32)
-    pj = np.empty(total, np.int64)
+    pj = np.empty(total, np.int32)  # flat index (m * w + n) * k + i: m, n follow from it
     cmax = np.zeros(start.shape[0] - 1, np.float32)
     for m in range(h):
         for n in range(w):
@@ -118,15 +116,14 @@ def _pack(u, v, amp, cell, start):
                     continue
                 q = fill[c]
                 fill[c] += 1
-                pu[q], pv[q], pa[q] = u[m, n, i], v[m, n, i], amp[m, n, i]
-                pm[q], pn[q], pj[q] = m, n, j
+                pu[q], pv[q], pa[q], pj[q] = u[m, n, i], v[m, n, i], amp[m, n, i], j
                 if amp[m, n, i] > cmax[c]:
                     cmax[c] = amp[m, n, i]
-    return pu, pv, pa, pm, pn, pj, cmax
+    return pu, pv, pa, pj, cmax
 
 
 @nb.njit(cache=True, parallel=True)
-def _explain(u, v, amp, cell, start, pu, pv, pa, pm, pn, pj, cmax, nu, du, dv, tol_u, tol_v,
+def _explain(u, v, amp, cell, start, pu, pv, pa, pj, cmax, nu, du, dv, tol_u, tol_v,
              min_px, ratio, out):
     h, w, k = u.shape
     nv = (start.shape[0] - 1) // nu
@@ -151,9 +148,12 @@ def _explain(u, v, amp, cell, start, pu, pv, pa, pm, pn, pj, cmax, nu, du, dv, t
                             continue
                         for q in range(start[cc], start[cc + 1]):
                             d_u = abs(pu[q] - uu)
-                            if (pa[q] >= need and d_u <= tol_u and abs(pv[q] - vv) <= tol_v
-                                    and d_u < best
-                                    and (pm[q] - m) ** 2 + (pn[q] - n) ** 2 > min2):
+                            if not (pa[q] >= need and d_u <= tol_u and d_u < best
+                                    and abs(pv[q] - vv) <= tol_v):
+                                continue
+                            mq = pj[q] // (w * k)
+                            nq = (pj[q] // k) % w
+                            if (mq - m) ** 2 + (nq - n) ** 2 > min2:
                                 best = d_u
                                 out[m, n, i] = pj[q]
 

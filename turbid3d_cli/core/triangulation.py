@@ -105,7 +105,7 @@ def _project_u(X, Y, Z, fx, skew, cx, fy, cy, k1, k2, p1, p2, k3):
     return fx * xd + skew * yd + cx, fy * yd + cy
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", fastmath={"contract", "arcp"})
 def _solve_one(cx_, cy_, cz_, dx, dy, dz, u, pfx, pskew, pcx, pfy, pcy, k1, k2, p1, p2, k3,
                iterations, tol):
     """Ray (origin c, direction d, projector frame) meets distorted column u.
@@ -155,7 +155,7 @@ def _solve_one(cx_, cy_, cz_, dx, dy, dz, u, pfx, pskew, pcx, pfy, pcy, k1, k2, 
     return s, res, v
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, fastmath={"contract", "arcp"})
 def _triangulate(origin, rays, columns, spacing, nlines, Rp, tp, pK, pdist, pw, ph,
                  zmin, zmax, iterations, tol, points, residual, row, line, status):
     h, w, k = columns.shape
