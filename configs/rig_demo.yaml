@@ -77,7 +77,8 @@ processing:
                                     # projector pixel of one 20x brighter is glow; 0 turns it off
     indirect_min_px: 3.0            # camera px: nearer candidates are one spot, never glow
   crosscheck:
-    t_mm: 5.0                       # Close / Far threshold (mm); reflects this rig's accuracy
+    t_mm: auto                      # Close/Far threshold (mm), or auto: t_sigma x the column floor
+                                    # of both cameras at the working distance (11.0 mm here)
     t_mode: fixed                   # fixed | depth (t(Z) from the calibration's depth uncertainty)
-    t_sigma: 6.0                    # with t_mode depth: multiples of the predicted uncertainty
+    t_sigma: 6.0                    # multiples of the predicted uncertainty (depth; and auto t_mm)
     neighbourhood_px: 1             # search camera 2's pixel and its neighbours within this radius

@@ -75,7 +75,7 @@ def test_demo_rig_loads_with_its_documented_values():
     assert rig.sensor.max_dn == 4095
     assert rig.board.inner_cols == 9 and rig.board.inner_rows == 6
     assert rig.processing.scan.threshold == "auto"
-    assert rig.processing.crosscheck.t_mm == 5.0
+    assert rig.processing.crosscheck.t_mm == "auto"
     assert rig.line_sweep.stop_px is None
     assert rig.camera("cam2") is cam2
     with pytest.raises(KeyError):
@@ -209,6 +209,7 @@ def test_missing_required_blocks():
         ("processing.scan.threshold", -3.0, "processing.scan.threshold", "> 0"),
         ("processing.scan.threshold", "automatic", "processing.scan.threshold", "number"),
         ("processing.crosscheck.t_mm", 0.0, "processing.crosscheck.t_mm", "> 0"),
+        ("processing.crosscheck.t_mm", "automatic", "processing.crosscheck.t_mm", "number"),
         ("processing.crosscheck.t_mode", "adaptive", "processing.crosscheck.t_mode", "fixed"),
         ("processing.crosscheck.neighbourhood_px", 4, "processing.crosscheck.neighbourhood_px",
          "<= 3"),

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from turbid3d_cli.core.crosscheck import (ABSENT, CLOSE, FAR, INDIRECT, NONE, TRUSTED0,
-                                          TRUSTED1, UNTRUSTED1, UNTRUSTED2, UNTRUSTED3, choose,
+                                          TRUSTED1, UNTRUSTED1, UNTRUSTED2, UNTRUSTED3,
+                                          auto_threshold_mm, choose, convergence_depth_mm,
                                           crosscheck_camera, fuse_points, match_candidates,
                                           trust_from_matches)
 from turbid3d_cli.core.geometry import project, transform
@@ -84,6 +85,44 @@ def _setup(point, other_offsets, *, t=5.0, radius=1, pixel_shift=(0, 0)):
         p2[m2, n2, j] = np.asarray(point) + np.asarray(off)
     res = match_candidates(p1, p2, cal["cam2"], T21, t_mm=t, radius_px=radius)
     return res, (m2 - pixel_shift[0], n2 - pixel_shift[1]), (u, v)
+
+
+def _with_projector(cal, fx=300.0):
+    K = np.array([[fx, 0, 127.5], [0, fx, 99.5], [0, 0, 1]])
+    proj = Device("projector", 256, 200, K, np.zeros(5), make_transform(np.eye(3), [75.0, 0, 0]),
+                  kind="projector")
+    return Calibration({**cal.devices, "projector": proj})
+
+
+def test_working_distance_is_where_the_camera_axes_meet():
+    # camera 2 is toed in by atan(150 / 1000): its axis meets camera 1's at z = 1000 mm
+    assert convergence_depth_mm(_rig()) == pytest.approx(1000.0, abs=1e-6)
+    # axes that meet 0.4 mm apart (one camera tilted a little) still give their midpoint
+    cal = _rig()
+    T = make_transform(rotation_xyz_deg(0.02, -np.degrees(np.arctan2(150, 1000)), 0),
+                       [150.0, 0, 0])
+    cal2 = Calibration({"cam1": cal["cam1"], "cam2": Device("cam2", 64, 48, cal["cam2"].K,
+                                                            cal["cam2"].dist, T)})
+    assert convergence_depth_mm(cal2) == pytest.approx(1000.0, abs=0.5)
+    parallel = Calibration({"cam1": cal["cam1"], "cam2": Device(
+        "cam2", 64, 48, cal["cam2"].K, cal["cam2"].dist, make_transform(np.eye(3), [150, 0, 0]))})
+    assert convergence_depth_mm(parallel) is None
+    diverging = Calibration({"cam1": cal["cam1"], "cam2": Device(
+        "cam2", 64, 48, cal["cam2"].K, cal["cam2"].dist,
+        make_transform(rotation_xyz_deg(0, 5.0, 0), [150, 0, 0]))})
+    assert convergence_depth_mm(diverging) is None
+
+
+def test_auto_threshold_is_the_column_floor_at_the_working_distance():
+    """Both cameras 75 mm from the projector (fx 300 columns), aimed at 1 m: each one's
+    depth step per column is 1000^2 / (300 x 75) = 44.4 mm; t = 6 x sqrt(2) x 0.05 x that."""
+    cal = _with_projector(_rig())
+    t = auto_threshold_mm(cal, t_sigma=6.0, column_sigma_px=0.05)
+    assert t == pytest.approx(6.0 * np.sqrt(2.0) * 0.05 * 1e6 / (300.0 * 75.0), rel=1e-9)
+    parallel = Calibration({**cal.devices, "cam2": Device(
+        "cam2", 64, 48, cal["cam2"].K, cal["cam2"].dist, make_transform(np.eye(3), [150, 0, 0]))})
+    with pytest.raises(ValueError, match="do not converge"):
+        auto_threshold_mm(parallel, t_sigma=6.0, column_sigma_px=0.05)
 
 
 def test_projection_into_camera_2_matches_the_camera_model():

@@ -38,7 +38,7 @@ def write_crosscheck(path, *, scatter_rows=0, ntu=None, t_mode="fixed", capture=
         point[where, 0, :2], point[where, 0, 2] = xy[where], z_mm
         amplitude[where, 0] = amplitude_dn
     trust = np.where(plane, TRUSTED1, np.where(scatter, UNTRUSTED2, 0)).astype(np.uint8)
-    attrs = {"t_mode": t_mode, "capture": capture}
+    attrs = {"t_mode": t_mode, "capture": capture, "t_mm": 5.0}
     if ntu is not None:
         attrs["ntu"] = ntu
     prov = provenance("crosscheck", {}, [])

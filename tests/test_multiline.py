@@ -54,8 +54,12 @@ def test_every_line_is_resolved_and_verified(multiline):
     trusted = res["trust"] == 1
     assert pos.sum() > 20000
     assert (trusted & pos).sum() >= 0.98 * pos.sum()
-    err = np.linalg.norm(res["chosen_point"] - truth["point_cam1"], axis=-1)[trusted & pos]
-    assert np.mean(err > 5.0) < 0.001  # a wrong line would be >= 32 columns off
+    sel = trusted & pos
+    err = np.linalg.norm(res["chosen_point"] - truth["point_cam1"], axis=-1)[sel]
+    # wrong depth as `evaluate` counts it: more than one projector column of depth
+    # (Z^2 / (f_p B), demo rig f_p = 410 px, B = 75 mm); a wrong line is >= 32 columns off
+    column_mm = truth["depth_mm"][sel] ** 2 / (410.0 * 75.0)
+    assert np.mean(err > column_mm) < 0.001
 
 
 def test_columns_lit_at_the_ends_of_the_sweep_are_measured(multiline):

@@ -81,6 +81,12 @@ def test_crosscheck_outputs_and_both_directions_agree(demo):
     with read_artifact(d / "crosscheck.h5", "crosscheck") as c:
         agree = c.attrs["agreement"]
         trust = c["cam1/trust"]
+        t_mm = c.attrs["t_mm"]
+    # the demo rig's t_mm is auto: 6 x sqrt(2) x 0.05 columns of depth at the distance its
+    # cameras (75 mm from the projector, toed in 4.8 deg) are aimed at, with f_p = 410 px
+    z_w = 75.0 / np.tan(np.radians(4.8))
+    assert t_mm == pytest.approx(6.0 * np.sqrt(2.0) * 0.05 * z_w ** 2 / (410.0 * 75.0),
+                                 rel=0.02)
     for key, counts in agree.items():
         assert counts["Trusted1"] / max(sum(counts.values()), 1) > 0.8, key
     trusted = read_ply(d / "crosscheck_trusted.ply")

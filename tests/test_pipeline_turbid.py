@@ -86,11 +86,7 @@ def test_candidates_explained_as_indirect_light_are_false(turbid_run):
     assert void_glow.sum() > 0.05 * explained.sum()
 
 
-def test_fnr_2_percent_at_ntu_3_3(metrics):
-    m = metrics[3.3]["detectable"]["methods"]
-    assert min(m["cross-check"]["FNR"], m["cross-check t(Z)"]["FNR"]) <= 0.02
-
-
-def test_depth_mode_keeps_more_true_points_in_turbid_water(metrics):
-    m = metrics[3.3]["detectable"]["methods"]
-    assert m["cross-check t(Z)"]["FNR"] < m["cross-check"]["FNR"]
+@pytest.mark.parametrize("method", ["cross-check", "cross-check t(Z)"])
+def test_fnr_2_percent_at_ntu_3_3(metrics, method):
+    """Both thresholds: the rig's t_mm (auto, from the calibration) and t(Z)."""
+    assert metrics[3.3]["detectable"]["methods"][method]["FNR"] <= 0.02

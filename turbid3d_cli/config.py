@@ -242,7 +242,7 @@ class TriangulateConfig:
 
 @dataclass(frozen=True)
 class CrosscheckConfig:
-    t_mm: float
+    t_mm: float | str  # "auto" (from the calibration, see core.crosscheck) or mm
     t_mode: str  # "fixed" | "depth"
     t_sigma: float  # with "depth": multiples of the predicted depth uncertainty
     neighbourhood_px: int
@@ -403,8 +403,11 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
         r.fail("processing.triangulate.depth_max_mm", "must be greater than depth_min_mm")
     cc = r.section(p.get("crosscheck"), "processing.crosscheck",
                    {"t_mm", "t_mode", "t_sigma", "neighbourhood_px"})
+    t_mm = cc.get("t_mm", "auto")
+    if t_mm != "auto":
+        t_mm = r.number(cc, "t_mm", "processing.crosscheck", lo=0, lo_open=True, hi=1000)
     cross = CrosscheckConfig(
-        t_mm=r.number(cc, "t_mm", "processing.crosscheck", 2.0, lo=0, lo_open=True, hi=1000),
+        t_mm=t_mm,
         t_mode=r.choice(cc, "t_mode", "processing.crosscheck", ("fixed", "depth"), "fixed"),
         t_sigma=r.number(cc, "t_sigma", "processing.crosscheck", 6.0, lo=0.5, hi=100),
         neighbourhood_px=r.number(cc, "neighbourhood_px", "processing.crosscheck", 1, lo=0,

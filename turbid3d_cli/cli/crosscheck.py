@@ -9,10 +9,11 @@ def crosscheck_options(f):
     """--t-mode, --t-mm, --radius, --fuse (shared with `process`)."""
     for option in reversed([
         click.option("--t-mode", type=click.Choice(["fixed", "depth"]), default=None,
-                     help="Close/Far threshold: fixed t_mm, or t(Z) from the calibration "
-                          "(default: the rig's)."),
+                     help="Close/Far threshold: fixed t_mm, or depth: t(Z) per candidate pair "
+                          "from its predicted depth uncertainty (default: the rig's)."),
         click.option("--t-mm", type=click.FloatRange(0, 1000, min_open=True), default=None,
-                     help="Fixed threshold (mm; default: the rig's t_mm)."),
+                     help="Fixed threshold (mm; default: the rig's t_mm, which 'auto' derives "
+                          "from the calibration)."),
         click.option("--radius", type=click.IntRange(0, 3), default=None,
                      help="Search radius in camera 2 (px; default: the rig's "
                           "neighbourhood_px)."),
@@ -51,6 +52,10 @@ def command(ctx, rig, points, calibration, output, t_mode, t_mm, radius, fuse):
 
 
 def echo_summary(s):
+    if s["t_mode"] == "fixed":
+        click.echo(f"t = {s['t_mm']:.2f} mm ({s['t_rule']})")
+    else:
+        click.echo("t = t(Z) per candidate pair (t_mode depth)")
     for cam, counts in s["counts"].items():
         click.echo(f"{cam}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
     for key, c in s["agreement"].items():

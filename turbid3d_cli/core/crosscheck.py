@@ -280,6 +280,50 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
             "other_index": k2_of}
 
 
+def convergence_depth_mm(cal) -> float | None:
+    """Depth (z in camera 1's frame) where camera 1's and camera 2's optical axes pass
+    closest: the distance a toed-in rig is aimed at. None if the axes do not converge in
+    front of both cameras (parallel within 0.1 degree, or crossing behind)."""
+    c1, c2 = cal["cam1"].centre_cam1, cal["cam2"].centre_cam1
+    a1 = cal["cam1"].T_cam1_dev[:3, 2]  # each camera's z axis in camera 1's frame
+    a2 = cal["cam2"].T_cam1_dev[:3, 2]
+    cross = np.cross(a1, a2)
+    if np.linalg.norm(cross) < math.radians(0.1):
+        return None
+    # closest points c1 + s a1 and c2 + r a2 (unit axes): solve the 2 x 2 normal equations
+    d = c2 - c1
+    b = float(a1 @ a2)
+    den = 1.0 - b * b
+    s = (float(d @ a1) - b * float(d @ a2)) / den
+    r = (b * float(d @ a1) - float(d @ a2)) / den
+    if s <= 0.0 or r <= 0.0:
+        return None
+    return float(0.5 * ((c1 + s * a1) + (c2 + r * a2))[2])
+
+
+def auto_threshold_mm(cal, *, t_sigma, column_sigma_px):
+    """The fixed Close/Far threshold t (mm) this rig's calibration implies.
+
+    t is what ``t(Z)`` (``t_sigma x sqrt(s1^2 + s2^2)``) gives a pair of noise-free peaks
+    at the rig's working distance Z_w: each camera's depth uncertainty is then only its
+    column floor, ``s_i = Z_w^2 / (f_p B_i) x column_sigma_px``, with f_p the projector's
+    focal length (columns) and B_i the camera-projector baseline. Z_w is where the two
+    cameras' optical axes converge (`convergence_depth_mm`). Unlike t(Z), t does not grow
+    for weak peaks, whose large predicted noise would let weak glow pass.
+    """
+    z = convergence_depth_mm(cal)
+    proj = cal.projector
+    if z is None or proj is None:
+        raise ValueError("the cameras' optical axes do not converge in front of the rig, "
+                         "so there is no working distance to derive t from")
+    f_p = float(proj.K[0, 0])
+    var = 0.0
+    for cam in ("cam1", "cam2"):
+        base = float(np.linalg.norm(cal[cam].centre_cam1 - proj.centre_cam1))
+        var += (z * z / (f_p * base) * column_sigma_px) ** 2
+    return float(t_sigma) * math.sqrt(var)
+
+
 def _mask(mask, shape, name):
     if mask is None:
         return np.zeros(shape, np.bool_)

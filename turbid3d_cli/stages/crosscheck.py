@@ -9,7 +9,10 @@ reports whether the two directions agree. Writes, next to the HDF5 output:
                          (paper Fig. 11), with scalars trust, candidate, match, amplitude
     <stem>_classes.png   class maps of camera 1 | camera 2
 
-Threshold t: processing.crosscheck.t_mode ``fixed`` uses t_mm; ``depth`` uses
+Threshold t: processing.crosscheck.t_mode ``fixed`` uses t_mm, in mm or ``auto``: the t
+the calibration implies for noise-free peaks at the rig's working distance
+(`core.crosscheck.auto_threshold_mm`: ``t_sigma x sqrt(s1^2 + s2^2)`` with each camera's
+column floor only); ``depth`` uses
 ``t = t_sigma x sqrt(s1^2 + s2^2)`` with each candidate's predicted depth uncertainty
 ``s = Z^2 / (f_p B) x sigma_u``: Z its depth in its camera, f_p the projector's focal
 length (columns), B the camera-projector baseline, and sigma_u its column uncertainty,
@@ -27,8 +30,8 @@ import numpy as np
 
 from ..config import load_rig
 from ..core.crosscheck import (MATCH_NAMES, TRUST_COLOURS, TRUST_NAMES, TRUSTED1,
-                               class_colours, crosscheck_camera, direction_agreement,
-                               fuse_points)
+                               auto_threshold_mm, class_colours, convergence_depth_mm,
+                               crosscheck_camera, direction_agreement, fuse_points)
 from ..core.figures import class_map_image
 from ..core.triangulation import depth_sigma_mm
 from ..errors import InputError
@@ -74,11 +77,12 @@ def run(rig_path, points_path, calibration_path, output,
     cal = read_calibration(calibration_path)
     cc = rig.processing.crosscheck
     t_mode = options.t_mode or cc.t_mode
-    t_mm = options.t_mm or cc.t_mm
     t_sigma = options.t_sigma or cc.t_sigma
+    t_mm, t_rule = _threshold(options.t_mm or cc.t_mm, cal, t_sigma, calibration_path)
     radius = cc.neighbourhood_px if options.radius_px is None else options.radius_px
-    params = {"t_mode": t_mode, "t_mm": t_mm, "t_sigma": t_sigma, "neighbourhood_px": radius,
-              "fuse": options.fuse, "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
+    params = {"t_mode": t_mode, "t_mm": t_mm, "t_rule": t_rule, "t_sigma": t_sigma,
+              "neighbourhood_px": radius, "fuse": options.fuse,
+              "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
               "calibration": str(calibration_path), "rig": rig.name}
     prov = provenance("crosscheck", params, [rig_path, points_path, calibration_path])
     with read_artifact(points_path, "points") as pts:
@@ -137,7 +141,7 @@ def run(rig_path, points_path, calibration_path, output,
              if k in pattrs}
     attrs.update(points=str(Path(points_path).resolve()), trust_names=json.dumps(TRUST_NAMES),
                  trust_colours_rgb=json.dumps(TRUST_COLOURS.tolist()), t_mode=t_mode,
-                 t_mm=t_mm, t_sigma=t_sigma, neighbourhood_px=radius,
+                 t_mm=t_mm, t_rule=t_rule, t_sigma=t_sigma, neighbourhood_px=radius,
                  agreement=json.dumps(agreement), class_counts=json.dumps(counts),
                  cameras=json.dumps(["cam1", "cam2"]))
     with ArtifactWriter(output, "crosscheck", prov, attrs=attrs, shuffle=False) as w:
@@ -148,9 +152,23 @@ def run(rig_path, points_path, calibration_path, output,
     _write_plys(stem, res["cam1"], data["cam1"])
     write_png(f"{stem}_classes.png", class_map_image(res["cam1"]["trust"],
                                                      res["cam2"]["trust"]))
-    return {"counts": counts, "agreement": agreement, "t_mode": t_mode,
+    return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
+            "t_rule": t_rule,
             "files": [str(out), f"{stem}_trusted.ply", f"{stem}_classes.ply",
                       f"{stem}_classes.png"]}
+
+
+def _threshold(t_mm, cal, t_sigma, calibration_path):
+    """(t in mm, how it was chosen): a number as given, or ``auto`` from the calibration."""
+    if t_mm != "auto":
+        return float(t_mm), "fixed (rig config or --t-mm)"
+    try:
+        t = auto_threshold_mm(cal, t_sigma=t_sigma, column_sigma_px=COLUMN_SIGMA_FLOOR_PX)
+    except ValueError as exc:
+        raise InputError(f"{calibration_path}: processing.crosscheck.t_mm is auto, but {exc}; "
+                         f"give t_mm in mm in the rig config (or --t-mm)") from None
+    return t, (f"auto: {t_sigma} x the column floor ({COLUMN_SIGMA_FLOOR_PX} px) of both "
+               f"cameras at the working distance {convergence_depth_mm(cal):.0f} mm")
 
 
 def _write_camera(w, cam, r, d):

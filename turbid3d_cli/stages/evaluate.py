@@ -222,11 +222,16 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
     label. Returns (table text, metrics dict).
     """
     rig = load_rig(rig_path)
-    tol = rig.processing.crosscheck.t_mm
     out = Path(output)
     runs = [_load(p) for p in crosscheck_paths]
     if not runs:
         raise InputError("evaluate needs at least one crosscheck artifact")
+    tol = rig.processing.crosscheck.t_mm
+    if tol == "auto":  # the t the (first) cross-check derived from its calibration
+        tol = float(runs[0]["attrs"].get("t_mm", math.nan))
+        if not math.isfinite(tol):
+            raise InputError(f"{runs[0]['path']}: records no t_mm, and the rig's t_mm is "
+                             f"auto; give t_mm in mm in {rig_path}")
     ref = _load(reference) if reference else None
     ref_water = {}
     if ref is not None:
