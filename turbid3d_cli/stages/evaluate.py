@@ -376,7 +376,7 @@ def format_table(metrics):
                 if m not in methods:
                     methods.append(m)
         buf.write(f"\nFPR / FNR in % against {lname} (camera 1); wrong = wrong-depth rate "
-                  f"of reported positives (> max(t = {metrics['tolerance_mm']:g} mm, "
+                  f"of reported positives (> max(t = {metrics['tolerance_mm']:.3g} mm, "
                   f"one projector column))\n")
         head = f"{first:>{width}} |" + "|".join(f" {m:^26} " for m in methods) + "| FPR gain\n"
         buf.write(head)
