@@ -117,12 +117,30 @@ def test_auto_threshold_is_the_column_floor_at_the_working_distance():
     """Both cameras 75 mm from the projector (fx 300 columns), aimed at 1 m: each one's
     depth step per column is 1000^2 / (300 x 75) = 44.4 mm; t = 6 x sqrt(2) x 0.05 x that."""
     cal = _with_projector(_rig())
-    t = auto_threshold_mm(cal, t_sigma=6.0, column_sigma_px=0.05)
+    gate = (300.0, 2000.0)
+    t = auto_threshold_mm(cal, t_sigma=6.0, column_sigma_px=0.05, depth_range_mm=gate)
     assert t == pytest.approx(6.0 * np.sqrt(2.0) * 0.05 * 1e6 / (300.0 * 75.0), rel=1e-9)
     parallel = Calibration({**cal.devices, "cam2": Device(
         "cam2", 64, 48, cal["cam2"].K, cal["cam2"].dist, make_transform(np.eye(3), [150, 0, 0]))})
-    with pytest.raises(ValueError, match="do not converge"):
-        auto_threshold_mm(parallel, t_sigma=6.0, column_sigma_px=0.05)
+    with pytest.raises(ValueError, match="do not meet"):
+        auto_threshold_mm(parallel, t_sigma=6.0, column_sigma_px=0.05, depth_range_mm=gate)
+    # aimed beyond what the rig measures (t would be huge): refused, not used
+    with pytest.raises(ValueError, match=r"meet at 1000 mm, outside the depth gate"):
+        auto_threshold_mm(cal, t_sigma=6.0, column_sigma_px=0.05,
+                          depth_range_mm=(300.0, 800.0))
+    with pytest.raises(ValueError, match="no projector"):
+        auto_threshold_mm(_rig(), t_sigma=6.0, column_sigma_px=0.05, depth_range_mm=gate)
+
+
+def test_skew_axes_that_pass_far_apart_do_not_meet():
+    """Camera 2 toed in but also tilted 5 degrees: its axis passes camera 1's 76 mm
+    apart at 0.74 m, more than 5 % of the depth."""
+    cal = _rig()
+    T = make_transform(rotation_xyz_deg(-5.0, -np.degrees(np.arctan2(150, 1000)), 0),
+                       [150.0, 0, 0])
+    skew = Calibration({"cam1": cal["cam1"], "cam2": Device("cam2", 64, 48, cal["cam2"].K,
+                                                            cal["cam2"].dist, T)})
+    assert convergence_depth_mm(skew) is None
 
 
 def test_projection_into_camera_2_matches_the_camera_model():

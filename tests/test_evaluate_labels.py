@@ -27,7 +27,8 @@ H, W, K = 20, 24, 2
 PLANE_COLS = 12
 
 
-def write_crosscheck(path, *, scatter_rows=0, ntu=None, t_mode="fixed", capture="capture_a"):
+def write_crosscheck(path, *, scatter_rows=0, ntu=None, t_mode="fixed", capture="capture_a",
+                     t_mm=5.0):
     v, u = np.mgrid[0:H, 0:W].astype(np.float64)
     plane = u < PLANE_COLS
     scatter = ~plane & (v < scatter_rows)
@@ -38,7 +39,9 @@ def write_crosscheck(path, *, scatter_rows=0, ntu=None, t_mode="fixed", capture=
         point[where, 0, :2], point[where, 0, 2] = xy[where], z_mm
         amplitude[where, 0] = amplitude_dn
     trust = np.where(plane, TRUSTED1, np.where(scatter, UNTRUSTED2, 0)).astype(np.uint8)
-    attrs = {"t_mode": t_mode, "capture": capture, "t_mm": 5.0}
+    attrs = {"t_mode": t_mode, "capture": capture}
+    if t_mm is not None:  # the t the cross-check used (no calibration file here)
+        attrs["t_mm"] = t_mm
     if ntu is not None:
         attrs["ntu"] = ntu
     prov = provenance("crosscheck", {}, [])
@@ -192,6 +195,17 @@ def test_a_duplicate_label_is_one_line_exit_2(tmp_path, ref):
     assert_one_line_error(res, str(b), "label 'dive3' (from --label) is also that of",
                           str(a), "give each its own --label PATH=TEXT")
     assert not (tmp_path / "eval").exists()
+
+
+def test_an_auto_t_without_calibration_or_recorded_t_is_one_line_exit_2(tmp_path, ref):
+    """The demo rig's t_mm is auto; these inputs name no calibration: the evaluation's
+    tolerance falls back to the t the first input recorded, and without one says so."""
+    a = write_crosscheck(tmp_path / "a.h5", ntu=1.4, t_mm=7.0)
+    assert evaluate(tmp_path, ref, a).exit_code == 0
+    assert json.loads((tmp_path / "eval" / "metrics.json").read_text())["tolerance_mm"] == 7.0
+    b = write_crosscheck(tmp_path / "b.h5", ntu=1.4, t_mm=None)
+    res = evaluate(tmp_path / "b", ref, b)
+    assert_one_line_error(res, str(b), "t_mm is auto", "records no t", "give t_mm in mm")
 
 
 def test_the_same_recorded_ntu_twice_is_one_line_exit_2(tmp_path, ref):

@@ -219,3 +219,33 @@ def test_process_needs_both_cameras_and_says_so_first(demo, tmp_path):
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and "no cam2 stack" in lines[0] and "Traceback" not in res.output
     assert not out.exists()
+
+
+def test_auto_t_needs_converging_cameras_and_says_so(demo, tmp_path):
+    """t_mm auto with a calibration whose cameras look parallel: crosscheck and process
+    refuse in one line before writing anything; depth mode and --t-mm still run."""
+    import yaml
+
+    cal = yaml.safe_load(demo["cal"].read_text())
+    T = cal["devices"]["cam2"]["T_cam1_cam2"]
+    for i in range(3):  # the rotation of camera 2 -> identity: parallel optical axes
+        for j in range(3):
+            T[i][j] = 1.0 if i == j else 0.0
+    bad = tmp_path / "parallel.yaml"
+    bad.write_text(yaml.safe_dump(cal))
+    f = demo["files"]["1.4"]
+    for args in (["crosscheck", str(DEMO_RIG), str(f["dir"] / "points.h5"), str(bad),
+                  "-o", str(tmp_path / "cc.h5")],
+                 ["process", str(DEMO_RIG), str(f["capture"]), str(bad),
+                  "-o", str(tmp_path / "proc")]):
+        res = CliRunner().invoke(cli, ["-q"] + args, prog_name="turbid3d")
+        assert res.exit_code == 2, res.output
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and "t_mm is auto" in lines[0] and "do not meet" in lines[0]
+        assert "give t_mm in mm" in lines[0] and "Traceback" not in res.output
+    assert not (tmp_path / "cc.h5").exists() and not (tmp_path / "proc").exists()
+    for extra in (["--t-mode", "depth"], ["--t-mm", "7.5"]):
+        text = run("crosscheck", DEMO_RIG, f["dir"] / "points.h5", bad, "-o",
+                   tmp_path / "ok.h5", *extra)
+        assert "Trusted1" in text
+    assert "t = 7.50 mm (fixed" in text

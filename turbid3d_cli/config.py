@@ -71,6 +71,16 @@ class _Reader:
             self.fail(path, f"must be <= {hi}, got {value}")
         return int(value) if integer else float(value)
 
+    def number_or_auto(self, data, key, where, unit, hi=None):
+        """A positive number, or the string "auto" (also when the key is absent)."""
+        value = data.get(key, "auto")
+        if value == "auto":
+            return "auto"
+        if isinstance(value, str):
+            self.fail(_join(where, key), f"expected a number ({unit}) or auto, got {value!r}")
+            return "auto"
+        return self.number(data, key, where, lo=0, lo_open=True, hi=hi)
+
     def vector(self, data, key, where, n, default=_MISSING, *, lo=None, hi=None,
                lo_open=False, integer=False):
         path = _join(where, key)
@@ -377,9 +387,7 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
     p = r.section(top.get("processing"), "processing", {"scan", "triangulate", "crosscheck"})
     sc = r.section(p.get("scan"), "processing.scan", {"peaks", "threshold", "threshold_sigma",
                                                       "interpolator"})
-    thr = sc.get("threshold", "auto")
-    if thr != "auto":
-        thr = r.number(sc, "threshold", "processing.scan", lo=0, lo_open=True)
+    thr = r.number_or_auto(sc, "threshold", "processing.scan", "DN")
     scan = ScanConfig(
         peaks=r.number(sc, "peaks", "processing.scan", 2, lo=1, hi=4, integer=True),
         threshold=thr,
@@ -403,9 +411,7 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
         r.fail("processing.triangulate.depth_max_mm", "must be greater than depth_min_mm")
     cc = r.section(p.get("crosscheck"), "processing.crosscheck",
                    {"t_mm", "t_mode", "t_sigma", "neighbourhood_px"})
-    t_mm = cc.get("t_mm", "auto")
-    if t_mm != "auto":
-        t_mm = r.number(cc, "t_mm", "processing.crosscheck", lo=0, lo_open=True, hi=1000)
+    t_mm = r.number_or_auto(cc, "t_mm", "processing.crosscheck", "mm", hi=1000)
     cross = CrosscheckConfig(
         t_mm=t_mm,
         t_mode=r.choice(cc, "t_mode", "processing.crosscheck", ("fixed", "depth"), "fixed"),

@@ -280,10 +280,15 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
             "other_index": k2_of}
 
 
+#: the two cameras' axes "meet" if they pass closer than this fraction of the depth
+AXES_GAP_FRACTION = 0.05
+
+
 def convergence_depth_mm(cal) -> float | None:
     """Depth (z in camera 1's frame) where camera 1's and camera 2's optical axes pass
     closest: the distance a toed-in rig is aimed at. None if the axes do not converge in
-    front of both cameras (parallel within 0.1 degree, or crossing behind)."""
+    front of both cameras (parallel within 0.1 degree, crossing behind, or passing more
+    than AXES_GAP_FRACTION of that depth apart)."""
     c1, c2 = cal["cam1"].centre_cam1, cal["cam2"].centre_cam1
     a1 = cal["cam1"].T_cam1_dev[:3, 2]  # each camera's z axis in camera 1's frame
     a2 = cal["cam2"].T_cam1_dev[:3, 2]
@@ -298,24 +303,37 @@ def convergence_depth_mm(cal) -> float | None:
     r = (b * float(d @ a1) - float(d @ a2)) / den
     if s <= 0.0 or r <= 0.0:
         return None
-    return float(0.5 * ((c1 + s * a1) + (c2 + r * a2))[2])
+    p1, p2 = c1 + s * a1, c2 + r * a2
+    z = float(0.5 * (p1 + p2)[2])
+    if not z > 0.0 or np.linalg.norm(p1 - p2) > AXES_GAP_FRACTION * z:
+        return None
+    return z
 
 
-def auto_threshold_mm(cal, *, t_sigma, column_sigma_px):
+def auto_threshold_mm(cal, *, t_sigma, column_sigma_px, depth_range_mm):
     """The fixed Close/Far threshold t (mm) this rig's calibration implies.
 
     t is what ``t(Z)`` (``t_sigma x sqrt(s1^2 + s2^2)``) gives a pair of noise-free peaks
     at the rig's working distance Z_w: each camera's depth uncertainty is then only its
     column floor, ``s_i = Z_w^2 / (f_p B_i) x column_sigma_px``, with f_p the projector's
     focal length (columns) and B_i the camera-projector baseline. Z_w is where the two
-    cameras' optical axes converge (`convergence_depth_mm`). Unlike t(Z), t does not grow
-    for weak peaks, whose large predicted noise would let weak glow pass.
+    cameras' optical axes converge (`convergence_depth_mm`); it must lie in
+    `depth_range_mm`, the depths the rig measures. Unlike t(Z), t does not grow for weak
+    peaks, whose large predicted noise would let weak glow pass.
+
+    Raises ValueError (saying why) when there is no projector or no such Z_w.
     """
-    z = convergence_depth_mm(cal)
     proj = cal.projector
-    if z is None or proj is None:
-        raise ValueError("the cameras' optical axes do not converge in front of the rig, "
-                         "so there is no working distance to derive t from")
+    if proj is None:
+        raise ValueError("the calibration has no projector")
+    z = convergence_depth_mm(cal)
+    if z is None:
+        raise ValueError("the cameras' optical axes do not meet in front of the rig, so "
+                         "there is no working distance to derive t from")
+    lo, hi = depth_range_mm
+    if not lo <= z <= hi:
+        raise ValueError(f"the cameras' optical axes meet at {z:.0f} mm, outside the depth "
+                         f"gate [{lo:g}, {hi:g}] mm, so that is no working distance")
     f_p = float(proj.K[0, 0])
     var = 0.0
     for cam in ("cam1", "cam2"):

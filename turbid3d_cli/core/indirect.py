@@ -189,6 +189,8 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
     amp = np.ascontiguousarray(amplitude, np.float32)
     if u.ndim != 3 or u.shape != v.shape or u.shape != amp.shape:
         raise ValueError("`u`, `v` and `amplitude` must be (H, W, K) arrays of one shape")
+    if u.size >= 2 ** 31:  # flat candidate indices are int32
+        raise ValueError(f"{u.size} candidates: more than an int32 index can address")
     if not (tol_u > 0 and tol_v > 0 and ratio >= 1 and min_px >= 0):
         raise ValueError("tolerances must be positive, ratio >= 1, min_px >= 0")
     # the grid spans every candidate (a cyclic scan's columns go down to -0.5, a

@@ -140,7 +140,7 @@ class ArtifactWriter:
 # --------------------------------------------------------------------------- filters
 
 CHUNK_BYTES = 1 << 20  # ~1 MB chunks: many per dataset (parallel), few per call (overhead)
-DEFLATE_LEVEL = 1  # the fastest deflate; the data are mostly NaN or zero and shrink anyway
+DEFLATE_LEVEL = 1  # the fastest deflate (isal has levels 0-3 only); data shrink anyway
 _SHUFFLED = (h5py.h5z.FILTER_SHUFFLE, h5py.h5z.FILTER_DEFLATE)  # HDF5's order on write
 _PLAIN = (h5py.h5z.FILTER_DEFLATE,)
 

@@ -78,9 +78,14 @@ def run(rig_path, points_path, calibration_path, output,
     cc = rig.processing.crosscheck
     t_mode = options.t_mode or cc.t_mode
     t_sigma = options.t_sigma or cc.t_sigma
-    t_mm, t_rule = _threshold(options.t_mm or cc.t_mm, cal, t_sigma, calibration_path)
+    if t_mode == "fixed":
+        t_mm, t_rule = threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
+                                    t_sigma=t_sigma)
+    else:  # t(Z) per pair: no single t
+        t_mm, t_rule = float("nan"), "unused (t_mode depth: t(Z) per candidate pair)"
     radius = cc.neighbourhood_px if options.radius_px is None else options.radius_px
-    params = {"t_mode": t_mode, "t_mm": t_mm, "t_rule": t_rule, "t_sigma": t_sigma,
+    params = {"t_mode": t_mode, "t_mm": t_mm if t_mode == "fixed" else None,
+              "t_rule": t_rule, "t_sigma": t_sigma,
               "neighbourhood_px": radius, "fuse": options.fuse,
               "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
               "calibration": str(calibration_path), "rig": rig.name}
@@ -158,15 +163,22 @@ def run(rig_path, points_path, calibration_path, output,
                       f"{stem}_classes.png"]}
 
 
-def _threshold(t_mm, cal, t_sigma, calibration_path):
-    """(t in mm, how it was chosen): a number as given, or ``auto`` from the calibration."""
+def threshold_mm(rig, cal, calibration_path, *, t_mm=None, t_sigma=None):
+    """(t in mm, how it was chosen) for t_mode fixed: `t_mm`, else the rig's t_mm; a
+    number as it is, ``auto`` derived from the calibration
+    (`core.crosscheck.auto_threshold_mm`). InputError, in one line, if auto cannot be."""
+    cc = rig.processing.crosscheck
+    t_mm = cc.t_mm if t_mm is None else t_mm
     if t_mm != "auto":
         return float(t_mm), "fixed (rig config or --t-mm)"
+    t_sigma = cc.t_sigma if t_sigma is None else t_sigma
+    tri = rig.processing.triangulate
     try:
-        t = auto_threshold_mm(cal, t_sigma=t_sigma, column_sigma_px=COLUMN_SIGMA_FLOOR_PX)
+        t = auto_threshold_mm(cal, t_sigma=t_sigma, column_sigma_px=COLUMN_SIGMA_FLOOR_PX,
+                              depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm))
     except ValueError as exc:
-        raise InputError(f"{calibration_path}: processing.crosscheck.t_mm is auto, but {exc}; "
-                         f"give t_mm in mm in the rig config (or --t-mm)") from None
+        raise InputError(f"{calibration_path}: the rig's processing.crosscheck.t_mm is auto, "
+                         f"but {exc}; give t_mm in mm in {rig.source} (or --t-mm)") from None
     return t, (f"auto: {t_sigma} x the column floor ({COLUMN_SIGMA_FLOOR_PX} px) of both "
                f"cameras at the working distance {convergence_depth_mm(cal):.0f} mm")
 

@@ -51,12 +51,13 @@ from ..core.metrics import (EXCLUDED, POSITIVE, boundary_pixels, labels_from_ref
                             labels_from_truth,
                             plane_precision, planar_surfaces, rates, roc_curve,
                             statistical_outlier_filter, strongest_peak)
-from ..errors import InputError
+from ..errors import InputError, Turbid3dError
 from ..io.atomic import write_text
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, read_artifact
 from ..io.images import write_png
+from . import crosscheck
 from .common import QUIET, Reporter, provenance
 
 ROC_POINTS = 40
@@ -117,6 +118,28 @@ def _detectable(truth, ref, water, ref_water, threshold, cal):
     with np.errstate(invalid="ignore"):
         predicted = a_ref * np.exp(-(c - c_ref) * path_m)
         return np.nan_to_num(predicted, nan=0.0) >= threshold
+
+
+def _rig_tolerance(rig, run):
+    """The rig's t (mm), the evaluation's tolerance for depth jumps and wrong depths: the
+    same for every input however each was cross-checked. An `auto` t comes from the
+    calibration the first input names or, if that cannot be read (results moved to
+    another machine), from the t that input recorded."""
+    if rig.processing.crosscheck.t_mm != "auto":
+        return float(rig.processing.crosscheck.t_mm)
+    path = run["attrs"].get("calibration")
+    try:
+        cal = read_calibration(path) if path else None
+    except Turbid3dError:  # missing, moved or unreadable
+        cal = None
+    if cal is not None:
+        return crosscheck.threshold_mm(rig, cal, path)[0]
+    recorded = float(run["attrs"].get("t_mm", math.nan))
+    if math.isfinite(recorded):
+        return recorded
+    raise InputError(f"{run['path']}: the rig's processing.crosscheck.t_mm is auto, but the "
+                     f"calibration it was made with ({path}) cannot be read and it records "
+                     f"no t; give t_mm in mm in {rig.source}")
 
 
 def _tolerance(true_points, t_mm, cal):
@@ -226,12 +249,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
     runs = [_load(p) for p in crosscheck_paths]
     if not runs:
         raise InputError("evaluate needs at least one crosscheck artifact")
-    tol = rig.processing.crosscheck.t_mm
-    if tol == "auto":  # the t the (first) cross-check derived from its calibration
-        tol = float(runs[0]["attrs"].get("t_mm", math.nan))
-        if not math.isfinite(tol):
-            raise InputError(f"{runs[0]['path']}: records no t_mm, and the rig's t_mm is "
-                             f"auto; give t_mm in mm in {rig_path}")
+    tol = _rig_tolerance(rig, runs[0])
     ref = _load(reference) if reference else None
     ref_water = {}
     if ref is not None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from ..config import load_rig
 from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
@@ -32,6 +33,10 @@ def run(rig_path, capture_path, calibration_path, outdir,
     if missing or cal.projector is None:
         raise InputError(f"{calibration_path}: needs cam1, cam2 and the projector; it has "
                          f"{', '.join(sorted(cal.devices))}")
+    rig = load_rig(rig_path)
+    if (options.t_mode or rig.processing.crosscheck.t_mode) == "fixed":  # t_mm auto: now
+        crosscheck.threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
+                                t_sigma=options.t_sigma)
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     seconds = {}
