@@ -200,18 +200,7 @@ def test_process_writes_what_the_three_stages_write(demo, tmp_path):
 
 def test_process_needs_both_cameras_and_says_so_first(demo, tmp_path):
     """A capture with only cam1: one line naming the capture, before anything is written."""
-    import shutil
-
-    import yaml
-
-    src = demo["files"]["0"]["capture"]
-    cap = tmp_path / "cam1_only"
-    cap.mkdir()
-    shutil.copy(src / "cam1.tif", cap / "cam1.tif")
-    desc = yaml.safe_load((src / "capture.yaml").read_text())
-    del desc["cameras"]["cam2"]
-    desc.pop("truth", None)
-    (cap / "capture.yaml").write_text(yaml.safe_dump(desc))
+    cap = _cam1_only(demo, tmp_path / "cam1_only")
     out = tmp_path / "out"
     res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(cap),
                                    str(demo["cal"]), "-o", str(out)], prog_name="turbid3d")
@@ -249,3 +238,55 @@ def test_auto_t_needs_converging_cameras_and_says_so(demo, tmp_path):
                    tmp_path / "ok.h5", *extra)
         assert "Trusted1" in text
     assert "t = 7.50 mm (fixed" in text
+
+
+def _cam1_only(demo, folder):
+    """A copy of the clear-water capture without camera 2 (bad input for `process`)."""
+    import shutil
+
+    import yaml
+
+    src = demo["files"]["0"]["capture"]
+    folder.mkdir(parents=True)
+    shutil.copy(src / "cam1.tif", folder / "cam1.tif")
+    desc = yaml.safe_load((src / "capture.yaml").read_text())
+    del desc["cameras"]["cam2"]
+    desc.pop("truth", None)
+    (folder / "capture.yaml").write_text(yaml.safe_dump(desc))
+    return folder
+
+
+def test_process_runs_a_batch_and_skips_a_bad_capture(demo, tmp_path):
+    """Several captures: each into DIR/<folder name>, the same arrays as one at a time; a
+    capture with bad input gets its one line and the others still run (exit 2 at the end)."""
+    good = [demo["files"][n]["capture"] for n in ("0", "1.4")]
+    bad = _cam1_only(demo, tmp_path / "broken_scan")
+    out = tmp_path / "dive"
+    res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(good[0]), str(bad),
+                                   str(good[1]), str(demo["cal"]), "-o", str(out)],
+                             prog_name="turbid3d")
+    assert res.exit_code == 2, res.output
+    err = res.stderr.strip().splitlines()
+    assert len(err) == 2 and "no cam2 stack" in err[0] and str(bad) in err[0]
+    assert err[1].startswith("turbid3d: error: 1 of 3 captures failed") and str(bad) in err[1]
+    assert "Traceback" not in res.output
+    assert res.stdout.count("== ") == 2
+    assert not (out / "broken_scan").exists()
+    for cap, ntu in zip(good, ("0", "1.4")):
+        with read_artifact(out / cap.name / "crosscheck.h5", "crosscheck") as a, \
+                read_artifact(demo["files"][ntu]["dir"] / "crosscheck.h5", "crosscheck") as b:
+            for cam in ("cam1", "cam2"):
+                np.testing.assert_array_equal(a[f"{cam}/trust"], b[f"{cam}/trust"])
+        assert (out / cap.name / "crosscheck_trusted.ply").is_file()
+
+
+def test_process_refuses_a_batch_whose_folder_names_clash(demo, tmp_path):
+    a = _cam1_only(demo, tmp_path / "a" / "scan")
+    b = _cam1_only(demo, tmp_path / "b" / "scan")
+    out = tmp_path / "out"
+    res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(a), str(b),
+                                   str(demo["cal"]), "-o", str(out)], prog_name="turbid3d")
+    assert res.exit_code == 2
+    lines = res.output.strip().splitlines()
+    assert len(lines) == 1 and "folder name 'scan'" in lines[0] and "rename one" in lines[0]
+    assert not out.exists()

@@ -1,4 +1,4 @@
-"""`process`: scan -> triangulate -> crosscheck of one capture in one process.
+"""`process`: scan -> triangulate -> crosscheck of one or many captures in one process.
 
 Writes exactly what the three stages write (each artifact with its own stage's
 provenance, so any stage can still be rerun on its own from them); it only saves the
@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from ..config import load_rig
-from ..errors import InputError
+from ..errors import InputError, Turbid3dError
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from . import crosscheck, scan, triangulate
@@ -28,15 +28,7 @@ def run(rig_path, capture_path, calibration_path, outdir,
         raise InputError(f"{capture.folder}: has no {' or '.join(missing)} stack; process "
                          f"cross-checks cam1 against cam2 (scan and triangulate one camera "
                          f"with the stage commands)")
-    cal = read_calibration(calibration_path)
-    missing = [c for c in ("cam1", "cam2") if c not in cal.devices]
-    if missing or cal.projector is None:
-        raise InputError(f"{calibration_path}: needs cam1, cam2 and the projector; it has "
-                         f"{', '.join(sorted(cal.devices))}")
-    rig = load_rig(rig_path)
-    if (options.t_mode or rig.processing.crosscheck.t_mode) == "fixed":  # t_mm auto: now
-        crosscheck.threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
-                                t_sigma=options.t_sigma)
+    check_calibration(rig_path, calibration_path, options)
     out = Path(outdir)
     out.mkdir(parents=True, exist_ok=True)
     seconds = {}
@@ -51,3 +43,61 @@ def run(rig_path, capture_path, calibration_path, outdir,
     t3 = time.perf_counter()
     seconds.update(scan=t1 - t0, triangulate=t2 - t1, crosscheck=t3 - t2, total=t3 - t0)
     return {"scan": s_scan, "triangulate": s_tri, "crosscheck": s_cc, "seconds": seconds}
+
+
+def check_calibration(rig_path, calibration_path, options):
+    """What the cross-check will need of the calibration, checked before any scanning."""
+    cal = read_calibration(calibration_path)
+    missing = [c for c in ("cam1", "cam2") if c not in cal.devices]
+    if missing or cal.projector is None:
+        raise InputError(f"{calibration_path}: needs cam1, cam2 and the projector; it has "
+                         f"{', '.join(sorted(cal.devices))}")
+    rig = load_rig(rig_path)
+    if (options.t_mode or rig.processing.crosscheck.t_mode) == "fixed":  # t_mm auto: now
+        crosscheck.threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
+                                t_sigma=options.t_sigma)
+
+
+def _folder_name(capture):
+    p = Path(capture).resolve()
+    return (p if p.is_dir() else p.parent).name  # a folder, or its capture.yaml
+
+
+def output_dirs(capture_paths, outdir):
+    """Where each capture's artifacts go: OUTDIR itself for one capture, OUTDIR/<capture
+    folder name> for several (names must then differ)."""
+    out = Path(outdir)
+    if len(capture_paths) == 1:
+        return [out]
+    names = {}
+    for c in capture_paths:
+        name = _folder_name(c)
+        if name in names:
+            raise InputError(f"{c}: has the folder name {name!r} of {names[name]} too, and each "
+                             f"capture of a batch goes to {out}/<folder name>; rename one, or "
+                             f"process them one at a time")
+        names[name] = c
+    return [out / _folder_name(c) for c in capture_paths]
+
+
+def run_batch(rig_path, capture_paths, calibration_path, outdir,
+              options: crosscheck.CrosscheckOptions = crosscheck.CrosscheckOptions(),
+              reporter: Reporter = QUIET, on_done=None):
+    """`run` for every capture, in one process (numba's compiled kernels load once). A
+    capture that fails with an expected error (bad input) is reported and skipped; the
+    others still run. `on_done(capture, outdir, summary or None, error or None)` is called
+    after each. Returns the list of (capture, error) that failed."""
+    outs = output_dirs(capture_paths, outdir)
+    check_calibration(rig_path, calibration_path, options)  # shared: fail once, up front
+    failed = []
+    for cap, out in zip(capture_paths, outs):
+        try:
+            summary = run(rig_path, cap, calibration_path, out, options, reporter=reporter)
+        except Turbid3dError as exc:
+            failed.append((cap, exc))
+            if on_done:
+                on_done(cap, out, None, exc)
+            continue
+        if on_done:
+            on_done(cap, out, summary, None)
+    return failed
