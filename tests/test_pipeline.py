@@ -206,7 +206,7 @@ def test_process_needs_both_cameras_and_says_so_first(demo, tmp_path):
                                    str(demo["cal"]), "-o", str(out)], prog_name="turbid3d")
     assert res.exit_code == 2
     lines = res.output.strip().splitlines()
-    assert len(lines) == 1 and "no cam2 stack" in lines[0] and "Traceback" not in res.output
+    assert len(lines) == 1 and "no cam2 stack" in lines[0] and _no_exception(res)
     assert not out.exists()
 
 
@@ -231,7 +231,7 @@ def test_auto_t_needs_converging_cameras_and_says_so(demo, tmp_path):
         assert res.exit_code == 2, res.output
         lines = res.output.strip().splitlines()
         assert len(lines) == 1 and "t_mm is auto" in lines[0] and "do not meet" in lines[0]
-        assert "give t_mm in mm" in lines[0] and "Traceback" not in res.output
+        assert "give t_mm in mm" in lines[0] and _no_exception(res)
     assert not (tmp_path / "cc.h5").exists() and not (tmp_path / "proc").exists()
     for extra in (["--t-mode", "depth"], ["--t-mm", "7.5"]):
         text = run("crosscheck", DEMO_RIG, f["dir"] / "points.h5", bad, "-o",
@@ -242,36 +242,72 @@ def test_auto_t_needs_converging_cameras_and_says_so(demo, tmp_path):
 
 def _cam1_only(demo, folder):
     """A copy of the clear-water capture without camera 2 (bad input for `process`)."""
-    import shutil
+    desc = _linked_capture(demo, folder)
+    del desc["cameras"]["cam2"]
+    _write_desc(folder, desc)
+    return folder
 
+
+def _linked_capture(demo, folder, ntu="0"):
+    """A new capture folder whose stacks link to a simulated capture's; returns its
+    description (not yet written, unless unchanged is wanted: `_write_desc`)."""
     import yaml
 
-    src = demo["files"]["0"]["capture"]
+    src = demo["files"][ntu]["capture"]
     folder.mkdir(parents=True)
-    shutil.copy(src / "cam1.tif", folder / "cam1.tif")
+    for cam in ("cam1", "cam2"):
+        (folder / f"{cam}.tif").symlink_to(src / f"{cam}.tif")
     desc = yaml.safe_load((src / "capture.yaml").read_text())
-    del desc["cameras"]["cam2"]
     desc.pop("truth", None)
+    return desc
+
+
+def _write_desc(folder, desc):
+    import yaml
+
     (folder / "capture.yaml").write_text(yaml.safe_dump(desc))
-    return folder
+
+
+def _no_exception(res):
+    """Nothing escaped the command but its exit (CliRunner keeps the exception)."""
+    return res.exception is None or isinstance(res.exception, SystemExit)
 
 
 def test_process_runs_a_batch_and_skips_a_bad_capture(demo, tmp_path):
     """Several captures: each into DIR/<folder name>, the same arrays as one at a time; a
-    capture with bad input gets its one line and the others still run (exit 2 at the end)."""
+    capture with bad input gets its one line and the others still run (exit 2 at the
+    end). One that fails after its folder exists (camera 2's stack is short, found after
+    camera 1 is scanned) leaves none of its artifacts: neither new ones nor those of an
+    earlier run."""
+    from turbid3d_cli.io.stacks import StackReader, write_stack
+    from turbid3d_cli.stages.process import OUTPUTS
+
     good = [demo["files"][n]["capture"] for n in ("0", "1.4")]
     bad = _cam1_only(demo, tmp_path / "broken_scan")
+    short = tmp_path / "short_scan"
+    desc = _linked_capture(demo, short)
+    (short / "cam2.tif").unlink()
+    with StackReader(demo["files"]["0"]["capture"] / "cam2.tif") as r:
+        frames = [r.frame(i) for i in range(len(r) - 1)]
+    write_stack(short / "cam2.tif", iter(frames), count=len(frames), height=frames[0].shape[0],
+                width=frames[0].shape[1])
+    _write_desc(short, desc)
     out = tmp_path / "dive"
+    (out / "short_scan").mkdir(parents=True)
+    (out / "short_scan" / "crosscheck.h5").write_text("an earlier run's result")
     res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(good[0]), str(bad),
-                                   str(good[1]), str(demo["cal"]), "-o", str(out)],
+                                   str(short), str(good[1]), str(demo["cal"]), "-o", str(out)],
                              prog_name="turbid3d")
     assert res.exit_code == 2, res.output
     err = res.stderr.strip().splitlines()
-    assert len(err) == 2 and "no cam2 stack" in err[0] and str(bad) in err[0]
-    assert err[1].startswith("turbid3d: error: 1 of 3 captures failed") and str(bad) in err[1]
-    assert "Traceback" not in res.output
+    assert len(err) == 3 and _no_exception(res), res.stderr
+    assert "no cam2 stack" in err[0] and str(bad) in err[0]
+    assert "short_scan" in err[1] and "frames" in err[1]
+    assert err[2].startswith("turbid3d: error: 2 of 4 captures failed")
+    assert str(bad) in err[2] and str(short) in err[2]
     assert res.stdout.count("== ") == 2
     assert not (out / "broken_scan").exists()
+    assert not any((out / "short_scan" / name).exists() for name in OUTPUTS)
     for cap, ntu in zip(good, ("0", "1.4")):
         with read_artifact(out / cap.name / "crosscheck.h5", "crosscheck") as a, \
                 read_artifact(demo["files"][ntu]["dir"] / "crosscheck.h5", "crosscheck") as b:
@@ -280,13 +316,47 @@ def test_process_runs_a_batch_and_skips_a_bad_capture(demo, tmp_path):
         assert (out / cap.name / "crosscheck_trusted.ply").is_file()
 
 
+def test_process_each_and_verbose_batches(demo, tmp_path):
+    """--each puts even one capture into DIR/<folder name> (a glob that matched one); with
+    -v a failing capture's traceback is shown and the batch goes on."""
+    good = demo["files"]["1.4"]["capture"]
+    out = tmp_path / "one"
+    text = run("process", DEMO_RIG, good, demo["cal"], "-o", out, "--each")
+    assert (out / good.name / "crosscheck.h5").is_file() and "1 of 1 captures" in text
+    bad = _cam1_only(demo, tmp_path / "broken_scan")
+    res = CliRunner().invoke(cli, ["-v", "process", str(DEMO_RIG), str(bad), str(good),
+                                   str(demo["cal"]), "-o", str(tmp_path / "v")],
+                             prog_name="turbid3d")
+    assert "Traceback" in res.stderr and "no cam2 stack" in res.stderr
+    assert (tmp_path / "v" / good.name / "crosscheck.h5").is_file()
+
+
 def test_process_refuses_a_batch_whose_folder_names_clash(demo, tmp_path):
-    a = _cam1_only(demo, tmp_path / "a" / "scan")
-    b = _cam1_only(demo, tmp_path / "b" / "scan")
+    """Two good captures in folders of one name, or one capture given twice: one line,
+    before anything is scanned or written."""
+    a = _linked_capture(demo, tmp_path / "a" / "scan")
+    _write_desc(tmp_path / "a" / "scan", a)
+    b = _linked_capture(demo, tmp_path / "b" / "scan", ntu="1.4")
+    _write_desc(tmp_path / "b" / "scan", b)
     out = tmp_path / "out"
-    res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(a), str(b),
-                                   str(demo["cal"]), "-o", str(out)], prog_name="turbid3d")
-    assert res.exit_code == 2
+    for caps, why in (([tmp_path / "a" / "scan", tmp_path / "b" / "scan"],
+                       "folder name 'scan'"),
+                      ([tmp_path / "a" / "scan", tmp_path / "a" / "scan"], "given twice")):
+        res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), *map(str, caps),
+                                       str(demo["cal"]), "-o", str(out)], prog_name="turbid3d")
+        assert res.exit_code == 2 and _no_exception(res)
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and why in lines[0], res.output
+        assert not out.exists()
+
+
+def test_process_says_when_the_calibration_is_missing(demo, tmp_path):
+    """The last argument is a capture's capture.yaml (the calibration forgotten)."""
+    caps = [demo["files"][n]["capture"] for n in ("0", "1.4")]
+    res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(caps[0]),
+                                   str(caps[1] / "capture.yaml"), "-o", str(tmp_path / "o")],
+                             prog_name="turbid3d")
+    assert res.exit_code == 2 and _no_exception(res)
     lines = res.output.strip().splitlines()
-    assert len(lines) == 1 and "folder name 'scan'" in lines[0] and "rename one" in lines[0]
-    assert not out.exists()
+    assert len(lines) == 1 and "not a calibration file" in lines[0]
+    assert "capture description" in lines[0]

@@ -11,6 +11,7 @@ import click
 
 from .. import __version__
 from ..errors import Turbid3dError
+from .options import echo_error
 
 #: subcommand name -> module in this package (imported lazily, so --help stays fast)
 COMMANDS = {
@@ -65,7 +66,7 @@ class _Failure(click.ClickException):
         self.exit_code = code
 
     def show(self, file=None):
-        click.echo(f"turbid3d: error: {self.format_message()}", err=True)
+        echo_error(self.format_message())
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})

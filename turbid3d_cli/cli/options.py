@@ -7,6 +7,11 @@ import click
 from ..stages.common import Reporter
 
 
+def echo_error(message):
+    """The one line every expected failure gets on stderr."""
+    click.echo(f"turbid3d: error: {message}", err=True)
+
+
 def reporter(ctx) -> Reporter:
     obj = ctx.find_root().obj or {}
     return Reporter(quiet=obj.get("quiet", False), verbose=obj.get("verbose", False))

@@ -1,11 +1,14 @@
 """`turbid3d process RIG CAPTURE... CALIBRATION -o DIR`: scan, triangulate, crosscheck."""
 
+import traceback
+from pathlib import Path
+
 import click
 
 from . import crosscheck as crosscheck_cli
 from . import scan as scan_cli
 from . import triangulate as triangulate_cli
-from .options import output_dir_option, reporter, rig_argument
+from .options import echo_error, output_dir_option, reporter, rig_argument
 
 
 @click.command("process")
@@ -14,40 +17,50 @@ from .options import output_dir_option, reporter, rig_argument
                 type=click.Path(exists=True))
 @click.argument("calibration", type=click.Path(exists=True, dir_okay=False))
 @output_dir_option
+@click.option("--each", is_flag=True,
+              help="Write every capture into DIR/<capture folder name>, also when there "
+                   "is only one (a shell glob may match one).")
 @crosscheck_cli.crosscheck_options
 @click.pass_context
-def command(ctx, rig, captures, calibration, output, t_mode, t_mm, radius, fuse):
+def command(ctx, rig, captures, calibration, output, each, t_mode, t_mm, radius, fuse):
     """scan -> triangulate -> crosscheck of line-sweep captures in one process: the same
     artifacts as the three commands (peaks.h5, points.h5, crosscheck.h5 and the
     crosscheck's PLYs and class map, each with its own provenance), without starting
-    Python three times per capture. One capture writes into DIR; several (a dive) write
-    into DIR/<capture folder name> each, and a capture with bad input is reported in one
-    line and skipped while the others run (exit status 2 at the end). The rig's
-    processing settings apply to every stage."""
+    Python three times per capture. One capture writes into DIR; several (a dive), or
+    --each, write into DIR/<capture folder name> each, and a capture with bad input is
+    reported in one line and skipped while the others run (exit status 2 at the end). A
+    capture that fails leaves none of its artifacts, old or new. The rig's processing
+    settings apply to every stage."""
     from ..errors import InputError
     from ..stages import process
 
-    batch = len(captures) > 1
+    options = crosscheck_cli.options_of(t_mode, t_mm, radius, fuse)
+    if len(captures) == 1 and not each:  # its error is the command's, as for every command
+        _echo(process.run(rig, captures[0], calibration, output, options,
+                          reporter=reporter(ctx)))
+        return
+    verbose = bool((ctx.find_root().obj or {}).get("verbose"))
 
     def done(cap, out, s, error):
-        if error is not None:
-            click.echo(f"turbid3d: error: {error}", err=True)
-            return
-        if batch:
+        if error is None:
             click.echo(f"== {cap} -> {out}")
-        scan_cli.echo_summary(s["scan"])
-        triangulate_cli.echo_summary(s["triangulate"])
-        crosscheck_cli.echo_summary(s["crosscheck"])
-        sec = s["seconds"]
-        click.echo("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in sec.items()))
+            _echo(s)
+            return
+        if verbose:
+            traceback.print_exception(error)
+        msg = str(error)
+        echo_error(msg if Path(cap).name in msg else f"{cap}: {msg}")
 
-    options = crosscheck_cli.options_of(t_mode, t_mm, radius, fuse)
-    if not batch:  # one capture: its error is the command's, as for every command
-        done(captures[0], output, process.run(rig, captures[0], calibration, output, options,
-                                              reporter=reporter(ctx)), None)
-        return
     failed = process.run_batch(rig, list(captures), calibration, output, options,
-                               reporter=reporter(ctx), on_done=done)
+                               reporter=reporter(ctx), on_done=done, each=True)
     if failed:
         raise InputError(f"{len(failed)} of {len(captures)} captures failed (each reported "
                          f"above): " + ", ".join(str(c) for c, _ in failed))
+    click.echo(f"{len(captures)} of {len(captures)} captures -> {output}")
+
+
+def _echo(s):
+    scan_cli.echo_summary(s["scan"])
+    triangulate_cli.echo_summary(s["triangulate"])
+    crosscheck_cli.echo_summary(s["crosscheck"])
+    click.echo("seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in s["seconds"].items()))

@@ -3,7 +3,11 @@
 Writes exactly what the three stages write (each artifact with its own stage's
 provenance, so any stage can still be rerun on its own from them); it only saves the
 interpreter start and numba's cache load of two processes (~0.8 s each at full
-resolution).
+resolution), once per batch of captures.
+
+A capture's artifacts are one set: a run that fails part-way removes what it wrote and
+what an earlier run left beside it (`OUTPUTS`), so no mix of new and old artifacts, and
+no old set, looks like this run's result; a folder it created is removed again.
 """
 
 from __future__ import annotations
@@ -18,31 +22,50 @@ from ..io.capture import read_capture
 from . import crosscheck, scan, triangulate
 from .common import QUIET, Reporter
 
+#: what `run` writes into a capture's output folder
+OUTPUTS = ("peaks.h5", "points.h5", "crosscheck.h5", "crosscheck_trusted.ply",
+           "crosscheck_classes.ply", "crosscheck_classes.png")
+
 
 def run(rig_path, capture_path, calibration_path, outdir,
         options: crosscheck.CrosscheckOptions = crosscheck.CrosscheckOptions(),
-        reporter: Reporter = QUIET) -> dict:
+        reporter: Reporter = QUIET, *, check=True) -> dict:
+    """scan -> triangulate -> crosscheck of one capture into `outdir` (`check=False`: the
+    caller already ran `check_calibration`)."""
     capture = read_capture(capture_path)
     missing = [c for c in ("cam1", "cam2") if c not in capture.stacks]
     if missing:
         raise InputError(f"{capture.folder}: has no {' or '.join(missing)} stack; process "
                          f"cross-checks cam1 against cam2 (scan and triangulate one camera "
                          f"with the stage commands)")
-    check_calibration(rig_path, calibration_path, options)
+    if check:
+        check_calibration(rig_path, calibration_path, options)
     out = Path(outdir)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     seconds = {}
-    t0 = time.perf_counter()
-    s_scan = scan.run(rig_path, capture_path, out / "peaks.h5", reporter=reporter)
-    t1 = time.perf_counter()
-    s_tri = triangulate.run(rig_path, out / "peaks.h5", calibration_path, out / "points.h5",
-                            reporter=reporter)
-    t2 = time.perf_counter()
-    s_cc = crosscheck.run(rig_path, out / "points.h5", calibration_path,
-                          out / "crosscheck.h5", options, reporter=reporter)
-    t3 = time.perf_counter()
+    try:
+        t0 = time.perf_counter()
+        s_scan = scan.run(rig_path, capture_path, out / "peaks.h5", reporter=reporter)
+        t1 = time.perf_counter()
+        s_tri = triangulate.run(rig_path, out / "peaks.h5", calibration_path,
+                                out / "points.h5", reporter=reporter)
+        t2 = time.perf_counter()
+        s_cc = crosscheck.run(rig_path, out / "points.h5", calibration_path,
+                              out / "crosscheck.h5", options, reporter=reporter)
+        t3 = time.perf_counter()
+    except BaseException:  # bad input, a bug or Ctrl-C: leave no set that looks current
+        _discard(out, created)
+        raise
     seconds.update(scan=t1 - t0, triangulate=t2 - t1, crosscheck=t3 - t2, total=t3 - t0)
     return {"scan": s_scan, "triangulate": s_tri, "crosscheck": s_cc, "seconds": seconds}
+
+
+def _discard(out, created):
+    for name in OUTPUTS:
+        (out / name).unlink(missing_ok=True)
+    if created and not any(out.iterdir()):
+        out.rmdir()
 
 
 def check_calibration(rig_path, calibration_path, options):
@@ -63,41 +86,50 @@ def _folder_name(capture):
     return (p if p.is_dir() else p.parent).name  # a folder, or its capture.yaml
 
 
-def output_dirs(capture_paths, outdir):
-    """Where each capture's artifacts go: OUTDIR itself for one capture, OUTDIR/<capture
-    folder name> for several (names must then differ)."""
+def output_dirs(capture_paths, outdir, *, each=False):
+    """Where each capture's artifacts go: OUTDIR itself for one capture (unless `each`),
+    OUTDIR/<capture folder name> for several (names must then differ)."""
     out = Path(outdir)
-    if len(capture_paths) == 1:
+    if len(capture_paths) == 1 and not each:
         return [out]
-    names = {}
+    seen = {}
     for c in capture_paths:
         name = _folder_name(c)
-        if name in names:
-            raise InputError(f"{c}: has the folder name {name!r} of {names[name]} too, and each "
+        if name in seen:
+            same = Path(seen[name]).resolve() == Path(c).resolve()
+            raise InputError(f"{c}: " + ("given twice" if same else
+                             f"has the folder name {name!r} of {seen[name]} too, and each "
                              f"capture of a batch goes to {out}/<folder name>; rename one, or "
-                             f"process them one at a time")
-        names[name] = c
-    return [out / _folder_name(c) for c in capture_paths]
+                             f"process them one at a time"))
+        seen[name] = c
+    return [out / name for name in seen]
 
 
 def run_batch(rig_path, capture_paths, calibration_path, outdir,
               options: crosscheck.CrosscheckOptions = crosscheck.CrosscheckOptions(),
-              reporter: Reporter = QUIET, on_done=None):
-    """`run` for every capture, in one process (numba's compiled kernels load once). A
-    capture that fails with an expected error (bad input) is reported and skipped; the
-    others still run. `on_done(capture, outdir, summary or None, error or None)` is called
-    after each. Returns the list of (capture, error) that failed."""
-    outs = output_dirs(capture_paths, outdir)
+              reporter: Reporter = QUIET, on_done=None, each=True):
+    """`run` for every capture, in one process (numba's compiled kernels load once), each
+    into OUTDIR/<folder name> (`output_dirs`). A capture that fails with an expected
+    error (bad input) is reported and skipped; the others still run. A bug stops the
+    batch, naming the capture. `on_done(capture, outdir, summary or None, error or
+    None)` is called after each. Returns the list of (capture, error) that failed."""
+    outs = output_dirs(capture_paths, outdir, each=each)
     check_calibration(rig_path, calibration_path, options)  # shared: fail once, up front
     failed = []
-    for cap, out in zip(capture_paths, outs):
+    for i, (cap, out) in enumerate(zip(capture_paths, outs)):
         try:
-            summary = run(rig_path, cap, calibration_path, out, options, reporter=reporter)
+            summary = run(rig_path, cap, calibration_path, out, options, reporter=reporter,
+                          check=False)
         except Turbid3dError as exc:
             failed.append((cap, exc))
             if on_done:
                 on_done(cap, out, None, exc)
             continue
+        except Exception as exc:  # a bug: stop, and say where the batch got to
+            raise RuntimeError(
+                f"while processing {cap} (capture {i + 1} of {len(outs)}; "
+                f"{i - len(failed)} done, {len(outs) - i - 1} not started): "
+                f"{type(exc).__name__}: {exc}") from exc
         if on_done:
             on_done(cap, out, summary, None)
     return failed
