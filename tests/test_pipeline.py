@@ -360,3 +360,26 @@ def test_process_says_when_the_calibration_is_missing(demo, tmp_path):
     lines = res.output.strip().splitlines()
     assert len(lines) == 1 and "not a calibration file" in lines[0]
     assert "capture description" in lines[0]
+
+
+def test_a_truncated_stack_is_one_line(demo, tmp_path):
+    """A stack cut short (an interrupted copy): one line that says so, and none of
+    tifffile's own complaints about the damaged file unless -v."""
+    cap = tmp_path / "cut_scan"
+    desc = _linked_capture(demo, cap)
+    (cap / "cam2.tif").unlink()
+    whole = (demo["files"]["0"]["capture"] / "cam2.tif").read_bytes()
+    (cap / "cam2.tif").write_bytes(whole[:len(whole) // 2])
+    _write_desc(cap, desc)
+    import subprocess
+    import sys
+
+    # a real process: logging goes to the real stderr (pytest captures it in-process)
+    res = subprocess.run([sys.executable, "-m", "turbid3d_cli.cli.main", "-q", "scan",
+                          str(DEMO_RIG), str(cap), "-o", str(tmp_path / "peaks.h5")],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cam2.tif" in lines[0] and "cut short" in lines[0], res.stderr
+    assert lines[0].startswith("turbid3d: error: ") and not res.stdout
+    assert not (tmp_path / "peaks.h5").exists()

@@ -86,6 +86,9 @@ def cli(ctx, verbose, quiet):
     ctx.obj["quiet"] = quiet
     logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,
                         stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
+    # tifffile logs what it finds wrong in a damaged file (several lines per page) before
+    # the reader turns it into one error line of ours; its detail is for -v
+    logging.getLogger("tifffile").setLevel(logging.DEBUG if verbose else logging.CRITICAL)
 
 
 def main():

@@ -51,9 +51,11 @@ class Capture:
         reader = StackReader(self.stacks[camera])
         if len(reader) != len(self.sequence):
             reader.close()
+            hint = (" (a stack cut short, e.g. by an interrupted copy?)"
+                    if len(reader) < len(self.sequence) else "")
             raise InputError(f"{self.stacks[camera]}: {len(reader)} frames, but the "
                              f"{self.sequence.kind} sequence in {self.folder / CAPTURE_FILE} "
-                             f"has {len(self.sequence)}")
+                             f"has {len(self.sequence)}{hint}")
         return reader
 
 
