@@ -93,6 +93,23 @@ def test_expected_failures_are_one_line_with_exit_code_2(tmp_path, monkeypatch):
                              "sequence has 34\n")
 
 
+def test_a_full_disk_is_one_line_saying_what_to_do(tmp_path, monkeypatch):
+    import errno
+
+    from turbid3d_cli.stages import patterns
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", "out/peaks.h5")
+
+    monkeypatch.setattr(patterns, "run", full)
+    result = run("patterns", str(DEMO_RIG), "-o", str(tmp_path / "o"))
+    assert result.exit_code == 2 and result.stdout == ""
+    assert result.stderr == ("turbid3d: error: out/peaks.h5: No space left on device; free "
+                             "some space or write the output elsewhere (-o)\n")
+    verbose = run("-v", "patterns", str(DEMO_RIG), "-o", str(tmp_path / "o"))
+    assert isinstance(verbose.exception, OSError)
+
+
 def test_a_bug_is_one_line_with_exit_code_1_unless_verbose(tmp_path, monkeypatch):
     from turbid3d_cli.stages import patterns
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import importlib
 import logging
 import os
@@ -24,6 +25,17 @@ COMMANDS = {
     "crosscheck": "crosscheck",
     "process": "process",
     "evaluate": "evaluate",
+}
+
+
+#: errno -> what to do, for the failures of the machine rather than of turbid3d
+_SYSTEM_ERRORS = {
+    errno.ENOSPC: "free some space or write the output elsewhere (-o)",
+    errno.EDQUOT: "free some space or write the output elsewhere (-o)",
+    errno.EACCES: "check the permissions, or write the output elsewhere (-o)",
+    errno.EPERM: "check the permissions, or write the output elsewhere (-o)",
+    errno.EROFS: "the file system is read-only: write the output elsewhere (-o)",
+    errno.EIO: "the disk reported an I/O error: check the drive and copy the data again",
 }
 
 
@@ -53,6 +65,12 @@ class _Group(click.Group):
         except BrokenPipeError:  # `turbid3d ... | head`: the reader left; not an error of ours
             sys.stdout = open(os.devnull, "w")
             raise click.exceptions.Exit(141) from None
+        except OSError as exc:  # the disk or the file system said no: not a bug of ours
+            hint = _SYSTEM_ERRORS.get(exc.errno)
+            if hint is None or (ctx.obj and ctx.obj.get("verbose")):
+                raise
+            where = f"{exc.filename}: " if exc.filename else ""
+            raise _Failure(f"{where}{exc.strerror or exc}; {hint}", 2) from None
         except Exception as exc:  # a bug: say so in one line unless -v asks for more
             if ctx.obj and ctx.obj.get("verbose"):
                 raise

@@ -125,6 +125,8 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
             if on_done:
                 on_done(cap, out, None, exc)
             continue
+        except OSError:  # the machine (a full disk, permissions): stop; its path says where
+            raise
         except Exception as exc:  # a bug: stop, and say where the batch got to
             raise RuntimeError(
                 f"while processing {cap} (capture {i + 1} of {len(outs)}; "
