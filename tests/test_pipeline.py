@@ -383,3 +383,24 @@ def test_a_truncated_stack_is_one_line(demo, tmp_path):
     assert len(lines) == 1 and "cam2.tif" in lines[0] and "cut short" in lines[0], res.stderr
     assert lines[0].startswith("turbid3d: error: ") and not res.stdout
     assert not (tmp_path / "peaks.h5").exists()
+
+
+def test_artifacts_of_another_rig_are_one_line(demo, tmp_path):
+    """Peaks or points of the demo rig (320 x 240) with the paper rig's calibration
+    (1440 x 1080): triangulate and crosscheck each say so, write nothing."""
+    from turbid3d_cli.config import load_rig
+    from turbid3d_cli.core.rig import nominal_calibration
+    from turbid3d_cli.io.calibration import write_calibration
+
+    paper = DEMO_RIG.parent / "rig_paper.yaml"
+    cal = tmp_path / "paper_cal.yaml"
+    write_calibration(cal, nominal_calibration(load_rig(paper)))
+    d = demo["files"]["1.4"]["dir"]
+    for stage, src in (("triangulate", "peaks.h5"), ("crosscheck", "points.h5")):
+        out = tmp_path / f"{stage}.h5"
+        res = CliRunner().invoke(cli, ["-q", stage, str(paper), str(d / src), str(cal), "-o",
+                                       str(out)], prog_name="turbid3d")
+        assert res.exit_code == 2 and _no_exception(res), res.output
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and "(240, 320) but the calibrated camera" in lines[0]
+        assert str(d / src) in lines[0] and not out.exists()

@@ -1,4 +1,5 @@
-"""What every stage shares: provenance records, checksums, progress reporting."""
+"""What every stage shares: provenance records, checksums, progress reporting, and the
+check that an artifact fits the calibration."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..config import to_plain
+from ..errors import InputError
 
 _CHUNK = 8 << 20
 
@@ -97,6 +99,16 @@ def provenance(stage: str, parameters, inputs) -> dict:
         "parameters": json.loads(json.dumps(to_plain(parameters), default=str)),
         "inputs": describe_inputs(inputs),
     }
+
+
+def check_image_size(path, camera, what, shape, cal, calibration_path):
+    """InputError unless per-pixel arrays of `shape` (H, W, ...) fit the calibrated camera:
+    an artifact made with another rig or calibration."""
+    dev = cal[camera]
+    if tuple(shape[:2]) != (dev.height, dev.width):
+        raise InputError(f"{path}: {camera} {what} are {tuple(shape[:2])} but the calibrated "
+                         f"camera in {calibration_path} is {(dev.height, dev.width)}; use the "
+                         f"calibration of the rig that captured them")
 
 
 class Reporter:

@@ -40,7 +40,7 @@ from ..io.hdf5 import ArtifactWriter, read_artifact
 from ..io.images import write_png
 from ..io.ply import write_ply
 from ..models import Sequence
-from .common import QUIET, Reporter, provenance
+from .common import QUIET, Reporter, check_image_size, provenance
 
 COLUMN_SIGMA_FLOOR_PX = 0.05  # projector px: interpolation bias + calibration floor
 
@@ -102,6 +102,8 @@ def run(rig_path, points_path, calibration_path, output,
             if cam not in cal.devices:
                 raise InputError(f"{calibration_path}: has no camera {cam!r}")
             data[cam] = {k: pts[f"{cam}/{k}"] for k in ("point", "amplitude", "width")}
+            check_image_size(points_path, cam, "points", data[cam]["point"].shape, cal,
+                             calibration_path)
             # older artifacts have no indirect-light test: nothing is explained
             data[cam]["indirect"] = (pts[f"{cam}/explained_by"] >= 0
                                      if f"{cam}/explained_by" in pts.file else None)

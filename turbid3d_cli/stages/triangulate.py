@@ -26,7 +26,7 @@ from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, read_artifact
 from ..io.ply import write_ply
 from ..models import Sequence
-from .common import QUIET, Reporter, provenance
+from .common import QUIET, Reporter, check_image_size, provenance
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
 
@@ -61,12 +61,9 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
             for ci, cam in enumerate(cameras):
                 if cam not in cal.devices:
                     raise InputError(f"{calibration_path}: has no camera {cam!r}")
-                dev = cal[cam]
                 columns = pk[f"{cam}/column"]
-                if columns.shape[:2] != (dev.height, dev.width):
-                    raise InputError(f"{peaks_path}: {cam} peaks are {columns.shape[:2]} "
-                                     f"but the calibrated camera is "
-                                     f"{(dev.height, dev.width)}")
+                check_image_size(peaks_path, cam, "peaks", columns.shape, cal,
+                                 calibration_path)
                 t0 = time.perf_counter()
                 origin, rays = camera_rays(cal, cam)
                 t1 = time.perf_counter()
