@@ -28,13 +28,14 @@ PLANE_COLS = 12
 
 
 def write_crosscheck(path, *, scatter_rows=0, ntu=None, t_mode="fixed", capture="capture_a",
-                     t_mm=5.0):
-    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+                     t_mm=5.0, size=(H, W)):
+    h, w = size
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
     plane = u < PLANE_COLS
     scatter = ~plane & (v < scatter_rows)
-    point = np.full((H, W, K, 3), np.nan)
-    amplitude = np.full((H, W, K), np.nan)
-    xy = np.stack([(u - W / 2) * 2.0, (v - H / 2) * 2.0], axis=-1)
+    point = np.full((h, w, K, 3), np.nan)
+    amplitude = np.full((h, w, K), np.nan)
+    xy = np.stack([(u - w / 2) * 2.0, (v - h / 2) * 2.0], axis=-1)
     for where, z_mm, amplitude_dn in ((plane, 800.0, 100.0), (scatter, 600.0, 50.0)):
         point[where, 0, :2], point[where, 0, 2] = xy[where], z_mm
         amplitude[where, 0] = amplitude_dn
@@ -206,6 +207,14 @@ def test_an_auto_t_without_calibration_or_recorded_t_is_one_line_exit_2(tmp_path
     b = write_crosscheck(tmp_path / "b.h5", ntu=1.4, t_mm=None)
     res = evaluate(tmp_path / "b", ref, b)
     assert_one_line_error(res, str(b), "t_mm is auto", "records no t", "give t_mm in mm")
+
+
+def test_a_reference_of_another_size_is_one_line_exit_2(tmp_path):
+    big = write_crosscheck(tmp_path / "big.h5", ntu=0.0, capture="clear", size=(H + 2, W))
+    a = write_crosscheck(tmp_path / "a.h5", ntu=1.4)
+    res = evaluate(tmp_path, big, a)
+    assert_one_line_error(res, str(a), f"({H}, {W}) pixels", str(big), "same rig and view")
+    assert not (tmp_path / "eval").exists()
 
 
 def test_the_same_recorded_ntu_twice_is_one_line_exit_2(tmp_path, ref):

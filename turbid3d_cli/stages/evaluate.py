@@ -251,6 +251,13 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
         raise InputError("evaluate needs at least one crosscheck artifact")
     tol = _rig_tolerance(rig, runs[0])
     ref = _load(reference) if reference else None
+    if ref is not None:
+        for r in runs:
+            a, b = r["cam1"]["trust"].shape, ref["cam1"]["trust"].shape
+            if a != b:
+                raise InputError(f"{r['path']}: camera 1 is {a} pixels but the reference "
+                                 f"{ref['path']} is {b}; a clear-water reference must be a "
+                                 f"capture of the same rig and view")
     ref_water = {}
     if ref is not None:
         _, ref_water = _truth(ref)
