@@ -252,3 +252,24 @@ def test_reader_falls_back_for_other_layouts(tmp_path):
         np.testing.assert_array_equal(a["rows"], expected)
         np.testing.assert_array_equal(a["deflate_only"], data)
         np.testing.assert_array_equal(a["fletcher"], data)
+
+
+def test_a_failed_write_removes_the_folders_it_created(tmp_path):
+    """`-o new/dir/a.h5` that fails: no empty new/dir is left; a folder that existed, or
+    one that holds something else by then, stays."""
+    (tmp_path / "kept").mkdir()
+    for target, gone, stays in ((tmp_path / "new" / "dir" / "a.h5", tmp_path / "new", None),
+                                (tmp_path / "kept" / "sub" / "a.h5", tmp_path / "kept" / "sub",
+                                 tmp_path / "kept")):
+        with pytest.raises(RuntimeError):
+            with ArtifactWriter(target, "points", PROVENANCE) as w:
+                w.put("x", np.arange(10), units="-", doc="test")
+                raise RuntimeError("boom")
+        assert not gone.exists()
+        assert stays is None or stays.is_dir()
+    busy = tmp_path / "busy" / "a.h5"
+    with pytest.raises(RuntimeError):
+        with ArtifactWriter(busy, "points", PROVENANCE) as w:
+            (busy.parent / "other.txt").write_text("not ours")
+            raise RuntimeError("boom")
+    assert (busy.parent / "other.txt").is_file() and not busy.exists()

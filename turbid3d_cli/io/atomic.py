@@ -12,21 +12,34 @@ from pathlib import Path
 def atomic_path(final, suffix=None):
     """Yield a temporary path beside `final`; rename it onto `final` on success.
 
-    On any exception the temporary file is removed and `final` is left untouched.
+    On any exception the temporary file is removed and `final` is left untouched, and so
+    are the folders above it: those created for it are removed again (if still empty).
     """
     final = Path(final)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=suffix or ".tmp",
-                               dir=final.parent)
-    os.close(fd)
-    tmp = Path(tmp)
-    os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs should be shareable
+    created = []  # the missing folders above `final`, deepest first
+    d = final.parent
+    while not d.exists():
+        created.append(d)
+        d = d.parent
+    tmp = None
     try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=suffix or ".tmp",
+                                    dir=final.parent)
+        os.close(fd)
+        tmp = Path(name)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs should be shareable
         yield tmp
         os.replace(tmp, final)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+        if tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        for d in created:
+            try:
+                d.rmdir()
+            except OSError:  # something else is in it now, or it never was made
+                break
         raise
 
 
