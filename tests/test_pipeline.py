@@ -308,11 +308,20 @@ def test_process_runs_a_batch_and_skips_a_bad_capture(demo, tmp_path):
     assert res.stdout.count("== ") == 2
     assert not (out / "broken_scan").exists()
     assert not any((out / "short_scan" / name).exists() for name in OUTPUTS)
-    for cap, ntu in zip(good, ("0", "1.4")):
+    import csv
+
+    with open(out / "process_summary.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["status"] for r in rows] == ["ok", "failed", "failed", "ok"]
+    assert "no cam2 stack" in rows[1]["error"] and rows[2]["cam1_trusted1"] == ""
+    for cap, ntu, row in zip(good, ("0", "1.4"), (rows[0], rows[3])):
         with read_artifact(out / cap.name / "crosscheck.h5", "crosscheck") as a, \
                 read_artifact(demo["files"][ntu]["dir"] / "crosscheck.h5", "crosscheck") as b:
             for cam in ("cam1", "cam2"):
                 np.testing.assert_array_equal(a[f"{cam}/trust"], b[f"{cam}/trust"])
+            assert int(row["cam1_trusted1"]) == int((a["cam1/trust"] == 1).sum())
+            assert int(row["cam1_untrusted"]) == int((a["cam1/trust"] >= 2).sum())
+        assert row["capture"] == str(cap) and row["output"] == str(out / cap.name)
         assert (out / cap.name / "crosscheck_trusted.ply").is_file()
 
 

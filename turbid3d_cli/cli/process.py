@@ -28,9 +28,10 @@ def command(ctx, rig, captures, calibration, output, each, t_mode, t_mm, radius,
     crosscheck's PLYs and class map, each with its own provenance), without starting
     Python three times per capture. One capture writes into DIR; several (a dive), or
     --each, write into DIR/<capture folder name> each, and a capture with bad input is
-    reported in one line and skipped while the others run (exit status 2 at the end). A
-    capture that fails leaves none of its artifacts, old or new. The rig's processing
-    settings apply to every stage."""
+    reported in one line and skipped while the others run (exit status 2 at the end);
+    DIR/process_summary.csv then lists every capture's status and counts. A capture that
+    fails leaves none of its artifacts, old or new. The rig's processing settings apply
+    to every stage."""
     from ..errors import InputError
     from ..stages import process
 

@@ -12,12 +12,15 @@ no old set, looks like this run's result; a folder it created is removed again.
 
 from __future__ import annotations
 
+import csv
+import io
 import time
 from pathlib import Path
 
 from ..config import load_rig
 from ..errors import InputError, Turbid3dError
 from ..io.calibration import read_calibration
+from ..io.atomic import write_text
 from ..io.capture import read_capture
 from . import crosscheck, scan, triangulate
 from .common import QUIET, Reporter
@@ -25,6 +28,11 @@ from .common import QUIET, Reporter
 #: what `run` writes into a capture's output folder
 OUTPUTS = ("peaks.h5", "points.h5", "crosscheck.h5", "crosscheck_trusted.ply",
            "crosscheck_classes.ply", "crosscheck_classes.png")
+#: the batch's one-row-per-capture summary in OUTDIR (rewritten after every capture)
+SUMMARY = "process_summary.csv"
+SUMMARY_FIELDS = ("capture", "output", "status", "error", "cam1_noise_dn", "cam1_peaks",
+                  "cam1_trusted1", "cam1_untrusted", "cam1_trusted1_confirmed_pct",
+                  "seconds")
 
 
 def run(rig_path, capture_path, calibration_path, outdir,
@@ -111,17 +119,22 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
     """`run` for every capture, in one process (numba's compiled kernels load once), each
     into OUTDIR/<folder name> (`output_dirs`). A capture that fails with an expected
     error (bad input) is reported and skipped; the others still run. A bug stops the
-    batch, naming the capture. `on_done(capture, outdir, summary or None, error or
-    None)` is called after each. Returns the list of (capture, error) that failed."""
+    batch, naming the capture. OUTDIR/process_summary.csv gets one row per capture
+    (status, error, camera 1's noise, peaks, Trusted1 and Untrusted counts, how many of
+    its Trusted1 camera 2 confirms, seconds), rewritten after each, so an interrupted
+    batch still has one. `on_done(capture, outdir, summary or None, error or None)` is
+    called after each. Returns the list of (capture, error) that failed."""
     outs = output_dirs(capture_paths, outdir, each=each)
     check_calibration(rig_path, calibration_path, options)  # shared: fail once, up front
-    failed = []
+    failed, rows = [], []
     for i, (cap, out) in enumerate(zip(capture_paths, outs)):
         try:
             summary = run(rig_path, cap, calibration_path, out, options, reporter=reporter,
                           check=False)
         except Turbid3dError as exc:
             failed.append((cap, exc))
+            rows.append(_summary_row(cap, out, None, exc))
+            _write_summary(Path(outdir) / SUMMARY, rows)
             if on_done:
                 on_done(cap, out, None, exc)
             continue
@@ -132,6 +145,34 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
                 f"while processing {cap} (capture {i + 1} of {len(outs)}; "
                 f"{i - len(failed)} done, {len(outs) - i - 1} not started): "
                 f"{type(exc).__name__}: {exc}") from exc
+        rows.append(_summary_row(cap, out, summary, None))
+        _write_summary(Path(outdir) / SUMMARY, rows)
         if on_done:
             on_done(cap, out, summary, None)
     return failed
+
+
+def _summary_row(cap, out, s, error):
+    row = {"capture": str(cap), "output": str(out), "status": "failed" if error else "ok",
+           "error": str(error) if error else ""}
+    if s is not None:
+        counts = s["crosscheck"]["counts"]["cam1"]
+        seen = s["crosscheck"]["agreement"].get("cam1_trusted1_seen_by_cam2_as", {})
+        total = sum(seen.values())
+        row.update(cam1_noise_dn=f"{s['scan']['cam1']['noise_dn']:.3f}",
+                   cam1_peaks=s["scan"]["cam1"]["peaks_found"],
+                   cam1_trusted1=counts["Trusted1"],
+                   cam1_untrusted=sum(v for k, v in counts.items()
+                                      if k.startswith("Untrusted")),
+                   cam1_trusted1_confirmed_pct=(f"{100 * seen.get('Trusted1', 0) / total:.1f}"
+                                                if total else ""),
+                   seconds=f"{s['seconds']['total']:.2f}")
+    return row
+
+
+def _write_summary(path, rows):
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=SUMMARY_FIELDS, restval="", lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    write_text(path, buf.getvalue())
