@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import click
 
-from ..stages.common import Reporter
+if TYPE_CHECKING:  # the stages (and the YAML config they import) load with a command
+    from ..stages.common import Reporter
 
 
 def echo_error(message):
@@ -13,6 +16,8 @@ def echo_error(message):
 
 
 def reporter(ctx) -> Reporter:
+    from ..stages.common import Reporter
+
     obj = ctx.find_root().obj or {}
     return Reporter(quiet=obj.get("quiet", False), verbose=obj.get("verbose", False))
 

@@ -120,6 +120,16 @@ def _detectable(truth, ref, water, ref_water, threshold, cal):
         return np.nan_to_num(predicted, nan=0.0) >= threshold
 
 
+def _calibration_of(run):
+    """The calibration the run's cross-check was made with, or None if it has moved, is
+    missing or cannot be read (results copied to another machine)."""
+    path = run["attrs"].get("calibration")
+    try:
+        return read_calibration(path) if path else None
+    except Turbid3dError:
+        return None
+
+
 def _rig_tolerance(rig, run):
     """The rig's t (mm), the evaluation's tolerance for depth jumps and wrong depths: the
     same for every input however each was cross-checked. An `auto` t comes from the
@@ -128,10 +138,7 @@ def _rig_tolerance(rig, run):
     if rig.processing.crosscheck.t_mm != "auto":
         return float(rig.processing.crosscheck.t_mm)
     path = run["attrs"].get("calibration")
-    try:
-        cal = read_calibration(path) if path else None
-    except Turbid3dError:  # missing, moved or unreadable
-        cal = None
+    cal = _calibration_of(run)
     if cal is not None:
         return crosscheck.threshold_mm(rig, cal, path)[0]
     recorded = float(run["attrs"].get("t_mm", math.nan))
@@ -273,11 +280,8 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
         ntu = first["label_ntu"]
         title = _title(label, ntu)
         truth, water = _truth(first)
-        if cal is None and first["attrs"].get("calibration"):
-            try:
-                cal = read_calibration(first["attrs"]["calibration"])
-            except Exception:
-                cal = None
+        if cal is None:
+            cal = _calibration_of(first)
         label_sets = {}
         edge = None
         if truth is not None:

@@ -73,7 +73,8 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                                           lines_per_frame=seq.lines_per_frame,
                                           spacing_px=seq.spacing_px)
                 t2 = time.perf_counter()
-                amplitude = pk[f"{cam}/amplitude"]
+                carried = {key: pk[f"{cam}/{key}"] for key in CARRIED}  # read once
+                amplitude = carried["amplitude"]
                 tol_v = None
                 if tri.indirect_ratio > 0:
                     valid = out["status"] == OK
@@ -84,7 +85,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                         min_px=tri.indirect_min_px, ratio=tri.indirect_ratio,
                         projector_size=(cal.projector.width, cal.projector.height))
                 t3 = time.perf_counter()
-                _write_camera(w, cam, out, pk, ci)
+                _write_camera(w, cam, out, pk, carried)
                 counts = np.bincount(out["status"].ravel(), minlength=len(STATUS_NAMES))
                 n_ind = int((out["explained_by"] >= 0).sum()) if "explained_by" in out else 0
                 summary[cam] = {"valid": int(counts[0]),
@@ -112,7 +113,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
     return summary
 
 
-def _write_camera(w, cam, out, pk, ci):
+def _write_camera(w, cam, out, pk, carried):
     g = f"{cam}/"
     w.put(g + "point", out["points"], units="mm",
           doc="candidate point in camera 1's frame, (H, W, K, 3), strongest first "
@@ -130,6 +131,6 @@ def _write_camera(w, cam, out, pk, ci):
               doc="indirect-light test: flat index (m * W + n) * K + k of the stronger "
                   "candidate of this camera at the same projector pixel that explains this "
                   "one as glow or interreflection; -1: none")
-    for key in CARRIED:
+    for key, data in carried.items():
         ds = pk.dataset(f"{cam}/{key}")
-        w.put(g + key, pk[f"{cam}/{key}"], units=ds.attrs["units"], doc=ds.attrs["doc"])
+        w.put(g + key, data, units=ds.attrs["units"], doc=ds.attrs["doc"])
