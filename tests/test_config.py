@@ -491,3 +491,26 @@ def test_demo_rig_round_trips_through_yaml_dump(tmp_path):
     path.write_text(yaml.safe_dump(copy.deepcopy(demo_rig_data())), encoding="utf-8")
     a, b = load_rig(DEMO_RIG), load_rig(path)
     assert dataclasses.replace(a, source="") == dataclasses.replace(b, source="")
+
+
+@pytest.mark.parametrize("reader,expected", [("rig", "a rig config"),
+                                             ("scene", "a scene config"),
+                                             ("calibration", "a calibration"),
+                                             ("capture", "a capture description")])
+def test_a_turbid3d_file_in_the_wrong_place_is_one_problem(tmp_path, reader, expected):
+    """A capture.yaml or calibration.yaml given where another file belongs: one problem
+    naming what it is, not a line per key that does not fit."""
+    from turbid3d_cli.config import FILE_KINDS
+    from turbid3d_cli.io import calibration, capture
+
+    assert {calibration.KIND, capture.KIND} <= set(FILE_KINDS)
+    other = capture.KIND if reader != "capture" else calibration.KIND
+    path = tmp_path / "capture.yaml"
+    path.write_text(f"kind: {other}\nschema_version: 1\ncameras: {{}}\n")
+    read = {"rig": load_rig, "scene": load_scene, "calibration": calibration.read_calibration,
+            "capture": capture.read_capture}[reader]
+    with pytest.raises(ConfigError) as ei:
+        read(path)
+    assert len(ei.value.problems) == 1
+    assert FILE_KINDS[other] in ei.value.problems[0]
+    assert f"not {expected}" in ei.value.problems[0]

@@ -367,7 +367,7 @@ def test_process_says_when_the_calibration_is_missing(demo, tmp_path):
                              prog_name="turbid3d")
     assert res.exit_code == 2 and _no_exception(res)
     lines = res.output.strip().splitlines()
-    assert len(lines) == 1 and "not a calibration file" in lines[0]
+    assert len(lines) == 1 and "not a calibration" in lines[0]
     assert "capture description" in lines[0]
 
 

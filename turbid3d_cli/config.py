@@ -142,6 +142,22 @@ def _join(where, key):
     return f"{where}.{key}" if where else key
 
 
+#: what each kind of turbid3d YAML file is (rig and scene configs carry no `kind`)
+FILE_KINDS = {"turbid3d-capture": "a capture description (capture.yaml)",
+              "turbid3d-calibration": "a calibration"}
+
+
+def refuse_other_kind(data, path, expected: str, kind=None):
+    """ConfigError with this one problem if `data` is a turbid3d file of another kind than
+    `kind` (None: a rig or scene config, which have none): a file given in the wrong place
+    would otherwise get a line of every key that does not fit."""
+    found = data.get("kind") if isinstance(data, dict) else None
+    if isinstance(found, str) and found in FILE_KINDS and found != kind:
+        want = f" ({kind!r})" if kind else ""
+        raise ConfigError(path, [f"kind: {found!r}: this is {FILE_KINDS[found]}, not "
+                                 f"{expected}{want}"])
+
+
 def load_yaml(path) -> Any:
     """Parse a YAML file; a syntax error becomes a one-line ConfigError."""
     path = Path(path)
@@ -310,6 +326,7 @@ def _device(r: _Reader, data, where, name, cls=DeviceConfig, extra=None):
 
 
 def parse_rig(data, path="rig.yaml") -> RigConfig:
+    refuse_other_kind(data, path, "a rig config")
     r = _Reader(path)
     top = r.section(data, "", {"name", "cameras", "projector", "sensor", "board",
                                "sequences", "processing"})
@@ -590,6 +607,7 @@ def _object(r: _Reader, data, where) -> ObjectConfig:
 
 
 def parse_scene(data, path="scene.yaml") -> SceneConfig:
+    refuse_other_kind(data, path, "a scene config")
     r = _Reader(path)
     top = r.section(data, "", {"name", "objects", "water", "acquisition"})
     if data is None:

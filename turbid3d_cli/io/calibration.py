@@ -13,8 +13,7 @@ import datetime as _dt
 import numpy as np
 
 from .. import __version__
-from ..config import _Reader, load_yaml
-from ..errors import ConfigError
+from ..config import _Reader, load_yaml, refuse_other_kind
 from ..models import Calibration, Device
 from .yamlio import write_yaml
 
@@ -61,12 +60,7 @@ def write_calibration(path, cal: Calibration):
 
 
 def parse_calibration(data, path="calibration.yaml") -> Calibration:
-    kind = data.get("kind") if isinstance(data, dict) else None
-    if isinstance(kind, str) and kind.startswith("turbid3d-") and kind != KIND:
-        # another turbid3d file (a capture given for the calibration): say only that
-        what = {"turbid3d-capture": " (it is a capture description, capture.yaml)"}
-        raise ConfigError(path, [f"kind: expected {KIND!r}, got {kind!r}: not a calibration "
-                                 f"file{what.get(kind, '')}"])
+    refuse_other_kind(data, path, "a calibration", KIND)
     r = _Reader(path)
     top = r.section(data, "", {"kind", "schema_version", "tool_version", "created", "source",
                                "reference", "water", "devices", "quality", "inputs"})

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import __version__
-from ..config import _Reader, load_yaml
+from ..config import _Reader, load_yaml, refuse_other_kind
 from ..errors import InputError
 from ..models import Sequence
 from .stacks import StackReader
@@ -89,6 +89,7 @@ def read_capture(folder) -> Capture:
         raise InputError(f"{folder}: not a capture folder (no {CAPTURE_FILE}); point at the "
                          f"folder that simulate or your acquisition wrote")
     data = load_yaml(path)
+    refuse_other_kind(data, path, "a capture description", KIND)
     r = _Reader(path)
     top = r.section(data, "", {"kind", "schema_version", "tool_version", "created", "sequence",
                                "cameras", "water", "truth", "extra", "provenance"})
