@@ -154,15 +154,22 @@ def run(rig_path, points_path, calibration_path, output,
     with ArtifactWriter(output, "crosscheck", prov, attrs=attrs, shuffle=False) as w:
         for cam in ("cam1", "cam2"):
             _write_camera(w, cam, res[cam], data[cam])
+    files = output_files(output)
+    _write_plys(files, res["cam1"], data["cam1"])
+    write_png(files["classes_png"], class_map_image(res["cam1"]["trust"],
+                                                    res["cam2"]["trust"]))
+    return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
+            "t_rule": t_rule, "files": [str(f) for f in files.values()]}
+
+
+def output_files(output) -> dict:
+    """What `run` writes for the artifact path `output`: the HDF5 and, beside it,
+    <stem>_trusted.ply, <stem>_classes.ply, <stem>_classes.png."""
     out = Path(output)
     stem = out.with_suffix("")
-    _write_plys(stem, res["cam1"], data["cam1"])
-    write_png(f"{stem}_classes.png", class_map_image(res["cam1"]["trust"],
-                                                     res["cam2"]["trust"]))
-    return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
-            "t_rule": t_rule,
-            "files": [str(out), f"{stem}_trusted.ply", f"{stem}_classes.ply",
-                      f"{stem}_classes.png"]}
+    return {"h5": out, "trusted_ply": Path(f"{stem}_trusted.ply"),
+            "classes_ply": Path(f"{stem}_classes.ply"),
+            "classes_png": Path(f"{stem}_classes.png")}
 
 
 def threshold_mm(rig, cal, calibration_path, *, t_mm=None, t_sigma=None):
@@ -215,13 +222,13 @@ def _write_camera(w, cam, r, d):
     w.set_attr("noise_dn", d["noise_dn"], group=cam)
 
 
-def _write_plys(stem, r, d):
+def _write_plys(files, r, d):
     trusted = r["trust"] == TRUSTED1
     fused = "fused_point" in r  # --fuse: the trusted cloud is the fused one
     xyz = (r["fused_point"] if fused else r["chosen_point"])[trusted]
     amp = np.take_along_axis(d["amplitude"], np.maximum(r["chosen"], 0)[..., None]
                              .astype(np.intp), axis=2)[..., 0][trusted]
-    write_ply(f"{stem}_trusted.ply", xyz,
+    write_ply(files["trusted_ply"], xyz,
               rgb=np.broadcast_to(TRUST_COLOURS[TRUSTED1], xyz.shape).astype(np.uint8),
               scalars={"amplitude": amp.astype(np.float32),
                        "distance": r["chosen_distance"][trusted]},
@@ -231,7 +238,7 @@ def _write_plys(stem, r, d):
     valid = np.isfinite(d["point"][..., 0])
     trust = np.broadcast_to(r["trust"][..., None], valid.shape)
     cand = np.broadcast_to(np.arange(valid.shape[2], dtype=np.uint8), valid.shape)
-    write_ply(f"{stem}_classes.ply", d["point"][valid], rgb=class_colours(trust[valid]),
+    write_ply(files["classes_ply"], d["point"][valid], rgb=class_colours(trust[valid]),
               scalars={"trust": trust[valid].astype(np.uint8), "candidate": cand[valid],
                        "match": r["match"][valid], "amplitude": d["amplitude"][valid]},
               comments=["turbid3d crosscheck: all camera 1 candidates by trust class: "

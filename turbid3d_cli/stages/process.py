@@ -26,8 +26,8 @@ from . import crosscheck, scan, triangulate
 from .common import QUIET, Reporter
 
 #: what `run` writes into a capture's output folder
-OUTPUTS = ("peaks.h5", "points.h5", "crosscheck.h5", "crosscheck_trusted.ply",
-           "crosscheck_classes.ply", "crosscheck_classes.png")
+OUTPUTS = ("peaks.h5", "points.h5") + tuple(
+    f.name for f in crosscheck.output_files("crosscheck.h5").values())
 #: the batch's one-row-per-capture summary in OUTDIR (rewritten after every capture)
 SUMMARY = "process_summary.csv"
 SUMMARY_FIELDS = ("capture", "output", "status", "error", "cam1_noise_dn", "cam1_peaks",
