@@ -4,7 +4,8 @@
 #
 #   simulate  -> OUT/sim/{calibration/pose_NN, scan_ntuN, calibration_true.yaml}
 #   calibrate -> OUT/cal/calibration.yaml          (estimated from the simulated board poses)
-#   scan -> triangulate -> crosscheck, per NTU     -> OUT/res/ntuN/{peaks,points,crosscheck}.h5
+#   scan (in the depth gate) -> triangulate -> crosscheck, per NTU
+#                                                  -> OUT/res/ntuN/{peaks,points,crosscheck}.h5
 #   evaluate  -> OUT/eval/{table.txt,metrics.json,metrics.csv,figures/}
 NTUS    ?= 0.3 1.4 3.3 6 8
 REF_NTU ?= 0
@@ -37,8 +38,8 @@ $(CAL): $(SIM)/calibration/done $(RIG)
 	$(T3D) -q calibrate $(SIM)/calibration --rig $(RIG) -o $(OUT)/cal
 
 # ---- per capture: scan -> triangulate -> crosscheck
-$(OUT)/res/ntu%/peaks.h5: $(SIM)/scan_ntu%/capture.yaml $(RIG)
-	$(T3D) -q scan $(RIG) $(SIM)/scan_ntu$* -o $@
+$(OUT)/res/ntu%/peaks.h5: $(SIM)/scan_ntu%/capture.yaml $(RIG) $(CAL)
+	$(T3D) -q scan $(RIG) $(SIM)/scan_ntu$* -o $@ --calibration $(CAL)
 
 $(OUT)/res/ntu%/points.h5: $(OUT)/res/ntu%/peaks.h5 $(CAL)
 	$(T3D) -q triangulate $(RIG) $< $(CAL) -o $@

@@ -3,6 +3,8 @@
     python bench/bench_scan.py [--frames 900] [--width 1440] [--height 1080] [--peaks 2]
 
 1. from memory: an in-memory uint16 cube fed as overlapping views;
+   ... and with the paper rig's depth gate (`scan --calibration`: each tile filtered and
+   searched only in the frames that can triangulate inside 300-2000 mm);
 2. end to end from an uncompressed multi-page TIFF (written first, so it is in the page
    cache), through the stage's own reader loop (noise estimate included).
 
@@ -28,10 +30,15 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
+from turbid3d_cli.config import load_rig
 from turbid3d_cli.core.highpass import design_highpass
-from turbid3d_cli.core.peaks import PeakScanner, block_plan
+from turbid3d_cli.core.peaks import TILE, PeakScanner, block_plan, tile_shape
+from turbid3d_cli.core.rig import nominal_calibration
+from turbid3d_cli.core.triangulation import frame_windows
 from turbid3d_cli.io.stacks import StackReader, write_stack
 from turbid3d_cli.stages.scan import MAPPED_BATCH, scan_camera
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _status(key):
@@ -122,21 +129,36 @@ def _timed(f):
     return time.perf_counter() - t0
 
 
-def bench_memory(cube, design, peaks, threshold, batch=MAPPED_BATCH, reps=5):
+def gate_windows(shape, nframes):
+    """The paper rig's depth gate (300-2000 mm) on its nominal calibration, as `scan
+    --calibration` computes it for camera 1 (the synthetic sweep spans the projector)."""
+    rig = load_rig(ROOT / "configs" / "rig_paper.yaml")
+    cal = nominal_calibration(rig)
+    tri = rig.processing.triangulate
+    step = cal.projector.width / nframes
+    win = frame_windows(cal["cam1"], cal.projector, start_px=0.0, step_px=step,
+                        nframes=nframes, depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm),
+                        tile=TILE)
+    assert win.shape[:2] == tile_shape(shape)
+    return win
+
+
+def bench_memory(cube, design, peaks, threshold, batch=MAPPED_BATCH, reps=5, windows=None):
     n, h, w = cube.shape
-    s = PeakScanner((h, w), n, design, peaks=peaks, threshold=threshold)
+    s = PeakScanner((h, w), n, design, peaks=peaks, threshold=threshold, windows=windows)
     plan = block_plan(n, design, batch)
     s.feed(cube[plan[0][0]:plan[0][1]], plan[0][0])  # compile / warm up outside the timing
     walls, cpus = [], []
     for _ in range(reps):
-        s = PeakScanner((h, w), n, design, peaks=peaks, threshold=threshold)
+        s = PeakScanner((h, w), n, design, peaks=peaks, threshold=threshold,
+                        windows=windows)
         t0, c0 = time.perf_counter(), time.process_time()
         for lo, hi in plan:
             s.feed(cube[lo:hi], lo)
         s.result()
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
-    return _fps(n, walls, cpus), s.state_bytes
+    return _fps(n, walls, cpus), s.state_bytes, s.filtered_fraction
 
 
 def main():
@@ -158,9 +180,15 @@ def main():
     one, ring = bench_floor(cube, design)
     print(f"  floor            : one read of the cube {one:8.0f} frames/s; the temporal ring's "
           f"five reads alone {ring:.0f} frames/s")
-    (best, med, cpu), state = bench_memory(cube, design, a.peaks, 30.0)
+    (best, med, cpu), state, _ = bench_memory(cube, design, a.peaks, 30.0)
     print(f"  from memory      : {best:8.0f} frames/s best, {med:.0f} median "
           f"(CPU-time figure {cpu:.0f}; scanner state {state / 2**20:.0f} MB)")
+    if (h, w) == (1080, 1440):
+        (best, med, cpu), _, frac = bench_memory(cube, design, a.peaks, 30.0,
+                                                 windows=gate_windows((h, w), n))
+        print(f"  ... depth gate   : {best:8.0f} frames/s best, {med:.0f} median "
+              f"(CPU-time figure {cpu:.0f}; {100 * frac:.0f} % of the sweep filtered: the "
+              f"paper rig's 300-2000 mm on its nominal calibration)")
 
     with tempfile.TemporaryDirectory(dir="/tmp") as tmp:
         path = Path(tmp) / "cam1.tif"

@@ -5,6 +5,7 @@ NTU 0 (the clear-water reference) and 1.4 on the demo rig: ~40 s in all.
 """
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,7 +33,7 @@ def demo(tmp_path_factory):
     for ntu in NTUS:
         d = out / f"ntu{ntu}"
         cap = sim / f"scan_ntu{ntu}"
-        run("scan", DEMO_RIG, cap, "-o", d / "peaks.h5")
+        run("scan", DEMO_RIG, cap, "-o", d / "peaks.h5", "-c", cal)  # as `process` does
         run("triangulate", DEMO_RIG, d / "peaks.h5", cal, "-o", d / "points.h5",
             "--ply", d / "points.ply")
         run("crosscheck", DEMO_RIG, d / "points.h5", cal, "-o", d / "crosscheck.h5")
@@ -177,6 +178,40 @@ def test_scan_refuses_a_graycode_capture(tmp_path):
     assert res.exit_code == 2
     assert "scan needs a line_sweep capture" in res.output
     assert not (tmp_path / "peaks.h5").exists()
+
+
+def test_depth_gated_scan_keeps_every_point_of_the_full_scan(demo, tmp_path):
+    """`scan --calibration` searches each tile only in the frames that can triangulate
+    inside the depth gate: every valid point of the full scan is there, the same, and it
+    may have more (a slot a peak outside the gate took before); about 40 % of the sweep
+    is filtered. A wider gate at triangulate is refused."""
+    f = demo["files"]["1.4"]
+    text = run("scan", DEMO_RIG, f["capture"], "-o", tmp_path / "full.h5")
+    assert "depth gate" not in text
+    run("triangulate", DEMO_RIG, tmp_path / "full.h5", demo["cal"], "-o", tmp_path / "p.h5")
+    with read_artifact(tmp_path / "p.h5", "points") as a, \
+            read_artifact(f["dir"] / "points.h5", "points") as b, \
+            read_artifact(f["dir"] / "peaks.h5", "peaks") as pk:
+        assert pk.provenance["inputs"][-1]["path"].endswith("calibration_true.yaml")
+        for cam in ("cam1", "cam2"):
+            full, gated = a[f"{cam}/point"], b[f"{cam}/point"]
+            ok_full = a[f"{cam}/status"] == 0
+            assert ok_full.sum() > 10000
+            got = {}
+            for pts, ok, key in ((full, ok_full, "full"), (gated, b[f"{cam}/status"] == 0,
+                                                            "gated")):
+                m, n, i = np.nonzero(ok)
+                got[key] = {(mm, nn, tuple(np.round(pts[mm, nn, ii], 3)))
+                            for mm, nn, ii in zip(m, n, i)}
+            assert got["full"] <= got["gated"]
+            assert len(got["gated"]) - len(got["full"]) < 0.01 * len(got["full"])
+    rig = tmp_path / "wide.yaml"
+    rig.write_text(Path(DEMO_RIG).read_text().replace("depth_max_mm: 2000.0",
+                                                      "depth_max_mm: 2500.0"))
+    res = CliRunner().invoke(cli, ["triangulate", str(rig), str(f["dir"] / "peaks.h5"),
+                                   str(demo["cal"]), "-o", str(tmp_path / "w.h5")])
+    assert res.exit_code == 2 and "depth gate 300-2000 mm" in res.output
+    assert not (tmp_path / "w.h5").exists()
 
 
 def test_process_writes_what_the_three_stages_write(demo, tmp_path):

@@ -10,8 +10,8 @@ import pytest
 from conftest import DEFAULT_SCENE, write_rig
 
 from turbid3d_cli.core.highpass import HighPassDesign, design_highpass, highpass_reference
-from turbid3d_cli.core.peaks import (LINE_SIGMA, estimate_noise, highpass_block, scan_cube,
-                                     scan_reference)
+from turbid3d_cli.core.peaks import (LINE_SIGMA, TILE, estimate_noise, highpass_block,
+                                     scan_cube, scan_reference, tile_shape)
 
 
 def _assert_same(got, ref):
@@ -52,6 +52,41 @@ def test_kernel_equals_reference_on_a_synthetic_cube(peaks, threshold, interpola
     got = scan_cube(cube, d, peaks=peaks, threshold=threshold, interpolator=interpolator,
                     batch=batch)
     assert (ref.count > 0).mean() > 0.9
+    _assert_same(got, ref)
+
+
+def _windows(shape, nframes, seed):
+    """Random frame windows per tile: empty, the whole sweep, touching either end, and
+    windows narrower than the filter's ring, so every edge case of the gated pass meets
+    the sweep's ends and the block seams."""
+    rng = np.random.default_rng(seed)
+    tb, tc = tile_shape(shape)
+    lo = rng.integers(0, nframes, (tb, tc))
+    hi = lo + rng.integers(1, nframes, (tb, tc))
+    kind = rng.integers(0, 6, (tb, tc))
+    lo[kind == 0], hi[kind == 0] = 0, 0  # empty
+    lo[kind == 1], hi[kind == 1] = 0, nframes  # the whole sweep
+    lo[kind == 2] = 0
+    hi[kind == 3] = nframes
+    hi[kind == 4] = lo[kind == 4] + rng.integers(1, 6, (kind == 4).sum())  # short
+    return np.stack([lo, np.minimum(hi, nframes)], -1).astype(np.int32)
+
+
+@pytest.mark.parametrize("design, batch", [
+    (HighPassDesign(guard=2, half_window=10, cols_guard=3, cols_half=11), 64),
+    (HighPassDesign(guard=2, half_window=10, cols_guard=3, cols_half=11), 23),
+    (HighPassDesign(guard=3, half_window=9, rows_half=1, cols_guard=2, cols_half=7), 40),
+    (HighPassDesign(guard=2, half_window=10, cols_guard=3, cols_half=40), 64)])
+def test_gated_kernel_equals_the_reference_inside_its_windows(design, batch):
+    """Filtering each tile only in its frame window (the depth gate) gives exactly the
+    peaks the full filter finds there: the reference filters the whole cube and only
+    restricts where a peak may be. A row ring wider than a chunk reaches two chunks. (The
+    threshold is off the integer data's grid of ring means: no ties at it.)"""
+    cube = _cube(seed=5, n=150, h=3 * TILE[0] + 3, w=5 * TILE[1] + 7)
+    win = _windows(cube.shape[1:], cube.shape[0], seed=1)
+    ref = scan_reference(cube, design, peaks=3, threshold=8.2371, windows=win)
+    got = scan_cube(cube, design, peaks=3, threshold=8.2371, batch=batch, windows=win)
+    assert 0.3 < (ref.count > 0).mean() < 0.95  # windows both hide and keep peaks
     _assert_same(got, ref)
 
 

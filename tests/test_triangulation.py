@@ -7,7 +7,8 @@ from turbid3d_cli.config import load_rig
 from turbid3d_cli.core.geometry import device_rays, project, rotate, transform
 from turbid3d_cli.core.rig import nominal_calibration
 from turbid3d_cli.core.triangulation import (AMBIGUOUS, NO_PEAK, OK, OUT_OF_FIELD,
-                                             OUT_OF_GATE, camera_rays, depth_sigma_mm,
+                                             OUT_OF_GATE, WINDOW_MARGIN, camera_rays,
+                                             depth_sigma_mm, frame_windows,
                                              triangulate_columns)
 from turbid3d_cli.models import Calibration, Device
 
@@ -131,3 +132,38 @@ def test_depth_sigma_matches_the_triangulation_derivative(cal):
         pred = depth_sigma_mm(z, focal_px=cal.projector.K[0, 0], baseline_mm=B,
                               column_sigma_px=1.0)
         assert dz == pytest.approx(pred, rel=0.25)
+
+
+@pytest.mark.parametrize("cam_x, sign, some_empty", [(0.0, -1.0, False), (150.0, 1.0, True)])
+def test_frame_windows_hold_every_column_the_gate_allows(cam_x, sign, some_empty):
+    """Rectified rig (translations only, no distortion): a pixel's ray at depth z meets
+    projector column f_p ((u - c) / f + sign 75 / z) + c_p, so the depth gate allows the
+    frames between its values at z_min and z_max. Every pixel's range lies in its tile's
+    window, the window is no wider than its pixels' ranges and the margin, and tiles that
+    see only beyond the sweep's end get none."""
+    K = np.array([[400.0, 0, 127.5], [0, 400.0, 99.5], [0, 0, 1]])
+    proj = Device("projector", 256, 200, K, np.zeros(5),
+                  np.array([[1, 0, 0, 75.0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
+                  kind="projector")
+    T = np.eye(4)
+    T[0, 3] = cam_x
+    cam = Device("cam", 150, 20, np.array([[300.0, 0, 74.5], [0, 300.0, 9.5], [0, 0, 1]]),
+                 np.zeros(5), T)
+    start, step, nframes, zr, tile = 20.0, 0.5, 300, (400.0, 1500.0), (8, 32)
+    win = frame_windows(cam, proj, start_px=start, step_px=step, nframes=nframes,
+                        depth_range_mm=zr, tile=tile)
+    u = np.arange(150.0)
+    f = [((400 * ((u - 74.5) / 300 + sign * 75 / z) + 127.5) - start) / step for z in zr]
+    fmin, fmax = np.minimum(*f), np.maximum(*f)
+    assert win.shape == (3, 5, 2)
+    for c in range(5):
+        cols = slice(c * 32, min(150, c * 32 + 32))
+        lo_true = np.floor(fmin[cols].min())
+        hi_true = np.ceil(fmax[cols].max())
+        lo = np.clip(lo_true - WINDOW_MARGIN, 0, nframes)
+        hi = np.clip(hi_true + WINDOW_MARGIN + 1, 0, nframes)
+        if hi <= lo:  # the whole tile sees columns outside the sweep
+            lo = hi = 0
+        np.testing.assert_array_equal(win[:, c], [[lo, hi]] * 3)
+    inside = win[..., 1] > win[..., 0]
+    assert inside.any() and inside.all() != some_empty  # cam2's right tiles see past the end

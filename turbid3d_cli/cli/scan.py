@@ -1,4 +1,4 @@
-"""`turbid3d scan RIG CAPTURE -o PEAKS.h5`"""
+"""`turbid3d scan RIG CAPTURE -o PEAKS.h5 [--calibration CAL.yaml]`"""
 
 import click
 
@@ -29,15 +29,21 @@ def _threshold(ctx, param, value):
                    "(default: the rig's).")
 @click.option("--interpolator", type=click.Choice(["gaussian", "parabolic", "centroid"]),
               default=None, help="Sub-frame refinement (default: the rig's).")
+@click.option("-c", "--calibration", type=click.Path(exists=True, dir_okay=False),
+              default=None,
+              help="Search only the frames whose projector column can triangulate inside "
+                   "the rig's depth gate (~2x faster; the K slots go to peaks that can "
+                   "become points).")
 @click.pass_context
-def command(ctx, rig, capture, output, peaks, threshold, interpolator):
+def command(ctx, rig, capture, output, peaks, threshold, interpolator, calibration):
     """Find the K strongest peaks per pixel of a line-sweep capture, after the
     spatiotemporal high-pass filter, streaming the stacks (memory independent of the
     number of frames)."""
     from ..stages import scan
 
     opts = scan.ScanOptions(peaks=peaks, threshold=threshold, interpolator=interpolator)
-    summary = scan.run(rig, capture, output, opts, reporter=reporter(ctx))
+    summary = scan.run(rig, capture, output, opts, reporter=reporter(ctx),
+                       calibration=calibration)
     echo_summary(summary)
     click.echo(f"peaks -> {output}")
 
@@ -46,4 +52,9 @@ def echo_summary(summary):
     for cam, s in summary.items():
         click.echo(f"{cam}: {s['peaks_found']} peaks in {s['pixels_with_peaks']} pixels "
                    f"(noise {s['noise_dn']:.2f} DN, threshold {s['threshold_dn']:.1f} DN, "
-                   f"{s['frames_per_second']:.0f} frames/s)")
+                   f"{s['frames_per_second']:.0f} frames/s{_gated(s)})")
+
+
+def _gated(s):
+    f = s.get("filtered_fraction", 1.0)
+    return f", depth gate: {100 * f:.0f} % of the sweep filtered" if f < 1.0 else ""

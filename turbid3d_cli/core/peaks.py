@@ -347,10 +347,22 @@ def _ensure_y(uring, yring, ystamp, q, m, c, w, g, half, pos, s2, s4, s8):
         ystamp[s, m, c] = q
 
 
+@nb.njit(cache=True, inline="always")
+def _u_chunk(buf, ix, m, n0, n1, acc_all, inv, threshold, uring, sl):
+    """u = x - ring mean for columns [n0, n1) of row m from the ring sums; returns whether
+    any exceeds the threshold."""
+    k = np.int32(0)
+    for n in range(n0, n1):
+        v = np.float32(buf[ix, m, n]) - np.float32(acc_all[m, n]) * inv
+        uring[sl, m, n] = v
+        k |= np.int32(v > threshold)
+    return k
+
+
 @nb.njit(cache=True, parallel=True, fastmath=True)
-def _scan_block(buf, buf_start, p_begin, p_end, nframes, det_lo, det_hi, guard, half,
-                rows_half, cols_guard, cols_half, threshold, acc_all, uring, umax, yring,
-                ystamp, pend_f, pend_s, top_f, top_s):
+def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half, cols_guard,
+                cols_half, threshold, twin, dwin, acc_all, uring, umax, yring, ystamp,
+                pend_f, pend_s, top_f, top_s):
     """Filter frames [p_begin, p_end) and collect their peaks (one pass over the data).
 
     `buf` holds frames [buf_start, buf_start + len(buf)), which must include every frame
@@ -358,6 +370,12 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, det_lo, det_hi, guard, 
     sum `acc_all` (int32, exact), the temporally filtered frames u of the last three
     frames (`uring[p % 3]`) and, per chunk of CHUNK columns, whether u exceeds the
     threshold anywhere in it (`umax`).
+
+    Work is per tile (BAND rows x CHUNK columns): a tile is filtered only in its frames
+    `twin[band, chunk]` = [lo, hi) and searched for peaks only in `dwin[band, chunk]`
+    (which `PeakScanner` keeps inside `twin`, one frame in from each end, and inside the
+    twin windows of the chunks the row ring reaches). At p = lo the tile's ring sum is
+    summed afresh; after that it is updated by the frames entering and leaving the ring.
 
     The row ring can only lower a value (it subtracts a mean of positive parts), so a
     pixel can only hold a peak above the threshold at frame p where u[p] is above it. The
@@ -388,6 +406,7 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, det_lo, det_hi, guard, 
             has_b = p - half - 1 >= 0
             has_c = p + guard < nframes
             has_d = p - guard - 1 >= 0
+            interior = rows_half == 0 and has_a and has_b and has_c and has_d
             cnt = ((min(nframes - 1, p + half) - max(0, p - half))
                    - (min(nframes - 1, p + guard) - max(0, p - guard)))
             ix = p - buf_start
@@ -397,64 +416,60 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, det_lo, det_hi, guard, 
                 m1 = min(h - 1, m + rows_half)
                 inv = np.float32(1.0 / (cnt * (m1 - m0 + 1))) if cnt > 0 else np.float32(0)
                 # plain indexing throughout: an array view costs two atomic refcounts
-                if rows_half == 0 and has_a and has_b and has_c and has_d:
-                    for c in range(nch):
-                        n0 = c * CHUNK
+                for c in range(nch):
+                    if p < twin[band, c, 0] or p >= twin[band, c, 1]:
+                        continue
+                    n0 = c * CHUNK
+                    n1 = min(w, n0 + CHUNK)
+                    if p == twin[band, c, 0]:  # the tile's first frame: the ring afresh
+                        for n in range(n0, n1):
+                            acc_all[m, n] = 0
+                        for q in range(max(0, p - half), min(nframes, p + half + 1)):
+                            if abs(q - p) <= guard:
+                                continue
+                            for mm in range(m0, m1 + 1):
+                                for n in range(n0, n1):
+                                    acc_all[m, n] += np.int32(buf[q - buf_start, mm, n])
+                        k = _u_chunk(buf, ix, m, n0, n1, acc_all, inv, threshold, uring, sl)
+                    elif interior and n1 - n0 == CHUNK:
+                        # the hot loop: fixed trip count, vectorised with the flag
                         k = np.int32(0)
-                        if n0 + CHUNK <= w:  # fixed trip count: vectorised with the flag
-                            for j in range(CHUNK):
-                                n = n0 + j
-                                s = acc_all[m, n] + (
-                                    (np.int32(buf[ia, m, n]) - np.int32(buf[ib, m, n]))
-                                    - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n])))
-                                acc_all[m, n] = s
-                                v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
-                                uring[sl, m, n] = v
-                                k |= np.int32(v > threshold)
-                        else:
-                            for n in range(n0, w):
-                                s = acc_all[m, n] + (
-                                    (np.int32(buf[ia, m, n]) - np.int32(buf[ib, m, n]))
-                                    - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n])))
-                                acc_all[m, n] = s
-                                v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
-                                uring[sl, m, n] = v
-                                k |= np.int32(v > threshold)
-                        umax[sl, m, c] = k
-                else:
-                    for mm in range(m0, m1 + 1):
-                        if has_a:
-                            for n in range(w):
-                                acc_all[m, n] += np.int32(buf[ia, mm, n])
-                        if has_b:
-                            for n in range(w):
-                                acc_all[m, n] -= np.int32(buf[ib, mm, n])
-                        if has_c:
-                            for n in range(w):
-                                acc_all[m, n] -= np.int32(buf[ic, mm, n])
-                        if has_d:
-                            for n in range(w):
-                                acc_all[m, n] += np.int32(buf[id_, mm, n])
-                    for c in range(nch):
-                        n0 = c * CHUNK
-                        k = np.int32(0)
-                        for n in range(n0, min(w, n0 + CHUNK)):
-                            v = np.float32(buf[ix, m, n]) - np.float32(acc_all[m, n]) * inv
+                        for j in range(CHUNK):
+                            n = n0 + j
+                            s = acc_all[m, n] + (
+                                (np.int32(buf[ia, m, n]) - np.int32(buf[ib, m, n]))
+                                - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n])))
+                            acc_all[m, n] = s
+                            v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
                             uring[sl, m, n] = v
                             k |= np.int32(v > threshold)
-                        umax[sl, m, c] = k
+                    else:  # the sweep's ends, the last chunk, rows averaged along the line
+                        for mm in range(m0, m1 + 1):
+                            for n in range(n0, n1):
+                                d = np.int32(0)
+                                if has_a:
+                                    d += np.int32(buf[ia, mm, n])
+                                if has_b:
+                                    d -= np.int32(buf[ib, mm, n])
+                                if has_c:
+                                    d -= np.int32(buf[ic, mm, n])
+                                if has_d:
+                                    d += np.int32(buf[id_, mm, n])
+                                acc_all[m, n] += d
+                        k = _u_chunk(buf, ix, m, n0, n1, acc_all, inv, threshold, uring, sl)
+                    umax[sl, m, c] = k
             if p < 2:
                 continue
             # local maxima at frame q = p - 1: y[q-1] < y[q] >= y[q+1], y[q] > thr (a
             # second pass over the band's rows: the temporal pass above stays a tight loop)
             q = p - 1
-            if q < det_lo or q >= det_hi:  # outside the frames peaks may be at
-                continue
             t2 = (q - 1) % 3
             t1 = q % 3
             t0 = p % 3
             for m in range(r0, r1):
                 for c in range(nch):
+                    if q < dwin[band, c, 0] or q >= dwin[band, c, 1]:
+                        continue  # outside the frames this tile's peaks may be at
                     if umax[t1, m, c] == 0:
                         continue
                     for f in range(q - 1, p + 1):
@@ -478,20 +493,6 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, det_lo, det_hi, guard, 
                         cc = yring[t0, m, n]
                         if b > threshold and b > a and b >= cc:
                             _candidate(m, n, q, guard, a, b, cc, pend_f, pend_s, top_f, top_s)
-
-
-@nb.njit(cache=True, parallel=True)
-def _init_ring(buf, nframes, guard, half, rows_half, acc_all):
-    """Ring sum before frame 0: frames [guard, half) so that p = 0 completes it."""
-    h, w = acc_all.shape
-    for m in nb.prange(h):
-        for n in range(w):
-            acc_all[m, n] = 0
-        for mm in range(max(0, m - rows_half), min(h - 1, m + rows_half) + 1):
-            for q in range(guard, min(half, nframes)):
-                r = buf[q, mm]
-                for n in range(w):
-                    acc_all[m, n] += np.int32(r[n])
 
 
 @nb.njit(cache=True, parallel=True)
@@ -538,6 +539,33 @@ def _carve(specs):
                  for o, z, (shape, dt) in zip(offs, sizes, specs))
 
 
+TILE = (BAND, CHUNK)  # image rows x columns of the scanner's unit of work
+
+
+def tile_shape(shape):
+    """(bands, chunks): the number of TILE tiles over an image of `shape` (H, W)."""
+    h, w = (int(v) for v in shape)
+    return (h + BAND - 1) // BAND, (w + CHUNK - 1) // CHUNK
+
+
+def _filter_windows(dwin, reach, nframes):
+    """The frames each tile must be filtered in: its detection window one frame wider on
+    each side (a peak needs y at q - 1 and q + 1), hulled over the chunks within `reach`
+    of it in its band (the row ring reads their u). Empty windows: (0, 0)."""
+    empty = dwin[..., 1] <= dwin[..., 0]
+    lo = np.where(empty, np.iinfo(np.int32).max, dwin[..., 0] - 1).astype(np.int64)
+    hi = np.where(empty, -1, dwin[..., 1] + 1).astype(np.int64)
+    tlo, thi = lo.copy(), hi.copy()
+    for s in range(1, reach + 1):
+        tlo[:, s:] = np.minimum(tlo[:, s:], lo[:, :-s])
+        tlo[:, :-s] = np.minimum(tlo[:, :-s], lo[:, s:])
+        thi[:, s:] = np.maximum(thi[:, s:], hi[:, :-s])
+        thi[:, :-s] = np.maximum(thi[:, :-s], hi[:, s:])
+    twin = np.stack([np.clip(tlo, 0, nframes), np.clip(thi, 0, nframes)], -1).astype(np.int32)
+    twin[twin[..., 1] <= twin[..., 0]] = 0
+    return twin
+
+
 class PeakScanner:
     """Streaming high-pass + top-K peak search for one camera.
 
@@ -548,6 +576,13 @@ class PeakScanner:
     Then call `result()`. `detect` = (lo, hi) limits the peaks to frames [lo, hi); the
     frames outside only feed the filter (a cyclic sweep is scanned with copies of its
     other end before and after it).
+
+    `windows` (optional, int (bands, chunks, 2) over the tiles of `tile_shape`) limits
+    each tile of TILE pixels further to the frames [lo, hi) its peaks may be at (empty:
+    lo >= hi), e.g. those whose projector column can triangulate inside the depth gate
+    (`core.triangulation.frame_windows`). A tile is then filtered only in its window,
+    one frame wider on each side and widened to cover its neighbours' windows as far as
+    the row ring reaches; within the window every value is what the full scan computes.
 
     >>> import numpy as np
     >>> from turbid3d_cli.core.highpass import HighPassDesign
@@ -561,7 +596,7 @@ class PeakScanner:
     """
 
     def __init__(self, shape, nframes, design: HighPassDesign, *, peaks=2, threshold,
-                 interpolator="gaussian", detect=None):
+                 interpolator="gaussian", detect=None, windows=None):
         if not 1 <= int(peaks) <= 4:
             raise ValueError(f"`peaks` must be 1..4, got {peaks}")
         if not threshold > 0:
@@ -582,7 +617,25 @@ class PeakScanner:
                              f"got {detect}")
         self.detect = (lo, hi)
         k = int(peaks)
-        nch = (w + CHUNK - 1) // CHUNK
+        nbands, nch = tile_shape((h, w))
+        dwin = np.empty((nbands, nch, 2), np.int32)
+        if windows is None:
+            dwin[..., 0], dwin[..., 1] = lo, hi
+        else:
+            win = np.asarray(windows)
+            if win.shape != dwin.shape:
+                raise ValueError(f"`windows` must be {dwin.shape} (tiles of {TILE} pixels), "
+                                 f"got {win.shape}")
+            dwin[..., 0] = np.clip(win[..., 0], lo, hi)
+            dwin[..., 1] = np.clip(win[..., 1], lo, hi)
+            dwin[dwin[..., 1] <= dwin[..., 0]] = 0
+        self._dwin = dwin
+        self._twin = (_filter_windows(dwin, -(-design.cols_half // CHUNK), self.nframes)
+                      if windows is not None else np.array([0, self.nframes], np.int32)
+                      * np.ones((nbands, nch, 1), np.int32))
+        #: the share of the (pixel, frame) samples the filter computes
+        self.filtered_fraction = float((self._twin[..., 1] - self._twin[..., 0]).sum()
+                                       / (nbands * nch * self.nframes))
         # one allocation for the filter's state and one for the peaks' (large blocks are
         # mapped and unmapped whole: freeing them returns the memory to the system)
         self._filt = _carve([((h, w), np.int32),  # running temporal ring sum
@@ -637,12 +690,9 @@ class PeakScanner:
         if p_end <= self._next:  # not enough new frames yet: the caller must send more
             raise ValueError(f"block [{start}, {stop}) is too short to advance the filter "
                              f"(needs frames up to {self._next + d.half_window})")
-        if self._next == 0:
-            _init_ring(block, self.nframes, d.guard, d.half_window, d.rows_half,
-                       self._filt[0])
-        _scan_block(block, start, self._next, p_end, self.nframes, *self.detect, d.guard,
-                    d.half_window, d.rows_half, d.cols_guard, d.cols_half,
-                    np.float32(self.threshold), *self._filt, *self._pend, *self._top)
+        _scan_block(block, start, self._next, p_end, self.nframes, d.guard, d.half_window,
+                    d.rows_half, d.cols_guard, d.cols_half, np.float32(self.threshold),
+                    self._twin, self._dwin, *self._filt, *self._pend, *self._top)
         self._next = p_end
         self._fed = stop
         if last:
@@ -751,12 +801,13 @@ def _refine_and_order(frame, samples, mode, pos, amp, wid):
 
 
 def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
-                   interpolator="gaussian") -> Peaks:
+                   interpolator="gaussian", windows=None) -> Peaks:
     """The straightforward version of `PeakScanner` (tests and documentation).
 
     The whole cube is filtered in memory by `core.highpass.highpass_reference` (float64),
     then, per pixel and in frame order: local maxima ``y[q-1] < y[q] >= y[q+1]`` above
-    the threshold; maxima within `design.guard` frames of the pending one are merged into
+    the threshold (and, with `windows` as in `PeakScanner`, inside its tile's frames);
+    maxima within `design.guard` frames of the pending one are merged into
     the one with the larger parabolic height; the K largest (by that height, earlier
     first on ties) are kept, refined by `refine_subframe` and ordered by the refined
     amplitude. Memory grows with the cube: use it on small cubes only.
@@ -773,6 +824,11 @@ def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
             d = np.clip(0.5 * (a - c) / den, -1.0, 1.0)
         return np.where(den < 0, b - 0.25 * (a - c) * d, b)
 
+    lo, hi = np.zeros((h, w), int), np.full((h, w), n)
+    if windows is not None:
+        win = np.asarray(windows)
+        lo = np.repeat(np.repeat(win[..., 0], BAND, 0), CHUNK, 1)[:h, :w]
+        hi = np.repeat(np.repeat(win[..., 1], BAND, 0), CHUNK, 1)[:h, :w]
     pend_f = np.full((h, w), -1)
     pend_s = np.zeros((h, w, 3))
     out = []  # committed peaks: (pixel, frame, a, b, c), chronological per pixel
@@ -783,7 +839,7 @@ def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
 
     for q in range(1, n - 1):
         a, b, c = y[q - 1], y[q], y[q + 1]
-        cand = (b > threshold) & (b > a) & (b >= c)
+        cand = (b > threshold) & (b > a) & (b >= c) & (q >= lo) & (q < hi)
         merge = cand & (pend_f >= 0) & (q - pend_f <= design.guard)
         better = merge & (height(a, b, c) > height(*np.moveaxis(pend_s, -1, 0)))
         fresh = cand & ~merge
@@ -837,11 +893,11 @@ def block_plan(nframes, design: HighPassDesign, batch):
 
 
 def scan_cube(cube, design: HighPassDesign, *, peaks=2, threshold, interpolator="gaussian",
-              batch=64):
+              batch=64, windows=None):
     """Scan an in-memory (frames, H, W) cube, fed as overlapping views (no copies)."""
     cube = np.asarray(cube)
     s = PeakScanner(cube.shape[1:], cube.shape[0], design, peaks=peaks, threshold=threshold,
-                    interpolator=interpolator)
+                    interpolator=interpolator, windows=windows)
     for lo, hi in block_plan(cube.shape[0], design, batch):
         s.feed(cube[lo:hi], lo)
     return s.result()

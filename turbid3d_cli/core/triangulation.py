@@ -27,6 +27,7 @@ import numba as nb
 import numpy as np
 
 from ..models import Calibration, Device
+from .geometry import pixels_to_rays, project, rotate, transform
 
 # status codes of a candidate (uint8); 0 is a valid point
 OK = 0
@@ -276,3 +277,66 @@ def depth_sigma_mm(z_mm, *, focal_px, baseline_mm, column_sigma_px):
     """
     z = np.asarray(z_mm, dtype=np.float64)
     return z * z / (float(focal_px) * float(baseline_mm)) * np.asarray(column_sigma_px)
+
+
+# --------------------------------------------------------------------------- sweep gate
+
+WINDOW_DEPTHS = 9  # depths sampled along each ray across the gate
+WINDOW_STEP_PX = 8  # camera pixels between sampled columns inside a tile
+WINDOW_MARGIN = 2  # frames added on each side: sub-frame refinement moves a peak < 1
+
+
+def frame_windows(camera: Device, projector: Device, *, start_px, step_px, nframes,
+                  depth_range_mm, tile, margin=WINDOW_MARGIN):
+    """The frames of a single-line sweep in which each tile of camera pixels can see the
+    line on a surface inside the depth gate: int32 (bands, chunks, 2), [lo, hi).
+
+    A pixel's ray meets the gate (z in camera 1's frame within `depth_range_mm`) along a
+    segment; the projector columns of that segment (the full distorted projection) are
+    the only ones whose peak can triangulate into the gate. Per tile of `tile` = (rows,
+    cols) pixels this takes the columns of rays sampled on the tile's first and last row
+    and every WINDOW_STEP_PX columns and its last one, at WINDOW_DEPTHS depths, converts
+    them to frames (column = start + frame x step) and widens by `margin` frames. A tile
+    none of whose rays reaches the gate in front of both devices gets (0, 0).
+    """
+    zmin, zmax = (float(v) for v in depth_range_mm)
+    if not zmax > zmin:
+        raise ValueError("`depth_range_mm` must be (min, max) with max > min")
+    if not step_px > 0:
+        raise ValueError(f"`step_px` must be positive, got {step_px}")
+    th, tw = (int(v) for v in tile)
+    h, w = camera.height, camera.width
+    nb_, nc = -(-h // th), -(-w // tw)
+    rows = np.unique(np.concatenate([np.arange(0, h, th),
+                                     np.minimum(np.arange(th, h + th, th), h) - 1]))
+    cols = np.unique(np.concatenate([np.arange(0, w, WINDOW_STEP_PX),
+                                     np.minimum(np.arange(tw, w + tw, tw), w) - 1]))
+    u, v = np.meshgrid(cols.astype(np.float64), rows.astype(np.float64))
+    d = rotate(camera.T_cam1_dev, pixels_to_rays(camera, u, v))  # in camera 1's frame
+    o = camera.centre_cam1
+    fmin = np.full(u.shape, np.inf)
+    fmax = np.full(u.shape, -np.inf)
+    T = projector.T_dev_cam1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for z in np.linspace(zmin, zmax, WINDOW_DEPTHS):
+            s = (z - o[2]) / d[..., 2]  # the ray's parameter where it reaches depth z
+            X = o + s[..., None] * d
+            pu, _, pz = project(projector, transform(T, X))
+            f = (pu - float(start_px)) / float(step_px)
+            ok = (s > 0) & (pz > 0) & np.isfinite(f)
+            fmin = np.where(ok, np.minimum(fmin, f), fmin)
+            fmax = np.where(ok, np.maximum(fmax, f), fmax)
+    # per tile: the extremes over the sampled rays that lie in it
+    rb = np.minimum(rows // th, nb_ - 1)
+    cb = np.minimum(cols // tw, nc - 1)
+    tmin = np.full((nb_, nc), np.inf)
+    tmax = np.full((nb_, nc), -np.inf)
+    np.minimum.at(tmin, (rb[:, None], cb[None, :]), fmin)
+    np.maximum.at(tmax, (rb[:, None], cb[None, :]), fmax)
+    out = np.zeros((nb_, nc, 2), np.int32)
+    ok = tmax >= tmin
+    lo = np.clip(np.floor(np.where(ok, tmin, 0)) - margin, 0, nframes)
+    hi = np.clip(np.ceil(np.where(ok, tmax, 0)) + margin + 1, 0, nframes)
+    out[..., 0] = np.where(ok & (hi > lo), lo, 0)
+    out[..., 1] = np.where(ok & (hi > lo), hi, 0)
+    return out

@@ -54,7 +54,8 @@ def run(rig_path, capture_path, calibration_path, outdir,
     seconds = {}
     try:
         t0 = time.perf_counter()
-        s_scan = scan.run(rig_path, capture_path, out / "peaks.h5", reporter=reporter)
+        s_scan = scan.run(rig_path, capture_path, out / "peaks.h5", reporter=reporter,
+                          calibration=calibration_path)
         t1 = time.perf_counter()
         s_tri = triangulate.run(rig_path, out / "peaks.h5", calibration_path,
                                 out / "points.h5", reporter=reporter)

@@ -11,6 +11,16 @@ Threshold: `processing.scan.threshold` in filtered DN, or ``auto`` =
 filtered signal on a few sampled blocks). ``auto`` follows the sensor, gain and water of
 each capture without tuning; a fixed DN is the paper's choice and is offered for
 comparability.
+
+Depth gate (`calibration`, optional): a peak can become a point only if its projector
+column triangulates inside processing.triangulate's depth gate. With the calibration,
+each tile of pixels (`core.peaks.TILE`) is searched only in the frames whose column its
+rays can reach inside the gate (`core.triangulation.frame_windows`, 2 frames of margin),
+and filtered only there: ~40 % of a 300-2000 mm sweep, so the scan runs ~2x faster, and
+the K slots go to peaks that can become points (a strong peak outside the gate no
+longer displaces one inside it). Every peak inside the gate is found as without it; the
+artifact records the gate, and `triangulate` refuses a wider gate than the scan's.
+Single-line sweeps only: a multi-line sweep is scanned over all its frames.
 """
 
 from __future__ import annotations
@@ -24,11 +34,14 @@ import numpy as np
 
 from ..config import RigConfig, load_rig
 from ..core.highpass import design_highpass
-from ..core.peaks import NOISE_BANDS, NOISE_ROWS, PeakScanner, block_plan, estimate_noise
+from ..core.peaks import (NOISE_BANDS, NOISE_ROWS, TILE, PeakScanner, block_plan,
+                          estimate_noise)
+from ..core.triangulation import WINDOW_MARGIN, frame_windows
 from ..errors import InputError
+from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter
-from .common import QUIET, Reporter, provenance
+from .common import QUIET, Reporter, check_image_size, provenance
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -91,7 +104,7 @@ def _noise(reader, design, nframes, cyclic, threshold):
 
 
 def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, interpolator,
-                cyclic=False, reporter: Reporter = QUIET, label=""):
+                cyclic=False, windows=None, reporter: Reporter = QUIET, label=""):
     """Stream one camera's stack through the scanner. Returns (Peaks, info dict).
 
     `cyclic` (a multi-line sweep over exactly one spacing, `Sequence.cyclic`): the stack
@@ -103,8 +116,11 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     thr = float(threshold_sigma) * noise if threshold == "auto" else float(threshold)
     wrap = design.half_window + 2 if cyclic else 0  # the ring + one frame (may wrap twice)
     total = nframes + 2 * wrap
+    if cyclic and windows is not None:
+        raise ValueError("frame windows apply to single-line sweeps, not cyclic ones")
     scanner = PeakScanner(reader.frame_shape, total, design, peaks=peaks, threshold=thr,
-                          interpolator=interpolator, detect=(wrap, wrap + nframes))
+                          interpolator=interpolator, detect=(wrap, wrap + nframes),
+                          windows=windows)
     frame_bytes = int(np.prod(reader.frame_shape)) * np.dtype(reader.dtype).itemsize
     mapped = getattr(reader, "memory_mapped", False)
     if cyclic and mapped:
@@ -123,7 +139,8 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
                                if threshold == "auto" else "fixed (rig config)"),
             "highpass": design.to_dict(), "seconds": seconds,
             "frames_per_second": nframes / seconds if seconds > 0 else float("inf"),
-            "state_bytes": scanner.state_bytes, "cyclic": bool(cyclic)}
+            "state_bytes": scanner.state_bytes, "cyclic": bool(cyclic),
+            "filtered_fraction": scanner.filtered_fraction}
     pk = scanner.result()
     if wrap:  # back to the real frames' numbering
         pk.position[...] -= wrap
@@ -145,8 +162,9 @@ def _frames(reader, lo, hi, nframes, mapped):
 
 
 def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
-        reporter: Reporter = QUIET) -> dict:
-    """Scan every camera of a line-sweep capture into one 'peaks' artifact at `output`.
+        reporter: Reporter = QUIET, *, calibration=None) -> dict:
+    """Scan every camera of a line-sweep capture into one 'peaks' artifact at `output`;
+    with a `calibration` path, inside the rig's depth gate only (module docstring).
 
     Returns a summary {camera: {noise_dn, threshold_dn, peaks found, fps, ...}}.
     """
@@ -169,11 +187,23 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     params = {"peaks": k, "threshold": threshold, "threshold_sigma": sc.threshold_sigma,
               "interpolator": interpolator, "cameras": list(cameras), "rig": rig.name}
     stacks = [capture.stacks[c] for c in cameras]
-    prov = provenance("scan", params, [rig_path, capture.folder / "capture.yaml"] + stacks)
+    inputs = [rig_path, capture.folder / "capture.yaml"] + stacks
     attrs = {"capture": str(Path(capture.folder).resolve()),
              "ntu": float(capture.water.get("ntu", float("nan"))),
              "sequence": json.dumps(seq.to_dict()), "cameras": json.dumps(list(cameras)),
              "peaks_per_pixel": k, "interpolator": interpolator}
+    windows = {}
+    if calibration is not None:
+        windows = _gate_windows(rig, capture, cameras, calibration, reporter)
+        if windows:
+            gate = [rig.processing.triangulate.depth_min_mm,
+                    rig.processing.triangulate.depth_max_mm]
+            params.update(gate_depth_mm=gate, gate_margin_frames=WINDOW_MARGIN,
+                          calibration=str(calibration))
+            attrs.update(gate_depth_mm=gate,
+                         calibration=str(Path(calibration).resolve()))
+            inputs.append(calibration)
+    prov = provenance("scan", params, inputs)
     summary = {}
     with ArtifactWriter(output, "peaks", prov, attrs=attrs, shuffle=False) as w:
         for cam in cameras:
@@ -183,7 +213,8 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                                        threshold=threshold,
                                        threshold_sigma=sc.threshold_sigma,
                                        interpolator=interpolator, cyclic=seq.cyclic,
-                                       reporter=reporter, label=f"scan {cam}")
+                                       windows=windows.get(cam), reporter=reporter,
+                                       label=f"scan {cam}")
             _write_camera(w, cam, pk, seq, info)
             found = np.isfinite(pk.position).sum(axis=0)
             info.update(pixels_with_peaks=int((found > 0).sum()),
@@ -193,6 +224,34 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                           f"{info['threshold_dn']:.1f} DN, {info['peaks_found']} peaks, "
                           f"{info['frames_per_second']:.0f} frames/s")
     return summary
+
+
+def _gate_windows(rig, capture, cameras, calibration_path, reporter):
+    """{camera: frame windows per tile} for the rig's depth gate, or {} (with a note) for
+    a sweep the gate does not apply to."""
+    seq = capture.sequence
+    if seq.lines_per_frame != 1:
+        reporter.info(f"{capture.folder}: {seq.lines_per_frame} lines per frame; the depth "
+                      f"gate applies to single-line sweeps, so every frame is scanned")
+        return {}
+    cal = read_calibration(calibration_path)
+    if cal.projector is None:
+        raise InputError(f"{calibration_path}: the calibration has no projector; the depth "
+                         f"gate of scan needs it (or scan without --calibration)")
+    tri = rig.processing.triangulate
+    out = {}
+    for cam in cameras:
+        if cam not in cal.devices:
+            raise InputError(f"{calibration_path}: has no {cam}, which {capture.folder} "
+                             f"holds; use the calibration of the rig that captured it")
+        with capture.open(cam) as reader:
+            check_image_size(capture.folder, cam, "frames", reader.frame_shape, cal,
+                             calibration_path)
+        out[cam] = frame_windows(cal[cam], cal.projector, start_px=seq.start_px,
+                                 step_px=seq.step_px, nframes=len(seq),
+                                 depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm),
+                                 tile=TILE)
+    return out
 
 
 def _hwk(a):

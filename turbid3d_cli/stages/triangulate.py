@@ -31,6 +31,19 @@ from .common import QUIET, Reporter, check_image_size, provenance
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
 
 
+def _check_gate(peaks_path, pattrs, tri):
+    """Peaks scanned inside a depth gate (`scan --calibration`) hold nothing outside it:
+    a wider gate here would silently miss points."""
+    if "gate_depth_mm" not in pattrs:
+        return
+    gate = pattrs["gate_depth_mm"]
+    lo, hi = (float(v) for v in (json.loads(gate) if isinstance(gate, str) else gate))
+    if tri.depth_min_mm < lo or tri.depth_max_mm > hi:
+        raise InputError(f"{peaks_path}: scanned inside the depth gate {lo:g}-{hi:g} mm, but "
+                         f"this rig's gate is {tri.depth_min_mm:g}-{tri.depth_max_mm:g} mm; "
+                         f"rescan with this rig (or without --calibration)")
+
+
 def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         reporter: Reporter = QUIET) -> dict:
     """Write a 'points' artifact (and a PLY of all valid candidates if `ply`)."""
@@ -45,6 +58,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         pattrs = pk.attrs
         seq = Sequence.from_dict(json.loads(pattrs["sequence"]) if isinstance(
             pattrs["sequence"], str) else pattrs["sequence"])
+        _check_gate(peaks_path, pattrs, tri)
         tol_u = column_tolerance(seq.width_px, rig.projector.line_blur_px)
         params = {"depth_min_mm": tri.depth_min_mm, "depth_max_mm": tri.depth_max_mm,
                   "indirect_ratio": tri.indirect_ratio, "indirect_min_px": tri.indirect_min_px,
