@@ -359,6 +359,25 @@ def _u_chunk(buf, ix, m, n0, n1, acc_all, inv, threshold, uring, sl):
     return k
 
 
+@nb.njit(cache=True)
+def _ring_before(buf, buf_start, p, nframes, guard, half, rows_half, r0, r1, n0, n1,
+                 acc_all):
+    """acc_all[r0:r1, n0:n1] = the temporal ring sum of frame p - 1 (frames q with
+    guard < |q - (p - 1)| <= half inside the sweep, rows within rows_half), so that the
+    update at frame p completes the ring of p (frame -1 for p = 0: frames [guard, half))."""
+    h = acc_all.shape[0]
+    c = p - 1
+    for m in range(r0, r1):
+        for n in range(n0, n1):
+            acc_all[m, n] = 0
+        for q in range(max(0, c - half), min(nframes, c + half + 1)):
+            if abs(q - c) <= guard:
+                continue
+            for mm in range(max(0, m - rows_half), min(h - 1, m + rows_half) + 1):
+                for n in range(n0, n1):
+                    acc_all[m, n] += np.int32(buf[q - buf_start, mm, n])
+
+
 @nb.njit(cache=True, parallel=True, fastmath=True)
 def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half, cols_guard,
                 cols_half, threshold, twin, dwin, acc_all, uring, umax, yring, ystamp,
@@ -374,8 +393,9 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
     Work is per tile (BAND rows x CHUNK columns): a tile is filtered only in its frames
     `twin[band, chunk]` = [lo, hi) and searched for peaks only in `dwin[band, chunk]`
     (which `PeakScanner` keeps inside `twin`, one frame in from each end, and inside the
-    twin windows of the chunks the row ring reaches). At p = lo the tile's ring sum is
-    summed afresh; after that it is updated by the frames entering and leaving the ring.
+    twin windows of the chunks the row ring reaches). At p = lo the tile's ring sum of
+    frame lo - 1 is summed afresh (`_ring_before`); from there every frame updates it by
+    the frames entering and leaving the ring.
 
     The row ring can only lower a value (it subtracts a mean of positive parts), so a
     pixel can only hold a peak above the threshold at frame p where u[p] is above it. The
@@ -411,52 +431,60 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                    - (min(nframes - 1, p + guard) - max(0, p - guard)))
             ix = p - buf_start
             sl = p % 3
+            for c in range(nch):  # a tile's first frame: its ring sum at p - 1 afresh
+                if twin[band, c, 0] == p and twin[band, c, 1] > p:
+                    _ring_before(buf, buf_start, p, nframes, guard, half, rows_half, r0, r1,
+                                 c * CHUNK, min(w, c * CHUNK + CHUNK), acc_all)
             for m in range(r0, r1):
                 m0 = max(0, m - rows_half)
                 m1 = min(h - 1, m + rows_half)
                 inv = np.float32(1.0 / (cnt * (m1 - m0 + 1))) if cnt > 0 else np.float32(0)
                 # plain indexing throughout: an array view costs two atomic refcounts
-                for c in range(nch):
+                if interior:
+                    for c in range(nch):
+                        if p < twin[band, c, 0] or p >= twin[band, c, 1]:
+                            continue
+                        n0 = c * CHUNK
+                        k = np.int32(0)
+                        if n0 + CHUNK <= w:  # fixed trip count: vectorised with the flag
+                            for j in range(CHUNK):
+                                n = n0 + j
+                                s = acc_all[m, n] + (
+                                    (np.int32(buf[ia, m, n]) - np.int32(buf[ib, m, n]))
+                                    - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n])))
+                                acc_all[m, n] = s
+                                v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
+                                uring[sl, m, n] = v
+                                k |= np.int32(v > threshold)
+                        else:
+                            for n in range(n0, w):
+                                s = acc_all[m, n] + (
+                                    (np.int32(buf[ia, m, n]) - np.int32(buf[ib, m, n]))
+                                    - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n])))
+                                acc_all[m, n] = s
+                                v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
+                                uring[sl, m, n] = v
+                                k |= np.int32(v > threshold)
+                        umax[sl, m, c] = k
+                    continue
+                for c in range(nch):  # the sweep's ends, rows averaged along the line
                     if p < twin[band, c, 0] or p >= twin[band, c, 1]:
                         continue
                     n0 = c * CHUNK
                     n1 = min(w, n0 + CHUNK)
-                    if p == twin[band, c, 0]:  # the tile's first frame: the ring afresh
+                    for mm in range(m0, m1 + 1):
                         for n in range(n0, n1):
-                            acc_all[m, n] = 0
-                        for q in range(max(0, p - half), min(nframes, p + half + 1)):
-                            if abs(q - p) <= guard:
-                                continue
-                            for mm in range(m0, m1 + 1):
-                                for n in range(n0, n1):
-                                    acc_all[m, n] += np.int32(buf[q - buf_start, mm, n])
-                        k = _u_chunk(buf, ix, m, n0, n1, acc_all, inv, threshold, uring, sl)
-                    elif interior and n1 - n0 == CHUNK:
-                        # the hot loop: fixed trip count, vectorised with the flag
-                        k = np.int32(0)
-                        for j in range(CHUNK):
-                            n = n0 + j
-                            s = acc_all[m, n] + (
-                                (np.int32(buf[ia, m, n]) - np.int32(buf[ib, m, n]))
-                                - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n])))
-                            acc_all[m, n] = s
-                            v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
-                            uring[sl, m, n] = v
-                            k |= np.int32(v > threshold)
-                    else:  # the sweep's ends, the last chunk, rows averaged along the line
-                        for mm in range(m0, m1 + 1):
-                            for n in range(n0, n1):
-                                d = np.int32(0)
-                                if has_a:
-                                    d += np.int32(buf[ia, mm, n])
-                                if has_b:
-                                    d -= np.int32(buf[ib, mm, n])
-                                if has_c:
-                                    d -= np.int32(buf[ic, mm, n])
-                                if has_d:
-                                    d += np.int32(buf[id_, mm, n])
-                                acc_all[m, n] += d
-                        k = _u_chunk(buf, ix, m, n0, n1, acc_all, inv, threshold, uring, sl)
+                            d = np.int32(0)
+                            if has_a:
+                                d += np.int32(buf[ia, mm, n])
+                            if has_b:
+                                d -= np.int32(buf[ib, mm, n])
+                            if has_c:
+                                d -= np.int32(buf[ic, mm, n])
+                            if has_d:
+                                d += np.int32(buf[id_, mm, n])
+                            acc_all[m, n] += d
+                    k = _u_chunk(buf, ix, m, n0, n1, acc_all, inv, threshold, uring, sl)
                     umax[sl, m, c] = k
             if p < 2:
                 continue
