@@ -11,6 +11,7 @@ from turbid3d_cli.core.crosscheck import (ABSENT, CLOSE, FAR, INDIRECT, NONE, TR
                                           crosscheck_camera, fuse_points, match_candidates,
                                           trust_from_matches)
 from turbid3d_cli.core.geometry import project, transform
+from turbid3d_cli.core.triangulation import triangulate_columns
 from turbid3d_cli.models import Calibration, Device, make_transform, rotation_xyz_deg
 
 A, C, F, N = ABSENT, CLOSE, FAR, NONE
@@ -326,3 +327,46 @@ def test_indirect_candidates_take_no_part():
     assert r["match"][10, 21, 1] == NONE and r["trust"][10, 21] == UNTRUSTED1
     assert trust_from_matches(np.array([[INDIRECT, CLOSE]], np.uint8))[0] == TRUSTED1
     assert trust_from_matches(np.array([[INDIRECT, INDIRECT]], np.uint8))[0] == TRUSTED0
+
+
+@pytest.mark.parametrize("e", [1.0, -0.5])
+def test_mirrored_column_errors_agree_and_common_ones_do_not(e):
+    """The cross-check's blind spot, from the geometry alone (cameras mirrored about the
+    projector, a plane at 1 m). Camera 1's column off by e puts its point P1 on the plane
+    of column c + e; the camera-2 ray through P1 sees the plane at column c2, and camera 2's
+    point with an error e2 on that ray agrees with P1 only for e2 = -e. The same error in
+    both cameras (e2 = +e) puts them about twice as far apart as P1 is from the surface."""
+    cal = _with_projector(_rig())
+    proj, T_p1 = cal.projector, cal.T("projector", "cam1")
+    o1 = cal["cam1"].centre_cam1
+    d1 = np.array([0.01, 0.005, 1.0])
+    surface = o1 + d1 * (1000.0 - o1[2]) / d1[2]  # camera 1's ray meets the plane z = 1000
+    c = project(proj, transform(T_p1, surface))[0]
+
+    def on_column(origin, direction, column):
+        rays = (direction / np.linalg.norm(direction))[None, None]
+        out = triangulate_columns(origin, rays, np.array([[[column]]]), proj, T_p1,
+                                  depth_range_mm=(100, 5000))
+        assert out["status"][0, 0, 0] == 0
+        return out["points"][0, 0, 0].astype(np.float64)
+
+    p1 = on_column(o1, d1, c + e)
+    o2 = cal["cam2"].centre_cam1
+    s2 = o2 + (p1 - o2) * (1000.0 - o2[2]) / (p1 - o2)[2]  # what camera 2 sees through P1
+    c2 = project(proj, transform(T_p1, s2))[0]
+    off = np.linalg.norm(p1 - surface)
+    assert off > 10.0  # a real depth error (mm)
+    gap = {e2: np.linalg.norm(on_column(o2, p1 - o2, c2 + e2) - p1) for e2 in (-e, 0.0, e)}
+    assert gap[-e] < 0.05 * off
+    assert 0.8 * off < gap[0.0] < 1.25 * off
+    assert gap[e] > 1.6 * off
+    # and so the classes: with t half the depth error, mirrored -> Close, common -> Far
+    for e2, cls in ((-e, CLOSE), (e, FAR)):
+        p2 = on_column(o2, p1 - o2, c2 + e2)
+        u, v, _ = project(cal["cam2"], transform(cal.T("cam2", "cam1"), p1))
+        a, b = _empty(), _empty()
+        a[10, 20, 0] = p1
+        b[int(round(float(v))), int(round(float(u))), 0] = p2
+        res = match_candidates(a, b, cal["cam2"], cal.T("cam2", "cam1"), t_mm=off / 2,
+                               radius_px=0)
+        assert res["match"][10, 20, 0] == cls
