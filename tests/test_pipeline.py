@@ -212,6 +212,14 @@ def test_depth_gated_scan_keeps_every_point_of_the_full_scan(demo, tmp_path):
                                    str(demo["cal"]), "-o", str(tmp_path / "w.h5")])
     assert res.exit_code == 2 and "depth gate 300-2000 mm" in res.output
     assert not (tmp_path / "w.h5").exists()
+    other = tmp_path / "other.yaml"  # another calibration (here: the same, edited)
+    other.write_text(Path(demo["cal"]).read_text() + "\n# edited\n")
+    res = CliRunner().invoke(cli, ["-q", "triangulate", str(DEMO_RIG), str(f["dir"] / "peaks.h5"),
+                                   str(other), "-o", str(tmp_path / "o.h5")])
+    assert res.exit_code == 0 and "warning" in res.output and "another calibration" in res.output
+    res = CliRunner().invoke(cli, ["-q", "triangulate", str(DEMO_RIG), str(f["dir"] / "peaks.h5"),
+                                   str(demo["cal"]), "-o", str(tmp_path / "o.h5")])
+    assert res.exit_code == 0 and "warning" not in res.output
 
 
 def test_process_writes_what_the_three_stages_write(demo, tmp_path):

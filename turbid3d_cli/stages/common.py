@@ -133,6 +133,10 @@ class Reporter:
         if not self.quiet:
             print(msg, file=self.stream)
 
+    def warn(self, msg):
+        """A warning: on stderr even with -q (it is not progress)."""
+        print(f"turbid3d: warning: {msg}", file=self.stream)
+
     def debug(self, msg):
         if self.verbose:
             print(msg, file=self.stream)

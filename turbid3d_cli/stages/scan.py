@@ -41,7 +41,7 @@ from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter
-from .common import QUIET, Reporter, check_image_size, provenance
+from .common import QUIET, Reporter, check_image_size, provenance, sha256_file
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -200,8 +200,8 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                     rig.processing.triangulate.depth_max_mm]
             params.update(gate_depth_mm=gate, gate_margin_frames=WINDOW_MARGIN,
                           calibration=str(calibration))
-            attrs.update(gate_depth_mm=gate,
-                         calibration=str(Path(calibration).resolve()))
+            attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()),
+                         gate_calibration_sha256=sha256_file(calibration))
             inputs.append(calibration)
     prov = provenance("scan", params, inputs)
     summary = {}

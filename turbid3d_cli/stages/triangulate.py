@@ -26,14 +26,15 @@ from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, read_artifact
 from ..io.ply import write_ply
 from ..models import Sequence
-from .common import QUIET, Reporter, check_image_size, provenance
+from .common import QUIET, Reporter, check_image_size, provenance, sha256_file
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
 
 
-def _check_gate(peaks_path, pattrs, tri):
+def _check_gate(peaks_path, pattrs, tri, calibration_path, reporter):
     """Peaks scanned inside a depth gate (`scan --calibration`) hold nothing outside it:
-    a wider gate here would silently miss points."""
+    a wider gate here would silently miss points (refused), and so may another
+    calibration near the gate's limits (a warning)."""
     if "gate_depth_mm" not in pattrs:
         return
     gate = pattrs["gate_depth_mm"]
@@ -42,6 +43,10 @@ def _check_gate(peaks_path, pattrs, tri):
         raise InputError(f"{peaks_path}: scanned inside the depth gate {lo:g}-{hi:g} mm, but "
                          f"this rig's gate is {tri.depth_min_mm:g}-{tri.depth_max_mm:g} mm; "
                          f"rescan with this rig (or without --calibration)")
+    if pattrs.get("gate_calibration_sha256") not in (None, sha256_file(calibration_path)):
+        reporter.warn(f"{peaks_path} was scanned inside the depth gate of another "
+                      f"calibration ({pattrs.get('calibration')}); points near the gate's "
+                      f"limits may be missing: rescan with {calibration_path}")
 
 
 def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
@@ -58,7 +63,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         pattrs = pk.attrs
         seq = Sequence.from_dict(json.loads(pattrs["sequence"]) if isinstance(
             pattrs["sequence"], str) else pattrs["sequence"])
-        _check_gate(peaks_path, pattrs, tri)
+        _check_gate(peaks_path, pattrs, tri, calibration_path, reporter)
         tol_u = column_tolerance(seq.width_px, rig.projector.line_blur_px)
         params = {"depth_min_mm": tri.depth_min_mm, "depth_max_mm": tri.depth_max_mm,
                   "indirect_ratio": tri.indirect_ratio, "indirect_min_px": tri.indirect_min_px,
