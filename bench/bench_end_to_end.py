@@ -7,7 +7,8 @@ frames) in the default scene at NTU 1.6 once (about 4-5 minutes on 2 cores) into
 $TURBID3D_CACHE/bench or ~/.cache/turbid3d/bench, and reuses it. Then times, as a user
 would run them (fresh processes, page cache warm after a first read):
 
-1. `turbid3d scan`, `triangulate`, `crosscheck` one after the other;
+1. `turbid3d scan --calibration` (the depth gate, as `process` scans), `triangulate`,
+   `crosscheck` one after the other;
 2. `turbid3d process` (the same three in one process).
 
 Issue 4 asks for < 3 s in all; the rig captures the 912 frames in ~4 s (227 frames/s).
@@ -70,7 +71,7 @@ def main():
         d = Path(tmp)
         best = {}
         for _ in range(a.reps):
-            s = _timed(["scan", a.rig, cap, "-o", d / "peaks.h5"])
+            s = _timed(["scan", a.rig, cap, "-o", d / "peaks.h5", "--calibration", cal])
             t = _timed(["triangulate", a.rig, d / "peaks.h5", cal, "-o", d / "points.h5"])
             c = _timed(["crosscheck", a.rig, d / "points.h5", cal, "-o", d / "cc.h5"])
             p = _timed(["process", a.rig, cap, cal, "-o", d / "proc"])
