@@ -180,31 +180,69 @@ def test_scan_refuses_a_graycode_capture(tmp_path):
     assert not (tmp_path / "peaks.h5").exists()
 
 
-def test_depth_gated_scan_keeps_every_point_of_the_full_scan(demo, tmp_path):
+def _valid_points(path, cam):
+    """{(row, col, point rounded to um)} of a points artifact's valid candidates."""
+    with read_artifact(path, "points") as a:
+        pts, ok = a[f"{cam}/point"], a[f"{cam}/status"] == 0
+    m, n, i = np.nonzero(ok)
+    return {(mm, nn, tuple(np.round(pts[mm, nn, ii], 3))) for mm, nn, ii in zip(m, n, i)}
+
+
+@pytest.mark.parametrize("depth_max", [2000.0, 1010.0])
+def test_depth_gated_scan_keeps_every_point_of_the_full_scan(demo, tmp_path, depth_max):
     """`scan --calibration` searches each tile only in the frames that can triangulate
-    inside the depth gate: every valid point of the full scan is there, the same, and it
-    may have more (a slot a peak outside the gate took before); about 40 % of the sweep
-    is filtered. A wider gate at triangulate is refused."""
+    inside the depth gate: every valid point of the full scan is there, the same, and the
+    few extra ones are at pixels whose K slots the full scan had filled (a peak outside
+    the gate took one). Also with the gate's end 10 mm behind the backdrop (1 m), where
+    the windows' margin is what keeps the backdrop."""
     f = demo["files"]["1.4"]
-    text = run("scan", DEMO_RIG, f["capture"], "-o", tmp_path / "full.h5")
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(Path(DEMO_RIG).read_text().replace("depth_max_mm: 2000.0",
+                                                      f"depth_max_mm: {depth_max}"))
+    text = run("scan", rig, f["capture"], "-o", tmp_path / "full.h5")
     assert "depth gate" not in text
-    run("triangulate", DEMO_RIG, tmp_path / "full.h5", demo["cal"], "-o", tmp_path / "p.h5")
-    with read_artifact(tmp_path / "p.h5", "points") as a, \
-            read_artifact(f["dir"] / "points.h5", "points") as b, \
-            read_artifact(f["dir"] / "peaks.h5", "peaks") as pk:
+    text = run("scan", rig, f["capture"], "-o", tmp_path / "gated.h5", "-c", demo["cal"])
+    assert "depth gate" in text
+    for name in ("full", "gated"):
+        run("triangulate", rig, tmp_path / f"{name}.h5", demo["cal"], "-o",
+            tmp_path / f"p_{name}.h5")
+    with read_artifact(tmp_path / "gated.h5", "peaks") as pk, \
+            read_artifact(tmp_path / "full.h5", "peaks") as fk:
         assert pk.provenance["inputs"][-1]["path"].endswith("calibration_true.yaml")
+        assert [float(v) for v in pk.attrs["gate_depth_mm"]] == [300.0, depth_max]
         for cam in ("cam1", "cam2"):
-            full, gated = a[f"{cam}/point"], b[f"{cam}/point"]
-            ok_full = a[f"{cam}/status"] == 0
-            assert ok_full.sum() > 10000
-            got = {}
-            for pts, ok, key in ((full, ok_full, "full"), (gated, b[f"{cam}/status"] == 0,
-                                                            "gated")):
-                m, n, i = np.nonzero(ok)
-                got[key] = {(mm, nn, tuple(np.round(pts[mm, nn, ii], 3)))
-                            for mm, nn, ii in zip(m, n, i)}
-            assert got["full"] <= got["gated"]
-            assert len(got["gated"]) - len(got["full"]) < 0.01 * len(got["full"])
+            full = _valid_points(tmp_path / "p_full.h5", cam)
+            gated = _valid_points(tmp_path / "p_gated.h5", cam)
+            assert len(full) > 10000
+            assert full <= gated
+            extra = gated - full
+            assert len(extra) < 0.01 * len(full)
+            count = fk[f"{cam}/count"]
+            assert all(count[m, n] == 2 for m, n, _ in extra)  # K = 2 was full there
+
+
+def test_depth_gated_scan_is_refused_with_a_wrong_calibration(demo, tmp_path):
+    """One line and exit 2, nothing written: a calibration without the projector, or of
+    cameras of another size; and a wider gate at triangulate than the scan's. Given
+    another calibration than the scan's, triangulate warns (it may miss points near the
+    gate's limits)."""
+    import yaml
+
+    f = demo["files"]["1.4"]
+    base = yaml.safe_load(Path(demo["cal"]).read_text())
+    for name, edit, words in (
+            ("noproj", lambda c: c["devices"].pop("projector"), "has no projector"),
+            ("small", lambda c: c["devices"]["cam1"].update(resolution=[160, 120]), "(240, 320)")):
+        cal = yaml.safe_load(Path(demo["cal"]).read_text())
+        edit(cal)
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(yaml.safe_dump(cal))
+        res = CliRunner().invoke(cli, ["scan", str(DEMO_RIG), str(f["capture"]), "-o",
+                                       str(tmp_path / f"{name}.h5"), "-c", str(path)])
+        assert res.exit_code == 2, res.output
+        assert words in res.output and len(res.output.strip().splitlines()) == 1
+        assert not (tmp_path / f"{name}.h5").exists()
+    assert base["devices"]["cam1"]["resolution"] == [320, 240]
     rig = tmp_path / "wide.yaml"
     rig.write_text(Path(DEMO_RIG).read_text().replace("depth_max_mm: 2000.0",
                                                       "depth_max_mm: 2500.0"))
@@ -214,11 +252,10 @@ def test_depth_gated_scan_keeps_every_point_of_the_full_scan(demo, tmp_path):
     assert not (tmp_path / "w.h5").exists()
     other = tmp_path / "other.yaml"  # another calibration (here: the same, edited)
     other.write_text(Path(demo["cal"]).read_text() + "\n# edited\n")
-    res = CliRunner().invoke(cli, ["-q", "triangulate", str(DEMO_RIG), str(f["dir"] / "peaks.h5"),
-                                   str(other), "-o", str(tmp_path / "o.h5")])
+    args = ["-q", "triangulate", str(DEMO_RIG), str(f["dir"] / "peaks.h5")]
+    res = CliRunner().invoke(cli, args + [str(other), "-o", str(tmp_path / "o.h5")])
     assert res.exit_code == 0 and "warning" in res.output and "another calibration" in res.output
-    res = CliRunner().invoke(cli, ["-q", "triangulate", str(DEMO_RIG), str(f["dir"] / "peaks.h5"),
-                                   str(demo["cal"]), "-o", str(tmp_path / "o.h5")])
+    res = CliRunner().invoke(cli, args + [str(demo["cal"]), "-o", str(tmp_path / "o.h5")])
     assert res.exit_code == 0 and "warning" not in res.output
 
 

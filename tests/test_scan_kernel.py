@@ -155,3 +155,43 @@ def test_kernel_equals_reference_on_a_simulated_capture(capture):
         got = scan_cube(cube, design, peaks=2, threshold=thr, batch=40)
         assert (ref.count > 0).mean() > 0.15 and (ref.count == 2).sum() > 20
         _assert_same(got, ref)
+
+
+def _kept(pk, win):
+    """Per pixel, the sorted frames of `pk`'s peaks that lie in its tile's window."""
+    h, w = pk.frame.shape[1:]
+    lo = np.repeat(np.repeat(win[..., 0], TILE[0], 0), TILE[1], 1)[:h, :w]
+    hi = np.repeat(np.repeat(win[..., 1], TILE[0], 0), TILE[1], 1)[:h, :w]
+    f = np.where((pk.frame >= lo) & (pk.frame < hi), pk.frame, 1 << 30)
+    return np.sort(f, axis=0)
+
+
+@pytest.mark.parametrize("guard", [2, 4])
+def test_gated_scan_keeps_the_full_scans_peaks_inside_its_windows(guard):
+    """Against the full (ungated) scan itself: inside each window the same peaks, also
+    where local maxima within the guard straddle a window's end (the merging runs on
+    beyond the window). K = 4 is never filled here, so no slot frees up."""
+    d = HighPassDesign(guard=guard, half_window=guard + 8, cols_guard=3, cols_half=11)
+    cube = _cube(seed=7, n=150, h=2 * TILE[0] + 5, w=4 * TILE[1] + 9)
+    win = _windows(cube.shape[1:], cube.shape[0], seed=3)
+    full = scan_cube(cube, d, peaks=4, threshold=25.2371, batch=41)
+    assert full.count.max() < 4
+    got = scan_cube(cube, d, peaks=4, threshold=25.2371, batch=41, windows=win)
+    np.testing.assert_array_equal(_kept(got, win), _kept(full, win))
+    assert (got.count > 0).mean() > 0.2
+
+
+def test_merging_across_a_window_end_is_the_full_scans():
+    """Maxima at frames 29 > 31 > 33, 2 frames apart (guard 2): the full scan merges 31
+    into 29 and keeps 33; a window starting at 30 must keep 33 alone, not 31 (which a
+    merge starting only at the window would keep in 33's place)."""
+    t = np.arange(120.0)
+    x = 100 + sum(a * np.exp(-0.5 * ((t - f) / 0.45) ** 2)
+                  for f, a in ((29, 400), (31, 300), (33, 250)))
+    cube = np.round(np.broadcast_to(x[:, None, None], (120, 1, 1))).astype(np.uint16)
+    d = HighPassDesign(guard=2, half_window=10)
+    full = scan_cube(cube, d, peaks=4, threshold=20.0)
+    assert sorted(full.frame[:, 0, 0][full.frame[:, 0, 0] >= 0]) == [29, 33]
+    win = np.array([[[30, 80]]], np.int32)
+    got = scan_cube(cube, d, peaks=4, threshold=20.0, windows=win)
+    assert list(got.frame[:, 0, 0][got.frame[:, 0, 0] >= 0]) == [33]

@@ -138,9 +138,10 @@ def test_depth_sigma_matches_the_triangulation_derivative(cal):
 def test_frame_windows_hold_every_column_the_gate_allows(cam_x, sign, some_empty):
     """Rectified rig (translations only, no distortion): a pixel's ray at depth z meets
     projector column f_p ((u - c) / f + sign 75 / z) + c_p, so the depth gate allows the
-    frames between its values at z_min and z_max. Every pixel's range lies in its tile's
-    window, the window is no wider than its pixels' ranges and the margin, and tiles that
-    see only beyond the sweep's end get none."""
+    frames between its values at z_min and z_max. Every tile's window holds its pixels'
+    frames with at least a frame to spare on each side (a peak's sample frame is within
+    one of its position), is at most 4 frames wider than that, and tiles that see only
+    outside the sweep get none."""
     K = np.array([[400.0, 0, 127.5], [0, 400.0, 99.5], [0, 0, 1]])
     proj = Device("projector", 256, 200, K, np.zeros(5),
                   np.array([[1, 0, 0, 75.0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]),
@@ -158,12 +159,41 @@ def test_frame_windows_hold_every_column_the_gate_allows(cam_x, sign, some_empty
     assert win.shape == (3, 5, 2)
     for c in range(5):
         cols = slice(c * 32, min(150, c * 32 + 32))
-        lo_true = np.floor(fmin[cols].min())
-        hi_true = np.ceil(fmax[cols].max())
-        lo = np.clip(lo_true - WINDOW_MARGIN, 0, nframes)
-        hi = np.clip(hi_true + WINDOW_MARGIN + 1, 0, nframes)
-        if hi <= lo:  # the whole tile sees columns outside the sweep
-            lo = hi = 0
-        np.testing.assert_array_equal(win[:, c], [[lo, hi]] * 3)
+        need_lo = max(0, np.floor(fmin[cols].min()) - 1)
+        need_hi = min(nframes, np.ceil(fmax[cols].max()) + 2)  # exclusive
+        lo, hi = win[:, c, 0], win[:, c, 1]
+        if need_hi <= need_lo:  # the whole tile sees columns outside the sweep
+            np.testing.assert_array_equal(hi, 0)
+            continue
+        assert np.all(lo <= need_lo) and np.all(hi >= need_hi)
+        assert np.all(lo >= need_lo - 2) and np.all(hi <= need_hi + 2)
     inside = win[..., 1] > win[..., 0]
     assert inside.any() and inside.all() != some_empty  # cam2's right tiles see past the end
+
+
+def test_frame_windows_are_safe_on_a_distorted_rig(cal):
+    """The demo rig (toed-in cameras, lens distortion), every pixel's ray at 64 depths
+    across a gate that begins behind camera 2's centre: each frame a peak inside the gate
+    can be found at (its position's nearest frame, +-1) lies in its tile's window."""
+    from turbid3d_cli.core.peaks import TILE
+
+    proj = cal.projector
+    for cam in ("cam1", "cam2"):
+        dev = cal[cam]
+        win = frame_windows(dev, proj, start_px=3.0, step_px=0.75, nframes=330,
+                            depth_range_mm=(5.0, 2000.0), tile=TILE)
+        o, d = dev.centre_cam1, rotate(dev.T_cam1_dev, device_rays(dev))
+        lo = np.repeat(np.repeat(win[..., 0], TILE[0], 0), TILE[1], 1)[:dev.height, :dev.width]
+        hi = np.repeat(np.repeat(win[..., 1], TILE[0], 0), TILE[1], 1)[:dev.height, :dev.width]
+        checked = 0
+        for z in np.geomspace(max(5.0, o[2] + 1.0), 2000.0, 64):
+            s = (z - o[2]) / d[..., 2]
+            X = o + s[..., None] * d
+            pu, _, pz = project(proj, transform(cal.T("projector", "cam1"), X))
+            f = np.rint((pu - 3.0) / 0.75)
+            for df in (-1, 0, 1):
+                g = f + df
+                sel = (pz > 0) & (g >= 0) & (g < 330)
+                assert np.all((g[sel] >= lo[sel]) & (g[sel] < hi[sel]))
+                checked += sel.sum()
+        assert checked > 10 * dev.width * dev.height

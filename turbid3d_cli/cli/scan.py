@@ -32,8 +32,8 @@ def _threshold(ctx, param, value):
 @click.option("-c", "--calibration", type=click.Path(exists=True, dir_okay=False),
               default=None,
               help="Search only the frames whose projector column can triangulate inside "
-                   "the rig's depth gate (~2x faster; the K slots go to peaks that can "
-                   "become points).")
+                   "the rig's depth gate (less than half the work; the K slots go to peaks "
+                   "that can become points).")
 @click.pass_context
 def command(ctx, rig, capture, output, peaks, threshold, interpolator, calibration):
     """Find the K strongest peaks per pixel of a line-sweep capture, after the

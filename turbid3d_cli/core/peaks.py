@@ -270,8 +270,9 @@ def _insert(top_f, top_s, m, n, f, a, b, c):
 
 
 @nb.njit(cache=True, inline="always")
-def _candidate(m, n, f, guard, a, b, c, pend_f, pend_s, top_f, top_s):
-    """A local maximum y[f-1] = a < y[f] = b >= y[f+1] = c above the threshold."""
+def _candidate(m, n, f, guard, a, b, c, pend_f, pend_s, top_f, top_s, keep_lo, keep_hi):
+    """A local maximum y[f-1] = a < y[f] = b >= y[f+1] = c above the threshold; a merged
+    peak is kept only if its frame lies in [keep_lo, keep_hi)."""
     pf = pend_f[m, n]
     if pf >= 0 and f - pf <= guard:
         if _parabolic_height(a, b, c) > _parabolic_height(
@@ -281,7 +282,7 @@ def _candidate(m, n, f, guard, a, b, c, pend_f, pend_s, top_f, top_s):
             pend_s[m, n, 1] = b
             pend_s[m, n, 2] = c
     else:
-        if pf >= 0:
+        if pf >= keep_lo and pf < keep_hi:
             _insert(top_f, top_s, m, n, pf, pend_s[m, n, 0], pend_s[m, n, 1],
                     pend_s[m, n, 2])
         pend_f[m, n] = f
@@ -380,7 +381,7 @@ def _ring_before(buf, buf_start, p, nframes, guard, half, rows_half, r0, r1, n0,
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
 def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half, cols_guard,
-                cols_half, threshold, twin, dwin, acc_all, uring, umax, yring, ystamp,
+                cols_half, threshold, twin, swin, dwin, acc_all, uring, umax, yring, ystamp,
                 pend_f, pend_s, top_f, top_s):
     """Filter frames [p_begin, p_end) and collect their peaks (one pass over the data).
 
@@ -391,9 +392,10 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
     threshold anywhere in it (`umax`).
 
     Work is per tile (BAND rows x CHUNK columns): a tile is filtered only in its frames
-    `twin[band, chunk]` = [lo, hi) and searched for peaks only in `dwin[band, chunk]`
-    (which `PeakScanner` keeps inside `twin`, one frame in from each end, and inside the
-    twin windows of the chunks the row ring reaches). At p = lo the tile's ring sum of
+    `twin[band, chunk]` = [lo, hi), its local maxima are merged only in `swin` (which
+    `PeakScanner` keeps inside `twin`, one frame in from each end, and inside the twin
+    windows of the chunks the row ring reaches) and the merged peaks kept only in `dwin`
+    (inside `swin`, MERGE_REACH frames in). At p = lo the tile's ring sum of
     frame lo - 1 is summed afresh (`_ring_before`); from there every frame updates it by
     the frames entering and leaving the ring.
 
@@ -496,8 +498,8 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
             t0 = p % 3
             for m in range(r0, r1):
                 for c in range(nch):
-                    if q < dwin[band, c, 0] or q >= dwin[band, c, 1]:
-                        continue  # outside the frames this tile's peaks may be at
+                    if q < swin[band, c, 0] or q >= swin[band, c, 1]:
+                        continue  # outside the frames this tile's peaks are merged in
                     if umax[t1, m, c] == 0:
                         continue
                     for f in range(q - 1, p + 1):
@@ -520,15 +522,17 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                         a = yring[t2, m, n]
                         cc = yring[t0, m, n]
                         if b > threshold and b > a and b >= cc:
-                            _candidate(m, n, q, guard, a, b, cc, pend_f, pend_s, top_f, top_s)
+                            _candidate(m, n, q, guard, a, b, cc, pend_f, pend_s, top_f, top_s,
+                                       dwin[band, c, 0], dwin[band, c, 1])
 
 
 @nb.njit(cache=True, parallel=True)
-def _commit_pending(pend_f, pend_s, top_f, top_s):
+def _commit_pending(pend_f, pend_s, top_f, top_s, dwin):
     h, w = pend_f.shape
     for m in nb.prange(h):
         for n in range(w):
-            if pend_f[m, n] >= 0:
+            f = pend_f[m, n]
+            if f >= dwin[m // BAND, n // CHUNK, 0] and f < dwin[m // BAND, n // CHUNK, 1]:
                 _insert(top_f, top_s, m, n, pend_f[m, n], pend_s[m, n, 0], pend_s[m, n, 1],
                         pend_s[m, n, 2])
                 pend_f[m, n] = -1
@@ -576,6 +580,24 @@ def tile_shape(shape):
     return (h + BAND - 1) // BAND, (w + CHUNK - 1) // CHUNK
 
 
+def merge_reach(guard):
+    """Frames beyond a window's ends in which local maxima are still merged: the merging
+    of maxima within `guard` frames of each other then reaches into the window as it
+    does in the full scan, except for chains of merges longer than this."""
+    return 2 * int(guard) + 1
+
+
+def _merge_windows(dwin, guard, lo, hi):
+    """The frames each tile's local maxima are merged in: its window widened by
+    `merge_reach(guard)` on each side, inside [lo, hi) (the scanner's `detect`)."""
+    e = merge_reach(guard)
+    swin = np.empty_like(dwin)
+    swin[..., 0] = np.maximum(dwin[..., 0] - e, lo)
+    swin[..., 1] = np.minimum(dwin[..., 1] + e, hi)
+    swin[dwin[..., 1] <= dwin[..., 0]] = 0
+    return swin
+
+
 def _filter_windows(dwin, reach, nframes):
     """The frames each tile must be filtered in: its detection window one frame wider on
     each side (a peak needs y at q - 1 and q + 1), hulled over the chunks within `reach`
@@ -608,9 +630,12 @@ class PeakScanner:
     `windows` (optional, int (bands, chunks, 2) over the tiles of `tile_shape`) limits
     each tile of TILE pixels further to the frames [lo, hi) its peaks may be at (empty:
     lo >= hi), e.g. those whose projector column can triangulate inside the depth gate
-    (`core.triangulation.frame_windows`). A tile is then filtered only in its window,
-    one frame wider on each side and widened to cover its neighbours' windows as far as
-    the row ring reaches; within the window every value is what the full scan computes.
+    (`core.triangulation.frame_windows`). Local maxima are merged (the guard's
+    non-maximum suppression) from `merge_reach(guard)` frames before the window to as
+    many after it, and the merged peaks kept inside it; the tile is filtered there, one
+    frame wider on each side and widened to cover its neighbours' as far as the row ring
+    reaches. Every filtered value is what the full scan computes, and so is every kept
+    peak unless a chain of merges is longer than `merge_reach` frames.
 
     >>> import numpy as np
     >>> from turbid3d_cli.core.highpass import HighPassDesign
@@ -658,7 +683,9 @@ class PeakScanner:
             dwin[..., 1] = np.clip(win[..., 1], lo, hi)
             dwin[dwin[..., 1] <= dwin[..., 0]] = 0
         self._dwin = dwin
-        self._twin = (_filter_windows(dwin, -(-design.cols_half // CHUNK), self.nframes)
+        self._swin = _merge_windows(dwin, design.guard, lo, hi)
+        self._twin = (_filter_windows(self._swin, -(-design.cols_half // CHUNK),
+                                      self.nframes)
                       if windows is not None else np.array([0, self.nframes], np.int32)
                       * np.ones((nbands, nch, 1), np.int32))
         #: the share of the (pixel, frame) samples the filter computes
@@ -720,11 +747,12 @@ class PeakScanner:
                              f"(needs frames up to {self._next + d.half_window})")
         _scan_block(block, start, self._next, p_end, self.nframes, d.guard, d.half_window,
                     d.rows_half, d.cols_guard, d.cols_half, np.float32(self.threshold),
-                    self._twin, self._dwin, *self._filt, *self._pend, *self._top)
+                    self._twin, self._swin, self._dwin, *self._filt, *self._pend,
+                    *self._top)
         self._next = p_end
         self._fed = stop
         if last:
-            _commit_pending(*self._pend, *self._top)
+            _commit_pending(*self._pend, *self._top, self._dwin)
             self._filt = self._pend = ()  # the filter's state is no longer needed
 
     def result(self) -> Peaks:
@@ -834,8 +862,8 @@ def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
 
     The whole cube is filtered in memory by `core.highpass.highpass_reference` (float64),
     then, per pixel and in frame order: local maxima ``y[q-1] < y[q] >= y[q+1]`` above
-    the threshold (and, with `windows` as in `PeakScanner`, inside its tile's frames);
-    maxima within `design.guard` frames of the pending one are merged into
+    the threshold (and, with `windows` as in `PeakScanner`, within `merge_reach` frames
+    of its tile's window; merged peaks are kept inside the window); maxima within `design.guard` frames of the pending one are merged into
     the one with the larger parabolic height; the K largest (by that height, earlier
     first on ties) are kept, refined by `refine_subframe` and ordered by the refined
     amplitude. Memory grows with the cube: use it on small cubes only.
@@ -852,22 +880,25 @@ def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
             d = np.clip(0.5 * (a - c) / den, -1.0, 1.0)
         return np.where(den < 0, b - 0.25 * (a - c) * d, b)
 
-    lo, hi = np.zeros((h, w), int), np.full((h, w), n)
+    lo, hi = np.zeros((h, w), int), np.full((h, w), n)  # where merged peaks are kept
+    slo, shi = lo, hi  # where local maxima are merged
     if windows is not None:
         win = np.asarray(windows)
         lo = np.repeat(np.repeat(win[..., 0], BAND, 0), CHUNK, 1)[:h, :w]
         hi = np.repeat(np.repeat(win[..., 1], BAND, 0), CHUNK, 1)[:h, :w]
+        e = merge_reach(design.guard)
+        slo, shi = np.maximum(lo - e, 0), np.minimum(hi + e, n)
     pend_f = np.full((h, w), -1)
     pend_s = np.zeros((h, w, 3))
     out = []  # committed peaks: (pixel, frame, a, b, c), chronological per pixel
 
     def commit(mask):
-        idx = np.flatnonzero(mask)
+        idx = np.flatnonzero(mask & (pend_f >= lo) & (pend_f < hi))
         out.append((idx, pend_f.ravel()[idx], pend_s.reshape(-1, 3)[idx].copy()))
 
     for q in range(1, n - 1):
         a, b, c = y[q - 1], y[q], y[q + 1]
-        cand = (b > threshold) & (b > a) & (b >= c) & (q >= lo) & (q < hi)
+        cand = (b > threshold) & (b > a) & (b >= c) & (q >= slo) & (q < shi)
         merge = cand & (pend_f >= 0) & (q - pend_f <= design.guard)
         better = merge & (height(a, b, c) > height(*np.moveaxis(pend_s, -1, 0)))
         fresh = cand & ~merge

@@ -281,9 +281,9 @@ def depth_sigma_mm(z_mm, *, focal_px, baseline_mm, column_sigma_px):
 
 # --------------------------------------------------------------------------- sweep gate
 
-WINDOW_DEPTHS = 9  # depths sampled along each ray across the gate
+WINDOW_DEPTHS = 9  # points sampled along each ray across the gate (evenly in 1 / distance)
 WINDOW_STEP_PX = 8  # camera pixels between sampled columns inside a tile
-WINDOW_MARGIN = 2  # frames added on each side: sub-frame refinement moves a peak < 1
+WINDOW_MARGIN = 2  # frames of slack on each side (floor / ceil already hold a peak's frame)
 
 
 def frame_windows(camera: Device, projector: Device, *, start_px, step_px, nframes,
@@ -295,7 +295,8 @@ def frame_windows(camera: Device, projector: Device, *, start_px, step_px, nfram
     segment; the projector columns of that segment (the full distorted projection) are
     the only ones whose peak can triangulate into the gate. Per tile of `tile` = (rows,
     cols) pixels this takes the columns of rays sampled on the tile's first and last row
-    and every WINDOW_STEP_PX columns and its last one, at WINDOW_DEPTHS depths, converts
+    and every WINDOW_STEP_PX columns and its last one, at WINDOW_DEPTHS points across the
+    gate (evenly in inverse distance, from 1 mm in front of the device at least), converts
     them to frames (column = start + frame x step) and widens by `margin` frames. A tile
     none of whose rays reaches the gate in front of both devices gets (0, 0).
     """
@@ -317,13 +318,20 @@ def frame_windows(camera: Device, projector: Device, *, start_px, step_px, nfram
     fmin = np.full(u.shape, np.inf)
     fmax = np.full(u.shape, -np.inf)
     T = projector.T_dev_cam1
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for z in np.linspace(zmin, zmax, WINDOW_DEPTHS):
-            s = (z - o[2]) / d[..., 2]  # the ray's parameter where it reaches depth z
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        # the ray's parameter (mm along it) where it enters and leaves the gate, in front
+        # of the device (a gate reaching behind its centre starts 1 mm in front of it)
+        s0 = (zmin - o[2]) / d[..., 2]
+        s1 = (zmax - o[2]) / d[..., 2]
+        s_lo = np.maximum(np.fmin(s0, s1), 1.0)
+        s_hi = np.fmax(s0, s1)
+        reach = np.isfinite(s_lo) & np.isfinite(s_hi) & (s_hi > s_lo)
+        for a in np.linspace(0.0, 1.0, WINDOW_DEPTHS):  # evenly in inverse distance
+            s = 1.0 / ((1.0 - a) / s_lo + a / s_hi)
             X = o + s[..., None] * d
             pu, _, pz = project(projector, transform(T, X))
             f = (pu - float(start_px)) / float(step_px)
-            ok = (s > 0) & (pz > 0) & np.isfinite(f)
+            ok = reach & (pz > 0) & np.isfinite(f)
             fmin = np.where(ok, np.minimum(fmin, f), fmin)
             fmax = np.where(ok, np.maximum(fmax, f), fmax)
     # per tile: the extremes over the sampled rays that lie in it

@@ -16,11 +16,13 @@ Depth gate (`calibration`, optional): a peak can become a point only if its proj
 column triangulates inside processing.triangulate's depth gate. With the calibration,
 each tile of pixels (`core.peaks.TILE`) is searched only in the frames whose column its
 rays can reach inside the gate (`core.triangulation.frame_windows`, 2 frames of margin),
-and filtered only there: ~40 % of a 300-2000 mm sweep, so the scan runs ~2x faster, and
-the K slots go to peaks that can become points (a strong peak outside the gate no
-longer displaces one inside it). Every peak inside the gate is found as without it; the
-artifact records the gate, and `triangulate` refuses a wider gate than the scan's.
-Single-line sweeps only: a multi-line sweep is scanned over all its frames.
+and filtered only there: ~40 % of a 300-2000 mm sweep, so the scan does less than half
+the work (~1.5x faster, docs/pipeline.md), and the K slots go to peaks that can become
+points (a strong peak outside the gate no longer displaces one inside it). Inside the
+gate the peaks are the full scan's (`PeakScanner`: local maxima are merged beyond the
+window's ends as in the full scan); the artifact records the gate, and `triangulate`
+refuses a wider gate than the scan's. Single-line sweeps only: a multi-line sweep is
+scanned over all its frames (with a warning).
 """
 
 from __future__ import annotations
@@ -231,7 +233,7 @@ def _gate_windows(rig, capture, cameras, calibration_path, reporter):
     a sweep the gate does not apply to."""
     seq = capture.sequence
     if seq.lines_per_frame != 1:
-        reporter.info(f"{capture.folder}: {seq.lines_per_frame} lines per frame; the depth "
+        reporter.warn(f"{capture.folder}: {seq.lines_per_frame} lines per frame; the depth "
                       f"gate applies to single-line sweeps, so every frame is scanned")
         return {}
     cal = read_calibration(calibration_path)

@@ -31,10 +31,9 @@ from .common import QUIET, Reporter, check_image_size, provenance, sha256_file
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
 
 
-def _check_gate(peaks_path, pattrs, tri, calibration_path, reporter):
+def _check_gate(peaks_path, pattrs, tri):
     """Peaks scanned inside a depth gate (`scan --calibration`) hold nothing outside it:
-    a wider gate here would silently miss points (refused), and so may another
-    calibration near the gate's limits (a warning)."""
+    a wider gate here would silently miss points."""
     if "gate_depth_mm" not in pattrs:
         return
     gate = pattrs["gate_depth_mm"]
@@ -43,6 +42,10 @@ def _check_gate(peaks_path, pattrs, tri, calibration_path, reporter):
         raise InputError(f"{peaks_path}: scanned inside the depth gate {lo:g}-{hi:g} mm, but "
                          f"this rig's gate is {tri.depth_min_mm:g}-{tri.depth_max_mm:g} mm; "
                          f"rescan with this rig (or without --calibration)")
+
+
+def _warn_other_gate_calibration(peaks_path, pattrs, calibration_path, reporter):
+    """Peaks gated with another calibration may lack points near the gate's limits."""
     if pattrs.get("gate_calibration_sha256") not in (None, sha256_file(calibration_path)):
         reporter.warn(f"{peaks_path} was scanned inside the depth gate of another "
                       f"calibration ({pattrs.get('calibration')}); points near the gate's "
@@ -63,7 +66,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         pattrs = pk.attrs
         seq = Sequence.from_dict(json.loads(pattrs["sequence"]) if isinstance(
             pattrs["sequence"], str) else pattrs["sequence"])
-        _check_gate(peaks_path, pattrs, tri, calibration_path, reporter)
+        _check_gate(peaks_path, pattrs, tri)
         tol_u = column_tolerance(seq.width_px, rig.projector.line_blur_px)
         params = {"depth_min_mm": tri.depth_min_mm, "depth_max_mm": tri.depth_max_mm,
                   "indirect_ratio": tri.indirect_ratio, "indirect_min_px": tri.indirect_min_px,
@@ -129,6 +132,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                                      "candidate": np.concatenate([c[2] for c in clouds]),
                                      "camera": np.concatenate([c[3] for c in clouds])},
                   comments=["turbid3d triangulate: candidate points in camera 1's frame (mm)"])
+    _warn_other_gate_calibration(peaks_path, pattrs, calibration_path, reporter)
     return summary
 
 
