@@ -6,8 +6,10 @@ simulator's truth, in clear water."""
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 from conftest import DEFAULT_SCENE, run_cli, simulate_in_subprocess, write_rig
 
+from turbid3d_cli.cli.main import cli
 from turbid3d_cli.core.metrics import boundary_pixels
 from turbid3d_cli.io.hdf5 import read_artifact
 
@@ -35,6 +37,14 @@ def multiline(tmp_path_factory):
         res = {k: c[f"cam1/{k}"] for k in ("trust", "chosen_point")}
     with read_artifact(out / "peaks.h5", "peaks") as p:
         frames = int(p.attrs["sequence"]["frames"])
+    # the depth gate applies to single-line sweeps: with a calibration, the same scan
+    res_c = CliRunner().invoke(cli, ["scan", str(rig), str(out / "sim" / "scan_ntu0"), "-o",
+                                     str(out / "peaks_c.h5"), "-c", str(cal)])
+    assert res_c.exit_code == 0 and "warning" in res_c.output, res_c.output
+    with read_artifact(out / "peaks.h5", "peaks") as p, \
+            read_artifact(out / "peaks_c.h5", "peaks") as q:
+        assert "gate_depth_mm" not in q.attrs
+        np.testing.assert_array_equal(p["cam1/position"], q["cam1/position"])
     return truth, res, frames
 
 
