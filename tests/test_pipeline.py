@@ -223,9 +223,9 @@ def test_depth_gated_scan_keeps_every_point_of_the_full_scan(demo, tmp_path, dep
 
 def test_depth_gated_scan_is_refused_with_a_wrong_calibration(demo, tmp_path):
     """One line and exit 2, nothing written: a calibration without the projector, or of
-    cameras of another size; and a wider gate at triangulate than the scan's. Given
-    another calibration than the scan's, triangulate warns (it may miss points near the
-    gate's limits)."""
+    cameras of another size; and a wider gate at triangulate than the scan's. Given a
+    calibration that needs frames the scan did not search, triangulate warns (points near
+    the gate's limits may be missing); the same calibration in another file passes."""
     import yaml
 
     f = demo["files"]["1.4"]
@@ -250,13 +250,18 @@ def test_depth_gated_scan_is_refused_with_a_wrong_calibration(demo, tmp_path):
                                    str(demo["cal"]), "-o", str(tmp_path / "w.h5")])
     assert res.exit_code == 2 and "depth gate 300-2000 mm" in res.output
     assert not (tmp_path / "w.h5").exists()
-    other = tmp_path / "other.yaml"  # another calibration (here: the same, edited)
-    other.write_text(Path(demo["cal"]).read_text() + "\n# edited\n")
     args = ["-q", "triangulate", str(DEMO_RIG), str(f["dir"] / "peaks.h5")]
-    res = CliRunner().invoke(cli, args + [str(other), "-o", str(tmp_path / "o.h5")])
-    assert res.exit_code == 0 and "warning" in res.output and "another calibration" in res.output
-    res = CliRunner().invoke(cli, args + [str(demo["cal"]), "-o", str(tmp_path / "o.h5")])
+    resaved = tmp_path / "resaved.yaml"  # the same calibration, another file: no warning
+    resaved.write_text(Path(demo["cal"]).read_text() + "\n# re-saved\n")
+    res = CliRunner().invoke(cli, args + [str(resaved), "-o", str(tmp_path / "o.h5")])
     assert res.exit_code == 0 and "warning" not in res.output
+    moved = yaml.safe_load(Path(demo["cal"]).read_text())  # the projector's centre 6 px on:
+    moved["devices"]["projector"]["intrinsics"][2] += 6.0  # columns beyond the margin
+    other = tmp_path / "other.yaml"
+    other.write_text(yaml.safe_dump(moved))
+    res = CliRunner().invoke(cli, args + [str(other), "-o", str(tmp_path / "o.h5")])
+    assert res.exit_code == 0 and "another calibration" in res.output
+    assert "tiles need frames it did not search" in res.output
 
 
 def test_process_writes_what_the_three_stages_write(demo, tmp_path):

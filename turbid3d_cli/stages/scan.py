@@ -20,8 +20,9 @@ and filtered only there: ~40 % of a 300-2000 mm sweep, so the scan does less tha
 the work (~1.5x faster, docs/pipeline.md), and the K slots go to peaks that can become
 points (a strong peak outside the gate no longer displaces one inside it). Inside the
 gate the peaks are the full scan's (`PeakScanner`: local maxima are merged beyond the
-window's ends as in the full scan); the artifact records the gate, and `triangulate`
-refuses a wider gate than the scan's. Single-line sweeps only: a multi-line sweep is
+window's ends as in the full scan); the artifact records the gate and each tile's
+frames (`gate_windows`); `triangulate` refuses a wider gate than the scan's and warns
+where its own calibration needs frames the scan did not search. Single-line sweeps only: a multi-line sweep is
 scanned over all its frames (with a warning).
 """
 
@@ -43,7 +44,7 @@ from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter
-from .common import QUIET, Reporter, check_image_size, provenance, sha256_file
+from .common import QUIET, Reporter, check_image_size, provenance
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -202,8 +203,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                     rig.processing.triangulate.depth_max_mm]
             params.update(gate_depth_mm=gate, gate_margin_frames=WINDOW_MARGIN,
                           calibration=str(calibration))
-            attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()),
-                         gate_calibration_sha256=sha256_file(calibration))
+            attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()))
             inputs.append(calibration)
     prov = provenance("scan", params, inputs)
     summary = {}
@@ -218,6 +218,10 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                                        windows=windows.get(cam), reporter=reporter,
                                        label=f"scan {cam}")
             _write_camera(w, cam, pk, seq, info)
+            if cam in windows:
+                w.put(f"{cam}/gate_windows", windows[cam], units="frame",
+                      doc=f"frames [lo, hi) searched per tile of {TILE[0]} x {TILE[1]} pixels "
+                          f"(the depth gate; empty: lo >= hi)")
             found = np.isfinite(pk.position).sum(axis=0)
             info.update(pixels_with_peaks=int((found > 0).sum()),
                         peaks_found=int(found.sum()))

@@ -20,13 +20,15 @@ import numpy as np
 
 from ..config import load_rig
 from ..core.indirect import column_tolerance, explained_by, row_tolerance
-from ..core.triangulation import OK, STATUS_NAMES, camera_rays, triangulate_columns
+from ..core.peaks import TILE
+from ..core.triangulation import (OK, STATUS_NAMES, camera_rays, frame_windows,
+                                  triangulate_columns)
 from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, read_artifact
 from ..io.ply import write_ply
 from ..models import Sequence
-from .common import QUIET, Reporter, check_image_size, provenance, sha256_file
+from .common import QUIET, Reporter, check_image_size, provenance
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
 
@@ -44,12 +46,25 @@ def _check_gate(peaks_path, pattrs, tri):
                          f"rescan with this rig (or without --calibration)")
 
 
-def _warn_other_gate_calibration(peaks_path, pattrs, calibration_path, reporter):
-    """Peaks gated with another calibration may lack points near the gate's limits."""
-    if pattrs.get("gate_calibration_sha256") not in (None, sha256_file(calibration_path)):
-        reporter.warn(f"{peaks_path} was scanned inside the depth gate of another "
-                      f"calibration ({pattrs.get('calibration')}); points near the gate's "
-                      f"limits may be missing: rescan with {calibration_path}")
+def _check_windows(peaks_path, pk, cam, cal, seq, tri, reporter):
+    """Peaks scanned inside a depth gate: warn if this calibration needs frames the scan
+    did not search (it was gated with another one), as points may then be missing near
+    the gate's limits. The scan's windows carry a margin, so a small change passes."""
+    if f"{cam}/gate_windows" not in pk:
+        return
+    have = pk[f"{cam}/gate_windows"]
+    need = frame_windows(cal[cam], cal.projector, start_px=seq.start_px, step_px=seq.step_px,
+                         nframes=len(seq), depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm),
+                         tile=TILE, margin=0)
+    if need.shape != have.shape:
+        return  # another image size: check_image_size says so
+    used = need[..., 1] > need[..., 0]
+    short = used & ((need[..., 0] < have[..., 0]) | (need[..., 1] > have[..., 1]))
+    if short.any():
+        reporter.warn(f"{peaks_path}: {cam} was scanned inside the depth gate of another "
+                      f"calibration ({pk.attrs.get('calibration')}); {int(short.sum())} of "
+                      f"{int(used.sum())} tiles need frames it did not search, so points near "
+                      f"the gate's limits may be missing: rescan with this calibration")
 
 
 def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
@@ -86,6 +101,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                 columns = pk[f"{cam}/column"]
                 check_image_size(peaks_path, cam, "peaks", columns.shape, cal,
                                  calibration_path)
+                _check_windows(peaks_path, pk, cam, cal, seq, tri, reporter)
                 t0 = time.perf_counter()
                 origin, rays = camera_rays(cal, cam)
                 t1 = time.perf_counter()
@@ -132,7 +148,6 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                                      "candidate": np.concatenate([c[2] for c in clouds]),
                                      "camera": np.concatenate([c[3] for c in clouds])},
                   comments=["turbid3d triangulate: candidate points in camera 1's frame (mm)"])
-    _warn_other_gate_calibration(peaks_path, pattrs, calibration_path, reporter)
     return summary
 
 
