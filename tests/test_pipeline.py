@@ -190,11 +190,11 @@ def _valid_points(path, cam):
 
 @pytest.mark.parametrize("depth_max", [2000.0, 1010.0])
 def test_depth_gated_scan_keeps_every_point_of_the_full_scan(demo, tmp_path, depth_max):
-    """`scan --calibration` searches each tile only in the frames that can triangulate
-    inside the depth gate: every valid point of the full scan is there, the same, and the
-    few extra ones are at pixels whose K slots the full scan had filled (a peak outside
-    the gate took one). Also with the gate's end 10 mm behind the backdrop (1 m), where
-    the windows' margin is what keeps the backdrop."""
+    """`scan --calibration` keeps each tile's peaks only in the frames that can
+    triangulate inside the depth gate: every valid point of the full scan is there, the
+    same, and the few extra ones are at pixels whose K slots the full scan had filled (a
+    peak outside the gate took one). Also with the gate ending 10 mm behind the backdrop
+    (1 m), whose points then lie near the windows' ends (a negative slack loses them)."""
     f = demo["files"]["1.4"]
     rig = tmp_path / "rig.yaml"
     rig.write_text(Path(DEMO_RIG).read_text().replace("depth_max_mm: 2000.0",

@@ -166,32 +166,76 @@ def _kept(pk, win):
     return np.sort(f, axis=0)
 
 
+def _pairs_cube(guard, seed=7, n=150, h=2 * TILE[0] + 5, w=4 * TILE[1] + 9):
+    """A line sweeping the row with a weaker echo `guard` frames after it (two local
+    maxima the guard merges) and another 2 guard + 1 before it, on noise; and windows
+    whose ends fall on those pairs: each tile's lo or hi a few frames after its first
+    column's line."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n, dtype=np.float64)[:, None, None]
+    cols = np.arange(w)[None, :]
+    true = 30 + 0.7 * cols + 0.2 * np.arange(h)[:, None] + rng.uniform(-0.3, 0.3, (h, w))
+    x = 300 + 400 * np.exp(-0.5 * ((t - true) / 0.5) ** 2)
+    x = x + 250 * np.exp(-0.5 * ((t - true - guard) / 0.5) ** 2)
+    x = x + 200 * np.exp(-0.5 * ((t - true + 2 * guard + 1) / 0.5) ** 2)
+    x = np.clip(np.round(x + rng.normal(0, 3, x.shape)), 0, 4095).astype(np.uint16)
+    tb, tc = tile_shape((h, w))
+    start = (30 + 0.7 * TILE[1] * np.arange(tc))[None, :] + np.zeros((tb, 1))
+    k = rng.integers(-2 * guard - 1, guard + 2, (tb, tc))
+    lo = np.where(np.arange(tc) % 2 == 0, start + k, 0)
+    hi = np.where(np.arange(tc) % 2 == 1, start + TILE[1] * 0.7 + k, n)
+    return x, np.stack([lo, hi], -1).astype(np.int32)
+
+
 @pytest.mark.parametrize("guard", [2, 4])
 def test_gated_scan_keeps_the_full_scans_peaks_inside_its_windows(guard):
-    """Against the full (ungated) scan itself: inside each window the same peaks, also
-    where local maxima within the guard straddle a window's end (the merging runs on
-    beyond the window). K = 4 is never filled here, so no slot frees up."""
+    """Against the full (ungated) scan itself, with window ends among pairs of maxima the
+    guard merges: inside each window the same peaks (frames, positions, amplitudes),
+    nothing outside it. K = 4 is never filled here, so no slot frees up."""
     d = HighPassDesign(guard=guard, half_window=guard + 8, cols_guard=3, cols_half=11)
-    cube = _cube(seed=7, n=150, h=2 * TILE[0] + 5, w=4 * TILE[1] + 9)
-    win = _windows(cube.shape[1:], cube.shape[0], seed=3)
+    cube, win = _pairs_cube(guard)
     full = scan_cube(cube, d, peaks=4, threshold=25.2371, batch=41)
     assert full.count.max() < 4
     got = scan_cube(cube, d, peaks=4, threshold=25.2371, batch=41, windows=win)
+    h, w = cube.shape[1:]
+    lo = np.repeat(np.repeat(win[..., 0], TILE[0], 0), TILE[1], 1)[:h, :w]
+    hi = np.repeat(np.repeat(win[..., 1], TILE[0], 0), TILE[1], 1)[:h, :w]
+    have = got.frame >= 0
+    assert np.all(~have | ((got.frame >= lo) & (got.frame < hi)))  # nothing outside
     np.testing.assert_array_equal(_kept(got, win), _kept(full, win))
-    assert (got.count > 0).mean() > 0.2
+    for field in ("position", "amplitude"):  # the same peaks, compared in frame order
+        order_g = np.argsort(np.where(have, got.frame, 1 << 30), axis=0)
+        inside = (full.frame >= lo) & (full.frame < hi)
+        order_f = np.argsort(np.where(inside, full.frame, 1 << 30), axis=0)
+        a = np.take_along_axis(getattr(got, field), order_g, 0)
+        b = np.take_along_axis(np.where(inside, getattr(full, field), np.nan), order_f, 0)
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    # the windows do cut through merged pairs: a scan that merged only inside them would
+    # keep the echo where the full scan kept the line
+    y = highpass_reference(cube, d)
+    line = np.argmax(y, axis=0)
+    cut = (line < lo) & (line + guard >= lo) | (line < hi) & (line + guard >= hi)
+    assert cut.sum() > 20
 
 
-def test_merging_across_a_window_end_is_the_full_scans():
-    """Maxima at frames 29 > 31 > 33, 2 frames apart (guard 2): the full scan merges 31
-    into 29 and keeps 33; a window starting at 30 must keep 33 alone, not 31 (which a
-    merge starting only at the window would keep in 33's place)."""
+@pytest.mark.parametrize("maxima, window, kept", [
+    *[(((29, 400), (31, 300), (33, 250)), (start, 80), [33]) for start in (30, 31, 32, 33)],
+    (((40, 250), (42, 400)), (0, 41), []), (((40, 250), (42, 400)), (0, 42), []),
+    (((40, 250), (42, 400)), (0, 43), [42])])
+def test_merging_across_a_window_end_is_the_full_scans(maxima, window, kept):
+    """Local maxima 2 frames apart (guard 2) merge as in the full scan across a window's
+    ends. Maxima at 29 > 31 > 33: the full scan merges 31 into 29 and keeps 33, so a
+    window starting at 30-33 keeps 33 alone (merging from the window's start, or from
+    `guard` frames before it, would keep 31 or merge 33 away). Maxima at 40 < 42: the
+    full scan merges 40 into 42, so a window ending at 41 or 42 keeps nothing (merging
+    only up to its end would keep 40)."""
     t = np.arange(120.0)
-    x = 100 + sum(a * np.exp(-0.5 * ((t - f) / 0.45) ** 2)
-                  for f, a in ((29, 400), (31, 300), (33, 250)))
+    x = 100 + sum(a * np.exp(-0.5 * ((t - f) / 0.45) ** 2) for f, a in maxima)
     cube = np.round(np.broadcast_to(x[:, None, None], (120, 1, 1))).astype(np.uint16)
     d = HighPassDesign(guard=2, half_window=10)
     full = scan_cube(cube, d, peaks=4, threshold=20.0)
-    assert sorted(full.frame[:, 0, 0][full.frame[:, 0, 0] >= 0]) == [29, 33]
-    win = np.array([[[30, 80]]], np.int32)
+    f_full = sorted(full.frame[:, 0, 0][full.frame[:, 0, 0] >= 0])
+    assert f_full == ([29, 33] if len(maxima) == 3 else [42])
+    win = np.array([[window]], np.int32)
     got = scan_cube(cube, d, peaks=4, threshold=20.0, windows=win)
-    assert list(got.frame[:, 0, 0][got.frame[:, 0, 0] >= 0]) == [33]
+    assert list(got.frame[:, 0, 0][got.frame[:, 0, 0] >= 0]) == kept

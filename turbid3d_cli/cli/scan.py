@@ -31,9 +31,9 @@ def _threshold(ctx, param, value):
               default=None, help="Sub-frame refinement (default: the rig's).")
 @click.option("-c", "--calibration", type=click.Path(exists=True, dir_okay=False),
               default=None,
-              help="Search only the frames whose projector column can triangulate inside "
-                   "the rig's depth gate (less than half the work; the K slots go to peaks "
-                   "that can become points).")
+              help="Keep only peaks whose projector column can triangulate inside the "
+                   "rig's depth gate, filtering only around them (~1.5x faster on the paper "
+                   "rig; the K slots go to peaks that can become points).")
 @click.pass_context
 def command(ctx, rig, capture, output, peaks, threshold, interpolator, calibration):
     """Find the K strongest peaks per pixel of a line-sweep capture, after the

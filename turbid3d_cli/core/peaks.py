@@ -395,7 +395,7 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
     `twin[band, chunk]` = [lo, hi), its local maxima are merged only in `swin` (which
     `PeakScanner` keeps inside `twin`, one frame in from each end, and inside the twin
     windows of the chunks the row ring reaches) and the merged peaks kept only in `dwin`
-    (inside `swin`, MERGE_REACH frames in). At p = lo the tile's ring sum of
+    (inside `swin`, `merge_reach(guard)` frames in). At p = lo the tile's ring sum of
     frame lo - 1 is summed afresh (`_ring_before`); from there every frame updates it by
     the frames entering and leaving the ring.
 
@@ -581,19 +581,22 @@ def tile_shape(shape):
 
 
 def merge_reach(guard):
-    """Frames beyond a window's ends in which local maxima are still merged: the merging
-    of maxima within `guard` frames of each other then reaches into the window as it
-    does in the full scan, except for chains of merges longer than this."""
-    return 2 * int(guard) + 1
+    """(before, after): frames beyond a window's ends in which local maxima are still
+    merged (maxima within `guard` frames of the pending one merge into it). After the
+    window, `guard` frames are exact: a peak pending inside it can only absorb maxima
+    that near. Before it, merging reaches in as in the full scan unless a chain of
+    merges runs longer than 3 x guard + 1 frames (maxima every guard frames or closer on
+    a broad hump); then a peak can differ at the window's first frames."""
+    return 3 * int(guard) + 1, int(guard)
 
 
 def _merge_windows(dwin, guard, lo, hi):
     """The frames each tile's local maxima are merged in: its window widened by
-    `merge_reach(guard)` on each side, inside [lo, hi) (the scanner's `detect`)."""
-    e = merge_reach(guard)
+    `merge_reach(guard)`, inside [lo, hi) (the scanner's `detect`)."""
+    before, after = merge_reach(guard)
     swin = np.empty_like(dwin)
-    swin[..., 0] = np.maximum(dwin[..., 0] - e, lo)
-    swin[..., 1] = np.minimum(dwin[..., 1] + e, hi)
+    swin[..., 0] = np.maximum(dwin[..., 0] - before, lo)
+    swin[..., 1] = np.minimum(dwin[..., 1] + after, hi)
     swin[dwin[..., 1] <= dwin[..., 0]] = 0
     return swin
 
@@ -631,11 +634,11 @@ class PeakScanner:
     each tile of TILE pixels further to the frames [lo, hi) its peaks may be at (empty:
     lo >= hi), e.g. those whose projector column can triangulate inside the depth gate
     (`core.triangulation.frame_windows`). Local maxima are merged (the guard's
-    non-maximum suppression) from `merge_reach(guard)` frames before the window to as
-    many after it, and the merged peaks kept inside it; the tile is filtered there, one
-    frame wider on each side and widened to cover its neighbours' as far as the row ring
-    reaches. Every filtered value is what the full scan computes, and so is every kept
-    peak unless a chain of merges is longer than `merge_reach` frames.
+    non-maximum suppression) in the window widened by `merge_reach(guard)` frames, and
+    the merged peaks kept inside it; the tile is filtered there, one frame wider on each
+    side and widened to cover its neighbours' as far as the row ring reaches. Every
+    filtered value is what the full scan computes, and so is every kept peak unless a
+    chain of merges runs into the window from further back than `merge_reach`.
 
     >>> import numpy as np
     >>> from turbid3d_cli.core.highpass import HighPassDesign
@@ -862,9 +865,10 @@ def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
 
     The whole cube is filtered in memory by `core.highpass.highpass_reference` (float64),
     then, per pixel and in frame order: local maxima ``y[q-1] < y[q] >= y[q+1]`` above
-    the threshold (and, with `windows` as in `PeakScanner`, within `merge_reach` frames
-    of its tile's window; merged peaks are kept inside the window); maxima within `design.guard` frames of the pending one are merged into
-    the one with the larger parabolic height; the K largest (by that height, earlier
+    the threshold (and, with `windows` as in `PeakScanner`, within `merge_reach` of its
+    tile's window; merged peaks are kept inside the window); maxima within
+    `design.guard` frames of the pending one are merged into the one with the larger
+    parabolic height; the K largest (by that height, earlier
     first on ties) are kept, refined by `refine_subframe` and ordered by the refined
     amplitude. Memory grows with the cube: use it on small cubes only.
     """
@@ -886,8 +890,8 @@ def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
         win = np.asarray(windows)
         lo = np.repeat(np.repeat(win[..., 0], BAND, 0), CHUNK, 1)[:h, :w]
         hi = np.repeat(np.repeat(win[..., 1], BAND, 0), CHUNK, 1)[:h, :w]
-        e = merge_reach(design.guard)
-        slo, shi = np.maximum(lo - e, 0), np.minimum(hi + e, n)
+        before, after = merge_reach(design.guard)
+        slo, shi = np.maximum(lo - before, 0), np.minimum(hi + after, n)
     pend_f = np.full((h, w), -1)
     pend_s = np.zeros((h, w, 3))
     out = []  # committed peaks: (pixel, frame, a, b, c), chronological per pixel

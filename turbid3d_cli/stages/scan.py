@@ -14,15 +14,16 @@ comparability.
 
 Depth gate (`calibration`, optional): a peak can become a point only if its projector
 column triangulates inside processing.triangulate's depth gate. With the calibration,
-each tile of pixels (`core.peaks.TILE`) is searched only in the frames whose column its
-rays can reach inside the gate (`core.triangulation.frame_windows`, 2 frames of margin),
-and filtered only there: ~40 % of a 300-2000 mm sweep, so the scan does less than half
-the work (~1.5x faster, docs/pipeline.md), and the K slots go to peaks that can become
+each tile of pixels (`core.peaks.TILE`) keeps only peaks in the frames whose column its
+rays can reach inside the gate (`core.triangulation.frame_windows`, 2 frames of slack),
+and is filtered only around them: 38 % of the samples on the paper rig at 300-2000 mm
+(58 % on the small demo rig), ~1.5x faster, and the K slots go to peaks that can become
 points (a strong peak outside the gate no longer displaces one inside it). Inside the
 gate the peaks are the full scan's (`PeakScanner`: local maxima are merged beyond the
-window's ends as in the full scan); the artifact records the gate and each tile's
-frames (`gate_windows`); `triangulate` refuses a wider gate than the scan's and warns
-where its own calibration needs frames the scan did not search. Single-line sweeps only: a multi-line sweep is
+window's ends as in the full scan), except where a long chain of merges runs into a
+window. The artifact records the gate and each tile's frames (`gate_windows`);
+`triangulate` refuses a wider gate than the scan's and warns where its own calibration
+needs frames the scan did not search. Single-line sweeps only: a multi-line sweep is
 scanned over all its frames (with a warning).
 """
 
