@@ -221,8 +221,8 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
             _write_camera(w, cam, pk, seq, info)
             if cam in windows:
                 w.put(f"{cam}/gate_windows", windows[cam], units="frame",
-                      doc=f"frames [lo, hi) searched per tile of {TILE[0]} x {TILE[1]} pixels "
-                          f"(the depth gate; empty: lo >= hi)")
+                      doc=f"frames [lo, hi) whose peaks are kept, per tile of {TILE[0]} x "
+                          f"{TILE[1]} pixels (the depth gate; empty: lo >= hi)")
             found = np.isfinite(pk.position).sum(axis=0)
             info.update(pixels_with_peaks=int((found > 0).sum()),
                         peaks_found=int(found.sum()))
@@ -234,8 +234,8 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
 
 
 def _gate_windows(rig, capture, cameras, calibration_path, reporter):
-    """{camera: frame windows per tile} for the rig's depth gate, or {} (with a note) for
-    a sweep the gate does not apply to."""
+    """{camera: frame windows per tile} for the rig's depth gate, or {} (with a warning)
+    for a sweep the gate does not apply to."""
     seq = capture.sequence
     if seq.lines_per_frame != 1:
         reporter.warn(f"{capture.folder}: {seq.lines_per_frame} lines per frame; the depth "
