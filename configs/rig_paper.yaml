@@ -74,7 +74,7 @@ processing:
     interpolator: gaussian          # sub-frame refinement: gaussian | parabolic | centroid
   triangulate:
     depth_min_mm: 300.0             # depth gate (z in camera 1's frame)
-    depth_max_mm: 2000.0
+    depth_max_mm: 2000.0            # scan -c and process also search only the frames it allows
     indirect_ratio: 20.0            # indirect-light test (docs/pipeline.md): a candidate at the
                                     # projector pixel of one 20x brighter is glow; 0 turns it off
     indirect_min_px: 3.0            # camera px: nearer candidates are one spot, never glow

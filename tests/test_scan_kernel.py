@@ -11,7 +11,7 @@ from conftest import DEFAULT_SCENE, write_rig
 
 from turbid3d_cli.core.highpass import HighPassDesign, design_highpass, highpass_reference
 from turbid3d_cli.core.peaks import (LINE_SIGMA, TILE, estimate_noise, highpass_block,
-                                     scan_cube, scan_reference, tile_shape)
+                                     pixel_windows, scan_cube, scan_reference, tile_shape)
 
 
 def _assert_same(got, ref):
@@ -159,9 +159,7 @@ def test_kernel_equals_reference_on_a_simulated_capture(capture):
 
 def _kept(pk, win):
     """Per pixel, the sorted frames of `pk`'s peaks that lie in its tile's window."""
-    h, w = pk.frame.shape[1:]
-    lo = np.repeat(np.repeat(win[..., 0], TILE[0], 0), TILE[1], 1)[:h, :w]
-    hi = np.repeat(np.repeat(win[..., 1], TILE[0], 0), TILE[1], 1)[:h, :w]
+    lo, hi = pixel_windows(win, pk.frame.shape[1:])
     f = np.where((pk.frame >= lo) & (pk.frame < hi), pk.frame, 1 << 30)
     return np.sort(f, axis=0)
 
@@ -197,9 +195,7 @@ def test_gated_scan_keeps_the_full_scans_peaks_inside_its_windows(guard):
     full = scan_cube(cube, d, peaks=4, threshold=25.2371, batch=41)
     assert full.count.max() < 4
     got = scan_cube(cube, d, peaks=4, threshold=25.2371, batch=41, windows=win)
-    h, w = cube.shape[1:]
-    lo = np.repeat(np.repeat(win[..., 0], TILE[0], 0), TILE[1], 1)[:h, :w]
-    hi = np.repeat(np.repeat(win[..., 1], TILE[0], 0), TILE[1], 1)[:h, :w]
+    lo, hi = pixel_windows(win, cube.shape[1:])
     have = got.frame >= 0
     assert np.all(~have | ((got.frame >= lo) & (got.frame < hi)))  # nothing outside
     np.testing.assert_array_equal(_kept(got, win), _kept(full, win))

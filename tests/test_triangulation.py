@@ -175,7 +175,7 @@ def test_frame_windows_are_safe_on_a_distorted_rig(cal):
     """The demo rig (toed-in cameras, lens distortion), every pixel's ray at 64 depths
     across a gate that begins behind camera 2's centre: each frame a peak inside the gate
     can be found at (its position's nearest frame, +-1) lies in its tile's window."""
-    from turbid3d_cli.core.peaks import TILE
+    from turbid3d_cli.core.peaks import TILE, pixel_windows
 
     proj = cal.projector
     for cam in ("cam1", "cam2"):
@@ -183,8 +183,7 @@ def test_frame_windows_are_safe_on_a_distorted_rig(cal):
         win = frame_windows(dev, proj, start_px=3.0, step_px=0.75, nframes=330,
                             depth_range_mm=(5.0, 2000.0), tile=TILE)
         o, d = dev.centre_cam1, rotate(dev.T_cam1_dev, device_rays(dev))
-        lo = np.repeat(np.repeat(win[..., 0], TILE[0], 0), TILE[1], 1)[:dev.height, :dev.width]
-        hi = np.repeat(np.repeat(win[..., 1], TILE[0], 0), TILE[1], 1)[:dev.height, :dev.width]
+        lo, hi = pixel_windows(win, (dev.height, dev.width))
         checked = 0
         for z in np.geomspace(max(5.0, o[2] + 1.0), 2000.0, 64):
             s = (z - o[2]) / d[..., 2]

@@ -580,6 +580,15 @@ def tile_shape(shape):
     return (h + BAND - 1) // BAND, (w + CHUNK - 1) // CHUNK
 
 
+def pixel_windows(windows, shape):
+    """(lo, hi), each (H, W): per-tile frame windows (bands, chunks, 2) spread over the
+    pixels of an image of `shape`."""
+    h, w = (int(v) for v in shape)
+    win = np.asarray(windows)
+    spread = [np.repeat(np.repeat(win[..., i], BAND, 0), CHUNK, 1)[:h, :w] for i in (0, 1)]
+    return spread[0], spread[1]
+
+
 def merge_reach(guard):
     """(before, after): frames beyond a window's ends in which local maxima are still
     merged (maxima within `guard` frames of the pending one merge into it). After the
@@ -887,9 +896,7 @@ def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
     lo, hi = np.zeros((h, w), int), np.full((h, w), n)  # where merged peaks are kept
     slo, shi = lo, hi  # where local maxima are merged
     if windows is not None:
-        win = np.asarray(windows)
-        lo = np.repeat(np.repeat(win[..., 0], BAND, 0), CHUNK, 1)[:h, :w]
-        hi = np.repeat(np.repeat(win[..., 1], BAND, 0), CHUNK, 1)[:h, :w]
+        lo, hi = pixel_windows(windows, (h, w))
         before, after = merge_reach(design.guard)
         slo, shi = np.maximum(lo - before, 0), np.minimum(hi + after, n)
     pend_f = np.full((h, w), -1)

@@ -254,11 +254,18 @@ def _gate_windows(rig, capture, cameras, calibration_path, reporter):
         with capture.open(cam) as reader:
             check_image_size(capture.folder, cam, "frames", reader.frame_shape, cal,
                              calibration_path)
-        out[cam] = frame_windows(cal[cam], cal.projector, start_px=seq.start_px,
-                                 step_px=seq.step_px, nframes=len(seq),
-                                 depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm),
-                                 tile=TILE)
+        out[cam] = gate_windows(cal, cam, seq, tri)
     return out
+
+
+def gate_windows(cal, cam, seq, tri, *, margin=WINDOW_MARGIN):
+    """The frames, per tile of `core.peaks.TILE` pixels, in which `cam`'s peaks of the
+    single-line sweep `seq` can triangulate inside the depth gate of `tri` (the rig's
+    processing.triangulate): what the gated scan keeps, and (margin 0) what
+    `triangulate` needs of it."""
+    return frame_windows(cal[cam], cal.projector, start_px=seq.start_px, step_px=seq.step_px,
+                         nframes=len(seq), depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm),
+                         tile=TILE, margin=margin)
 
 
 def _hwk(a):

@@ -20,15 +20,14 @@ import numpy as np
 
 from ..config import load_rig
 from ..core.indirect import column_tolerance, explained_by, row_tolerance
-from ..core.peaks import TILE
-from ..core.triangulation import (OK, STATUS_NAMES, camera_rays, frame_windows,
-                                  triangulate_columns)
+from ..core.triangulation import OK, STATUS_NAMES, camera_rays, triangulate_columns
 from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, read_artifact
 from ..io.ply import write_ply
 from ..models import Sequence
 from .common import QUIET, Reporter, check_image_size, provenance
+from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
 
@@ -38,8 +37,7 @@ def _check_gate(peaks_path, pattrs, tri):
     a wider gate here would silently miss points."""
     if "gate_depth_mm" not in pattrs:
         return
-    gate = pattrs["gate_depth_mm"]
-    lo, hi = (float(v) for v in (json.loads(gate) if isinstance(gate, str) else gate))
+    lo, hi = (float(v) for v in pattrs["gate_depth_mm"])
     if tri.depth_min_mm < lo or tri.depth_max_mm > hi:
         raise InputError(f"{peaks_path}: scanned inside the depth gate {lo:g}-{hi:g} mm, but "
                          f"this rig's gate is {tri.depth_min_mm:g}-{tri.depth_max_mm:g} mm; "
@@ -53,9 +51,7 @@ def _check_windows(peaks_path, pk, cam, cal, seq, tri, reporter):
     if f"{cam}/gate_windows" not in pk:
         return
     have = pk[f"{cam}/gate_windows"]
-    need = frame_windows(cal[cam], cal.projector, start_px=seq.start_px, step_px=seq.step_px,
-                         nframes=len(seq), depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm),
-                         tile=TILE, margin=0)
+    need = gate_windows(cal, cam, seq, tri, margin=0)
     if need.shape != have.shape:
         return  # another image size: check_image_size says so
     used = need[..., 1] > need[..., 0]
