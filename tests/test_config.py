@@ -514,3 +514,28 @@ def test_a_turbid3d_file_in_the_wrong_place_is_one_problem(tmp_path, reader, exp
     assert len(ei.value.problems) == 1
     assert FILE_KINDS[other] in ei.value.problems[0]
     assert f"not {expected}" in ei.value.problems[0]
+
+
+@pytest.mark.parametrize("given, reader, expected", [
+    ("rig_demo.yaml", "calibration", "a calibration"), ("rig_demo.yaml", "scene", "a scene"),
+    ("rig_demo.yaml", "capture", "a capture description"),
+    ("scene_default.yaml", "rig", "a rig config"),
+    ("scene_default.yaml", "calibration", "a calibration")])
+def test_a_rig_or_scene_config_in_the_wrong_place_is_one_problem(tmp_path, given, reader,
+                                                                 expected):
+    """The hand-written configs have no `kind`; their top-level keys tell them apart (a
+    rig has cameras and a projector, a scene objects). Given where another file belongs,
+    each is one problem naming what it is, and each is still read where it belongs."""
+    from turbid3d_cli.io import calibration, capture
+
+    src = Path(__file__).resolve().parents[1] / "configs" / given
+    path = tmp_path / "capture.yaml"  # read_capture takes the folder's capture.yaml
+    path.write_text(src.read_text())
+    read = {"rig": load_rig, "scene": load_scene, "calibration": calibration.read_calibration,
+            "capture": capture.read_capture}[reader]
+    with pytest.raises(ConfigError) as ei:
+        read(path)
+    assert len(ei.value.problems) == 1
+    what = "a rig config" if given.startswith("rig") else "a scene config"
+    assert f"this is {what}, not {expected}" in ei.value.problems[0]
+    (load_rig if given.startswith("rig") else load_scene)(src)

@@ -143,18 +143,36 @@ def _join(where, key):
 
 
 #: what each kind of turbid3d YAML file is (rig and scene configs carry no `kind`)
+RIG_KIND, SCENE_KIND = "rig config", "scene config"  # kindless: told by their keys
 FILE_KINDS = {"turbid3d-capture": "a capture description (capture.yaml)",
-              "turbid3d-calibration": "a calibration"}
+              "turbid3d-calibration": "a calibration",
+              RIG_KIND: "a rig config", SCENE_KIND: "a scene config"}
 
 
-def refuse_other_kind(data, path, expected: str, kind=None):
+def _kind_of(data):
+    """A file's kind: its `kind` key, or for the configs people write by hand (which have
+    none) what their top-level keys say: a rig has cameras and a projector, a scene
+    objects."""
+    if not isinstance(data, dict):
+        return None
+    if isinstance(data.get("kind"), str):
+        return data["kind"]
+    if {"cameras", "projector"} <= set(data):
+        return RIG_KIND
+    if "objects" in data:
+        return SCENE_KIND
+    return None
+
+
+def refuse_other_kind(data, path, expected: str, kind):
     """ConfigError with this one problem if `data` is a turbid3d file of another kind than
-    `kind` (None: a rig or scene config, which have none): a file given in the wrong place
-    would otherwise get a line of every key that does not fit."""
-    found = data.get("kind") if isinstance(data, dict) else None
-    if isinstance(found, str) and found in FILE_KINDS and found != kind:
-        want = f" ({kind!r})" if kind else ""
-        raise ConfigError(path, [f"kind: {found!r}: this is {FILE_KINDS[found]}, not "
+    `kind`: a file given in the wrong place would otherwise get a line of every key that
+    does not fit."""
+    found = _kind_of(data)
+    if found in FILE_KINDS and found != kind:
+        how = f"kind: {found!r}" if found == data.get("kind") else "its keys"
+        want = f" ({kind!r})" if kind not in (RIG_KIND, SCENE_KIND) else ""
+        raise ConfigError(path, [f"{how}: this is {FILE_KINDS[found]}, not "
                                  f"{expected}{want}"])
 
 
@@ -326,7 +344,7 @@ def _device(r: _Reader, data, where, name, cls=DeviceConfig, extra=None):
 
 
 def parse_rig(data, path="rig.yaml") -> RigConfig:
-    refuse_other_kind(data, path, "a rig config")
+    refuse_other_kind(data, path, "a rig config", RIG_KIND)
     r = _Reader(path)
     top = r.section(data, "", {"name", "cameras", "projector", "sensor", "board",
                                "sequences", "processing"})
@@ -607,7 +625,7 @@ def _object(r: _Reader, data, where) -> ObjectConfig:
 
 
 def parse_scene(data, path="scene.yaml") -> SceneConfig:
-    refuse_other_kind(data, path, "a scene config")
+    refuse_other_kind(data, path, "a scene config", SCENE_KIND)
     r = _Reader(path)
     top = r.section(data, "", {"name", "objects", "water", "acquisition"})
     if data is None:
