@@ -11,7 +11,7 @@ import pytest
 
 from turbid3d_cli import __version__
 from turbid3d_cli.errors import ArtifactError
-from turbid3d_cli.io.hdf5 import (CHUNK_BYTES, SCHEMAS, ArtifactWriter, _read_deflated,
+from turbid3d_cli.io.hdf5 import (CHUNK_BYTES, SCHEMAS, ArtifactWriter, Kept, _read_deflated,
                                   read_artifact)
 
 PROVENANCE = {
@@ -273,3 +273,51 @@ def test_a_failed_write_removes_the_folders_it_created(tmp_path):
             (busy.parent / "other.txt").write_text("not ours")
             raise RuntimeError("boom")
     assert (busy.parent / "other.txt").is_file() and not busy.exists()
+
+
+def _write_kept(path, keep, data):
+    with ArtifactWriter(path, "points", PROVENANCE, keep=keep) as w:
+        for name, a in data.items():
+            w.put(name, a, units="mm", doc="d")
+
+
+def test_kept_datasets_equal_the_files_and_are_taken_once(tmp_path):
+    """A stage in the same process reads what the last one wrote from memory (`Kept`):
+    the same values, dtype and C layout as the file gives, once; then the file again."""
+    rng = np.random.default_rng(3)
+    hwk = np.moveaxis(rng.normal(size=(2, 40, 60)).astype(np.float32), 0, 2)  # a view
+    data = {"cam1/point": hwk, "cam1/status": rng.integers(0, 5, (40, 60, 2)).astype(np.uint8),
+            "cam1/small": np.arange(6, dtype=np.int32)}
+    keep, path = Kept(), tmp_path / "p.h5"
+    _write_kept(path, keep, data)
+    with read_artifact(path, "points") as f:
+        from_file = {n: f[n] for n in data}
+    with read_artifact(path, "points", keep) as a:
+        assert a.attrs["kind"] == "points"  # attributes still come from the file
+        for n, want in from_file.items():
+            got = a[n]
+            assert got.dtype == want.dtype and got.flags.c_contiguous
+            np.testing.assert_array_equal(got, want)
+        assert a["cam1/point"] is not hwk  # the view was made contiguous, as read
+        assert a["cam1/status"] is data["cam1/status"]  # no copy where none is needed
+    with read_artifact(path, "points", keep) as again:  # taken: from the file now
+        assert again["cam1/status"] is not data["cam1/status"]
+        np.testing.assert_array_equal(again["cam1/status"], data["cam1/status"])
+
+
+def test_kept_datasets_of_a_replaced_file_are_not_used(tmp_path):
+    """If the file changed after it was written (another run, by hand), it is read."""
+    keep, path = Kept(), tmp_path / "p.h5"
+    _write_kept(path, keep, {"cam1/x": np.zeros(5000, np.float32)})
+    _write_kept(path, None, {"cam1/x": np.ones(5000, np.float32)})  # replaced, not kept
+    with read_artifact(path, "points", keep) as a:
+        np.testing.assert_array_equal(a["cam1/x"], np.ones(5000, np.float32))
+
+
+def test_nothing_is_kept_from_a_failed_write(tmp_path):
+    keep, path = Kept(), tmp_path / "p.h5"
+    with pytest.raises(RuntimeError):
+        with ArtifactWriter(path, "points", PROVENANCE, keep=keep) as w:
+            w.put("cam1/x", np.zeros(10), units="1", doc="d")
+            raise RuntimeError("boom")
+    assert not path.exists() and keep.take(path) == {}

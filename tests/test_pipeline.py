@@ -264,6 +264,12 @@ def test_depth_gated_scan_is_refused_with_a_wrong_calibration(demo, tmp_path):
     assert "tiles need frames it did not search" in res.output
 
 
+def _dataset_names(art):
+    names = []
+    art.file.visititems(lambda n, o: names.append(n) if hasattr(o, "shape") else None)
+    return sorted(names)
+
+
 def test_process_writes_what_the_three_stages_write(demo, tmp_path):
     """`process` is scan -> triangulate -> crosscheck in one process: the same arrays as
     the three commands run one by one, and each artifact with its own stage."""
@@ -271,15 +277,15 @@ def test_process_writes_what_the_three_stages_write(demo, tmp_path):
     out = tmp_path / "proc"
     text = run("process", DEMO_RIG, f["capture"], demo["cal"], "-o", out)
     assert "crosscheck ->" in text and "seconds:" in text
-    for name, kind, stage, keys in (
-            ("peaks.h5", "peaks", "scan", ("position", "amplitude")),
-            ("points.h5", "points", "triangulate", ("point", "explained_by")),
-            ("crosscheck.h5", "crosscheck", "crosscheck", ("trust", "chosen_point"))):
+    for name, kind, stage in (("peaks.h5", "peaks", "scan"),
+                              ("points.h5", "points", "triangulate"),
+                              ("crosscheck.h5", "crosscheck", "crosscheck")):
         with read_artifact(out / name, kind) as a, read_artifact(f["dir"] / name, kind) as b:
             assert a.provenance["stage"] == stage
-            for cam in ("cam1", "cam2"):
-                for k in keys:
-                    np.testing.assert_array_equal(a[f"{cam}/{k}"], b[f"{cam}/{k}"])
+            names = _dataset_names(a)  # every dataset (process hands them on in memory)
+            assert names == _dataset_names(b) and len(names) > 10
+            for n in names:
+                np.testing.assert_array_equal(a[n], b[n], err_msg=f"{name}: {n}")
     assert (out / "crosscheck_trusted.ply").is_file()
 
 

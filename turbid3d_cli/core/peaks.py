@@ -548,6 +548,8 @@ class Peaks:
     position (K, H, W) float32 frames; amplitude (K, H, W) float32 filtered DN;
     width (K, H, W) float32 frames (Gaussian sigma); frame (K, H, W) int32 sample frame
     (-1 where absent); samples (K, H, W, 3) float32 filtered samples around it.
+    `PeakScanner` lays position, amplitude and width out (H, W, K) in memory (their
+    `np.moveaxis(a, 0, 2)` is contiguous): the per-pixel order every artifact stores.
     """
 
     position: np.ndarray
@@ -773,7 +775,8 @@ class PeakScanner:
         if self._result is not None:
             return self._result
         frame, samples = self._top  # refined and re-ordered in place (no copies)
-        pos, amp, wid = _carve([(frame.shape, np.float32)] * 3)
+        k_n, h, w = frame.shape  # laid out (H, W, K) in memory, as every artifact stores
+        pos, amp, wid = (np.moveaxis(a, 2, 0) for a in _carve([((h, w, k_n), np.float32)] * 3))
         # refine, then re-order by the refined amplitude (the stream ordered by the
         # parabola's height); samples are NaN where there is no peak
         _refine_and_order(frame, samples, INTERPOLATORS.index(self.interpolator), pos, amp,

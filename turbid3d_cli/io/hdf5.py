@@ -60,11 +60,15 @@ class ArtifactWriter:
     """
 
     def __init__(self, path, kind, provenance: dict, attrs: dict | None = None,
-                 shuffle: bool = True):
+                 shuffle: bool = True, keep: Kept | None = None):
         """`shuffle=False` leaves out HDF5's byte-shuffle filter: for per-pixel candidate
         planes that are mostly NaN it shrinks nothing (70.1 against 70.9 MB for the three
         candidate artifacts of a full-resolution capture) but costs as much as the
-        deflate itself. Dense maps (depth, decoded codes) keep it."""
+        deflate itself. Dense maps (depth, decoded codes) keep it.
+
+        `keep`: once the artifact is complete, its `put` datasets are also left in `keep`,
+        so that a next stage in the same process reads them from memory (`read_artifact`
+        with the same `keep`) instead of inflating the file again."""
         if kind not in SCHEMAS:
             raise ValueError(f"unknown artifact kind {kind!r}")
         self.path = Path(path)
@@ -72,6 +76,8 @@ class ArtifactWriter:
         self.provenance = provenance
         self.attrs = attrs or {}
         self.shuffle = bool(shuffle)
+        self.keep = keep
+        self._arrays = {}
         self._ctx = None
         self.file = None
 
@@ -113,6 +119,8 @@ class ArtifactWriter:
                                           shuffle=self.shuffle)
         ds.attrs["units"] = units
         ds.attrs["doc"] = doc
+        if self.keep is not None:
+            self._arrays[name] = data
         return ds
 
     def create(self, name, shape, dtype, *, units: str, doc: str, chunks=True, fill=None,
@@ -134,7 +142,37 @@ class ArtifactWriter:
             self.file.close()
         finally:
             self._ctx.__exit__(exc_type, exc, tb)
+        if exc_type is None and self.keep is not None:
+            self.keep.add(self.path, self._arrays)
         return False
+
+
+class Kept:
+    """Datasets of artifacts written in this process, by path (`ArtifactWriter(keep=)`):
+    the next `read_artifact(path, kind, keep)` takes them and returns them instead of
+    reading the file, as long as the file is the one written (same size, mtime and inode;
+    else the file is read). Taken once, so they are freed with that reader. The writer's
+    caller must not change an array after `put`."""
+
+    def __init__(self):
+        self._by_path = {}
+
+    @staticmethod
+    def _key(path):
+        st = Path(path).stat()
+        return str(Path(path).resolve()), (st.st_size, st.st_mtime_ns, st.st_ino)
+
+    def add(self, path, arrays):
+        where, stamp = self._key(path)
+        self._by_path[where] = (stamp, arrays)
+
+    def take(self, path) -> dict:
+        try:
+            where, stamp = self._key(path)
+        except OSError:
+            return {}
+        got = self._by_path.pop(where, None)
+        return got[1] if got is not None and got[0] == stamp else {}
 
 
 # --------------------------------------------------------------------------- filters
@@ -264,8 +302,9 @@ class Artifact:
     """A validated, open HDF5 artifact. Datasets are read lazily: `art["cam1/frame"]`
     returns a numpy array, `art.dataset(name)` the h5py dataset for partial reads."""
 
-    def __init__(self, path, kind):
+    def __init__(self, path, kind, keep: Kept | None = None):
         self.path = Path(path)
+        self._kept = keep.take(path) if keep is not None else {}
         if not self.path.is_file():
             raise ArtifactError(f"{self.path}: no such file")
         try:
@@ -306,6 +345,8 @@ class Artifact:
     def __getitem__(self, name):
         if name not in self.file:
             raise ArtifactError(f"{self.path}: has no dataset {name!r}")
+        if name in self._kept:  # written by this process (`Kept`): contiguous, as read
+            return np.ascontiguousarray(self._kept[name])
         ds = self.file[name]
         out = _read_deflated(ds)
         return ds[()] if out is None else out
@@ -314,6 +355,7 @@ class Artifact:
         return self.file[name]
 
     def close(self):
+        self._kept = {}
         try:
             self.file.close()
         except Exception:
@@ -339,5 +381,7 @@ def _decode_attr(v):
     return v
 
 
-def read_artifact(path, kind) -> Artifact:
-    return Artifact(path, kind)
+def read_artifact(path, kind, keep: Kept | None = None) -> Artifact:
+    """The artifact at `path`, checked to be a complete `kind`; datasets this process
+    wrote there with `ArtifactWriter(keep=keep)` come from memory."""
+    return Artifact(path, kind, keep)

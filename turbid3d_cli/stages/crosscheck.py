@@ -36,7 +36,7 @@ from ..core.figures import class_map_image
 from ..core.triangulation import depth_sigma_mm
 from ..errors import InputError
 from ..io.calibration import read_calibration
-from ..io.hdf5 import ArtifactWriter, read_artifact
+from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
 from ..io.images import write_png
 from ..io.ply import write_ply
 from ..models import Sequence
@@ -72,7 +72,10 @@ def candidate_sigma_mm(points, amplitude, width, *, cal, camera, noise_dn, step_
 
 
 def run(rig_path, points_path, calibration_path, output,
-        options: CrosscheckOptions = CrosscheckOptions(), reporter: Reporter = QUIET) -> dict:
+        options: CrosscheckOptions = CrosscheckOptions(), reporter: Reporter = QUIET,
+        keep: Kept | None = None) -> dict:
+    """Write a 'crosscheck' artifact and, beside it, the PLYs and the class map
+    (`output_files`). `keep`: take the points from memory (`io.hdf5.Kept`)."""
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
     cc = rig.processing.crosscheck
@@ -90,7 +93,7 @@ def run(rig_path, points_path, calibration_path, output,
               "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
               "calibration": str(calibration_path), "rig": rig.name}
     prov = provenance("crosscheck", params, [rig_path, points_path, calibration_path])
-    with read_artifact(points_path, "points") as pts:
+    with read_artifact(points_path, "points", keep) as pts:
         pattrs = pts.attrs
         cams = pattrs["cameras"]
         if not {"cam1", "cam2"} <= set(cams):

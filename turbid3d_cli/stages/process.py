@@ -1,9 +1,10 @@
 """`process`: scan -> triangulate -> crosscheck of one or many captures in one process.
 
 Writes exactly what the three stages write (each artifact with its own stage's
-provenance, so any stage can still be rerun on its own from them); it only saves the
+provenance, so any stage can still be rerun on its own from them); it saves the
 interpreter start and numba's cache load of two processes (~0.8 s each at full
-resolution), once per batch of captures.
+resolution), once per batch of captures, and re-reading the artifacts it has just written
+(each stage's arrays pass to the next in memory, `io.hdf5.Kept`).
 
 A capture's artifacts are one set: a run that fails part-way removes what it wrote and
 what an earlier run left beside it (`OUTPUTS`), so no mix of new and old artifacts, and
@@ -22,6 +23,7 @@ from ..errors import InputError, Turbid3dError
 from ..io.calibration import read_calibration
 from ..io.atomic import write_text
 from ..io.capture import read_capture
+from ..io.hdf5 import Kept
 from . import crosscheck, scan, triangulate
 from .common import QUIET, Reporter
 
@@ -52,16 +54,17 @@ def run(rig_path, capture_path, calibration_path, outdir,
     created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     seconds = {}
+    keep = Kept()  # each stage's arrays pass to the next in memory, not re-read
     try:
         t0 = time.perf_counter()
         s_scan = scan.run(rig_path, capture_path, out / "peaks.h5", reporter=reporter,
-                          calibration=calibration_path)
+                          calibration=calibration_path, keep=keep)
         t1 = time.perf_counter()
         s_tri = triangulate.run(rig_path, out / "peaks.h5", calibration_path,
-                                out / "points.h5", reporter=reporter)
+                                out / "points.h5", reporter=reporter, keep=keep)
         t2 = time.perf_counter()
         s_cc = crosscheck.run(rig_path, out / "points.h5", calibration_path,
-                              out / "crosscheck.h5", options, reporter=reporter)
+                              out / "crosscheck.h5", options, reporter=reporter, keep=keep)
         t3 = time.perf_counter()
     except BaseException:  # bad input, a bug or Ctrl-C: leave no set that looks current
         _discard(out, created)

@@ -44,8 +44,8 @@ from ..core.triangulation import WINDOW_MARGIN, frame_windows
 from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
-from ..io.hdf5 import ArtifactWriter
-from .common import QUIET, Reporter, check_image_size, provenance
+from ..io.hdf5 import ArtifactWriter, Kept
+from .common import QUIET, Reporter, check_image_size, provenance, sha256_file
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -166,9 +166,10 @@ def _frames(reader, lo, hi, nframes, mapped):
 
 
 def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
-        reporter: Reporter = QUIET, *, calibration=None) -> dict:
+        reporter: Reporter = QUIET, *, calibration=None, keep: Kept | None = None) -> dict:
     """Scan every camera of a line-sweep capture into one 'peaks' artifact at `output`;
     with a `calibration` path, inside the rig's depth gate only (module docstring).
+    `keep`: leave the datasets for a next stage in this process (`io.hdf5.Kept`).
 
     Returns a summary {camera: {noise_dn, threshold_dn, peaks found, fps, ...}}.
     """
@@ -204,11 +205,12 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                     rig.processing.triangulate.depth_max_mm]
             params.update(gate_depth_mm=gate, gate_margin_frames=WINDOW_MARGIN,
                           calibration=str(calibration))
-            attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()))
+            attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()),
+                         calibration_sha256=sha256_file(calibration))
             inputs.append(calibration)
     prov = provenance("scan", params, inputs)
     summary = {}
-    with ArtifactWriter(output, "peaks", prov, attrs=attrs, shuffle=False) as w:
+    with ArtifactWriter(output, "peaks", prov, attrs=attrs, shuffle=False, keep=keep) as w:
         for cam in cameras:
             design = camera_design(rig, cam, seq)
             with capture.open(cam) as reader:

@@ -23,10 +23,10 @@ from ..core.indirect import column_tolerance, explained_by, row_tolerance
 from ..core.triangulation import OK, STATUS_NAMES, camera_rays, triangulate_columns
 from ..errors import InputError
 from ..io.calibration import read_calibration
-from ..io.hdf5 import ArtifactWriter, read_artifact
+from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
 from ..io.ply import write_ply
 from ..models import Sequence
-from .common import QUIET, Reporter, check_image_size, provenance
+from .common import QUIET, Reporter, check_image_size, provenance, sha256_file
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
@@ -44,12 +44,15 @@ def _check_gate(peaks_path, pattrs, tri):
                          f"rescan with this rig (or without --calibration)")
 
 
-def _check_windows(peaks_path, pk, cam, cal, seq, tri, reporter):
+def _check_windows(peaks_path, pk, cam, cal, calibration_path, seq, tri, reporter):
     """Peaks scanned inside a depth gate: warn if this calibration needs frames the scan
     did not search (it was gated with another one), as points may then be missing near
-    the gate's limits. The scan's windows carry a margin, so a small change passes."""
+    the gate's limits. The scan's windows carry a margin, so a small change passes; the
+    very calibration the scan was gated with (same checksum) needs no check."""
     if f"{cam}/gate_windows" not in pk:
         return
+    if pk.attrs.get("calibration_sha256") == sha256_file(calibration_path):
+        return  # its windows, margin 0, lie inside the scan's (`_check_gate`: gate too)
     have = pk[f"{cam}/gate_windows"]
     need = gate_windows(cal, cam, seq, tri, margin=0)
     if need.shape != have.shape:
@@ -64,8 +67,9 @@ def _check_windows(peaks_path, pk, cam, cal, seq, tri, reporter):
 
 
 def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
-        reporter: Reporter = QUIET) -> dict:
-    """Write a 'points' artifact (and a PLY of all valid candidates if `ply`)."""
+        reporter: Reporter = QUIET, keep: Kept | None = None) -> dict:
+    """Write a 'points' artifact (and a PLY of all valid candidates if `ply`). `keep`:
+    take the peaks from, and leave the points in, memory (`io.hdf5.Kept`)."""
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
     tri = rig.processing.triangulate
@@ -73,7 +77,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         raise InputError(f"{calibration_path}: the calibration has no projector; "
                          f"triangulation needs the projector as an inverse camera")
     summary = {}
-    with read_artifact(peaks_path, "peaks") as pk:
+    with read_artifact(peaks_path, "peaks", keep) as pk:
         pattrs = pk.attrs
         seq = Sequence.from_dict(json.loads(pattrs["sequence"]) if isinstance(
             pattrs["sequence"], str) else pattrs["sequence"])
@@ -90,14 +94,15 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         attrs.update(cameras=json.dumps(cameras), peaks=str(Path(peaks_path).resolve()),
                      calibration=str(Path(calibration_path).resolve()))
         clouds = []
-        with ArtifactWriter(output, "points", prov, attrs=attrs, shuffle=False) as w:
+        with ArtifactWriter(output, "points", prov, attrs=attrs, shuffle=False,
+                            keep=keep) as w:
             for ci, cam in enumerate(cameras):
                 if cam not in cal.devices:
                     raise InputError(f"{calibration_path}: has no camera {cam!r}")
                 columns = pk[f"{cam}/column"]
                 check_image_size(peaks_path, cam, "peaks", columns.shape, cal,
                                  calibration_path)
-                _check_windows(peaks_path, pk, cam, cal, seq, tri, reporter)
+                _check_windows(peaks_path, pk, cam, cal, calibration_path, seq, tri, reporter)
                 t0 = time.perf_counter()
                 origin, rays = camera_rays(cal, cam)
                 t1 = time.perf_counter()
@@ -111,8 +116,9 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                 amplitude = carried["amplitude"]
                 tol_v = None
                 if tri.indirect_ratio > 0:
-                    valid = out["status"] == OK
-                    u = np.where(valid, columns + out["line"] * seq.spacing_px, np.nan)
+                    u = (columns if seq.lines_per_frame == 1 else  # float32 throughout
+                         columns + out["line"] * np.float32(seq.spacing_px))
+                    u = np.where(out["status"] == OK, u, np.float32(np.nan))
                     tol_v = row_tolerance(out["projector_row"])
                     out["explained_by"] = explained_by(
                         u, out["projector_row"], amplitude, tol_u=tol_u, tol_v=tol_v,
