@@ -127,6 +127,25 @@ def test_a_bug_is_one_line_with_exit_code_1_unless_verbose(tmp_path, monkeypatch
     assert isinstance(verbose.exception, ZeroDivisionError)
 
 
+def test_the_console_command_ends_fast_but_flushes_and_runs_exit_handlers(tmp_path):
+    """`main` ends the process with os._exit: the output piped to a file is complete,
+    the exit status is the command's, and atexit handlers (coverage, logging) still ran."""
+    script = ("import atexit, sys; atexit.register(lambda: print('handler ran', "
+              "file=sys.stderr)); from turbid3d_cli.cli.main import main; main()")
+    out = tmp_path / "patterns"
+    ok = subprocess.run([sys.executable, "-c", script, "patterns", str(DEMO_RIG), "-o",
+                         str(out)], capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    assert ok.stdout.strip() and "handler ran" in ok.stderr and any(out.iterdir())
+    bad = subprocess.run([sys.executable, "-c", script, "scan", str(DEMO_RIG),
+                          str(tmp_path / "none")], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "handler ran" in bad.stderr
+    usage = subprocess.run([sys.executable, "-c", script, "--version"],
+                           capture_output=True, text=True, timeout=60)
+    assert usage.returncode == 0
+    assert usage.stdout == f"turbid3d, version {turbid3d_cli.__version__}\n"
+
+
 def test_real_process_reports_a_bad_config_without_traceback(tmp_path):
     """The console script, not CliRunner: what a user sees on a real terminal."""
     data = yaml.safe_load(DEMO_RIG.read_text(encoding="utf-8"))

@@ -23,6 +23,7 @@ that width and SNR, plus a floor for interpolation bias and calibration).
 from __future__ import annotations
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -154,13 +155,15 @@ def run(rig_path, points_path, calibration_path, output,
                  t_mm=t_mm, t_rule=t_rule, t_sigma=t_sigma, neighbourhood_px=radius,
                  agreement=json.dumps(agreement), class_counts=json.dumps(counts),
                  cameras=json.dumps(["cam1", "cam2"]))
-    with ArtifactWriter(output, "crosscheck", prov, attrs=attrs, shuffle=False) as w:
-        for cam in ("cam1", "cam2"):
-            _write_camera(w, cam, res[cam], data[cam])
     files = output_files(output)
-    _write_plys(files, res["cam1"], data["cam1"])
-    write_png(files["classes_png"], class_map_image(res["cam1"]["trust"],
-                                                    res["cam2"]["trust"]))
+    # the PLYs and the class map (numpy and file writes, one core) are made on a thread
+    # while the HDF5 is deflated and written
+    with ThreadPoolExecutor(1, thread_name_prefix="turbid3d-ply") as side:
+        beside = side.submit(_write_beside, files, res, data)
+        with ArtifactWriter(output, "crosscheck", prov, attrs=attrs, shuffle=False) as w:
+            for cam in ("cam1", "cam2"):
+                _write_camera(w, cam, res[cam], data[cam])
+        beside.result()
     return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
             "t_rule": t_rule, "files": [str(f) for f in files.values()]}
 
@@ -223,6 +226,12 @@ def _write_camera(w, cam, r, d):
     if "sigma" in d:
         w.put(g + "sigma_mm", d["sigma"], units="mm", doc="predicted depth uncertainty")
     w.set_attr("noise_dn", d["noise_dn"], group=cam)
+
+
+def _write_beside(files, res, data):
+    _write_plys(files, res["cam1"], data["cam1"])
+    write_png(files["classes_png"], class_map_image(res["cam1"]["trust"],
+                                                    res["cam2"]["trust"]))
 
 
 def _write_plys(files, r, d):
