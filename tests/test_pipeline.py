@@ -504,3 +504,71 @@ def test_artifacts_of_another_rig_are_one_line(demo, tmp_path):
         lines = res.output.strip().splitlines()
         assert len(lines) == 1 and "(240, 320) but the calibrated camera" in lines[0]
         assert str(d / src) in lines[0] and not out.exists()
+
+
+def test_process_resume_skips_only_what_was_made_from_the_same_inputs(demo, tmp_path):
+    """--resume: a capture whose outputs this version made from the same rig, capture and
+    calibration files with the same settings is skipped, and its row of the summary is
+    the one the run wrote; any change to those (an edited rig, another calibration,
+    other options, a changed stack, a missing output) makes it run again."""
+    import csv
+    import shutil
+
+    import yaml
+
+    from turbid3d_cli.stages import process
+    from turbid3d_cli.stages.crosscheck import CrosscheckOptions
+
+    cap = tmp_path / "scan_a"  # a real copy: its stack is changed below
+    shutil.copytree(demo["files"]["1.4"]["capture"], cap)
+    rig, cal, out = tmp_path / "rig.yaml", demo["cal"], tmp_path / "dive"
+    shutil.copy(DEMO_RIG, rig)
+    other = _linked_capture(demo, tmp_path / "scan_b", ntu="0")
+    _write_desc(tmp_path / "scan_b", other)
+    args = ["-q", "process", str(rig), str(cap), str(tmp_path / "scan_b"), str(cal), "-o",
+            str(out)]
+
+    def rows():
+        with open(out / process.SUMMARY, newline="") as f:
+            return list(csv.DictReader(f))
+
+    first = CliRunner().invoke(cli, args, prog_name="turbid3d")
+    assert first.exit_code == 0, first.output
+    made = rows()
+    again = CliRunner().invoke(cli, args + ["--resume"], prog_name="turbid3d")
+    assert again.exit_code == 0 and again.stdout.count(": up to date") == 2, again.output
+    skipped = rows()
+    assert [r["status"] for r in skipped] == ["up to date"] * 2
+    for a, b in zip(made, skipped):  # the counts read back equal those the run reported
+        assert {k: v for k, v in a.items() if k not in ("status", "seconds")} == \
+               {k: v for k, v in b.items() if k not in ("status", "seconds")}
+    run_dir = out / cap.name
+    assert process.up_to_date(rig, cap, cal, run_dir) is not None
+    assert process.up_to_date(rig, cap, cal, run_dir, CrosscheckOptions(t_mm=7.0)) is None
+    assert process.up_to_date(rig, cap, cal, run_dir, CrosscheckOptions(fuse=True)) is None
+    moved = yaml.safe_load(Path(cal).read_text())  # another calibration (same content
+    moved["devices"]["projector"]["intrinsics"][2] += 0.5  # but for half a pixel)
+    other_cal = tmp_path / "other_cal.yaml"
+    other_cal.write_text(yaml.safe_dump(moved))
+    assert process.up_to_date(rig, cap, other_cal, run_dir) is None
+    resaved = tmp_path / "cal_copy.yaml"  # the same calibration elsewhere: still done
+    shutil.copy(cal, resaved)
+    assert process.up_to_date(rig, cap, resaved, run_dir) is not None
+    edited = yaml.safe_load(rig.read_text())
+    edited["processing"]["triangulate"]["depth_max_mm"] -= 1.0
+    rig2 = tmp_path / "rig2.yaml"
+    rig2.write_text(yaml.safe_dump(edited))
+    assert process.up_to_date(rig2, cap, cal, run_dir) is None
+    (run_dir / "crosscheck_classes.png").unlink()
+    assert process.up_to_date(rig, cap, cal, run_dir) is None
+    assert process.up_to_date(rig, tmp_path / "scan_b", cal, out / "scan_b") is not None
+    with open(cap / "cam2.tif", "r+b") as f:  # one sample of camera 2 changed
+        f.seek(-1, 2)
+        last = f.read(1)
+        f.seek(-1, 2)
+        f.write(bytes([last[0] ^ 1]))
+    assert process.up_to_date(rig, cap, cal, run_dir) is None
+    third = CliRunner().invoke(cli, args + ["--resume"], prog_name="turbid3d")
+    assert third.exit_code == 0, third.output
+    assert [r["status"] for r in rows()] == ["ok", "up to date"]
+    assert process.up_to_date(rig, cap, cal, run_dir) is not None

@@ -20,9 +20,15 @@ from .options import echo_error, output_dir_option, reporter, rig_argument
 @click.option("--each", is_flag=True,
               help="Write every capture into DIR/<capture folder name>, also when there "
                    "is only one (a shell glob may match one).")
+@click.option("--resume", is_flag=True,
+              help="Skip a capture whose outputs are complete and were made by this "
+                   "version from the same rig, capture and calibration files (by "
+                   "checksum) with the same settings: an interrupted or extended batch "
+                   "reruns only what is missing or changed.")
 @crosscheck_cli.crosscheck_options
 @click.pass_context
-def command(ctx, rig, captures, calibration, output, each, t_mode, t_mm, radius, fuse):
+def command(ctx, rig, captures, calibration, output, each, resume, t_mode, t_mm, radius,
+            fuse):
     """scan -> triangulate -> crosscheck of line-sweep captures in one process: the same
     artifacts as the three commands (peaks.h5, points.h5, crosscheck.h5 and the
     crosscheck's PLYs and class map, each with its own provenance), without starting
@@ -31,18 +37,25 @@ def command(ctx, rig, captures, calibration, output, each, t_mode, t_mm, radius,
     reported in one line and skipped while the others run (exit status 2 at the end);
     DIR/process_summary.csv then lists every capture's status and counts. A capture that
     fails leaves none of its artifacts, old or new. The rig's processing settings apply
-    to every stage."""
+    to every stage. With --resume, captures already done are skipped (listed as
+    'up to date')."""
     from ..errors import InputError
     from ..stages import process
 
     options = crosscheck_cli.options_of(t_mode, t_mm, radius, fuse)
     if len(captures) == 1 and not each:  # its error is the command's, as for every command
+        if resume and process.up_to_date(rig, captures[0], calibration, output, options):
+            click.echo(f"{captures[0]} -> {output}: up to date")
+            return
         _echo(process.run(rig, captures[0], calibration, output, options,
                           reporter=reporter(ctx)))
         return
     verbose = bool((ctx.find_root().obj or {}).get("verbose"))
 
     def done(cap, out, s, error):
+        if error is None and s.get("up_to_date"):
+            click.echo(f"== {cap} -> {out}: up to date")
+            return
         if error is None:
             click.echo(f"== {cap} -> {out}")
             _echo(s)
@@ -53,7 +66,8 @@ def command(ctx, rig, captures, calibration, output, each, t_mode, t_mm, radius,
         echo_error(msg if Path(cap).name in msg else f"{cap}: {msg}")
 
     failed = process.run_batch(rig, list(captures), calibration, output, options,
-                               reporter=reporter(ctx), on_done=done, each=True)
+                               reporter=reporter(ctx), on_done=done, each=True,
+                               resume=resume)
     if failed:
         raise InputError(f"{len(failed)} of {len(captures)} captures failed (each reported "
                          f"above): " + ", ".join(str(c) for c, _ in failed))

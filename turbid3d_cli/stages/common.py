@@ -88,6 +88,11 @@ def describe_inputs(paths) -> list:
     return out
 
 
+def recorded_parameters(parameters) -> dict:
+    """`parameters` as provenance records them (plain JSON values)."""
+    return json.loads(json.dumps(to_plain(parameters), default=str))
+
+
 def provenance(stage: str, parameters, inputs) -> dict:
     """The record every artifact carries: what made it, with what, from what."""
     return {
@@ -96,7 +101,7 @@ def provenance(stage: str, parameters, inputs) -> dict:
         "tool_version": __version__,
         "command": " ".join(sys.argv),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "parameters": json.loads(json.dumps(to_plain(parameters), default=str)),
+        "parameters": recorded_parameters(parameters),
         "inputs": describe_inputs(inputs),
     }
 

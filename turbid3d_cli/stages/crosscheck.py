@@ -79,20 +79,10 @@ def run(rig_path, points_path, calibration_path, output,
     (`output_files`). `keep`: take the points from memory (`io.hdf5.Kept`)."""
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
-    cc = rig.processing.crosscheck
-    t_mode = options.t_mode or cc.t_mode
-    t_sigma = options.t_sigma or cc.t_sigma
-    if t_mode == "fixed":
-        t_mm, t_rule = threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
-                                    t_sigma=t_sigma)
-    else:  # t(Z) per pair: no single t
-        t_mm, t_rule = float("nan"), "unused (t_mode depth: t(Z) per candidate pair)"
-    radius = cc.neighbourhood_px if options.radius_px is None else options.radius_px
-    params = {"t_mode": t_mode, "t_mm": t_mm if t_mode == "fixed" else None,
-              "t_rule": t_rule, "t_sigma": t_sigma,
-              "neighbourhood_px": radius, "fuse": options.fuse,
-              "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
-              "calibration": str(calibration_path), "rig": rig.name}
+    params = parameters(rig, cal, calibration_path, options)
+    t_mode, t_sigma, t_rule = params["t_mode"], params["t_sigma"], params["t_rule"]
+    t_mm = float("nan") if params["t_mm"] is None else params["t_mm"]
+    radius = params["neighbourhood_px"]
     prov = provenance("crosscheck", params, [rig_path, points_path, calibration_path])
     with read_artifact(points_path, "points", keep) as pts:
         pattrs = pts.attrs
@@ -166,6 +156,24 @@ def run(rig_path, points_path, calibration_path, output,
         beside.result()
     return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
             "t_rule": t_rule, "files": [str(f) for f in files.values()]}
+
+
+def parameters(rig, cal, calibration_path, options: CrosscheckOptions) -> dict:
+    """The cross-check's settings for this rig, calibration and options, resolved (t_mm
+    auto worked out), as its artifact's provenance records them."""
+    cc = rig.processing.crosscheck
+    t_mode = options.t_mode or cc.t_mode
+    t_sigma = options.t_sigma or cc.t_sigma
+    if t_mode == "fixed":
+        t_mm, t_rule = threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
+                                    t_sigma=t_sigma)
+    else:  # t(Z) per pair: no single t
+        t_mm, t_rule = None, "unused (t_mode depth: t(Z) per candidate pair)"
+    radius = cc.neighbourhood_px if options.radius_px is None else options.radius_px
+    return {"t_mode": t_mode, "t_mm": t_mm, "t_rule": t_rule, "t_sigma": t_sigma,
+            "neighbourhood_px": radius, "fuse": options.fuse,
+            "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
+            "calibration": str(calibration_path), "rig": rig.name}
 
 
 def output_files(output) -> dict:

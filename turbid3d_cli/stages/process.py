@@ -18,14 +18,15 @@ import io
 import time
 from pathlib import Path
 
+from .. import __version__
 from ..config import load_rig
 from ..errors import InputError, Turbid3dError
 from ..io.calibration import read_calibration
 from ..io.atomic import write_text
 from ..io.capture import read_capture
-from ..io.hdf5 import Kept
+from ..io.hdf5 import Kept, read_artifact
 from . import crosscheck, scan, triangulate
-from .common import QUIET, Reporter
+from .common import QUIET, Reporter, describe_inputs, recorded_parameters, sha256_file
 
 #: what `run` writes into a capture's output folder
 OUTPUTS = ("peaks.h5", "points.h5") + tuple(
@@ -71,6 +72,55 @@ def run(rig_path, capture_path, calibration_path, outdir,
         raise
     seconds.update(scan=t1 - t0, triangulate=t2 - t1, crosscheck=t3 - t2, total=t3 - t0)
     return {"scan": s_scan, "triangulate": s_tri, "crosscheck": s_cc, "seconds": seconds}
+
+
+def up_to_date(rig_path, capture_path, calibration_path, outdir,
+               options: crosscheck.CrosscheckOptions = crosscheck.CrosscheckOptions()):
+    """The summary of an earlier `run` into `outdir` (counts only, no timings) if all its
+    outputs are there, complete, and were made by this version of turbid3d from these
+    very rig, capture and calibration files (by checksum, so a file moved or touched
+    still counts, an edited one does not) with these cross-check settings; else None.
+    Bad input is not judged here: `run` reports it."""
+    out = Path(outdir)
+    if not all((out / name).is_file() for name in OUTPUTS):
+        return None
+    try:
+        capture = read_capture(capture_path)
+        rig = load_rig(rig_path)
+        cal = read_calibration(calibration_path)
+        want = recorded_parameters(crosscheck.parameters(rig, cal, calibration_path, options))
+        rig_sha, cal_sha = sha256_file(rig_path), sha256_file(calibration_path)
+        stacks = [capture.stacks[c] for c in ("cam1", "cam2") if c in capture.stacks]
+        made_from = {  # artifact -> checksums its provenance must list among its inputs
+            "peaks.h5": {rig_sha} | {d["sha256"] for d in describe_inputs(
+                [capture.folder / "capture.yaml"] + stacks)},
+            "points.h5": {rig_sha, cal_sha, sha256_file(out / "peaks.h5")},
+            "crosscheck.h5": {rig_sha, cal_sha, sha256_file(out / "points.h5")}}
+        summary = {"seconds": {}, "up_to_date": True}
+        for name, kind in (("peaks.h5", "peaks"), ("points.h5", "points"),
+                           ("crosscheck.h5", "crosscheck")):
+            with read_artifact(out / name, kind) as a:
+                prov = a.provenance
+                inputs = {d.get("sha256") for d in prov.get("inputs", [])}
+                if prov.get("tool_version") != __version__ or not made_from[name] <= inputs:
+                    return None
+                if kind == "peaks":
+                    if a.attrs.get("calibration_sha256", cal_sha) != cal_sha:
+                        return None  # gated with another calibration
+                    summary["scan"] = {cam: {
+                        "noise_dn": float(a.file[cam].attrs.get("noise_dn", float("nan"))),
+                        "peaks_found": int(a[f"{cam}/count"].sum())}
+                        for cam in a.attrs["cameras"]}
+                if kind == "crosscheck":
+                    got = prov.get("parameters", {})
+                    if ({k: v for k, v in got.items() if k != "calibration"}
+                            != {k: v for k, v in want.items() if k != "calibration"}):
+                        return None
+                    summary["crosscheck"] = {"counts": a.attrs["class_counts"],
+                                             "agreement": a.attrs["agreement"]}
+    except (Turbid3dError, OSError, KeyError, TypeError, ValueError):
+        return None  # unreadable or of another layout: made again
+    return summary
 
 
 def _discard(out, created):
@@ -119,7 +169,7 @@ def output_dirs(capture_paths, outdir, *, each=False):
 
 def run_batch(rig_path, capture_paths, calibration_path, outdir,
               options: crosscheck.CrosscheckOptions = crosscheck.CrosscheckOptions(),
-              reporter: Reporter = QUIET, on_done=None, each=True):
+              reporter: Reporter = QUIET, on_done=None, each=True, resume=False):
     """`run` for every capture, in one process (numba's compiled kernels load once), each
     into OUTDIR/<folder name> (`output_dirs`). A capture that fails with an expected
     error (bad input) is reported and skipped; the others still run. A bug stops the
@@ -127,11 +177,20 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
     (status, error, camera 1's noise, peaks, Trusted1 and Untrusted counts, how many of
     its Trusted1 camera 2 confirms, seconds), rewritten after each, so an interrupted
     batch still has one. `on_done(capture, outdir, summary or None, error or None)` is
-    called after each. Returns the list of (capture, error) that failed."""
+    called after each. With `resume`, a capture whose outputs are `up_to_date` is not
+    processed again (its row says so). Returns the list of (capture, error) that
+    failed."""
     outs = output_dirs(capture_paths, outdir, each=each)
     check_calibration(rig_path, calibration_path, options)  # shared: fail once, up front
     failed, rows = [], []
     for i, (cap, out) in enumerate(zip(capture_paths, outs)):
+        done = up_to_date(rig_path, cap, calibration_path, out, options) if resume else None
+        if done is not None:
+            rows.append(_summary_row(cap, out, done, None))
+            _write_summary(Path(outdir) / SUMMARY, rows)
+            if on_done:
+                on_done(cap, out, done, None)
+            continue
         try:
             summary = run(rig_path, cap, calibration_path, out, options, reporter=reporter,
                           check=False)
@@ -157,7 +216,8 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
 
 
 def _summary_row(cap, out, s, error):
-    row = {"capture": str(cap), "output": str(out), "status": "failed" if error else "ok",
+    status = "failed" if error else "up to date" if s.get("up_to_date") else "ok"
+    row = {"capture": str(cap), "output": str(out), "status": status,
            "error": str(error) if error else ""}
     if s is not None:
         counts = s["crosscheck"]["counts"]["cam1"]
@@ -170,7 +230,8 @@ def _summary_row(cap, out, s, error):
                                       if k.startswith("Untrusted")),
                    cam1_trusted1_confirmed_pct=(f"{100 * seen.get('Trusted1', 0) / total:.1f}"
                                                 if total else ""),
-                   seconds=f"{s['seconds']['total']:.2f}")
+                   seconds=(f"{s['seconds']['total']:.2f}" if "total" in s["seconds"]
+                            else ""))
     return row
 
 
