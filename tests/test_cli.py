@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.metadata
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -127,23 +128,45 @@ def test_a_bug_is_one_line_with_exit_code_1_unless_verbose(tmp_path, monkeypatch
     assert isinstance(verbose.exception, ZeroDivisionError)
 
 
+_FAST_EXIT_SCRIPT = """
+import atexit, os, sys
+class Teardown:  # prints when the interpreter tears its modules down (not on a fast exit)
+    def __del__(self, write=os.write):
+        write(2, b"teardown ran\\n")
+keep = Teardown()
+atexit.register(lambda: print("handler ran"))  # stdout, not flushed: the exit must do it
+if sys.argv[1] == "traced":
+    sys.settrace(lambda *a: None)
+from turbid3d_cli.cli.main import main
+sys.argv = ["turbid3d"] + sys.argv[2:]
+main()
+"""
+
+
+def _console(*args):
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # buffered
+    return subprocess.run([sys.executable, "-c", _FAST_EXIT_SCRIPT, *map(str, args)],
+                          capture_output=True, text=True, timeout=120, env=env)
+
+
 def test_the_console_command_ends_fast_but_flushes_and_runs_exit_handlers(tmp_path):
-    """`main` ends the process with os._exit: the output piped to a file is complete,
-    the exit status is the command's, and atexit handlers (coverage, logging) still ran."""
-    script = ("import atexit, sys; atexit.register(lambda: print('handler ran', "
-              "file=sys.stderr)); from turbid3d_cli.cli.main import main; main()")
+    """`main` ends the process with os._exit (the module teardown does not run), after
+    the exit handlers ran and their output was flushed, with the command's exit status;
+    under a tracer (coverage, a debugger) it ends the ordinary way."""
     out = tmp_path / "patterns"
-    ok = subprocess.run([sys.executable, "-c", script, "patterns", str(DEMO_RIG), "-o",
-                         str(out)], capture_output=True, text=True, timeout=120)
+    ok = _console("fast", "patterns", DEMO_RIG, "-o", out)
     assert ok.returncode == 0, ok.stderr
-    assert ok.stdout.strip() and "handler ran" in ok.stderr and any(out.iterdir())
-    bad = subprocess.run([sys.executable, "-c", script, "scan", str(DEMO_RIG),
-                          str(tmp_path / "none")], capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and "handler ran" in bad.stderr
-    usage = subprocess.run([sys.executable, "-c", script, "--version"],
-                           capture_output=True, text=True, timeout=60)
-    assert usage.returncode == 0
-    assert usage.stdout == f"turbid3d, version {turbid3d_cli.__version__}\n"
+    assert ok.stdout.endswith("handler ran\n") and any(out.iterdir())
+    assert "teardown ran" not in ok.stderr
+    bad = _console("fast", "scan", DEMO_RIG, tmp_path / "none")
+    assert bad.returncode == 2 and "handler ran" in bad.stdout
+    assert "teardown ran" not in bad.stderr
+    version = _console("fast", "--version")
+    assert version.returncode == 0
+    assert version.stdout == f"turbid3d, version {turbid3d_cli.__version__}\nhandler ran\n"
+    traced = _console("traced", "--version")
+    assert traced.returncode == 0 and "handler ran" in traced.stdout
+    assert "teardown ran" in traced.stderr
 
 
 def test_real_process_reports_a_bad_config_without_traceback(tmp_path):

@@ -298,11 +298,17 @@ def test_kept_datasets_equal_the_files_and_are_taken_once(tmp_path):
             got = a[n]
             assert got.dtype == want.dtype and got.flags.c_contiguous
             np.testing.assert_array_equal(got, want)
+    keep, path = Kept(), tmp_path / "q.h5"
+    _write_kept(path, keep, data)
+    with read_artifact(path, "points", keep) as a:
         assert a["cam1/point"] is not hwk  # the view was made contiguous, as read
         assert a["cam1/status"] is data["cam1/status"]  # no copy where none is needed
+        second = a["cam1/status"]  # a name is taken once: then the file is read
+        assert second is not data["cam1/status"]
+        np.testing.assert_array_equal(second, data["cam1/status"])
     with read_artifact(path, "points", keep) as again:  # taken: from the file now
-        assert again["cam1/status"] is not data["cam1/status"]
-        np.testing.assert_array_equal(again["cam1/status"], data["cam1/status"])
+        assert again["cam1/point"] is not hwk
+        np.testing.assert_array_equal(again["cam1/point"], hwk)
 
 
 def test_kept_datasets_of_a_replaced_file_are_not_used(tmp_path):
@@ -315,9 +321,22 @@ def test_kept_datasets_of_a_replaced_file_are_not_used(tmp_path):
 
 
 def test_nothing_is_kept_from_a_failed_write(tmp_path):
+    """A rewrite that fails leaves the file and what is kept of it as they were."""
     keep, path = Kept(), tmp_path / "p.h5"
+    _write_kept(path, keep, {"cam1/x": np.ones(5000, np.float32)})
     with pytest.raises(RuntimeError):
         with ArtifactWriter(path, "points", PROVENANCE, keep=keep) as w:
-            w.put("cam1/x", np.zeros(10), units="1", doc="d")
+            w.put("cam1/x", np.zeros(5000, np.float32), units="1", doc="d")
             raise RuntimeError("boom")
-    assert not path.exists() and keep.take(path) == {}
+    with read_artifact(path, "points", keep) as a:
+        np.testing.assert_array_equal(a["cam1/x"], np.ones(5000, np.float32))
+
+
+def test_a_kept_scalar_reads_back_as_from_the_file(tmp_path):
+    keep, path = Kept(), tmp_path / "s.h5"
+    _write_kept(path, keep, {"cam1/n": np.float64(2.5), "cam1/v": np.arange(3)})
+    with read_artifact(path, "points") as f:
+        want = f["cam1/n"]
+    with read_artifact(path, "points", keep) as a:
+        got = a["cam1/n"]
+        assert type(got) is type(want) and got == want and np.ndim(got) == 0

@@ -572,3 +572,27 @@ def test_process_resume_skips_only_what_was_made_from_the_same_inputs(demo, tmp_
     assert third.exit_code == 0, third.output
     assert [r["status"] for r in rows()] == ["ok", "up to date"]
     assert process.up_to_date(rig, cap, cal, run_dir) is not None
+
+
+def test_a_crosscheck_that_fails_writing_leaves_its_earlier_outputs_alone(demo, tmp_path,
+                                                                          monkeypatch):
+    """The PLYs and the class map are made beside the HDF5 but written only once it is
+    complete: a failure (a full disk) leaves an earlier run's four files as they were."""
+    import errno
+
+    from turbid3d_cli.stages import crosscheck
+
+    f = demo["files"]["1.4"]
+    out = tmp_path / "cc.h5"
+    files = crosscheck.output_files(out)
+    for p in files.values():
+        p.write_bytes(b"an earlier run")
+
+    def full_disk(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(crosscheck, "_write_camera", full_disk)
+    with pytest.raises(OSError):
+        crosscheck.run(DEMO_RIG, f["dir"] / "points.h5", demo["cal"], out)
+    assert all(p.read_bytes() == b"an earlier run" for p in files.values())
+    assert sorted(q.name for q in tmp_path.iterdir()) == sorted(p.name for p in files.values())

@@ -9,6 +9,7 @@ import importlib
 import logging
 import os
 import sys
+import threading
 
 import click
 
@@ -112,10 +113,12 @@ def cli(ctx, verbose, quiet):
 
 
 def main():
-    """The console command. Once the command is done, the process ends with `os._exit`
-    after the exit handlers ran and the output is flushed: the interpreter's teardown of
-    numba's compiled runtime and of every module costs ~0.17 s a command (5 % of a
-    full-resolution `process`), and every file of ours is closed by then."""
+    """The console command (`turbid3d`; from Python, call `cli`). Once the command is
+    done, the process ends with `os._exit` after the exit handlers ran and the output is
+    flushed: the interpreter's teardown of numba's runtime and of every module costs
+    ~0.17 s a command (5 % of a full-resolution `process`), and every file of ours is
+    closed by then. Not under a profiler or tracer, nor while another thread of the
+    program still runs: those end the ordinary way."""
     _keep_freed_memory()
     try:
         cli(prog_name="turbid3d")  # standalone: always ends in SystemExit
@@ -127,6 +130,10 @@ def main():
     elif not isinstance(code, int):  # what sys.exit("message") does
         print(code, file=sys.stderr)
         code = 1
+    if sys.gettrace() or sys.getprofile() or any(
+            t.is_alive() and not t.daemon for t in threading.enumerate()
+            if t is not threading.main_thread()):
+        sys.exit(code)
     _exit_now(code)
 
 
@@ -151,11 +158,17 @@ _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's <malloc.h>
 
 def _exit_now(code):
     atexit._run_exitfuncs()  # logging.shutdown, and coverage or whatever else registered
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):  # a closed pipe (`| head`) or stream
-            pass
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:  # `| head`: the reader left, as the group reports it
+        code = code or 141
+    except (OSError, ValueError) as exc:  # a full disk under a redirection, say
+        print(f"turbid3d: error: writing the output: {exc}", file=sys.stderr)
+        code = code or 120
+    try:
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
     os._exit(code)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+import threading
 from pathlib import Path
 
 
@@ -28,7 +29,7 @@ def atomic_path(final, suffix=None):
                                     dir=final.parent)
         os.close(fd)
         tmp = Path(name)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs should be shareable
+        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes 0600; outputs should be shareable
         yield tmp
         os.replace(tmp, final)
     except BaseException:
@@ -43,9 +44,15 @@ def atomic_path(final, suffix=None):
         raise
 
 
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's umask (reading it means setting it for a moment: under a lock, so
+    that two of our threads writing outputs at once cannot leave it at 0)."""
+    with _UMASK_LOCK:
+        mask = os.umask(0)
+        os.umask(mask)
     return mask
 
 
@@ -54,6 +61,9 @@ def write_text(final, text: str):
         tmp.write_text(text, encoding="utf-8")
 
 
-def write_bytes(final, data: bytes):
-    with atomic_path(final) as tmp:
-        tmp.write_bytes(data)
+def write_bytes(final, data):
+    """`data`: bytes, or a list of bytes-like parts written one after the other."""
+    parts = [data] if isinstance(data, (bytes, bytearray, memoryview)) else data
+    with atomic_path(final) as tmp, open(tmp, "wb") as fh:
+        for part in parts:
+            fh.write(part)

@@ -149,10 +149,11 @@ class ArtifactWriter:
 
 class Kept:
     """Datasets of artifacts written in this process, by path (`ArtifactWriter(keep=)`):
-    the next `read_artifact(path, kind, keep)` takes them and returns them instead of
-    reading the file, as long as the file is the one written (same size, mtime and inode;
-    else the file is read). Taken once, so they are freed with that reader. The writer's
-    caller must not change an array after `put`."""
+    the next `read_artifact(path, kind, keep)` takes them and returns each, once, instead
+    of reading it from the file, as long as the file is the one written (same size, mtime
+    and inode; else the file is read); a second read of a name reads the file. What that
+    reader does not read is freed with it. The writer's caller must not change an array
+    after `put` (it is kept, not copied)."""
 
     def __init__(self):
         self._by_path = {}
@@ -345,8 +346,9 @@ class Artifact:
     def __getitem__(self, name):
         if name not in self.file:
             raise ArtifactError(f"{self.path}: has no dataset {name!r}")
-        if name in self._kept:  # written by this process (`Kept`): contiguous, as read
-            return np.ascontiguousarray(self._kept[name])
+        if name in self._kept:  # written by this process (`Kept`), once; as a read gives it
+            a = np.asarray(self._kept.pop(name))
+            return a[()] if a.ndim == 0 else np.ascontiguousarray(a)
         ds = self.file[name]
         out = _read_deflated(ds)
         return ds[()] if out is None else out

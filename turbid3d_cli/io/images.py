@@ -2,23 +2,24 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 
 from ..errors import InputError
-from .atomic import atomic_path
+from .atomic import write_bytes
 
 
 def write_png(path, image):
     """Write an 8- or 16-bit grey or BGR image as PNG, atomically."""
-    image = np.ascontiguousarray(image)
-    ok, buf = cv2.imencode(".png", image)
+    write_bytes(path, encode_png(image, where=path))
+
+
+def encode_png(image, *, where="image") -> bytes:
+    """An 8- or 16-bit grey or BGR image as the bytes of a PNG file."""
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(image))
     if not ok:
-        raise InputError(f"{path}: could not encode PNG")
-    with atomic_path(path, suffix=".png") as tmp:
-        Path(tmp).write_bytes(buf.tobytes())
+        raise InputError(f"{where}: could not encode PNG")
+    return buf.tobytes()
 
 
 def read_image(path):

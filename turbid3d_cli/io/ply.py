@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .atomic import atomic_path
+from .atomic import write_bytes
 
 _PLY_TYPES = {
     np.dtype("float32"): "float", np.dtype("float64"): "double",
@@ -19,7 +19,12 @@ _PLY_TYPES = {
 
 def write_ply(path, xyz, *, rgb=None, scalars=None, comments=()):
     """Write points `xyz` (N, 3) with optional `rgb` (N, 3) uint8 and `scalars`
-    (name -> (N,) array)."""
+    (name -> (N,) array), atomically."""
+    write_bytes(path, encode_ply(xyz, rgb=rgb, scalars=scalars, comments=comments))
+
+
+def encode_ply(xyz, *, rgb=None, scalars=None, comments=()) -> list:
+    """`write_ply`'s file as parts (header bytes, vertex records) to write in order."""
     xyz = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
     n = len(xyz)
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
@@ -52,10 +57,7 @@ def write_ply(path, xyz, *, rgb=None, scalars=None, comments=()):
     for name, typ in fields:
         header.append(f"property {_PLY_TYPES[np.dtype(typ).newbyteorder('=')]} {name}")
     header.append("end_header")
-    with atomic_path(path, suffix=".ply") as tmp:
-        with open(tmp, "wb") as fh:
-            fh.write(("\n".join(header) + "\n").encode("ascii"))
-            fh.write(rec.tobytes())
+    return [("\n".join(header) + "\n").encode("ascii"), rec.view(np.uint8)]
 
 
 def read_ply(path):

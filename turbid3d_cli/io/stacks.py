@@ -15,7 +15,7 @@ import numpy as np
 import tifffile
 
 from ..errors import InputError
-from .atomic import atomic_path
+from .atomic import atomic_path, current_umask
 from .images import read_image
 
 _NUMBER = re.compile(r"(\d+)(?!.*\d)")
@@ -72,7 +72,7 @@ def write_folder(path, frames, *, count, height, width, dtype=np.uint16, suffix=
             n += 1
         if n != count:
             raise ValueError(f"stack got {n} frames, expected {count}")
-        os.chmod(tmp, 0o777 & ~_umask())
+        os.chmod(tmp, 0o777 & ~current_umask())
         if path.exists():
             old = path.with_name(f".{path.name}.old")
             shutil.rmtree(old, ignore_errors=True)
@@ -84,12 +84,6 @@ def write_folder(path, frames, *, count, height, width, dtype=np.uint16, suffix=
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-
-
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 _MADV_POPULATE_READ = 22  # Linux >= 5.14

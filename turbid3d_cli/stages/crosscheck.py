@@ -38,8 +38,9 @@ from ..core.triangulation import depth_sigma_mm
 from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
-from ..io.images import write_png
-from ..io.ply import write_ply
+from ..io.atomic import write_bytes
+from ..io.images import encode_png
+from ..io.ply import encode_ply
 from ..models import Sequence
 from .common import QUIET, Reporter, check_image_size, provenance
 
@@ -146,14 +147,15 @@ def run(rig_path, points_path, calibration_path, output,
                  agreement=json.dumps(agreement), class_counts=json.dumps(counts),
                  cameras=json.dumps(["cam1", "cam2"]))
     files = output_files(output)
-    # the PLYs and the class map (numpy and file writes, one core) are made on a thread
-    # while the HDF5 is deflated and written
+    # the PLYs and the class map (numpy and encoding, one core) are made on a thread while
+    # the HDF5 is deflated and written; they are written once it is complete
     with ThreadPoolExecutor(1, thread_name_prefix="turbid3d-ply") as side:
-        beside = side.submit(_write_beside, files, res, data)
+        beside = side.submit(_encode_beside, files, res, data)
         with ArtifactWriter(output, "crosscheck", prov, attrs=attrs, shuffle=False) as w:
             for cam in ("cam1", "cam2"):
                 _write_camera(w, cam, res[cam], data[cam])
-        beside.result()
+        for path, contents in beside.result().items():
+            write_bytes(path, contents)
     return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
             "t_rule": t_rule, "files": [str(f) for f in files.values()]}
 
@@ -236,30 +238,34 @@ def _write_camera(w, cam, r, d):
     w.set_attr("noise_dn", d["noise_dn"], group=cam)
 
 
-def _write_beside(files, res, data):
-    _write_plys(files, res["cam1"], data["cam1"])
-    write_png(files["classes_png"], class_map_image(res["cam1"]["trust"],
-                                                    res["cam2"]["trust"]))
+def _encode_beside(files, res, data) -> dict:
+    """{path: the file's contents} of the PLYs and the class map (`output_files`)."""
+    out = _encode_plys(files, res["cam1"], data["cam1"])
+    out[files["classes_png"]] = encode_png(class_map_image(res["cam1"]["trust"],
+                                                           res["cam2"]["trust"]))
+    return out
 
 
-def _write_plys(files, r, d):
+def _encode_plys(files, r, d) -> dict:
+    """{path: contents} of the trusted cloud and of every candidate by class."""
     trusted = r["trust"] == TRUSTED1
     fused = "fused_point" in r  # --fuse: the trusted cloud is the fused one
     xyz = (r["fused_point"] if fused else r["chosen_point"])[trusted]
     amp = np.take_along_axis(d["amplitude"], np.maximum(r["chosen"], 0)[..., None]
                              .astype(np.intp), axis=2)[..., 0][trusted]
-    write_ply(files["trusted_ply"], xyz,
-              rgb=np.broadcast_to(TRUST_COLOURS[TRUSTED1], xyz.shape).astype(np.uint8),
-              scalars={"amplitude": amp.astype(np.float32),
-                       "distance": r["chosen_distance"][trusted]},
-              comments=["turbid3d crosscheck: camera 1 Trusted1 points"
-                        + (", fused with camera 2's" if fused else "")
-                        + ", camera 1 frame (mm)"])
+    out = {files["trusted_ply"]: encode_ply(
+        xyz, rgb=np.broadcast_to(TRUST_COLOURS[TRUSTED1], xyz.shape).astype(np.uint8),
+        scalars={"amplitude": amp.astype(np.float32),
+                 "distance": r["chosen_distance"][trusted]},
+        comments=["turbid3d crosscheck: camera 1 Trusted1 points"
+                  + (", fused with camera 2's" if fused else "") + ", camera 1 frame (mm)"])}
     valid = np.isfinite(d["point"][..., 0])
     trust = np.broadcast_to(r["trust"][..., None], valid.shape)
     cand = np.broadcast_to(np.arange(valid.shape[2], dtype=np.uint8), valid.shape)
-    write_ply(files["classes_ply"], d["point"][valid], rgb=class_colours(trust[valid]),
-              scalars={"trust": trust[valid].astype(np.uint8), "candidate": cand[valid],
-                       "match": r["match"][valid], "amplitude": d["amplitude"][valid]},
-              comments=["turbid3d crosscheck: all camera 1 candidates by trust class: "
-                        + ", ".join(f"{i} {n}" for i, n in enumerate(TRUST_NAMES))])
+    out[files["classes_ply"]] = encode_ply(
+        d["point"][valid], rgb=class_colours(trust[valid]),
+        scalars={"trust": trust[valid].astype(np.uint8), "candidate": cand[valid],
+                 "match": r["match"][valid], "amplitude": d["amplitude"][valid]},
+        comments=["turbid3d crosscheck: all camera 1 candidates by trust class: "
+                  + ", ".join(f"{i} {n}" for i, n in enumerate(TRUST_NAMES))])
+    return out
