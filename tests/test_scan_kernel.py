@@ -235,3 +235,22 @@ def test_merging_across_a_window_end_is_the_full_scans(maxima, window, kept):
     win = np.array([[window]], np.int32)
     got = scan_cube(cube, d, peaks=4, threshold=20.0, windows=win)
     assert list(got.frame[:, 0, 0][got.frame[:, 0, 0] >= 0]) == kept
+
+
+def test_the_noise_of_integer_data_is_at_least_its_rounding_error():
+    """Where the noise is below one count (an 8-bit camera's dark frames are one value)
+    the MAD is 0; the estimate is then the rounding error of the data, 1 / sqrt(12) DN,
+    and a noisier capture is measured as before."""
+    from turbid3d_cli.core.highpass import design_highpass
+
+    d = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)
+    rng = np.random.default_rng(5)
+    shape = (2 * d.half_window + 20, 16, 64)
+    quiet = np.round(12.0 + rng.normal(0.0, 0.05, shape)).astype(np.uint8)
+    assert np.ptp(quiet) == 0 or (quiet != 12).mean() < 1e-3  # one value, nearly
+    assert estimate_noise([quiet], d) == pytest.approx(1.0 / np.sqrt(12.0))
+    assert estimate_noise([quiet.astype(np.float32)], d) < 1e-3  # not integer: no floor
+    noisy = np.round(100.0 + rng.normal(0.0, 3.0, shape)).astype(np.uint16)
+    y = highpass_block(noisy, d)[d.half_window:-d.half_window]
+    mad = 1.4826 * np.median(np.abs(y - np.median(y)))
+    assert estimate_noise([noisy], d) == pytest.approx(mad, rel=1e-3) and mad > 2.0

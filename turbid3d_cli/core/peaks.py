@@ -40,6 +40,7 @@ from .highpass import HighPassDesign
 INTERPOLATORS = ("gaussian", "parabolic", "centroid")
 NOISE_BANDS = 3  # row bands sampled by `estimate_noise`
 NOISE_ROWS = 16
+QUANTIZATION_SIGMA = 1.0 / math.sqrt(12.0)  # DN: a uniform error of one count, at least
 NOISE_SAMPLES = 1 << 20  # samples the median and the MAD are taken over (at most)
 LINE_SIGMA = 8.0  # a filtered peak this many raw-difference sigmas above the median: a line
 QUIET_QUANTILE = 0.1  # the share of pixels assumed unlit in a sample block, at least
@@ -126,18 +127,29 @@ def estimate_noise(sample_blocks, design: HighPassDesign, *, exclude_lines=False
     the plain MAD is 5-9 % high (demo rig), and that margin is kept: with the exact
     figure the 6-sigma threshold admits the faint halo just outside bright edges, which
     both cameras see alike (cross-check FPR at NTU 0.3 on the demo: 0.006 -> 0.04 %).
+
+    For integer data the result is at least QUANTIZATION_SIGMA (1 / sqrt(12) DN, the
+    rounding error of one count): an 8-bit camera's dark pixels hold one value in every
+    frame, so their MAD, and the median over the image, is 0.
     """
     h = design.half_window
     r = design.rows_half
-
-    def filtered(block):
-        y = highpass_block(block, design).astype(np.float32)  # float32: a faster median
-        return y[:, r:-r] if r and y.shape[1] > 2 * r else y
-
     raw_blocks = [np.asarray(b) for b in sample_blocks]
     raw_blocks = [b for b in raw_blocks if b.shape[0] > 2 * h]
     if not raw_blocks:
         raise ValueError("no block long enough to measure the noise")
+    # integer data cannot be known to better than its step: where the noise is below it
+    # (an 8-bit camera's dark frames are one constant value) the MAD is 0, and a
+    # threshold from it would take every change of one count for a peak
+    floor = QUANTIZATION_SIGMA if raw_blocks[0].dtype.kind in "ui" else 0.0
+    return max(floor, _noise_of(raw_blocks, design, h, r, exclude_lines))
+
+
+def _noise_of(raw_blocks, design, h, r, exclude_lines):
+    def filtered(block):
+        y = highpass_block(block, design).astype(np.float32)  # float32: a faster median
+        return y[:, r:-r] if r and y.shape[1] > 2 * r else y
+
     ys = [filtered(b) for b in raw_blocks]
     plain = _mad_sigma(np.concatenate([y[h:-h].ravel() for y in ys]))
     if not exclude_lines:
