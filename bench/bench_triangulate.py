@@ -19,6 +19,7 @@ import numpy as np
 from turbid3d_cli.config import load_rig
 from turbid3d_cli.core.geometry import project, transform
 from turbid3d_cli.core.indirect import column_tolerance, explained_by, row_tolerance
+from turbid3d_cli.stages.triangulate import glow_px
 from turbid3d_cli.core.rig import nominal_calibration
 from turbid3d_cli.core.triangulation import camera_rays, triangulate_columns
 
@@ -29,7 +30,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--peaks", type=int, default=2)
     a = ap.parse_args()
-    cal = nominal_calibration(load_rig(ROOT / "configs" / "rig_paper.yaml"))
+    rig = load_rig(ROOT / "configs" / "rig_paper.yaml")
+    cal = nominal_calibration(rig)
     o, r = camera_rays(cal, "cam1")  # compile
     X = o + r * (1000.0 / r[..., 2:3])
     u, _, _ = project(cal.projector, transform(cal.T("projector", "cam1"), X))
@@ -39,7 +41,8 @@ def main():
                         depth_range_mm=(300, 2000))
     amp = rng.uniform(10, 1000, cols.shape).astype(np.float32)
     size = (cal.projector.width, cal.projector.height)
-    explained_by(cols[:8, :8], cols[:8, :8], amp[:8, :8], tol_u=0.5, tol_v=1, ratio=20)
+    explained_by(cols[:8, :8], cols[:8, :8], amp[:8, :8], tol_u=0.5, tol_v=1, ratio=20,
+                 glow_px=3)
     tol_u = column_tolerance(1.0, 0.5)
     for cam in ("cam1", "cam2"):
         best_r = best_s = best_i = np.inf
@@ -53,7 +56,7 @@ def main():
             u = np.where(out["status"] == 0, cols, np.nan)
             explained_by(u, out["projector_row"], amp, tol_u=tol_u,
                          tol_v=row_tolerance(out["projector_row"]), ratio=20,
-                         projector_size=size)
+                         projector_size=size, glow_px=glow_px(cal[cam], rig.processing.triangulate.indirect_glow_mrad))
             t3 = time.perf_counter()
             best_r, best_s = min(best_r, t1 - t0), min(best_s, t2 - t1)
             best_i = min(best_i, t3 - t2)

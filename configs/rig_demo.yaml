@@ -75,7 +75,9 @@ processing:
     depth_max_mm: 2000.0            # scan -c and process also search only the frames it allows
     indirect_ratio: 20.0            # indirect-light test (docs/pipeline.md): a candidate at the
                                     # projector pixel of one 20x brighter is glow; 0 turns it off
-    indirect_min_px: 3.0            # camera px: nearer candidates are one spot, never glow
+    indirect_min_px: 3.0            # camera px: nearer candidates of one projector pixel are one spot
+    indirect_glow_mrad: 7.5         # glow around a bright object: a 20x stronger candidate of the
+                                    # same projector column this near (any row) explains it; 0 off
   crosscheck:
     t_mm: auto                      # Close/Far threshold (mm), or auto: t_sigma x the column floor
                                     # of both cameras at the working distance (11.0 mm here)

@@ -215,6 +215,8 @@ def test_missing_required_blocks():
          "<= 3"),
         ("processing.triangulate.depth_max_mm", 200.0, "processing.triangulate.depth_max_mm",
          "greater than depth_min_mm"),
+        ("processing.triangulate.indirect_glow_mrad", -1.0,
+         "processing.triangulate.indirect_glow_mrad", ">= 0"),
         ("board.marker_fill", 0.95, "board.marker_fill", "<= 0.9"),
         ("board.kind", "charuco", "board.kind", "marked_checkerboard"),
         ("board.marker_square", [12, 2], "board.marker_square", "outside the board"),

@@ -131,3 +131,51 @@ def test_bad_arguments():
         explained_by(u, v[..., :1], a, tol_u=0.3, tol_v=1.0)
     with pytest.raises(ValueError):
         explained_by(u, v, a, tol_u=0.0, tol_v=1.0)
+
+
+def _bright_block(u, v, a, rows=(8, 14), cols=(15, 25), amp=1800.0, footprint=0.8):
+    """A bright fronto-parallel patch: its column's projector column advances one
+    footprint a pixel, its row's projector row one row a pixel."""
+    for m in range(*rows):
+        for n in range(*cols):
+            u[m, n, 0] = 100.0 + footprint * (n - cols[0])
+            v[m, n, 0] = 40.0 + (m - rows[0])
+            a[m, n, 0] = amp
+
+
+def test_glow_above_and_beside_a_bright_object_is_explained_within_the_reach():
+    """Glow peaks in the frame of the object's nearest pixel; above the object it names
+    projector rows beyond the edge (so the same-pixel rule misses it) and it lies within
+    min_px. `glow_px` explains it, and only within the reach."""
+    u, v, a = _grid()
+    _bright_block(u, v, a)
+    glow = {(6, 18): (8, 18), (7, 22): (8, 22), (10, 26): (10, 24), (15, 16): (13, 16)}
+    for (m, n), (ms, ns) in glow.items():  # 1-2 px outside, the frame of its source
+        u[m, n, 0], v[m, n, 0], a[m, n, 0] = u[ms, ns, 0], v[ms, ns, 0] - (ms - m), 25.0
+    far = (3, 18)  # 5 px above the block, beyond a reach of 3 px
+    u[far + (0,)], v[far + (0,)], a[far + (0,)] = u[8, 18, 0], 35.0, 25.0
+    plain = explained_by(u, v, a, tol_u=0.46, tol_v=0.8, min_px=3, ratio=20)
+    assert all(plain[m, n, 0] == -1 for m, n in glow)  # what the test missed
+    e = explained_by(u, v, a, tol_u=0.46, tol_v=0.8, min_px=3, ratio=20, glow_px=3)
+    for (m, n), (ms, ns) in glow.items():
+        src = e[m, n, 0]
+        assert src >= 0, (m, n)
+        sm, sn = divmod(src // 2, 40)
+        assert (sm - m) ** 2 + (sn - n) ** 2 <= 9 and abs(u[sm, sn, 0] - u[m, n, 0]) <= 0.46
+    assert e[far + (0,)] == -1
+    assert np.all(e[8:14, 15:25, 0] == -1)  # the object itself is direct
+
+
+def test_the_glow_reach_spares_a_real_surface_beside_a_bright_one():
+    """A dark surface continuing a bright one sideways is in other projector columns (one
+    footprint a pixel), and one only 5x darker is not glow: neither is explained."""
+    u, v, a = _grid()
+    _bright_block(u, v, a)
+    for m in range(8, 14):  # the same surface, 28x darker (albedo 0.03 beside 0.85)
+        for n in range(25, 30):
+            u[m, n, 0], v[m, n, 0], a[m, n, 0] = 100.0 + 0.8 * (n - 15), 40.0 + m - 8, 64.0
+    for m in range(14, 17):  # below it, 5x darker: a contrast edge along the line
+        for n in range(15, 25):
+            u[m, n, 0], v[m, n, 0], a[m, n, 0] = u[13, n, 0], 40.0 + m - 8, 360.0
+    e = explained_by(u, v, a, tol_u=0.46, tol_v=0.8, min_px=3, ratio=20, glow_px=4)
+    assert np.all(e[8:17, 15:30, 0] == -1)

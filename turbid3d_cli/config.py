@@ -282,6 +282,7 @@ class TriangulateConfig:
     depth_max_mm: float
     indirect_ratio: float  # core.indirect: the explaining candidate's amplitude ratio; 0 off
     indirect_min_px: float  # core.indirect: camera pixels closer than this never explain
+    indirect_glow_mrad: float = 7.5  # core.indirect: the glow's reach in the image; 0 off
 
 
 @dataclass(frozen=True)
@@ -431,7 +432,8 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
                               ("gaussian", "parabolic", "centroid"), "gaussian"),
     )
     tr = r.section(p.get("triangulate"), "processing.triangulate",
-                   {"depth_min_mm", "depth_max_mm", "indirect_ratio", "indirect_min_px"})
+                   {"depth_min_mm", "depth_max_mm", "indirect_ratio", "indirect_min_px",
+                    "indirect_glow_mrad"})
     tri = TriangulateConfig(
         depth_min_mm=r.number(tr, "depth_min_mm", "processing.triangulate", 300, lo=1),
         depth_max_mm=r.number(tr, "depth_max_mm", "processing.triangulate", 2000, lo=1),
@@ -439,6 +441,8 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
                                 hi=1e6),
         indirect_min_px=r.number(tr, "indirect_min_px", "processing.triangulate", 3.0, lo=0,
                                  hi=1000),
+        indirect_glow_mrad=r.number(tr, "indirect_glow_mrad", "processing.triangulate", 7.5,
+                                    lo=0, hi=50),
     )
     if 0 < tri.indirect_ratio < 1:
         r.fail("processing.triangulate.indirect_ratio", "must be 0 (off) or at least 1")

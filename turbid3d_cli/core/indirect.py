@@ -23,6 +23,14 @@ Rule: candidate A is *explained* by candidate B of the same camera when
     |pixel_A - pixel_B| > min_px   (camera px: farther than the optics spread one point)
     amplitude_B >= ratio * amplitude_A
 
+and, with a glow reach R (`glow_of`; processing.triangulate.indirect_glow_mrad, an angle,
+times the camera's focal length), also when
+
+    |u_A - u_B| <= tol_u,   0 < |pixel_A - pixel_B| <= R,   amplitude_B >= ratio * amplitude_A
+
+at any projector row: the glow just above or below a bright object names the rows past
+its edge, not the edge's pixel, and lies within min_px of it.
+
 The defaults follow from the optics (see `column_tolerance`, `row_tolerance`):
 
 - tol_u: a line cut by an occluding edge (a projector-shadow boundary) lights two real
@@ -44,6 +52,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numba as nb
 import numpy as np
 
@@ -123,15 +132,18 @@ def _pack(u, v, amp, cell, start):
 
 
 @nb.njit(cache=True, parallel=True)
-def _explain(u, v, amp, cell, start, pu, pv, pa, pj, cmax, nu, du, dv, tol_u, tol_v,
-             min_px, ratio, out):
+def _search(u, v, amp, todo, cell, start, pu, pv, pa, pj, cmax, nu, du, dv, tol_u, tol_v,
+            min2, max2, ratio, out):
+    """For every candidate in `todo`: among the candidates in the cells around its own
+    (du columns, dv rows of the grid) the one closest in u that is `ratio` times
+    stronger, within tol_u and tol_v of it, and min2 < d^2 <= max2 camera px away."""
     h, w, k = u.shape
     nv = (start.shape[0] - 1) // nu
-    min2 = min_px * min_px
     for m in nb.prange(h):
         for n in range(w):
             for i in range(k):
-                out[m, n, i] = -1
+                if not todo[m, n, i]:
+                    continue
                 c = cell[(m * w + n) * k + i]
                 if c < 0:
                     continue
@@ -153,7 +165,8 @@ def _explain(u, v, amp, cell, start, pu, pv, pa, pj, cmax, nu, du, dv, tol_u, to
                                 continue
                             mq = pj[q] // (w * k)
                             nq = (pj[q] // k) % w
-                            if (mq - m) ** 2 + (nq - n) ** 2 > min2:
+                            dd = (mq - m) ** 2 + (nq - n) ** 2
+                            if min2 < dd <= max2:
                                 best = d_u
                                 out[m, n, i] = pj[q]
 
@@ -167,7 +180,7 @@ def _span(a):
 
 
 def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
-                 projector_size=None):
+                 projector_size=None, glow_px=0):
     """For every candidate, the candidate of the same camera that explains it as
     indirect light (see the module doc), or -1.
 
@@ -180,6 +193,9 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
     ratio : the explaining candidate is at least this many times stronger
     projector_size : (width, height) of the projector, to size the bucket grid (default:
         from the data)
+    glow_px : the glow's reach (camera px): a candidate with a `ratio` times stronger one
+        of the same projector column (within tol_u) at most this far in the image, at any
+        projector row and however near, is glow too (`glow_of`); 0: off
 
     Returns (H, W, K) int32 flat index ``(m * W + n) * K + k`` of the explaining
     candidate (the one closest in u), -1 where none.
@@ -208,8 +224,50 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
     nu, nv = int((hi_u - u0) / cw) + 2, int((hi_v - v0) / ch) + 2
     cell, start = _buckets(u, v, u0, v0, cw, ch, nu, nv)
     packed = _pack(u, v, amp, cell, start)
-    out = np.empty(u.shape, np.int32)
-    _explain(u, v, amp, cell, start, *packed, nu, int(math.ceil(tol_u / cw)),
-             int(math.ceil(tol_v / ch)), float(tol_u), float(tol_v), float(min_px),
-             float(ratio), out)
+    out = np.full(u.shape, -1, np.int32)
+    _search(u, v, amp, np.ones(u.shape, np.bool_), cell, start, *packed, nu,
+            int(math.ceil(tol_u / cw)), int(math.ceil(tol_v / ch)), float(tol_u),
+            float(tol_v), float(min_px) ** 2, np.inf, float(ratio), out)
+    if glow_px > 0:
+        glow_of(u, amp, tol_u=tol_u, ratio=ratio, reach_px=glow_px, out=out)
     return out
+
+
+def glow_of(u, amplitude, *, tol_u, ratio, reach_px, out):
+    """Mark in `out` (as `explained_by` does, where it is still -1) every candidate that a
+    `ratio` times stronger candidate at most `reach_px` camera px away, in the same
+    projector column (|u_A - u_B| <= tol_u), explains as glow: the glow around a bright
+    object peaks in the frame of its nearest lit part, and above or below the object it
+    names the projector rows beyond its edge, which lit nothing there (so the
+    same-projector-pixel rule of `explained_by` does not apply). Its point extends the
+    object along that light plane, and the mirrored camera's glow does the same, so the
+    cross-check cannot reject it. A real surface beside a bright one is in another column
+    one footprint per pixel away; what this also takes is the dark side (>= `ratio`
+    contrast) of an edge along the line, within the reach."""
+    reach = int(math.ceil(reach_px))
+    amp = np.ascontiguousarray(amplitude, np.float32)
+    u = np.ascontiguousarray(u, np.float32)
+    h, w, k = u.shape
+    # only a candidate with a `ratio` times stronger one within a square of the reach (a
+    # cheap dilation of each pixel's strongest) is searched
+    top = amp[..., 0]
+    for i in range(1, k):
+        top = np.fmax(top, amp[..., i])  # fmax: NaN is no peak
+    near = cv2.dilate(np.nan_to_num(top, nan=0.0), np.ones((2 * reach + 1,) * 2, np.uint8))
+    with np.errstate(invalid="ignore"):
+        search = (near[..., None] >= ratio * amp) & (out < 0)  # NaN amplitude: False
+    # candidates sorted into (camera row, projector column) cells: a candidate's search
+    # reads the cells of its column within the reach's rows, and skips a cell whose
+    # strongest candidate is not `ratio` times stronger
+    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None, None], u.shape)
+    rows = np.where(np.isfinite(u), rows, np.float32(np.nan))
+    lo_u, hi_u = _span(u)
+    cw = max(tol_u, 0.5)
+    u0 = lo_u - cw
+    nu = int((hi_u - u0) / cw) + 2
+    cell, start = _buckets(u, rows, u0, -0.5, cw, 1.0, nu, h + 1)
+    packed = _pack(u, rows, amp, cell, start)
+    _search(u, rows, amp, search, cell, start, *packed, nu, int(math.ceil(tol_u / cw)),
+            reach, float(tol_u), float(reach), 0.0, float(reach_px) ** 2, float(ratio), out)
+    return out
+

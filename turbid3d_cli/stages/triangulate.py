@@ -66,6 +66,12 @@ def _check_windows(peaks_path, pk, cam, cal, calibration_path, seq, tri, reporte
                       f"the gate's limits may be missing: rescan with this calibration")
 
 
+def glow_px(device, glow_mrad):
+    """The glow's reach (processing.triangulate.indirect_glow_mrad) in this camera's
+    pixels: an angle, so a finer camera reaches as far in the scene."""
+    return float(glow_mrad) * 1e-3 * float(device.K[0, 0])
+
+
 def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         reporter: Reporter = QUIET, keep: Kept | None = None) -> dict:
     """Write a 'points' artifact (and a PLY of all valid candidates if `ply`). `keep`:
@@ -85,7 +91,9 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         tol_u = column_tolerance(seq.width_px, rig.projector.line_blur_px)
         params = {"depth_min_mm": tri.depth_min_mm, "depth_max_mm": tri.depth_max_mm,
                   "indirect_ratio": tri.indirect_ratio, "indirect_min_px": tri.indirect_min_px,
-                  "indirect_tol_columns": tol_u, "calibration": str(calibration_path),
+                  "indirect_tol_columns": tol_u,
+                  "indirect_glow_mrad": tri.indirect_glow_mrad,
+                  "calibration": str(calibration_path),
                   "rig": rig.name}
         prov = provenance("triangulate", params, [rig_path, peaks_path, calibration_path])
         cameras = pattrs["cameras"]
@@ -123,7 +131,8 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                     out["explained_by"] = explained_by(
                         u, out["projector_row"], amplitude, tol_u=tol_u, tol_v=tol_v,
                         min_px=tri.indirect_min_px, ratio=tri.indirect_ratio,
-                        projector_size=(cal.projector.width, cal.projector.height))
+                        projector_size=(cal.projector.width, cal.projector.height),
+                        glow_px=glow_px(cal[cam], tri.indirect_glow_mrad))
                 t3 = time.perf_counter()
                 _write_camera(w, cam, out, pk, carried)
                 counts = np.bincount(out["status"].ravel(), minlength=len(STATUS_NAMES))
