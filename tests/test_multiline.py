@@ -45,7 +45,7 @@ def multiline(tmp_path_factory):
             read_artifact(out / "peaks_c.h5", "peaks") as q:
         assert "gate_depth_mm" not in q.attrs
         np.testing.assert_array_equal(p["cam1/position"], q["cam1/position"])
-    return truth, res, frames
+    return truth, res, frames, {"out": out, "rig": rig, "cal": cal}
 
 
 def _positives(truth):
@@ -59,7 +59,7 @@ def test_the_sweep_is_one_spacing(multiline):
 
 
 def test_every_line_is_resolved_and_verified(multiline):
-    truth, res, _ = multiline
+    truth, res, _, _ = multiline
     pos = _positives(truth)
     trusted = res["trust"] == 1
     assert pos.sum() > 20000
@@ -76,7 +76,7 @@ def test_columns_lit_at_the_ends_of_the_sweep_are_measured(multiline):
     """Columns within one of a seam (lit in the sweep's first or last frame) have their
     temporal neighbours at the other end of the capture: without the cyclic scan they
     were all lost (stripes every 32 columns)."""
-    truth, res, _ = multiline
+    truth, res, _, _ = multiline
     pos = _positives(truth)
     offset = np.mod(truth["projector_u"], SPACING)
     seam = pos & ((offset < 1.0) | (offset > SPACING - 1.0))
@@ -136,3 +136,26 @@ def test_a_short_sweep_that_does_not_wrap_needs_a_fixed_threshold(tmp_path):
         pk, info = scan_camera(reader, HighPassDesign(2, 10), nframes=12, peaks=2,
                                threshold=200.0, threshold_sigma=6.0, interpolator="gaussian")
     assert np.isnan(info["noise_dn"]) and np.isfinite(pk.position[0][:, :24]).mean() > 0.5
+
+
+def test_a_spacing_the_depth_gate_exceeds_is_reported(multiline, tmp_path):
+    """With the default gate (300-2000 mm) the disparity range exceeds the 32-column
+    spacing: the ambiguous peaks are refused and the user is told, in one warning per
+    camera; the fixture's gate (600-1100 mm) gives no such warning."""
+    paths = multiline[3]
+    ok = CliRunner().invoke(cli, ["triangulate", str(paths["rig"]), str(paths["out"] /
+                                  "peaks.h5"), str(paths["cal"]), "-o", str(tmp_path / "a.h5")])
+    assert ok.exit_code == 0 and "ambiguous" not in ok.output, ok.output
+    wide = write_rig(tmp_path / "wide.yaml", **{
+        "sequences.line_sweep.lines_per_frame": 8,
+        "sequences.line_sweep.spacing_px": SPACING,
+        "processing.triangulate.depth_min_mm": 300.0,
+        "processing.triangulate.depth_max_mm": 2000.0})
+    res = CliRunner().invoke(cli, ["-q", "triangulate", str(wide), str(paths["out"] /
+                                   "peaks.h5"), str(paths["cal"]), "-o", str(tmp_path / "b.h5")])
+    assert res.exit_code == 0, res.output
+    lines = [x for x in res.stderr.splitlines() if "ambiguous" in x]
+    assert len(lines) == 2 and "spacing_px" in lines[0] and "cam1" in lines[0], res.stderr
+    with read_artifact(tmp_path / "b.h5", "points") as p:
+        share = float((p["cam1/status"] == 5).sum() / np.isin(p["cam1/status"], (0, 5)).sum())
+    assert f"{100 * share:.1f} %" in lines[0]

@@ -20,7 +20,8 @@ import numpy as np
 
 from ..config import load_rig
 from ..core.indirect import column_tolerance, explained_by, row_tolerance
-from ..core.triangulation import OK, STATUS_NAMES, camera_rays, triangulate_columns
+from ..core.triangulation import (AMBIGUOUS, OK, STATUS_NAMES, camera_rays,
+                                  triangulate_columns)
 from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
@@ -64,6 +65,24 @@ def _check_windows(peaks_path, pk, cam, cal, calibration_path, seq, tri, reporte
                       f"calibration ({pk.attrs.get('calibration')}); {int(short.sum())} of "
                       f"{int(used.sum())} tiles need frames it did not search, so points near "
                       f"the gate's limits may be missing: rescan with this calibration")
+
+
+AMBIGUOUS_WARN = 0.005  # share of a camera's solved peaks above which the user is told
+
+
+def _check_ambiguity(peaks_path, cam, counts, seq, tri, reporter):
+    """A multi-line sweep whose spacing the depth gate's disparity range exceeds leaves
+    peaks that several lines could have made; they are refused, not guessed: say so."""
+    amb, ok = int(counts[AMBIGUOUS]), int(counts[OK])
+    if seq.lines_per_frame == 1 or amb <= AMBIGUOUS_WARN * max(amb + ok, 1):
+        return
+    reporter.warn(
+        f"{peaks_path}: {cam}: {100 * amb / (amb + ok):.1f} % of the peaks could be any of "
+        f"several of the {seq.lines_per_frame} lines inside the depth gate "
+        f"{tri.depth_min_mm:g}-{tri.depth_max_mm:g} mm, and are left out (status "
+        f"'ambiguous'): the line spacing ({seq.spacing_px:g} columns) must exceed the "
+        f"disparity range of the gate; widen sequences.line_sweep.spacing_px or narrow "
+        f"processing.triangulate's depth gate (docs/sequences.md)")
 
 
 def glow_px(device, glow_mrad):
@@ -136,6 +155,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                 t3 = time.perf_counter()
                 _write_camera(w, cam, out, pk, carried)
                 counts = np.bincount(out["status"].ravel(), minlength=len(STATUS_NAMES))
+                _check_ambiguity(peaks_path, cam, counts, seq, tri, reporter)
                 n_ind = int((out["explained_by"] >= 0).sum()) if "explained_by" in out else 0
                 summary[cam] = {"valid": int(counts[0]),
                                 "status": {STATUS_NAMES[i]: int(c) for i, c in
