@@ -24,13 +24,17 @@ def run8(tmp_path_factory):
     rig["sensor"]["bit_depth"] = 8
     rig_path = out / "rig8.yaml"
     rig_path.write_text(yaml.safe_dump(rig, sort_keys=False))
-    simulate_in_subprocess(rig_path, DEFAULT_SCENE, "-o", out / "sim", "--ntu", "0.8",
+    simulate_in_subprocess(rig_path, DEFAULT_SCENE, "-o", out / "sim", "--ntu", "0,0.8",
                            "--poses", 0)
     cal = out / "sim" / "calibration_true.yaml"
-    run_cli("process", rig_path, out / "sim" / "scan_ntu0.8", cal, "-o", out / "res")
-    run_cli("evaluate", rig_path, out / "res" / "crosscheck.h5", "-o", out / "eval")
+    run_cli("process", rig_path, out / "sim" / "scan_ntu0", out / "sim" / "scan_ntu0.8", cal,
+            "-o", out / "res")
+    res = out / "res" / "scan_ntu0.8"
+    run_cli("evaluate", rig_path, res / "crosscheck.h5", "-o", out / "eval",  # the clear
+            "--reference", out / "res" / "scan_ntu0" / "crosscheck.h5")  # water: detectable
     m = json.loads((out / "eval" / "metrics.json").read_text())
-    return {"out": out, "labels": m["ntu"][0]["labels"]}
+    entry = next(e for e in m["ntu"] if e["ntu"] == 0.8)
+    return {"out": out, "res": res, "labels": entry["labels"]}
 
 
 def test_the_scan_threshold_is_not_below_the_rounding_error(run8):
@@ -38,7 +42,7 @@ def test_the_scan_threshold_is_not_below_the_rounding_error(run8):
 
     with StackReader(run8["out"] / "sim" / "scan_ntu0.8" / "cam1.tif") as r:
         assert r.dtype == np.uint8
-    with read_artifact(run8["out"] / "res" / "peaks.h5", "peaks") as p:
+    with read_artifact(run8["res"] / "peaks.h5", "peaks") as p:
         for cam in ("cam1", "cam2"):
             assert p.file[cam].attrs["noise_dn"] >= 1.0 / np.sqrt(12.0) - 1e-9
 
@@ -48,6 +52,4 @@ def test_eight_bit_meets_the_targets(run8):
     assert m["cross-check"]["FPR"] < 0.001
     assert m["cross-check"]["FPR"] <= m["baseline"]["FPR"]
     assert m["cross-check"]["wrong_depth_rate"] < 0.001
-    d = run8["labels"].get("detectable", {}).get("methods", {})
-    if d:
-        assert d["cross-check"]["FNR"] <= 0.02
+    assert run8["labels"]["detectable"]["methods"]["cross-check"]["FNR"] <= 0.02
