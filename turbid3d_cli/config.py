@@ -21,6 +21,10 @@ import yaml
 
 from .errors import ConfigError
 
+# libyaml's parser where PyYAML was built with it (the wheels are): the same documents and
+# errors, ~5x faster (a rig file: 8 -> 1.6 ms; each stage reads its YAML inputs again)
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 _MISSING = object()
 
 
@@ -183,7 +187,7 @@ def load_yaml(path) -> Any:
         raise ConfigError(path, ["file not found"])
     try:
         with open(path, encoding="utf-8") as fh:
-            return yaml.safe_load(fh)
+            return yaml.load(fh, Loader=_LOADER)
     except UnicodeDecodeError as exc:
         raise ConfigError(path, [f"not UTF-8 text ({exc.reason} at byte {exc.start})"]) from None
     except yaml.YAMLError as exc:
