@@ -92,8 +92,11 @@ class Axes:
     """A minimal 2-D plot: linear or log axes, lines, markers, legend, labels."""
 
     def __init__(self, xlim, ylim, *, size=(640, 420), logx=False, logy=False, title="",
-                 xlabel="", ylabel=""):
+                 xlabel="", ylabel="", floor_label=None):
+        """`floor_label`: the text of a log axis' lowest tick, where the plotted values are
+        clamped (e.g. "<=1e-5", so that a rate of 0 does not read 1e-5)."""
         self.w, self.h = size
+        self.floor_label = floor_label
         self.logx, self.logy = logx, logy
         self.x0, self.x1 = self._t(xlim[0], logx), self._t(xlim[1], logx)
         self.y0, self.y1 = self._t(ylim[0], logy), self._t(ylim[1], logy)
@@ -131,6 +134,11 @@ class Axes:
         first = math.ceil(a / step) * step
         return list(np.arange(first, b + step * 1e-6, step))
 
+    def _tick_text(self, value, low, log):
+        if self.floor_label and log and abs(math.log10(value) - low) < 1e-9:
+            return self.floor_label
+        return _fmt(value)
+
     def _frame(self, title, xlabel, ylabel):
         im = self.img
         l, t, r, b = self.ml, self.mt, self.w - self.mr, self.h - self.mb
@@ -138,7 +146,7 @@ class Axes:
             u, _ = self.px(xt, 10 ** self.y0 if self.logy else self.y0)
             if l - 1 <= u <= r + 1:
                 cv2.line(im, (int(u), t), (int(u), b), (235, 235, 235), 1)
-                text = _fmt(xt)
+                text = self._tick_text(xt, self.x0, self.logx)
                 (tw, _), _ = cv2.getTextSize(text, FONT, 0.4, 1)
                 cv2.putText(im, text, (int(u) - tw // 2, b + 18), FONT, 0.4, BLACK, 1,
                             cv2.LINE_AA)  # centred under its grid line
@@ -146,7 +154,8 @@ class Axes:
             _, v = self.px(10 ** self.x0 if self.logx else self.x0, yt)
             if t - 1 <= v <= b + 1:
                 cv2.line(im, (l, int(v)), (r, int(v)), (235, 235, 235), 1)
-                cv2.putText(im, _fmt(yt), (4, int(v) + 4), FONT, 0.4, BLACK, 1, cv2.LINE_AA)
+                cv2.putText(im, self._tick_text(yt, self.y0, self.logy), (4, int(v) + 4),
+                            FONT, 0.4, BLACK, 1, cv2.LINE_AA)
         cv2.rectangle(im, (l, t), (r, b), BLACK, 1)
         cv2.putText(im, title, (l, 22), FONT, 0.55, BLACK, 1, cv2.LINE_AA)
         cv2.putText(im, xlabel, ((l + r) // 2 - 4 * len(xlabel), self.h - 12), FONT, 0.45,
@@ -156,7 +165,7 @@ class Axes:
     def _clip(self):
         return (self.ml, self.mt, self.w - self.mr, self.h - self.mb)
 
-    def line(self, x, y, *, colour, label=None, thickness=2, marker=True):
+    def line(self, x, y, *, colour, label=None, thickness=2, marker=True, radius=4):
         u, v = self.px(x, y)
         ok = np.isfinite(u) & np.isfinite(v)
         pts = np.stack([u[ok], v[ok]], axis=1).astype(np.int32)
@@ -165,7 +174,7 @@ class Axes:
             cv2.polylines(sub, [pts], False, colour, thickness, cv2.LINE_AA)
         if marker:
             for p in pts:
-                cv2.circle(sub, (int(p[0]), int(p[1])), 4, colour, -1, cv2.LINE_AA)
+                cv2.circle(sub, (int(p[0]), int(p[1])), radius, colour, -1, cv2.LINE_AA)
         self._paste(sub)
         if label:
             self.legend.append((label, colour))

@@ -486,19 +486,30 @@ def _json(o):
 # --------------------------------------------------------------------------- figures
 
 
+FPR_FLOOR = 1e-5  # the log axes' lower end: smaller rates (0 included) are drawn there
+
+
+def _fmt_floor():
+    return f"{FPR_FLOOR:.0e}".replace("e-0", "e-")
+
+
 def _roc_figure(title, res):
-    ax = figures.Axes((1e-5, 1.0), (0.0, 1.0), logx=True, size=(520, 380),
-                      title=f"ROC, {title}", xlabel="FPR", ylabel="TPR")
+    ax = figures.Axes((FPR_FLOOR, 1.0), (0.0, 1.0), logx=True, size=(520, 380),
+                      title=f"ROC, {title}", xlabel="FPR", ylabel="TPR",
+                      floor_label=f"<={_fmt_floor()}")
     roc = res["roc"]
-    fpr = np.maximum(np.asarray(roc["FPR"]), 1e-5)
+    fpr = np.maximum(np.asarray(roc["FPR"]), FPR_FLOOR)
     ax.line(fpr, roc["TPR"], colour=figures.PALETTE[1], label="baseline (swept)",
             marker=False)
-    for i, (m, r) in enumerate(res["methods"].items()):
-        if m == "baseline":
-            continue
-        ax.marker(max(r["FPR"], 1e-5), 1 - r["FNR"], colour=figures.PALETTE[(i + 2) %
-                                                                           len(figures.PALETTE)],
-                  label=m)
+    # a fused variant reports its base's pixels, so it has its base's point; earlier
+    # markers are drawn larger, so that one on top of another still shows
+    shown = [(i, m) for i, m in enumerate(res["methods"])
+             if m != "baseline" and not m.endswith(" fused")]
+    for j, (i, m) in enumerate(shown):
+        r = res["methods"][m]
+        ax.marker(max(r["FPR"], FPR_FLOOR), 1 - r["FNR"],
+                  colour=figures.PALETTE[(i + 2) % len(figures.PALETTE)], label=m,
+                  size=6 + 3 * (len(shown) - 1 - j))
     return ax.render()
 
 
@@ -507,16 +518,17 @@ def _rates_figure(entries):
     main = "truth" if entries and "truth" in entries[0]["labels"] else "reference"
     entries = [e for e in entries if main in e["labels"]]
     ntus = [e["ntu"] for e in entries]
-    methods = []
+    methods = []  # a fused variant reports the same pixels: its FPR and FNR are its base's
     for e in entries:
         for m in e["labels"].get(main, {}).get("methods", {}):
-            if m not in methods:
+            if m not in methods and not m.endswith(" fused"):
                 methods.append(m)
     lo, hi = (min(ntus), max(ntus)) if ntus else (0, 1)
     if hi <= lo:
         hi = lo + 1
-    axf = figures.Axes((lo, hi), (1e-5, 1.0), logy=True, title="FPR vs NTU", xlabel="NTU",
-                       ylabel="FPR", size=(560, 380))
+    axf = figures.Axes((lo, hi), (FPR_FLOOR, 1.0), logy=True, title="FPR vs NTU",
+                       xlabel="NTU", ylabel="FPR", size=(560, 380),
+                       floor_label=f"<={_fmt_floor()}")
     # FNR against what the water leaves detectable, where known: the method's own losses
     nlab = "detectable" if entries and all("detectable" in e["labels"] for e in entries) \
         else main
@@ -527,12 +539,15 @@ def _rates_figure(entries):
                        title=f"FNR vs NTU ({nlab})", xlabel="NTU", ylabel="FNR",
                        size=(560, 380))
     for i, m in enumerate(methods):
-        f = [max(e["labels"][main]["methods"].get(m, {}).get("FPR", np.nan), 1e-5)
+        f = [max(e["labels"][main]["methods"].get(m, {}).get("FPR", np.nan), FPR_FLOOR)
              for e in entries]
         n = [e["labels"][nlab]["methods"].get(m, {}).get("FNR", np.nan) for e in entries]
         col = figures.PALETTE[i % len(figures.PALETTE)]
-        axf.line(ntus, f, colour=col, label=m)
-        axn.line(ntus, n, colour=col, label=m)
+        # earlier methods wider: a method whose rates equal another's still shows, as a
+        # band around it
+        thick = 2 + (len(methods) - 1 - i)
+        axf.line(ntus, f, colour=col, label=m, thickness=thick, radius=thick + 2)
+        axn.line(ntus, n, colour=col, label=m, thickness=thick, radius=thick + 2)
     return figures.tile([axf.render(), axn.render()], cols=2)
 
 
