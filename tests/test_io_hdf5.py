@@ -18,7 +18,7 @@ PROVENANCE = {
     "stage": "scan",
     "command": "turbid3d scan capture -o out",
     "parameters": {"peaks": 2, "threshold": 3.5, "interpolator": "gaussian"},
-    "inputs": [{"path": "capture/cam1.tif", "sha256": "ab" * 32, "bytes": 1234}],
+    "inputs": [{"path": "capture/cam1.tif", "blake3": "ab" * 32, "bytes": 1234}],
     "tool_version": __version__,
 }
 

@@ -1,31 +1,77 @@
-"""Input checksums in provenance: correct SHA-256, remembered across calls, and
-recomputed when the file changes."""
+"""Input checksums in provenance: BLAKE3 (the published test vectors), the same over any
+read block size, remembered across calls, and recomputed when the file changes."""
 
-import hashlib
 import os
+
+import blake3
+import pytest
 
 from turbid3d_cli.stages import common
 
+# BLAKE3's published hashes (the reference implementation's README and test vectors)
+EMPTY = "af1349b9f5f9a1a6a0404dea36dcc9499bcb25c9adc112b7cc9a93cae41f3262"
+ABC = "6437b3ac38465133ffb63b75273a8db548c558465d79db03fd359c6cd5bd9d85"
 
-def test_checksum_is_sha256_and_cached_until_the_file_changes(tmp_path, monkeypatch):
+
+@pytest.fixture
+def fresh_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("TURBID3D_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(common, "_CACHE", None)
     monkeypatch.setattr(common, "_CACHE_MIN_BYTES", 1)
+    return tmp_path / "cache"
+
+
+def test_checksum_is_blake3(tmp_path, fresh_cache):
+    (tmp_path / "empty").write_bytes(b"")
+    (tmp_path / "abc").write_bytes(b"abc")
+    assert common.checksum_file(tmp_path / "empty") == EMPTY
+    assert common.checksum_file(tmp_path / "abc") == ABC
+
+
+def test_checksum_does_not_depend_on_the_read_block(tmp_path, fresh_cache, monkeypatch):
+    data = os.urandom(100_003)
+    f = tmp_path / "stack.bin"
+    f.write_bytes(data)
+    whole = blake3.blake3(data).hexdigest()
+    for chunk in (4096, 65_536, 1 << 20):
+        monkeypatch.setattr(common, "_CACHE", {})  # no remembered value
+        monkeypatch.setattr(common, "_CHUNK", chunk)
+        assert common.checksum_file(f) == whole
+
+
+def test_checksum_is_cached_until_the_file_changes(tmp_path, fresh_cache, monkeypatch):
     f = tmp_path / "stack.bin"
     data = os.urandom(1 << 16)
     f.write_bytes(data)
-    assert common.sha256_file(f) == hashlib.sha256(data).hexdigest()
-    assert (tmp_path / "cache" / "sha256.jsonl").is_file()
+    want = blake3.blake3(data).hexdigest()
+    assert common.checksum_file(f) == want
+    assert (fresh_cache / "blake3.jsonl").is_file()
     # a fresh process reads the cache: the file is not hashed again
     monkeypatch.setattr(common, "_CACHE", None)
-    monkeypatch.setattr(common.hashlib, "sha256", None)
-    assert common.sha256_file(f) == hashlib.new("sha256", data).hexdigest()
+    monkeypatch.setattr(common.blake3, "blake3", None)
+    assert common.checksum_file(f) == want
     monkeypatch.undo()
     # a changed file (size or mtime) is hashed again
-    monkeypatch.setenv("TURBID3D_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("TURBID3D_CACHE", str(fresh_cache))
     monkeypatch.setattr(common, "_CACHE_MIN_BYTES", 1)
     f.write_bytes(data + b"x")
-    assert common.sha256_file(f) == hashlib.sha256(data + b"x").hexdigest()
+    assert common.checksum_file(f) == blake3.blake3(data + b"x").hexdigest()
+
+
+def test_describe_inputs_hashes_each_file_of_a_folder(tmp_path, fresh_cache):
+    folder = tmp_path / "cap"
+    folder.mkdir()
+    blobs = {f"{i:04d}.png": os.urandom(1000 + i) for i in range(5)}
+    for name, b in blobs.items():
+        (folder / name).write_bytes(b)
+    (tmp_path / "abc").write_bytes(b"abc")
+    got = common.describe_inputs([folder, tmp_path / "abc"])
+    assert [d["path"] for d in got] == [str(folder / n) for n in sorted(blobs)] + [
+        str(tmp_path / "abc")]
+    for d in got[:-1]:
+        b = blobs[os.path.basename(d["path"])]
+        assert d["bytes"] == len(b) and d["blake3"] == blake3.blake3(b).hexdigest()
+    assert got[-1] == {"path": str(tmp_path / "abc"), "bytes": 3, "blake3": ABC}
 
 
 def test_unwritable_cache_does_not_fail(tmp_path, monkeypatch):
@@ -35,5 +81,5 @@ def test_unwritable_cache_does_not_fail(tmp_path, monkeypatch):
     monkeypatch.setattr(common, "_CACHE", None)
     monkeypatch.setattr(common, "_CACHE_MIN_BYTES", 1)
     f = tmp_path / "a.bin"
-    f.write_bytes(b"abc" * 1000)
-    assert common.sha256_file(f) == hashlib.sha256(b"abc" * 1000).hexdigest()
+    f.write_bytes(b"abc")
+    assert common.checksum_file(f) == ABC

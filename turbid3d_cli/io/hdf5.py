@@ -4,7 +4,7 @@ Layout:
   root attributes  kind, schema_version, tool_version, created (ISO-8601), complete
                    (written last: a reader refuses a file without complete = True)
   /provenance      attributes: stage, command, parameters (JSON), inputs (JSON list of
-                   {path, sha256, bytes}), tool_version
+                   {path, bytes, blake3}), tool_version
   datasets         each with `units` and `doc` attributes; nested names ("cam1/frame")
                    become groups.
 

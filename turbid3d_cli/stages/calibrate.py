@@ -33,7 +33,7 @@ from ..io.capture import CAPTURE_FILE
 from ..io.images import write_png
 from ..io.yamlio import write_yaml
 from ..models import Calibration, Device
-from .common import QUIET, Reporter, describe_inputs
+from .common import CHECKSUM, QUIET, Reporter, describe_inputs
 from .decode_graycode import decode_capture, open_capture, read_decoded
 
 PROJECTOR = "projector"
@@ -367,7 +367,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
                                 sol.T_dev_ref["cam2"]).items()}}
     water = options.water if options.water is not None else (waters[0] if waters else {})
     cal = Calibration(devices=devices, water=dict(water), quality=quality,
-                      inputs=[{"path": i["path"], "sha256": i["sha256"]}
+                      inputs=[{"path": i["path"], CHECKSUM: i[CHECKSUM]}
                               for i in describe_inputs(sorted(set(map(str, input_files))))],
                       source="estimated")
     summary = format_summary(cal, quality)

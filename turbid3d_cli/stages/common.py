@@ -4,21 +4,31 @@ check that an artifact fits the calibration."""
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import json
 import os
 import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+import blake3
 
 from .. import __version__
 from ..config import to_plain
 from ..errors import InputError
 
+#: the checksum of every input in provenance, and its key there: BLAKE3 (hex), a
+#: cryptographic hash that runs at ~3.3 GB/s on one core here against SHA-256's 1.3 GB/s,
+#: so a fresh full-resolution capture (two 2.8 GB stacks) is hashed in ~1 s, not ~4-6 s;
+#: `b3sum` (or Python's blake3 package) verifies a recorded value
+CHECKSUM = "blake3"
+#: the peaks attribute with the checksum of the calibration a scan was gated with
+GATE_CALIBRATION_ATTR = f"calibration_{CHECKSUM}"
 _CHUNK = 8 << 20
 
 
-def sha256_file(path) -> str:
-    """SHA-256 of a file, remembered per (path, size, mtime, inode) in a small cache, so
+def checksum_file(path) -> str:
+    """BLAKE3 (hex) of a file, remembered per (path, size, mtime, inode) in a small cache, so
     that a rerun or the next stage does not hash a multi-gigabyte stack again."""
     path = Path(path)
     st = path.stat()
@@ -26,45 +36,47 @@ def sha256_file(path) -> str:
     cache = _checksum_cache()
     if key in cache:
         return cache[key]
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while True:
-            block = fh.read(_CHUNK)
-            if not block:
-                break
-            h.update(block)
+    h = blake3.blake3()
+    buf = bytearray(min(_CHUNK, max(st.st_size, 1)))
+    view = memoryview(buf)
+    with open(path, "rb", buffering=0) as fh:  # into one buffer: no copy per block
+        while n := fh.readinto(buf):
+            h.update(view[:n])
     digest = h.hexdigest()
     if st.st_size >= _CACHE_MIN_BYTES:
-        cache[key] = digest
-        _remember(key, digest)
+        with _CACHE_LOCK:
+            cache[key] = digest
+            _remember(key, digest)
     return digest
 
 
 _CACHE_MIN_BYTES = 16 << 20  # small files are hashed faster than looked up
 _CACHE = None
+_CACHE_LOCK = threading.Lock()
 
 
 def _cache_file() -> Path:
     root = os.environ.get("TURBID3D_CACHE") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "turbid3d")
-    return Path(root) / "sha256.jsonl"
+    return Path(root) / f"{CHECKSUM}.jsonl"
 
 
 def _checksum_cache() -> dict:
     global _CACHE
-    if _CACHE is None:
-        _CACHE = {}
-        try:
-            with open(_cache_file(), encoding="utf-8") as fh:
-                for line in fh:
-                    try:
-                        rec = json.loads(line)
-                        _CACHE[rec["key"]] = rec["sha256"]
-                    except (ValueError, KeyError, TypeError):
-                        continue  # a torn line from a killed run: ignore it
-        except OSError:
-            pass
-    return _CACHE
+    with _CACHE_LOCK:
+        if _CACHE is None:
+            _CACHE = {}
+            try:
+                with open(_cache_file(), encoding="utf-8") as fh:
+                    for line in fh:
+                        try:
+                            rec = json.loads(line)
+                            _CACHE[rec["key"]] = rec[CHECKSUM]
+                        except (ValueError, KeyError, TypeError):
+                            continue  # a torn line from a killed run: ignore it
+            except OSError:
+                pass
+        return _CACHE
 
 
 def _remember(key, digest):
@@ -72,20 +84,26 @@ def _remember(key, digest):
         f = _cache_file()
         f.parent.mkdir(parents=True, exist_ok=True)
         with open(f, "a", encoding="utf-8") as fh:  # one short append per entry
-            fh.write(json.dumps({"key": key, "sha256": digest}) + "\n")
+            fh.write(json.dumps({"key": key, CHECKSUM: digest}) + "\n")
     except OSError:
         pass  # the cache is an optimisation; a read-only home must not fail a stage
 
 
 def describe_inputs(paths) -> list:
-    """[{path, bytes, sha256}] for files; folders are listed file by file."""
-    out = []
+    """[{path, bytes, blake3}] for files; folders are listed file by file. The files are
+    hashed two at a time (a capture's two stacks at once: reading and hashing release the
+    GIL); the pool is gone when this returns."""
+    files = []
     for p in paths:
         p = Path(p)
-        files = sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
-        for q in files:
-            out.append({"path": str(q), "bytes": q.stat().st_size, "sha256": sha256_file(q)})
-    return out
+        files += sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
+    if len(files) > 1:
+        with ThreadPoolExecutor(max_workers=2, thread_name_prefix="turbid3d-hash") as ex:
+            digests = list(ex.map(checksum_file, files))
+    else:
+        digests = [checksum_file(q) for q in files]
+    return [{"path": str(q), "bytes": q.stat().st_size, CHECKSUM: d}
+            for q, d in zip(files, digests)]
 
 
 def recorded_parameters(parameters) -> dict:

@@ -26,7 +26,8 @@ from ..io.atomic import write_text
 from ..io.capture import read_capture
 from ..io.hdf5 import Kept, read_artifact
 from . import crosscheck, scan, triangulate
-from .common import QUIET, Reporter, describe_inputs, recorded_parameters, sha256_file
+from .common import (CHECKSUM, GATE_CALIBRATION_ATTR, QUIET, Reporter, checksum_file,
+                     describe_inputs, recorded_parameters)
 
 #: what `run` writes into a capture's output folder
 OUTPUTS = ("peaks.h5", "points.h5") + tuple(
@@ -89,23 +90,23 @@ def up_to_date(rig_path, capture_path, calibration_path, outdir,
         rig = load_rig(rig_path)
         cal = read_calibration(calibration_path)
         want = recorded_parameters(crosscheck.parameters(rig, cal, calibration_path, options))
-        rig_sha, cal_sha = sha256_file(rig_path), sha256_file(calibration_path)
+        rig_sum, cal_sum = checksum_file(rig_path), checksum_file(calibration_path)
         stacks = [capture.stacks[c] for c in ("cam1", "cam2") if c in capture.stacks]
         made_from = {  # artifact -> checksums its provenance must list among its inputs
-            "peaks.h5": {rig_sha} | {d["sha256"] for d in describe_inputs(
+            "peaks.h5": {rig_sum} | {d[CHECKSUM] for d in describe_inputs(
                 [capture.folder / "capture.yaml"] + stacks)},
-            "points.h5": {rig_sha, cal_sha, sha256_file(out / "peaks.h5")},
-            "crosscheck.h5": {rig_sha, cal_sha, sha256_file(out / "points.h5")}}
+            "points.h5": {rig_sum, cal_sum, checksum_file(out / "peaks.h5")},
+            "crosscheck.h5": {rig_sum, cal_sum, checksum_file(out / "points.h5")}}
         summary = {"seconds": {}, "up_to_date": True}
         for name, kind in (("peaks.h5", "peaks"), ("points.h5", "points"),
                            ("crosscheck.h5", "crosscheck")):
             with read_artifact(out / name, kind) as a:
                 prov = a.provenance
-                inputs = {d.get("sha256") for d in prov.get("inputs", [])}
+                inputs = {d.get(CHECKSUM) for d in prov.get("inputs", [])}
                 if prov.get("tool_version") != __version__ or not made_from[name] <= inputs:
                     return None
                 if kind == "peaks":
-                    if a.attrs.get("calibration_sha256", cal_sha) != cal_sha:
+                    if a.attrs.get(GATE_CALIBRATION_ATTR, cal_sum) != cal_sum:
                         return None  # gated with another calibration
                     summary["scan"] = {cam: {
                         "noise_dn": float(a.file[cam].attrs.get("noise_dn", float("nan"))),

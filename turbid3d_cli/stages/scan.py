@@ -45,7 +45,8 @@ from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, Kept
-from .common import QUIET, Reporter, check_image_size, provenance, sha256_file
+from .common import (GATE_CALIBRATION_ATTR, QUIET, Reporter, check_image_size, checksum_file,
+                     provenance)
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -205,8 +206,8 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                     rig.processing.triangulate.depth_max_mm]
             params.update(gate_depth_mm=gate, gate_margin_frames=WINDOW_MARGIN,
                           calibration=str(calibration))
-            attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()),
-                         calibration_sha256=sha256_file(calibration))
+            attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()))
+            attrs[GATE_CALIBRATION_ATTR] = checksum_file(calibration)
             inputs.append(calibration)
     prov = provenance("scan", params, inputs)
     summary = {}

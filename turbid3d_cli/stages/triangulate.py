@@ -27,7 +27,8 @@ from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
 from ..io.ply import write_ply
 from ..models import Sequence
-from .common import QUIET, Reporter, check_image_size, provenance, sha256_file
+from .common import (GATE_CALIBRATION_ATTR, QUIET, Reporter, check_image_size, checksum_file,
+                     provenance)
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
@@ -52,7 +53,7 @@ def _check_windows(peaks_path, pk, cam, cal, calibration_path, seq, tri, reporte
     very calibration the scan was gated with (same checksum) needs no check."""
     if f"{cam}/gate_windows" not in pk:
         return
-    if pk.attrs.get("calibration_sha256") == sha256_file(calibration_path):
+    if pk.attrs.get(GATE_CALIBRATION_ATTR) == checksum_file(calibration_path):
         return  # its windows, margin 0, lie inside the scan's (`_check_gate`: gate too)
     have = pk[f"{cam}/gate_windows"]
     need = gate_windows(cal, cam, seq, tri, margin=0)
