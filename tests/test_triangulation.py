@@ -1,5 +1,7 @@
 """Triangulation against analytic geometry (the shared camera model of core.geometry)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -196,3 +198,40 @@ def test_frame_windows_are_safe_on_a_distorted_rig(cal):
                 assert np.all((g[sel] >= lo[sel]) & (g[sel] < hi[sel]))
                 checked += sel.sum()
         assert checked > 10 * dev.width * dev.height
+
+
+def _rig_variant(tmp_path, edit):
+    """The demo rig with `edit(dict)` applied, as a calibration."""
+    import yaml
+
+    from conftest import DEMO_RIG
+
+    data = yaml.safe_load(Path(DEMO_RIG).read_text(encoding="utf-8"))
+    edit(data)
+    path = tmp_path / "rig.yaml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    return nominal_calibration(load_rig(path))
+
+
+@pytest.mark.parametrize("cam", ["cam1", "cam2"])
+def test_a_ray_nearly_in_the_column_plane_is_still_solved(tmp_path, cam):
+    """A 40 mm baseline, toed in: near the projector's distorted edge a camera ray runs
+    almost along the column's surface, where Newton's method from the undistorted plane
+    overshoots (it used to report 'no solution' for real points of a plane at 1 m)."""
+    def small_baseline(d):
+        for name, x, ry in (("cam1", -20.0, 1.27), ("cam2", 20.0, -1.27)):
+            d["cameras"][name]["position_mm"] = [x, 0.0, 0.0]
+            d["cameras"][name]["rotation_deg"] = [0.0, ry, 0.0]
+
+    cal = _rig_variant(tmp_path, small_baseline)
+    o, r = camera_rays(cal, cam)
+    depth = (1000.0 - o[2]) / r[..., 2]  # the plane z = 1000 mm
+    X, u, v = _columns_of(cal, cam, depth)
+    inside = (v > -0.5) & (v < cal.projector.height - 0.5) & (u > 0) & (u < 255)
+    out = triangulate_columns(o, r, np.where(inside, u, np.nan)[..., None], cal.projector,
+                              cal.T("projector", "cam1"), depth_range_mm=(300, 2000))
+    st = out["status"][..., 0]
+    assert (st[inside] == OK).all(), f"{(st[inside] != OK).sum()} of {inside.sum()} unsolved"
+    err = np.linalg.norm(out["points"][..., 0, :] - X, axis=-1)
+    assert np.nanmax(err[inside]) < 1e-3
+    assert np.nanmax(out["residual_px"]) < 1e-5

@@ -11,7 +11,11 @@ equation
 
 by Newton's method on s, starting from the ray's intersection with the undistorted
 plane x/z = (u - cx) / fx. The derivative du/ds is analytic (chain rule through the
-distortion polynomial); 2-4 steps reach 1e-6 px. The residual |u(X) - u| is recorded,
+distortion polynomial); 2-4 steps reach 1e-6 px. Where Newton fails or stalls (a ray that
+runs nearly along the column's distorted surface, as with a small baseline near the
+projector's edge, sends the first step far off), `_solve_bracketed` searches the ray from
+half the depth gate's near end to twice its far end for the first sign change of
+u(X(s)) - u and bisects it. The residual |u(X) - u| is recorded,
 and the projector row v of the solution tells whether the point lies inside the
 projector's field at all (a column solution outside it is not a lit point).
 
@@ -97,6 +101,8 @@ def camera_rays(cal: Calibration, camera: str):
 
 # --------------------------------------------------------------------------- solve
 
+BRACKET_SAMPLES = 64  # points along the ray (even in 1 / s) the fallback brackets a root in
+
 
 @nb.njit(cache=True, inline="always")
 def _project_u(X, Y, Z, fx, skew, cx, fy, cy, k1, k2, p1, p2, k3):
@@ -156,6 +162,52 @@ def _solve_one(cx_, cy_, cz_, dx, dy, dz, u, pfx, pskew, pcx, pfy, pcy, k1, k2, 
     return s, res, v
 
 
+@nb.njit(cache=True, inline="always")
+def _column_at(cx_, cy_, cz_, dx, dy, dz, s, pfx, pskew, pcx, pfy, pcy, k1, k2, p1, p2, k3):
+    """(u, v) of the ray's point at s; NaN behind the projector."""
+    Z = cz_ + s * dz
+    if Z <= 1e-9:
+        return np.nan, np.nan
+    return _project_u(cx_ + s * dx, cy_ + s * dy, Z, pfx, pskew, pcx, pfy, pcy, k1, k2, p1,
+                      p2, k3)
+
+
+@nb.njit(cache=True)
+def _solve_bracketed(cx_, cy_, cz_, dx, dy, dz, u, pfx, pskew, pcx, pfy, pcy, k1, k2, p1,
+                     p2, k3, s_lo, s_hi, tol):
+    """The fallback of `_solve_one`: the first root of u(s) = u along [s_lo, s_hi] (a
+    sign change among BRACKET_SAMPLES points even in 1 / s, nearest first), refined by
+    bisection to `tol`. Newton's method from the undistorted plane can overshoot where the
+    ray runs nearly along the column's (distorted) surface: a small baseline, near the
+    projector's edge. Returns (s, residual_px, v) or NaN."""
+    if not (s_hi > s_lo > 0.0):
+        return np.nan, np.nan, np.nan
+    a = s_lo
+    fa = _column_at(cx_, cy_, cz_, dx, dy, dz, a, pfx, pskew, pcx, pfy, pcy, k1, k2, p1, p2,
+                    k3)[0] - u
+    for i in range(1, BRACKET_SAMPLES + 1):
+        b = 1.0 / (1.0 / s_lo + (1.0 / s_hi - 1.0 / s_lo) * i / BRACKET_SAMPLES)
+        fb = _column_at(cx_, cy_, cz_, dx, dy, dz, b, pfx, pskew, pcx, pfy, pcy, k1, k2, p1,
+                        p2, k3)[0] - u
+        if fa == fa and fb == fb and (fa <= 0.0) != (fb <= 0.0):
+            for _ in range(80):  # bisection: 2^-80 of the bracket
+                mid = 0.5 * (a + b)
+                fm = _column_at(cx_, cy_, cz_, dx, dy, dz, mid, pfx, pskew, pcx, pfy, pcy,
+                                k1, k2, p1, p2, k3)[0] - u
+                if (fm <= 0.0) == (fa <= 0.0):
+                    a, fa = mid, fm
+                else:
+                    b, fb = mid, fm
+                if abs(fm) < tol or b - a <= 1e-12 * b:
+                    break
+            s = a if abs(fa) < abs(fb) else b
+            uu, v = _column_at(cx_, cy_, cz_, dx, dy, dz, s, pfx, pskew, pcx, pfy, pcy, k1,
+                               k2, p1, p2, k3)
+            return s, abs(uu - u), v
+        a, fa = b, fb
+    return np.nan, np.nan, np.nan
+
+
 @nb.njit(cache=True, parallel=True, fastmath={"contract", "arcp"})
 def _triangulate(origin, rays, columns, spacing, nlines, Rp, tp, pK, pdist, pw, ph,
                  zmin, zmax, iterations, tol, points, residual, row, line, status):
@@ -173,6 +225,12 @@ def _triangulate(origin, rays, columns, spacing, nlines, Rp, tp, pK, pdist, pw, 
             dx = Rp[0, 0] * d0 + Rp[0, 1] * d1 + Rp[0, 2] * d2
             dy = Rp[1, 0] * d0 + Rp[1, 1] * d1 + Rp[1, 2] * d2
             dz = Rp[2, 0] * d0 + Rp[2, 1] * d1 + Rp[2, 2] * d2
+            # the fallback searches the ray from half the gate's near end to twice its far
+            # end (so that a root just outside still reads 'outside the depth gate')
+            s_near, s_far = np.nan, np.nan
+            if d2 > 1e-9:
+                s_near = max((0.5 * zmin - origin[2]) / d2, 1e-3)
+                s_far = (2.0 * zmax - origin[2]) / d2
             for i in range(k):
                 u0 = columns[m, n, i]
                 for c in range(3):
@@ -189,6 +247,10 @@ def _triangulate(origin, rays, columns, spacing, nlines, Rp, tp, pK, pdist, pw, 
                     u = u0 + j * spacing
                     s, res, v = _solve_one(ocx, ocy, ocz, dx, dy, dz, u, pfx, pskew, pcx, pfy,
                                            pcy, k1, k2, p1, p2, k3, iterations, tol)
+                    if not (s == s) or res > 10.0 * tol:  # Newton failed or stalled
+                        s, res, v = _solve_bracketed(ocx, ocy, ocz, dx, dy, dz, u, pfx, pskew,
+                                                     pcx, pfy, pcy, k1, k2, p1, p2, k3,
+                                                     s_near, s_far, tol)
                     if not (s == s):
                         continue
                     if v < -0.5 or v > ph - 0.5:
