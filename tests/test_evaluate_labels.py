@@ -259,3 +259,34 @@ def test_one_input_labelled_twice_differently_is_one_line_exit_2(tmp_path, ref):
     a = write_crosscheck(tmp_path / "a.h5")
     res = evaluate(tmp_path, ref, a, "--label", f"{a}=x", "--label", f"{a}=y")
     assert_one_line_error(res, "is labelled twice ('x' and 'y')")
+
+
+def test_an_auto_t_the_calibration_cannot_give_falls_back_to_the_recorded_t(tmp_path):
+    """A far gate (1.5-3.5 m) on the demo rig, whose cameras converge at 0.89 m: no auto t,
+    so the cross-check ran with --t-mm; evaluate uses the t the input recorded (and says,
+    if there is none, what to set: evaluate has no --t-mm)."""
+    from conftest import write_rig
+
+    from turbid3d_cli.config import load_rig
+    from turbid3d_cli.core.rig import nominal_calibration
+    from turbid3d_cli.errors import InputError
+    from turbid3d_cli.io.calibration import write_calibration
+    from turbid3d_cli.stages import evaluate
+
+    far = load_rig(write_rig(tmp_path / "far.yaml", **{
+        "processing.triangulate.depth_min_mm": 1500.0,
+        "processing.triangulate.depth_max_mm": 3500.0}))
+    write_calibration(tmp_path / "cal.yaml", nominal_calibration(far))
+    run = {"path": str(tmp_path / "crosscheck.h5"),
+           "attrs": {"calibration": str(tmp_path / "cal.yaml"), "t_mm": 86.0}}
+    assert evaluate._rig_tolerance(far, run) == 86.0
+    run["attrs"]["t_mm"] = float("nan")  # cross-checked with t(Z): no single t
+    with pytest.raises(InputError) as err:
+        evaluate._rig_tolerance(far, run)
+    assert "axes meet" in str(err.value) and "--t-mm" not in str(err.value)
+    assert "give t_mm in mm in" in str(err.value)
+    # where the calibration gives an auto t, it is the rig's t, whatever the input used
+    demo = load_rig(DEMO_RIG)
+    write_calibration(tmp_path / "demo.yaml", nominal_calibration(demo))
+    run = {"path": "x", "attrs": {"calibration": str(tmp_path / "demo.yaml"), "t_mm": 86.0}}
+    assert 9.0 < evaluate._rig_tolerance(demo, run) < 13.0  # 11.0 mm: pipeline.md §3

@@ -1,7 +1,5 @@
 """Triangulation against analytic geometry (the shared camera model of core.geometry)."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -200,30 +198,18 @@ def test_frame_windows_are_safe_on_a_distorted_rig(cal):
         assert checked > 10 * dev.width * dev.height
 
 
-def _rig_variant(tmp_path, edit):
-    """The demo rig with `edit(dict)` applied, as a calibration."""
-    import yaml
-
-    from conftest import DEMO_RIG
-
-    data = yaml.safe_load(Path(DEMO_RIG).read_text(encoding="utf-8"))
-    edit(data)
-    path = tmp_path / "rig.yaml"
-    path.write_text(yaml.safe_dump(data), encoding="utf-8")
-    return nominal_calibration(load_rig(path))
-
-
 @pytest.mark.parametrize("cam", ["cam1", "cam2"])
 def test_a_ray_nearly_in_the_column_plane_is_still_solved(tmp_path, cam):
     """A 40 mm baseline, toed in: near the projector's distorted edge a camera ray runs
     almost along the column's surface, where Newton's method from the undistorted plane
     overshoots (it used to report 'no solution' for real points of a plane at 1 m)."""
-    def small_baseline(d):
-        for name, x, ry in (("cam1", -20.0, 1.27), ("cam2", 20.0, -1.27)):
-            d["cameras"][name]["position_mm"] = [x, 0.0, 0.0]
-            d["cameras"][name]["rotation_deg"] = [0.0, ry, 0.0]
+    from conftest import write_rig
 
-    cal = _rig_variant(tmp_path, small_baseline)
+    small_baseline = {f"cameras.{name}.{key}": value for name, x, ry in
+                      (("cam1", -20.0, 1.27), ("cam2", 20.0, -1.27))
+                      for key, value in (("position_mm", [x, 0.0, 0.0]),
+                                         ("rotation_deg", [0.0, ry, 0.0]))}
+    cal = nominal_calibration(load_rig(write_rig(tmp_path / "rig.yaml", **small_baseline)))
     o, r = camera_rays(cal, cam)
     depth = (1000.0 - o[2]) / r[..., 2]  # the plane z = 1000 mm
     X, u, v = _columns_of(cal, cam, depth)

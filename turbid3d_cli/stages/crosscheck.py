@@ -197,15 +197,22 @@ def threshold_mm(rig, cal, calibration_path, *, t_mm=None, t_sigma=None):
     if t_mm != "auto":
         return float(t_mm), "fixed (rig config or --t-mm)"
     t_sigma = cc.t_sigma if t_sigma is None else t_sigma
-    tri = rig.processing.triangulate
     try:
-        t = auto_threshold_mm(cal, t_sigma=t_sigma, column_sigma_px=COLUMN_SIGMA_FLOOR_PX,
-                              depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm))
+        t = auto_threshold(rig, cal, t_sigma=t_sigma)
     except ValueError as exc:
         raise InputError(f"{calibration_path}: the rig's processing.crosscheck.t_mm is auto, "
                          f"but {exc}; give t_mm in mm in {rig.source} (or --t-mm)") from None
     return t, (f"auto: {t_sigma} x the column floor ({COLUMN_SIGMA_FLOOR_PX} px) of both "
                f"cameras at the working distance {convergence_depth_mm(cal):.0f} mm")
+
+
+def auto_threshold(rig, cal, *, t_sigma=None):
+    """The rig's `auto` t (mm) for this calibration (`core.crosscheck.auto_threshold_mm`
+    with the rig's t_sigma, unless given, and depth gate); ValueError saying why not."""
+    cc, tri = rig.processing.crosscheck, rig.processing.triangulate
+    return auto_threshold_mm(cal, t_sigma=cc.t_sigma if t_sigma is None else t_sigma,
+                             column_sigma_px=COLUMN_SIGMA_FLOOR_PX,
+                             depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm))
 
 
 def _write_camera(w, cam, r, d):

@@ -134,19 +134,24 @@ def _rig_tolerance(rig, run):
     """The rig's t (mm), the evaluation's tolerance for depth jumps and wrong depths: the
     same for every input however each was cross-checked. An `auto` t comes from the
     calibration the first input names or, if that cannot be read (results moved to
-    another machine), from the t that input recorded."""
+    another machine) or gives no auto t (cameras that do not converge inside the gate:
+    the cross-check then ran with --t-mm), from the t that input recorded."""
     if rig.processing.crosscheck.t_mm != "auto":
         return float(rig.processing.crosscheck.t_mm)
     path = run["attrs"].get("calibration")
     cal = _calibration_of(run)
+    why = f"the calibration it was made with ({path}) cannot be read"
     if cal is not None:
-        return crosscheck.threshold_mm(rig, cal, path)[0]
+        try:
+            return crosscheck.auto_threshold(rig, cal)
+        except ValueError as exc:
+            why = str(exc)
     recorded = float(run["attrs"].get("t_mm", math.nan))
     if math.isfinite(recorded):
         return recorded
-    raise InputError(f"{run['path']}: the rig's processing.crosscheck.t_mm is auto, but the "
-                     f"calibration it was made with ({path}) cannot be read and it records "
-                     f"no t; give t_mm in mm in {rig.source}")
+    raise InputError(f"{run['path']}: the rig's processing.crosscheck.t_mm is auto, but {why}, "
+                     f"and the input records no t (cross-checked with t_mode depth); give "
+                     f"t_mm in mm in {rig.source}")
 
 
 def _tolerance(true_points, t_mm, cal):
