@@ -263,3 +263,27 @@ def test_a_multi_line_sweep_over_one_spacing_is_cyclic():
     assert nxt[:-1] == list(seq.line_columns(0)[1:])
     assert not line_sweep_sequence(256, 200).cyclic  # one line: the sweep has two ends
     assert not line_sweep_sequence(256, 200, lines_per_frame=8, spacing_px=31.5).cyclic
+
+
+def test_localisable_columns_of_a_line_sweep():
+    """A peak needs a sample on each side in time: not the sweep's first or last frame."""
+    from turbid3d_cli.models import Sequence
+
+    seq = Sequence("line_sweep", 256, 200, start_px=40.0, step_px=1.0, count=161)
+    u = np.array([10.0, 40.0, 40.4, 40.6, 120.0, 199.4, 199.6, 200.0, np.nan])
+    np.testing.assert_array_equal(seq.localisable(u),
+                                  [False, False, False, True, True, True, False, False,
+                                   False])
+    # two lines 128 apart, 64 frames of step 1 from 0: [0.5, 62.5) and [128.5, 190.5)
+    two = Sequence("line_sweep", 256, 200, start_px=0.0, step_px=1.0, count=64,
+                   lines_per_frame=2, spacing_px=128.0)
+    np.testing.assert_array_equal(two.localisable([0.2, 1.0, 62.0, 63.0, 129.0, 191.0]),
+                                  [False, True, True, False, True, False])
+    # cyclic (count x step = spacing): it wraps, so every covered column, 0 included
+    cyc = Sequence("line_sweep", 256, 200, start_px=0.0, step_px=1.0, count=32,
+                   lines_per_frame=8, spacing_px=32.0)
+    assert cyc.cyclic
+    assert cyc.localisable([0.0, 31.0, 32.0, 255.0]).all()
+    assert not cyc.localisable([-0.6, 255.6]).any()
+    gray = Sequence("graycode", 256, 200, column_bits=8, row_bits=8)
+    assert not gray.localisable([10.0]).any()

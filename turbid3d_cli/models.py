@@ -180,6 +180,26 @@ class Sequence:
         return (self.kind == "line_sweep" and self.lines_per_frame > 1 and self.count > 2
                 and abs(self.count * self.step_px - self.spacing_px) <= 1e-6 * self.spacing_px)
 
+    def localisable(self, columns):
+        """Bool array: a surface point of projector column u gives a peak this line sweep
+        can localise, a sample with a neighbour on each side in time. That is a line j
+        whose frame nearest u is neither the first nor the last, (u - start - j spacing) /
+        step in [0.5, count - 1.5); a cyclic sweep wraps around, so any column it covers.
+        A column the sweep never lights, or lights only in its first or last frame, is not
+        (its peak cannot be refined, nor told from the sweep's edge)."""
+        u = np.asarray(columns, dtype=np.float64)
+        if self.kind != "line_sweep" or self.count < 1:
+            return np.zeros(u.shape, bool)
+        with np.errstate(invalid="ignore"):
+            if self.cyclic:
+                f = (u - self.start_px) / self.step_px
+                return (f >= -0.5) & (f < self.lines_per_frame * self.count - 0.5)
+            ok = np.zeros(u.shape, bool)
+            for j in range(self.lines_per_frame):
+                f = (u - self.start_px - j * self.spacing_px) / self.step_px
+                ok |= (f >= 0.5) & (f < self.count - 1.5)
+        return ok
+
     def frame_to_column(self, frame_pos):
         """Sub-frame position(s) -> projector column of the first line (line sweep only)."""
         return self.start_px + np.asarray(frame_pos) * self.step_px

@@ -101,6 +101,8 @@ def _truth(d):
     with read_artifact(capture.truth, "ground_truth") as t:
         truth = {k: t[f"cam1/{k}"] for k in ("point_cam1", "sees_surface", "lit",
                                               "seen_by_other", "surface_id", "range_mm")}
+        if "cam1/swept" in t.file:  # a point the sweep cannot localise is not a positive:
+            truth["lit"] = t["cam1/swept"]  # excluded, like one in the projector's shadow
         truth["object_names"] = t.attrs.get("object_names", [])
     return truth, capture.water
 

@@ -282,7 +282,7 @@ def _scan_captures(r: _Rig, scene: SceneConfig, out, ntus, seed, jobs, options, 
                                 label=f"NTU {ntu_label(ntu):>4}", views=views,
                                 supersample=scene.acquisition.supersample,
                                 stack_format=options.stack_format)
-        _write_truth(r, objects, views, folder / "truth.h5", prov)
+        _write_truth(r, objects, views, folder / "truth.h5", prov, seq)
         made.append(str(folder.relative_to(out)))
     return made
 
@@ -370,7 +370,9 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
     return views
 
 
-def _write_truth(r: _Rig, objects, views, path, prov):
+def _write_truth(r: _Rig, objects, views, path, prov, seq=None):
+    """truth.h5 of a capture; with the line sweep `seq`, also which lit points it can
+    localise (`swept`)."""
     T_cam1_rig = invert_transform(r.T_rig["cam1"])
     names = [getattr(o, "name", "") for o in objects]
     with ArtifactWriter(path, "ground_truth", prov, attrs={"object_names": names}) as w:
@@ -401,6 +403,11 @@ def _write_truth(r: _Rig, objects, views, path, prov):
                       "not shadowed")
             w.put(g + "seen_by_other", seen.reshape(sh).astype(np.uint8), units="bool",
                   doc="the surface point is visible from the other camera")
+            if seq is not None:
+                swept = v.lit & v.surface & seq.localisable(v.u_s)
+                w.put(g + "swept", swept.astype(np.uint8), units="bool",
+                      doc="lit, and the line sweep localises its peak (its column is swept, "
+                          "and not only in the first or last frame)")
             w.put(g + "projector_u", np.where(v.surface, v.u_s, np.nan).astype(np.float32),
                   units="px", doc="true projector column of the surface point")
             w.put(g + "projector_v", np.where(v.surface, v.v_s, np.nan).astype(np.float32),
