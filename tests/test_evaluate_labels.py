@@ -290,3 +290,27 @@ def test_an_auto_t_the_calibration_cannot_give_falls_back_to_the_recorded_t(tmp_
     write_calibration(tmp_path / "demo.yaml", nominal_calibration(demo))
     run = {"path": "x", "attrs": {"calibration": str(tmp_path / "demo.yaml"), "t_mm": 86.0}}
     assert 9.0 < evaluate._rig_tolerance(demo, run) < 13.0  # 11.0 mm: pipeline.md §3
+
+
+def test_detectable_needs_two_sigma_above_the_threshold():
+    """Clear-water amplitudes 8, 10, 14, 20 DN, no extra loss (same water), threshold 6 DN,
+    noise 1 DN, gain 0.25 DN/e-: sigma = sqrt(1 + 0.25 a) = 1.73, 1.87, 2.12, 2.45, so
+    a - 2 sigma = 4.5, 6.3, 9.8, 15.1: the first is not detectable, the others are. Without
+    shot noise (gain 0) the margin is 2 DN: 8 passes too."""
+    from types import SimpleNamespace
+
+    from turbid3d_cli.stages import evaluate
+
+    amp = np.array([[8.0, 10.0, 14.0, 20.0]])
+    truth = {"point_cam1": np.zeros((1, 4, 3)), "range_mm": np.full((1, 4), 500.0)}
+    ref = {"cam1": {"amplitude": amp[..., None]}}
+    cal = SimpleNamespace(projector=SimpleNamespace(centre_cam1=np.array([0.0, 0.0, -500.0])))
+    water = {"c_per_m": 0.5}
+    det = evaluate._detectable(truth, ref, water, water, 6.0, cal, noise_dn=1.0,
+                               gain_dn_per_e=0.25)
+    np.testing.assert_array_equal(det, [[False, True, True, True]])
+    det = evaluate._detectable(truth, ref, water, water, 6.0, cal, noise_dn=1.0)
+    np.testing.assert_array_equal(det, [[True, True, True, True]])
+    # the extra loss of murkier water: exp(-1 x 1 m) = 0.37 of 20 is 7.4, below 6 + 2
+    det = evaluate._detectable(truth, ref, {"c_per_m": 1.5}, water, 6.0, cal, noise_dn=1.0)
+    np.testing.assert_array_equal(det, [[False, False, False, False]])

@@ -75,17 +75,19 @@ def _load(path):
                                                     "amplitude")}
             if f"{cam}/fused_point" in a:  # crosscheck --fuse
                 d[cam]["fused_point"] = a[f"{cam}/fused_point"]
-    d["threshold_dn"] = _scan_threshold(at)
+    d["threshold_dn"], d["noise_dn"] = _scan_levels(at)
     return d
 
 
-def _scan_threshold(attrs):
-    """The scan threshold of camera 1, from the peaks artifact the chain started from."""
+def _scan_levels(attrs):
+    """Camera 1's scan threshold and measured noise (DN), from the peaks artifact the chain
+    started from (NaN where unknown)."""
     p = attrs.get("peaks")
     if p and Path(p).is_file():
         with read_artifact(p, "peaks") as pk:
-            return float(pk.file["cam1"].attrs.get("threshold_dn", math.nan))
-    return math.nan
+            a = pk.file["cam1"].attrs
+            return float(a.get("threshold_dn", math.nan)), float(a.get("noise_dn", math.nan))
+    return math.nan, math.nan
 
 
 def _truth(d):
@@ -107,8 +109,17 @@ def _truth(d):
     return truth, capture.water
 
 
-def _detectable(truth, ref, water, ref_water, threshold, cal):
-    """Truth positives whose reference amplitude survives this water's extra loss."""
+#: a pixel is detectable if its predicted amplitude is this many sigmas of its noise above
+#: the threshold: one whose expected peak is at the threshold is missed half the time by
+#: noise alone, whatever the method
+DETECTABLE_MARGIN_SIGMA = 2.0
+
+
+def _detectable(truth, ref, water, ref_water, threshold, cal, *, noise_dn=math.nan,
+                gain_dn_per_e=0.0):
+    """Truth positives whose reference amplitude survives this water's extra loss, at
+    least DETECTABLE_MARGIN_SIGMA noise sigmas above the threshold: the capture's measured
+    noise and the peak's own shot noise, sqrt(noise^2 + gain x predicted)."""
     c = float(water.get("c_per_m", math.nan))
     c_ref = float(ref_water.get("c_per_m", 0.0))
     if not (math.isfinite(c) and cal is not None and cal.projector is not None):
@@ -118,8 +129,10 @@ def _detectable(truth, ref, water, ref_water, threshold, cal):
     path_m = (truth["range_mm"] + r_proj) / 1000.0
     a_ref = ref["cam1"]["amplitude"][:, :, 0]
     with np.errstate(invalid="ignore"):
-        predicted = a_ref * np.exp(-(c - c_ref) * path_m)
-        return np.nan_to_num(predicted, nan=0.0) >= threshold
+        predicted = np.nan_to_num(a_ref * np.exp(-(c - c_ref) * path_m), nan=0.0)
+        noise = 0.0 if not math.isfinite(noise_dn) else noise_dn
+        sigma = np.sqrt(noise ** 2 + max(gain_dn_per_e, 0.0) * predicted)
+        return predicted - DETECTABLE_MARGIN_SIGMA * sigma >= threshold
 
 
 def _calibration_of(run):
@@ -305,7 +318,9 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
             label_sets["reference"][boundary_pixels(
                 rtrust, ref["cam1"]["chosen_point"][..., 2], jump_mm=tol)] = EXCLUDED
             if truth is not None:
-                det = _detectable(truth, ref, water, ref_water, first["threshold_dn"], cal)
+                det = _detectable(truth, ref, water, ref_water, first["threshold_dn"], cal,
+                                  noise_dn=first["noise_dn"],
+                                  gain_dn_per_e=rig.sensor.gain_dn_per_e)
                 if det is not None:
                     label_sets["detectable"] = labels_from_truth(
                         truth["sees_surface"], truth["lit"], truth["seen_by_other"],
