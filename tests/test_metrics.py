@@ -85,3 +85,28 @@ def test_plane_precision_and_planar_surfaces():
     nrm = fit_plane(truth[sid == 0])[0]
     assert r["precision_mm"] == pytest.approx(0.2 * abs(nrm[2]), rel=0.2)
     assert abs(r["offset_mm"]) == pytest.approx(0.5 * abs(nrm[2]), rel=0.1)
+
+
+def test_points_at_marine_snow_particles():
+    """A reported point is a particle's if a particle imaged within the radius (Chebyshev)
+    lies within the tolerance (per particle) of it."""
+    from turbid3d_cli.core.metrics import at_particles
+
+    h, w = 20, 30
+    P = np.full((h, w, 3), np.nan)
+    rep = np.zeros((h, w), bool)
+    particles = np.array([[0.0, 0.0, 500.0], [10.0, 0.0, 800.0]])
+    pixels = np.array([[5, 5], [15, 25]])
+    for (y, x), X, on in [((5, 6), [0.0, 0.0, 505.0], True),  # 5 mm, 1 px off: its point
+                          ((5, 8), [0.0, 0.0, 520.0], True),  # 20 mm: beyond tol 10 ...
+                          ((9, 5), [0.0, 0.0, 500.0], True),  # 4 px off: outside radius 3
+                          ((2, 2), [0.0, 0.0, 500.0], False),  # not reported
+                          ((15, 27), [10.0, 0.0, 815.0], True)]:  # tol 20 for particle 2
+        P[y, x], rep[y, x] = X, on
+    got = at_particles(P, rep, particles, pixels, tol_mm=np.array([10.0, 20.0]), radius_px=3)
+    assert set(zip(*np.nonzero(got))) == {(5, 6), (15, 27)}
+    # a scalar tolerance for all, and no particles at all
+    got = at_particles(P, rep, particles, pixels, tol_mm=25.0, radius_px=3)
+    assert set(zip(*np.nonzero(got))) == {(5, 6), (5, 8), (15, 27)}
+    assert not at_particles(P, rep, np.zeros((0, 3)), np.zeros((0, 2)), tol_mm=10.0,
+                            radius_px=3).any()

@@ -86,6 +86,38 @@ def labels_from_reference(ref_trusted, ref_reported):
 # --------------------------------------------------------------------------- rates
 
 
+def at_particles(points, reported, particle_points, particle_pixels, *, tol_mm, radius_px):
+    """(H, W) bool: reported pixels whose point lies within `tol_mm` (scalar or (N,), per
+    particle) of a marine-snow particle (simulator truth: centres (N, 3) in camera 1's
+    frame, image centres (N, 2) row, column) imaged at most `radius_px` from the pixel
+    (Chebyshev).
+
+    Such a point is a real return of a real particle, lit by the sheet and seen by both
+    cameras alike: the cross-check verifies it by design. Truth knows only the scene's
+    surfaces, so without this it would count as a false point in open water (or, in
+    front of a surface, as a wrong depth)."""
+    P = np.asarray(points, np.float64)
+    rep = np.asarray(reported, bool)
+    h, w = rep.shape
+    out = np.zeros((h, w), bool)
+    X = np.asarray(particle_points, np.float64).reshape(-1, 3)
+    pix = np.asarray(particle_pixels, np.int64).reshape(-1, 2)
+    if not len(X):
+        return out
+    tol = np.broadcast_to(np.asarray(tol_mm, np.float64), (len(X),))
+    d = np.arange(-int(radius_px), int(radius_px) + 1)
+    dy, dx = (a.ravel() for a in np.meshgrid(d, d, indexing="ij"))
+    rows = pix[:, :1] + dy[None, :]  # (N, window)
+    cols = pix[:, 1:] + dx[None, :]
+    ok = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    r, c = np.where(ok, rows, 0), np.where(ok, cols, 0)
+    ok &= rep[r, c]
+    with np.errstate(invalid="ignore"):
+        near = ok & (np.linalg.norm(P[r, c] - X[:, None, :], axis=-1) <= tol[:, None])
+    out[r[near], c[near]] = True
+    return out
+
+
 def rates(reported, labels, *, points=None, true_points=None, tol_mm=None):
     """Confusion counts, FPR, FNR and depth correctness of one method's output.
 

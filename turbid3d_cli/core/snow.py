@@ -64,6 +64,7 @@ class SnowView:
     weight: np.ndarray  # (N,) radiance scale: image = weight * pattern at (u, v)
     u: np.ndarray  # projector coordinates of the particles
     v: np.ndarray
+    index: np.ndarray  # (N,) the particles' indices in `Particles` (those this camera sees)
 
 
 def snow_view(particles: Particles, device, T_rig_dev, pv, c_per_m, s_end_mm) -> SnowView:
@@ -97,7 +98,7 @@ def snow_view(particles: Particles, device, T_rig_dev, pv, c_per_m, s_end_mm) ->
     k = ky[:, :, None] * kx[:, None, :]
     k /= k.sum(axis=(1, 2), keepdims=True)
     return SnowView(px[keep], py[keep], k.astype(np.float32), weight[keep].astype(np.float32),
-                    u_p[keep], v_p[keep])
+                    u_p[keep], v_p[keep], keep)
 
 
 def splat(sv: SnowView, lit: np.ndarray, shape) -> np.ndarray:

@@ -47,8 +47,9 @@ import numpy as np
 from ..config import load_rig
 from ..core import figures
 from ..core.crosscheck import TRUSTED1
-from ..core.metrics import (EXCLUDED, POSITIVE, boundary_pixels, labels_from_reference,
-                            labels_from_truth,
+from ..core.snow import PATCH as SNOW_RADIUS_PX
+from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
+                            labels_from_reference, labels_from_truth,
                             plane_precision, planar_surfaces, rates, roc_curve,
                             statistical_outlier_filter, strongest_peak)
 from ..errors import InputError, Turbid3dError
@@ -105,6 +106,8 @@ def _truth(d):
                                               "seen_by_other", "surface_id", "range_mm")}
         if "cam1/swept" in t.file:  # a point the sweep cannot localise is not a positive:
             truth["lit"] = t["cam1/swept"]  # excluded, like one in the projector's shadow
+        if "cam1/snow_point_cam1" in t.file:  # marine snow: the particles camera 1 sees
+            truth["snow"] = (t["cam1/snow_point_cam1"], t["cam1/snow_pixel"])
         truth["object_names"] = t.attrs.get("object_names", [])
     return truth, capture.water
 
@@ -133,6 +136,17 @@ def _detectable(truth, ref, water, ref_water, threshold, cal, *, noise_dn=math.n
         noise = 0.0 if not math.isfinite(noise_dn) else noise_dn
         sigma = np.sqrt(noise ** 2 + max(gain_dn_per_e, 0.0) * predicted)
         return predicted - DETECTABLE_MARGIN_SIGMA * sigma >= threshold
+
+
+def _snow_points(truth, points, reported, t_mm, cal):
+    """Reported pixels whose point is one of the truth's marine-snow particles (none
+    without snow in the truth), within the wrong-depth tolerance at its depth: a flash of
+    one or two frames is localised no better than a column."""
+    if truth is None or "snow" not in truth:
+        return np.zeros(np.shape(reported), bool)
+    X, pix = truth["snow"]
+    return at_particles(points, reported, X, pix, tol_mm=_tolerance(X, t_mm, cal),
+                        radius_px=SNOW_RADIUS_PX)
 
 
 def _calibration_of(run):
@@ -285,9 +299,9 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                 raise InputError(f"{r['path']}: camera 1 is {a} pixels but the reference "
                                  f"{ref['path']} is {b}; a clear-water reference must be a "
                                  f"capture of the same rig and view")
-    ref_water = {}
+    ref_water, ref_truth = {}, None
     if ref is not None:
-        _, ref_water = _truth(ref)
+        ref_truth, ref_water = _truth(ref)
     cal = None
     _assign_labels(runs, labels or (), reporter)
     groups = _group_by_label(runs)
@@ -317,6 +331,9 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
             label_sets["reference"] = labels_from_reference(rtrust, rrep)
             label_sets["reference"][boundary_pixels(
                 rtrust, ref["cam1"]["chosen_point"][..., 2], jump_mm=tol)] = EXCLUDED
+            # the reference's own particles are no surface that turbid water hides
+            label_sets["reference"][_snow_points(ref_truth, ref["cam1"]["chosen_point"],
+                                                 rtrust, tol, cal)] = EXCLUDED
             if truth is not None:
                 det = _detectable(truth, ref, water, ref_water, first["threshold_dn"], cal,
                                   noise_dn=first["noise_dn"],
@@ -347,6 +364,10 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
         entry = {"label": label, "ntu": ntu, "threshold_dn": thr, "labels": {},
                  "files": [r["path"] for r in group]}
+        # a method's points at this capture's marine snow are real particles: neither a
+        # false point nor a surface's depth, so excluded from that method's rates
+        snow_at = {m: _snow_points(truth, pts, rep, tol, cal) for m, (rep, pts) in
+                   methods.items()}
         for lname, lab in label_sets.items():
             tp = truth["point_cam1"] if (lname != "reference" and truth is not None) else \
                 (ref["cam1"]["chosen_point"] if ref is not None else None)
@@ -355,10 +376,14 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                    "negatives": int((lab == 0).sum()),
                    "excluded": int((lab == EXCLUDED).sum()), "methods": {}}
             for mname, (rep, pts) in methods.items():
-                res["methods"][mname] = rates(rep, lab, points=pts, true_points=tp,
+                lab_m = np.where(snow_at[mname], EXCLUDED, lab).astype(lab.dtype)
+                res["methods"][mname] = rates(rep, lab_m, points=pts, true_points=tp,
                                               tol_mm=tol_map)
+                if truth is not None and "snow" in truth:
+                    res["methods"][mname]["particle_points"] = int(snow_at[mname].sum())
                 if tp is not None:
-                    exc = np.where(lab == EXCLUDED, POSITIVE, 3).astype(np.uint8)
+                    exc = np.where((lab == EXCLUDED) & ~snow_at[mname], POSITIVE,
+                                   3).astype(np.uint8)
                     ex = rates(rep, exc, points=pts, true_points=tp, tol_mm=tol_map)
                     res["methods"][mname]["excluded_wrong_depth"] = ex.get("wrong_depth")
                     res["methods"][mname]["excluded_wrong_depth_rate"] = ex.get(
@@ -367,7 +392,8 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                           first["cam1"]["amplitude"][:, :, 0], np.nan)
             hi = float(np.nanpercentile(a0, 99.5)) if np.isfinite(a0).any() else thr * 10
             ths = np.geomspace(max(thr, 1e-3), max(hi, thr * 1.01), ROC_POINTS)
-            fpr, tpr = roc_curve(a0, np.isfinite(a0), lab, ths)
+            fpr, tpr = roc_curve(a0, np.isfinite(a0), np.where(
+                snow_at["baseline"], EXCLUDED, lab).astype(lab.dtype), ths)
             res["roc"] = {"threshold_dn": ths.tolist(), "FPR": fpr.tolist(), "TPR": tpr.tolist()}
             entry["labels"][lname] = res
             for mname, m in res["methods"].items():
@@ -375,7 +401,8 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                              **{k: m.get(k) for k in ("FPR", "FNR", "wrong_depth_rate", "TP",
                                                       "FP", "TN", "FN", "reported",
                                                       "depth_error_median_mm",
-                                                      "depth_error_rms_mm")},
+                                                      "depth_error_rms_mm",
+                                                      "particle_points")},
                              "label": label})
         if truth is not None:
             entry["planes"] = {}
@@ -461,6 +488,13 @@ def format_table(metrics):
                 if s:
                     buf.write(f"{_title(e['label'], e['ntu'])} plane precision on {nm}: "
                               f"{s}\n")
+    for e in metrics["ntu"]:  # marine snow: real returns, left out of the rates above
+        per = next(iter(e["labels"].values()), {}).get("methods", {})
+        s = ", ".join(f"{m} {v['particle_points']}" for m, v in per.items()
+                      if v.get("particle_points") is not None)
+        if s:
+            buf.write(f"{_title(e['label'], e['ntu'])} points at marine-snow particles (real "
+                      f"returns, left out of the rates): {s}\n")
     return buf.getvalue()
 
 

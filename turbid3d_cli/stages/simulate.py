@@ -299,6 +299,7 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
     pv = views["projector"]
     snow_cfg = scene.acquisition.marine_snow
     particles = None
+    views["snow"] = None  # this capture's particles as each camera sees them (truth)
     if snow_cfg.density_per_m3 > 0:
         particles = sample_particles(snow_cfg, r.calibration["projector"], r.T_rig["projector"],
                                      np.random.default_rng([seed, capture_id, 0x5E0]),
@@ -318,6 +319,8 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
         if particles is not None:
             sv = snow_view(particles, r.calibration[cam], r.T_rig[cam], pv, iop.c,
                            view.s_end_mm)
+            views["snow"] = views["snow"] or {"particles": particles}
+            views["snow"][cam] = sv
         _JOB[cam] = {"renderer": FrameRenderer(view, pv, wk, bs, sv), "sequence": seq,
                      "sensor": sensor, "seed": seed, "capture_id": capture_id,
                      "cam_index": ci, "components": components}
@@ -403,6 +406,16 @@ def _write_truth(r: _Rig, objects, views, path, prov, seq=None):
                       "not shadowed")
             w.put(g + "seen_by_other", seen.reshape(sh).astype(np.uint8), units="bool",
                   doc="the surface point is visible from the other camera")
+            snow = views.get("snow")
+            if snow is not None:  # the particles this camera sees in front of its surfaces
+                sv = snow[cam]
+                w.put(g + "snow_point_cam1",
+                      transform(T_cam1_rig, snow["particles"].X_rig[sv.index]).reshape(-1, 3)
+                      .astype(np.float32), units="mm",
+                      doc="centre of each marine-snow particle this camera sees, camera 1's "
+                          "frame")
+                w.put(g + "snow_pixel", np.stack([sv.py, sv.px], axis=1).astype(np.int32),
+                      units="px", doc="(row, column) of each particle's image centre")
             if seq is not None:
                 swept = v.lit & v.surface & seq.localisable(v.u_s)
                 w.put(g + "swept", swept.astype(np.uint8), units="bool",
