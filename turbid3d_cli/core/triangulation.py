@@ -248,9 +248,11 @@ def _triangulate(origin, rays, columns, spacing, nlines, Rp, tp, pK, pdist, pw, 
                     s, res, v = _solve_one(ocx, ocy, ocz, dx, dy, dz, u, pfx, pskew, pcx, pfy,
                                            pcy, k1, k2, p1, p2, k3, iterations, tol)
                     if not (s == s) or res > 10.0 * tol:  # Newton failed or stalled
-                        s, res, v = _solve_bracketed(ocx, ocy, ocz, dx, dy, dz, u, pfx, pskew,
-                                                     pcx, pfy, pcy, k1, k2, p1, p2, k3,
-                                                     s_near, s_far, tol)
+                        s2, res2, v2 = _solve_bracketed(ocx, ocy, ocz, dx, dy, dz, u, pfx,
+                                                        pskew, pcx, pfy, pcy, k1, k2, p1, p2,
+                                                        k3, s_near, s_far, tol)
+                        if s2 == s2 and not (res2 >= res):  # the better of the two
+                            s, res, v = s2, res2, v2
                     if not (s == s):
                         continue
                     if v < -0.5 or v > ph - 0.5:

@@ -47,11 +47,11 @@ import numpy as np
 from ..config import load_rig
 from ..core import figures
 from ..core.crosscheck import TRUSTED1
-from ..core.snow import PATCH as SNOW_RADIUS_PX
 from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             labels_from_reference, labels_from_truth,
                             plane_precision, planar_surfaces, rates, roc_curve,
                             statistical_outlier_filter, strongest_peak)
+from ..core.snow import PATCH as SNOW_RADIUS_PX
 from ..errors import InputError, Turbid3dError
 from ..io.atomic import write_text
 from ..io.calibration import read_calibration
