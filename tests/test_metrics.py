@@ -110,3 +110,33 @@ def test_points_at_marine_snow_particles():
     assert set(zip(*np.nonzero(got))) == {(5, 6), (5, 8), (15, 27)}
     assert not at_particles(P, rep, np.zeros((0, 3)), np.zeros((0, 2)), tol_mm=10.0,
                             radius_px=3).any()
+
+
+def test_statistical_outlier_filter_matches_a_plain_loop():
+    """Against a point-by-point reading of the rule on a sparse cloud with outliers."""
+    rng = np.random.default_rng(4)
+    h, w = 24, 30
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    pts = np.stack([u * 2, v * 2, 1000 + rng.normal(0, 1, (h, w))], -1).astype(np.float32)
+    rep = rng.random((h, w)) < 0.6
+    spikes = rng.random((h, w)) < 0.03
+    pts[spikes, 2] += rng.uniform(50, 200, spikes.sum())
+    pts[~rep] = np.nan
+    k, ratio, r = 20, 2.0, 3
+    mean_d = {}
+    for m, n in zip(*np.nonzero(rep)):
+        d = sorted(float(np.linalg.norm(pts[mm, nn].astype(np.float64) - pts[m, n]))
+                   for mm in range(max(0, m - r), min(h, m + r + 1))
+                   for nn in range(max(0, n - r), min(w, n + r + 1))
+                   if (mm, nn) != (m, n) and rep[mm, nn])[:k]
+        if d:
+            mean_d[m, n] = sum(d) / len(d)
+    vals = np.array(list(mean_d.values()))
+    limit = vals.mean() + ratio * vals.std()
+    want = np.zeros((h, w), bool)
+    for (m, n), d in mean_d.items():
+        want[m, n] = d <= limit
+    got = statistical_outlier_filter(pts, rep, nb_neighbors=k, std_ratio=ratio, window=7)
+    assert (got != want).sum() <= 1  # float32 against float64 at the limit, at most
+    assert not got[spikes & rep].any() or got[spikes & rep].mean() < 0.2
+    assert not got[~rep].any()

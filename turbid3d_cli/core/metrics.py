@@ -195,14 +195,17 @@ def statistical_outlier_filter(points, reported, *, nb_neighbors=20, std_ratio=2
     r = window // 2
     pad = np.pad(np.where(rep[..., None], P, np.nan), ((r, r), (r, r), (0, 0)),
                  constant_values=np.nan)
+    ys, xs = np.nonzero(rep)  # the reported points only (a fraction of a sparse image)
+    own = P[ys, xs]
     dists = []
     for dm in range(-r, r + 1):
         for dn in range(-r, r + 1):
             if dm == 0 and dn == 0:
                 continue
-            q = pad[r + dm:r + dm + h, r + dn:r + dn + w]
-            dists.append(np.linalg.norm(q - P, axis=-1))
-    D = np.stack(dists)  # (window^2 - 1, H, W), NaN where no neighbour
+            dists.append(np.linalg.norm(pad[ys + r + dm, xs + r + dn] - own, axis=-1))
+    if not dists or not len(ys):
+        return np.zeros_like(rep)
+    D = np.stack(dists)  # (window^2 - 1, N), NaN where no neighbour
     D = np.where(np.isnan(D), np.inf, D)
     k = min(int(nb_neighbors), D.shape[0])
     near = np.partition(D, k - 1, axis=0)[:k]
@@ -210,11 +213,13 @@ def statistical_outlier_filter(points, reported, *, nb_neighbors=20, std_ratio=2
     cnt = finite.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_d = np.where(cnt > 0, np.where(finite, near, 0).sum(axis=0) / cnt, np.inf)
-    vals = mean_d[rep & np.isfinite(mean_d)]
+    vals = mean_d[np.isfinite(mean_d)]
     if vals.size == 0:
         return np.zeros_like(rep)
     limit = vals.mean() + std_ratio * vals.std()
-    return rep & (mean_d <= limit)
+    kept = np.zeros_like(rep)
+    kept[ys, xs] = mean_d <= limit
+    return kept
 
 
 # --------------------------------------------------------------------------- planes
