@@ -596,3 +596,29 @@ def test_a_crosscheck_that_fails_writing_leaves_its_earlier_outputs_alone(demo, 
         crosscheck.run(DEMO_RIG, f["dir"] / "points.h5", demo["cal"], out)
     assert all(p.read_bytes() == b"an earlier run" for p in files.values())
     assert sorted(q.name for q in tmp_path.iterdir()) == sorted(p.name for p in files.values())
+
+
+def test_a_batch_makes_the_calibrations_rays_and_gate_once(demo, tmp_path, monkeypatch):
+    """Over a dive, what follows from the calibration alone (each camera's rays, the depth
+    gate's frame windows) is made once, and the results are those of single runs."""
+    from turbid3d_cli.stages import process, scan, triangulate
+
+    calls = {"rays": 0, "gate": 0}
+
+    def counted(name, f):
+        def wrapper(*a, **k):
+            calls[name] += 1
+            return f(*a, **k)
+        return wrapper
+
+    monkeypatch.setattr(triangulate, "camera_rays", counted("rays", triangulate.camera_rays))
+    monkeypatch.setattr(scan, "gate_windows", counted("gate", scan.gate_windows))
+    caps = [demo["files"][n]["capture"] for n in ("0", "1.4")]
+    failed = process.run_batch(DEMO_RIG, caps, demo["cal"], tmp_path / "dive")
+    assert failed == [] and calls == {"rays": 2, "gate": 2}
+    for cap, ntu in zip(caps, ("0", "1.4")):
+        with read_artifact(tmp_path / "dive" / cap.name / "crosscheck.h5", "crosscheck") as a, \
+                read_artifact(demo["files"][ntu]["dir"] / "crosscheck.h5", "crosscheck") as b:
+            for cam in ("cam1", "cam2"):
+                np.testing.assert_array_equal(a[f"{cam}/trust"], b[f"{cam}/trust"])
+                np.testing.assert_array_equal(a[f"{cam}/chosen_point"], b[f"{cam}/chosen_point"])

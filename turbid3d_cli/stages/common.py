@@ -134,6 +134,27 @@ def check_image_size(path, camera, what, shape, cal, calibration_path):
                          f"calibration of the rig that captured them")
 
 
+class Memo:
+    """Arrays that follow from the calibration alone (a camera's rays, the depth gate's
+    frame windows), made once for all the captures of a batch (`process` over a dive):
+    `get(key, make)` returns `make()`'s result, made at the first call with that key.
+    Keys name the calibration by its checksum, so another calibration makes its own. The
+    arrays are shared: callers must not change them."""
+
+    def __init__(self):
+        self._made = {}
+
+    def get(self, key, make):
+        if key not in self._made:
+            self._made[key] = make()
+        return self._made[key]
+
+
+def memo_get(memo, key, make):
+    """`memo.get(key, make)`, or `make()` without a memo."""
+    return make() if memo is None else memo.get(key, make)
+
+
 class Reporter:
     """Progress on stderr (silenced by quiet), summaries on stdout."""
 

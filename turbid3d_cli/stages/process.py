@@ -26,7 +26,7 @@ from ..io.atomic import write_text
 from ..io.capture import read_capture
 from ..io.hdf5 import Kept, read_artifact
 from . import crosscheck, scan, triangulate
-from .common import (CHECKSUM, GATE_CALIBRATION_ATTR, QUIET, Reporter, checksum_file,
+from .common import (CHECKSUM, GATE_CALIBRATION_ATTR, QUIET, Memo, Reporter, checksum_file,
                      describe_inputs, recorded_parameters)
 
 #: what `run` writes into a capture's output folder
@@ -41,9 +41,10 @@ SUMMARY_FIELDS = ("capture", "output", "status", "error", "cam1_noise_dn", "cam1
 
 def run(rig_path, capture_path, calibration_path, outdir,
         options: crosscheck.CrosscheckOptions = crosscheck.CrosscheckOptions(),
-        reporter: Reporter = QUIET, *, check=True) -> dict:
+        reporter: Reporter = QUIET, *, check=True, memo: Memo | None = None) -> dict:
     """scan -> triangulate -> crosscheck of one capture into `outdir` (`check=False`: the
-    caller already ran `check_calibration`)."""
+    caller already ran `check_calibration`; `memo`: what follows from the calibration
+    alone, kept across a batch's captures)."""
     capture = read_capture(capture_path)
     missing = [c for c in ("cam1", "cam2") if c not in capture.stacks]
     if missing:
@@ -60,10 +61,10 @@ def run(rig_path, capture_path, calibration_path, outdir,
     try:
         t0 = time.perf_counter()
         s_scan = scan.run(rig_path, capture_path, out / "peaks.h5", reporter=reporter,
-                          calibration=calibration_path, keep=keep)
+                          calibration=calibration_path, keep=keep, memo=memo)
         t1 = time.perf_counter()
         s_tri = triangulate.run(rig_path, out / "peaks.h5", calibration_path,
-                                out / "points.h5", reporter=reporter, keep=keep)
+                                out / "points.h5", reporter=reporter, keep=keep, memo=memo)
         t2 = time.perf_counter()
         s_cc = crosscheck.run(rig_path, out / "points.h5", calibration_path,
                               out / "crosscheck.h5", options, reporter=reporter, keep=keep)
@@ -184,6 +185,7 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
     outs = output_dirs(capture_paths, outdir, each=each)
     check_calibration(rig_path, calibration_path, options)  # shared: fail once, up front
     failed, rows = [], []
+    memo = Memo()  # the cameras' rays and gate windows: one calibration for the whole batch
     for i, (cap, out) in enumerate(zip(capture_paths, outs)):
         done = up_to_date(rig_path, cap, calibration_path, out, options) if resume else None
         if done is not None:
@@ -194,7 +196,7 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
             continue
         try:
             summary = run(rig_path, cap, calibration_path, out, options, reporter=reporter,
-                          check=False)
+                          check=False, memo=memo)
         except Turbid3dError as exc:
             failed.append((cap, exc))
             rows.append(_summary_row(cap, out, None, exc))

@@ -45,8 +45,8 @@ from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, Kept
-from .common import (GATE_CALIBRATION_ATTR, QUIET, Reporter, check_image_size, checksum_file,
-                     provenance)
+from .common import (GATE_CALIBRATION_ATTR, QUIET, Memo, Reporter, check_image_size,
+                     checksum_file, memo_get, provenance)
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -167,7 +167,8 @@ def _frames(reader, lo, hi, nframes, mapped):
 
 
 def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
-        reporter: Reporter = QUIET, *, calibration=None, keep: Kept | None = None) -> dict:
+        reporter: Reporter = QUIET, *, calibration=None, keep: Kept | None = None,
+        memo: Memo | None = None) -> dict:
     """Scan every camera of a line-sweep capture into one 'peaks' artifact at `output`;
     with a `calibration` path, inside the rig's depth gate only (module docstring).
     `keep`: leave the datasets for a next stage in this process (`io.hdf5.Kept`).
@@ -200,7 +201,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
              "peaks_per_pixel": k, "interpolator": interpolator}
     windows = {}
     if calibration is not None:
-        windows = _gate_windows(rig, capture, cameras, calibration, reporter)
+        windows = _gate_windows(rig, capture, cameras, calibration, reporter, memo)
         if windows:
             gate = [rig.processing.triangulate.depth_min_mm,
                     rig.processing.triangulate.depth_max_mm]
@@ -236,7 +237,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     return summary
 
 
-def _gate_windows(rig, capture, cameras, calibration_path, reporter):
+def _gate_windows(rig, capture, cameras, calibration_path, reporter, memo=None):
     """{camera: frame windows per tile} for the rig's depth gate, or {} (with a warning)
     for a sweep the gate does not apply to."""
     seq = capture.sequence
@@ -257,7 +258,9 @@ def _gate_windows(rig, capture, cameras, calibration_path, reporter):
         with capture.open(cam) as reader:
             check_image_size(capture.folder, cam, "frames", reader.frame_shape, cal,
                              calibration_path)
-        out[cam] = gate_windows(cal, cam, seq, tri)
+        key = ("gate", checksum_file(calibration_path), cam, json.dumps(seq.to_dict()),
+               tri.depth_min_mm, tri.depth_max_mm)
+        out[cam] = memo_get(memo, key, lambda: gate_windows(cal, cam, seq, tri))
     return out
 
 

@@ -27,8 +27,8 @@ from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
 from ..io.ply import write_ply
 from ..models import Sequence
-from .common import (GATE_CALIBRATION_ATTR, QUIET, Reporter, check_image_size, checksum_file,
-                     provenance)
+from .common import (GATE_CALIBRATION_ATTR, QUIET, Memo, Reporter, check_image_size,
+                     checksum_file, memo_get, provenance)
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
@@ -93,9 +93,10 @@ def glow_px(device, glow_mrad):
 
 
 def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
-        reporter: Reporter = QUIET, keep: Kept | None = None) -> dict:
+        reporter: Reporter = QUIET, keep: Kept | None = None, memo: Memo | None = None) -> dict:
     """Write a 'points' artifact (and a PLY of all valid candidates if `ply`). `keep`:
-    take the peaks from, and leave the points in, memory (`io.hdf5.Kept`)."""
+    take the peaks from, and leave the points in, memory (`io.hdf5.Kept`); `memo`: the
+    cameras' rays are made once per calibration for a batch (`common.Memo`)."""
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
     tri = rig.processing.triangulate
@@ -132,7 +133,8 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                                  calibration_path)
                 _check_windows(peaks_path, pk, cam, cal, calibration_path, seq, tri, reporter)
                 t0 = time.perf_counter()
-                origin, rays = camera_rays(cal, cam)
+                origin, rays = memo_get(memo, ("rays", checksum_file(calibration_path), cam),
+                                        lambda: camera_rays(cal, cam))
                 t1 = time.perf_counter()
                 out = triangulate_columns(origin, rays, columns, cal.projector,
                                           cal.T("projector", "cam1"),
