@@ -140,3 +140,19 @@ def test_bad_capture_yaml_is_a_config_error(tmp_path, edit, path):
     with pytest.raises(ConfigError) as ei:
         read_capture(tmp_path)
     assert any(p.startswith(f"{path}:") for p in ei.value.problems), ei.value.problems
+
+
+@pytest.mark.parametrize("seq", SEQUENCES)
+def test_a_frames_entry_that_contradicts_the_sequence_is_refused(tmp_path, seq):
+    """capture.yaml says `frames: N`; where the count (or the Gray code bits) imply
+    another number, the file is refused in one line, not read with one of them."""
+    write_capture(tmp_path, seq, {"cam1": "cam1.tif"}, {"cam1": 12})
+    data = yaml.safe_load((tmp_path / CAPTURE_FILE).read_text())
+    assert data["sequence"]["frames"] == len(seq)
+    data["sequence"]["frames"] = len(seq) - 1
+    (tmp_path / CAPTURE_FILE).write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as ei:
+        read_capture(tmp_path)
+    msg = str(ei.value)
+    assert f"frames is {len(seq) - 1}" in msg and str(len(seq)) in msg
+    assert "\n" not in msg

@@ -160,7 +160,34 @@ def test_folder_with_mismatched_sizes_is_an_input_error(tmp_path):
         with pytest.raises(InputError) as ei:
             list(r)
     msg = str(ei.value)
-    assert "img_3.png" in msg and "differs" in msg
+    assert "img_3.png" in msg and "one size" in msg and f"{W} x {H + 1}" in msg
+
+
+def test_folder_with_another_pixel_type_is_an_input_error(tmp_path):
+    """An 8-bit image among 16-bit ones (a frame re-exported): refused, not promoted."""
+    folder = tmp_path / "cam1"
+    write_numbered(folder, [1, 2])
+    assert cv2.imwrite(str(folder / "img_3.png"), np.full((H, W), 200, np.uint8))
+    with StackReader(folder) as r:
+        with pytest.raises(InputError) as ei:
+            list(r)
+    msg = str(ei.value)
+    assert "img_3.png" in msg and "uint8" in msg and "uint16" in msg
+
+
+def test_a_value_above_the_bit_depth_is_an_input_error(tmp_path):
+    """A 12-bit camera's frame holds at most 4095: 5000 says the frame (or the declared
+    bit depth) is wrong."""
+    folder = tmp_path / "cam1"
+    write_numbered(folder, [1, 2, 50])  # 5000 in the last
+    with StackReader(folder, max_value=4095) as r:
+        r.frame(1)
+        with pytest.raises(InputError) as ei:
+            r.frame(2)
+    assert "img_50.png" in str(ei.value) and "5000" in str(ei.value)
+    assert "bit_depth" in str(ei.value)
+    with StackReader(folder) as r:  # no bit depth given: not checked
+        assert int(r.frame(2).max()) == 5000
 
 
 def test_folder_with_duplicate_numbers_is_an_input_error(tmp_path):

@@ -219,16 +219,25 @@ class Sequence:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Sequence":
+        """The sequence `to_dict` wrote; a `frames` that contradicts what the rest implies
+        (the count, or the Gray code bits) is refused rather than ignored."""
         pw, ph = (int(v) for v in d["projector"])
         if d["kind"] == "graycode":
-            return cls("graycode", pw, ph, column_bits=int(d["column_bits"]),
-                       row_bits=int(d["row_bits"]))
-        if d["kind"] == "line_sweep":
-            return cls("line_sweep", pw, ph, width_px=float(d["width_px"]),
-                       step_px=float(d["step_px"]), start_px=float(d["start_px"]),
-                       count=int(d["count"]), lines_per_frame=int(d.get("lines_per_frame", 1)),
-                       spacing_px=float(d.get("spacing_px", 0.0)))
-        raise ValueError(f"unknown sequence kind {d['kind']!r}")
+            seq = cls("graycode", pw, ph, column_bits=int(d["column_bits"]),
+                      row_bits=int(d["row_bits"]))
+            implied = "its column and row bits give"
+        elif d["kind"] == "line_sweep":
+            seq = cls("line_sweep", pw, ph, width_px=float(d["width_px"]),
+                      step_px=float(d["step_px"]), start_px=float(d["start_px"]),
+                      count=int(d["count"]), lines_per_frame=int(d.get("lines_per_frame", 1)),
+                      spacing_px=float(d.get("spacing_px", 0.0)))
+            implied = "its count gives"
+        else:
+            raise ValueError(f"unknown sequence kind {d['kind']!r}")
+        if "frames" in d and int(d["frames"]) != len(seq):
+            raise ValueError(f"frames is {d['frames']} but {implied} {len(seq)}; correct "
+                             f"the one that is wrong")
+        return seq
 
 
 def gray_bits_for(n: int) -> int:

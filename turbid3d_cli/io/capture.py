@@ -48,7 +48,9 @@ class Capture:
         if camera not in self.stacks:
             raise InputError(f"{self.folder}: capture has no camera {camera!r} "
                              f"(has {', '.join(self.stacks)})")
-        reader = StackReader(self.stacks[camera])
+        bits = self.bit_depth.get(camera)
+        reader = StackReader(self.stacks[camera],
+                             max_value=(1 << int(bits)) - 1 if bits else None)
         if len(reader) != len(self.sequence):
             reader.close()
             hint = (" (a stack cut short, e.g. by an interrupted copy?)"

@@ -118,10 +118,16 @@ class StackReader:
 
     `path` is a multi-page TIFF or a folder of numbered PNG/TIFF files (sorted by the
     last number in the file name). Use as a context manager, or call close().
+
+    Every decoded frame (a folder's images, a compressed TIFF's pages) is checked against
+    the first: the same size and pixel type, and, with `max_value` (the capture's bit
+    depth), no value above it. A memory-mapped TIFF is one array of one type; its values
+    are not checked (that would be a second pass over the data).
     """
 
-    def __init__(self, path):
+    def __init__(self, path, *, max_value=None):
         self.path = Path(path)
+        self.max_value = max_value
         self._tif = None
         self._mm = None
         self._files = None
@@ -179,14 +185,25 @@ class StackReader:
         if self._mm is not None:
             return np.asarray(self._mm[i])
         if self._files is not None:
-            img = read_image(self._files[i])
-            if img.ndim == 3:
-                raise InputError(f"{self._files[i]}: expected a grey image, got colour")
-            if img.shape != self.frame_shape:
-                raise InputError(f"{self._files[i]}: size {img.shape} differs from the first "
-                                 f"frame's {self.frame_shape}")
-            return img
-        return self._tif.pages[i].asarray()
+            return self._checked(read_image(self._files[i]), self._files[i])
+        return self._checked(self._tif.pages[i].asarray(), f"{self.path} (page {i})")
+
+    def _checked(self, img, where):
+        if img.ndim == 3:
+            raise InputError(f"{where}: expected a grey image, got colour")
+        if img.shape != self.frame_shape:
+            (h, w), (fh, fw) = img.shape, self.frame_shape
+            raise InputError(f"{where}: {w} x {h} pixels, but the stack's first frame is "
+                             f"{fw} x {fh}; every frame of a stack must have one size")
+        if img.dtype != self.dtype:
+            raise InputError(f"{where}: {img.dtype} pixels, but the stack's first frame has "
+                             f"{self.dtype}; every frame of a stack must have one pixel type "
+                             f"(one bit depth)")
+        if self.max_value is not None and img.size and int(img.max()) > self.max_value:
+            raise InputError(f"{where}: a pixel of {int(img.max())}, above the capture's bit "
+                             f"depth (at most {self.max_value}); check cameras.*.bit_depth "
+                             f"in capture.yaml")
+        return img
 
     def batch(self, start, stop, *, populate=False) -> np.ndarray:
         """Frames [start, stop) as one (n, H, W) array.
