@@ -83,3 +83,23 @@ def test_unwritable_cache_does_not_fail(tmp_path, monkeypatch):
     f = tmp_path / "a.bin"
     f.write_bytes(b"abc")
     assert common.checksum_file(f) == ABC
+
+
+def test_an_edit_with_its_mtime_set_back_is_hashed_again(tmp_path, fresh_cache):
+    """`touch -r` / `rsync -t` restore the mtime after an in-place edit; the ctime moves."""
+    import time
+
+    f = tmp_path / "stack.bin"
+    data = bytearray(os.urandom(1 << 16))
+    f.write_bytes(bytes(data))
+    st = f.stat()
+    first = common.checksum_file(f)
+    time.sleep(0.01)
+    data[100] ^= 0xFF
+    with open(f, "r+b") as fh:  # same size, same inode
+        fh.seek(100)
+        fh.write(bytes([data[100]]))
+    os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert f.stat().st_mtime_ns == st.st_mtime_ns and f.stat().st_ino == st.st_ino
+    again = common.checksum_file(f)
+    assert again != first and again == blake3.blake3(bytes(data)).hexdigest()

@@ -28,11 +28,13 @@ _CHUNK = 8 << 20
 
 
 def checksum_file(path) -> str:
-    """BLAKE3 (hex) of a file, remembered per (path, size, mtime, inode) in a small cache, so
-    that a rerun or the next stage does not hash a multi-gigabyte stack again."""
+    """BLAKE3 (hex) of a file, remembered per (path, size, mtime, ctime, inode) in a small
+    cache, so that a rerun or the next stage does not hash a multi-gigabyte stack again.
+    The ctime changes with any write or metadata change and cannot be set back, so an
+    edit whose mtime was restored (`touch -r`, `rsync -t`) is hashed again too."""
     path = Path(path)
     st = path.stat()
-    key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{st.st_ino}"
+    key = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{st.st_ctime_ns}|{st.st_ino}"
     cache = _checksum_cache()
     if key in cache:
         return cache[key]
