@@ -69,7 +69,7 @@ processing:
     peaks: 2                        # K strongest peaks per pixel (1..4)
     threshold: auto                 # auto: threshold_sigma x the capture's measured noise; or DN
     threshold_sigma: 6.0
-    interpolator: gaussian          # sub-frame refinement: gaussian (others peak-lock: docs §1)
+    interpolator: gaussian          # gaussian | parabolic | centroid (the last two peak-lock, pipeline.md §1)
   triangulate:
     depth_min_mm: 300.0             # depth gate (z in camera 1's frame)
     depth_max_mm: 2000.0            # scan -c and process also search only the frames it allows
