@@ -390,7 +390,7 @@ def test_process_runs_a_batch_and_skips_a_bad_capture(demo, tmp_path):
                                    str(short), str(good[1]), str(demo["cal"]), "-o", str(out)],
                              prog_name="turbid3d")
     assert res.exit_code == 2, res.output
-    err = res.stderr.strip().splitlines()
+    err = _errors(res.stderr)
     assert len(err) == 3 and _no_exception(res), res.stderr
     assert "no cam2 stack" in err[0] and str(bad) in err[0]
     assert "short_scan" in err[1] and "frames" in err[1]
@@ -479,7 +479,7 @@ def test_a_truncated_stack_is_one_line(demo, tmp_path):
                           str(DEMO_RIG), str(cap), "-o", str(tmp_path / "peaks.h5")],
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 2
-    lines = res.stderr.strip().splitlines()
+    lines = _errors(res.stderr)
     assert len(lines) == 1 and "cam2.tif" in lines[0] and "cut short" in lines[0], res.stderr
     assert lines[0].startswith("turbid3d: error: ") and not res.stdout
     assert not (tmp_path / "peaks.h5").exists()
@@ -622,3 +622,9 @@ def test_a_batch_makes_the_calibrations_rays_and_gate_once(demo, tmp_path, monke
             for cam in ("cam1", "cam2"):
                 np.testing.assert_array_equal(a[f"{cam}/trust"], b[f"{cam}/trust"])
                 np.testing.assert_array_equal(a[f"{cam}/chosen_point"], b[f"{cam}/chosen_point"])
+
+
+def _errors(stderr):
+    """stderr's lines but the warnings (the demo scene's bright rods clip a few % of the
+    peaks, and scan says so)."""
+    return [ln for ln in stderr.strip().splitlines() if not ln.startswith("turbid3d: warning:")]

@@ -49,6 +49,57 @@ QUIET_QUANTILE = 0.1  # the share of pixels assumed unlit in a sample block, at 
 # --------------------------------------------------------------------------- refinement
 
 
+SATURATION_REACH = 6  # frames each side of a peak's sample read to find its plateau
+
+
+def refine_saturated(raw, sigma_frames, level):
+    """Sub-frame peak positions from the unclipped shoulders of saturated peaks.
+
+    `raw` (N, 2 R + 1): each peak's raw samples around its sample frame (the centre,
+    index R = SATURATION_REACH); `level`: the sensor's clipping value (DN). A peak whose
+    centre sample is at `level` is clipped: its top is a plateau of equal samples, so
+    three-point interpolation puts it mid-plateau (x.5 for two frames) and a long plateau
+    can even hold two local maxima. The shoulders just outside the plateau are not
+    clipped; with the pulse's known Gaussian sigma s and the local background b (the
+    smaller end of the window), their values L at t_L and R at t_R give
+
+        mu = (t_L + t_R) / 2 - s^2 ln((L - b) / (R - b)) / (t_R - t_L)
+
+    Returns (saturated (N,) bool, offset (N,) of mu from the centre, NaN where not
+    saturated, plateau (N, 2) first and last clipped sample, relative to the centre).
+    Without a usable shoulder the plateau's middle is used.
+    """
+    x = np.asarray(raw, np.float64)
+    n, wlen = x.shape
+    r = wlen // 2
+    sat = x >= level
+    hit = sat[:, r]
+    offset = np.full(n, np.nan)
+    plateau = np.zeros((n, 2), np.int64)
+    if not hit.any():
+        return hit, offset, plateau
+    x, sat = x[hit], sat[hit]
+    # the plateau: the run of clipped samples through the centre
+    left = np.argmin(sat[:, r::-1], axis=1)  # first unclipped, walking left (0: none)
+    right = np.argmin(sat[:, r:], axis=1)
+    left = np.where(sat[:, r::-1].all(axis=1), r + 1, left)
+    right = np.where(sat[:, r:].all(axis=1), r + 1, right)
+    lo, hi = -(left - 1), right - 1  # first and last clipped, relative to the centre
+    t_l, t_r = lo - 1, hi + 1  # the shoulders
+    ok = (t_l >= -r) & (t_r <= r)
+    rows = np.arange(len(x))
+    cl, cr = np.clip(t_l + r, 0, wlen - 1), np.clip(t_r + r, 0, wlen - 1)
+    b = np.minimum(x[:, 0], x[:, -1])
+    a_l, a_r = x[rows, cl] - b, x[rows, cr] - b
+    ok &= (a_l > 0) & (a_r > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mu = 0.5 * (t_l + t_r) - sigma_frames ** 2 * np.log(a_l / a_r) / (t_r - t_l)
+    mu = np.where(ok, np.clip(mu, lo - 0.5, hi + 0.5), 0.5 * (lo + hi))
+    offset[hit] = mu
+    plateau[hit] = np.stack([lo, hi], axis=1)
+    return hit, offset, plateau
+
+
 def refine_subframe(frame, y_left, y_peak, y_right, *, interpolator="gaussian"):
     """Sub-frame position, amplitude and width of peaks from their three samples.
 

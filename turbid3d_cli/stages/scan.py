@@ -38,8 +38,8 @@ import numpy as np
 
 from ..config import RigConfig, load_rig
 from ..core.highpass import design_highpass
-from ..core.peaks import (NOISE_BANDS, NOISE_ROWS, TILE, PeakScanner, block_plan,
-                          estimate_noise)
+from ..core.peaks import (NOISE_BANDS, NOISE_ROWS, SATURATION_REACH, TILE, PeakScanner,
+                          block_plan, estimate_noise, refine_saturated)
 from ..core.triangulation import WINDOW_MARGIN, frame_windows
 from ..errors import InputError
 from ..io.calibration import read_calibration
@@ -150,7 +150,65 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     if wrap:  # back to the real frames' numbering
         pk.position[...] -= wrap
         pk.frame[pk.frame >= 0] -= wrap
+    info["saturated"] = _saturated(pk, reader, design, nframes, cyclic)
+    info["saturated_peaks"] = (int(info["saturated"].sum()) if info["saturated"] is not None
+                               else None)
     return pk, info
+
+
+SATURATION_WARN = 0.01  # warn when more than this fraction of a camera's peaks is clipped
+
+
+def _saturated(pk, reader, design, nframes, cyclic):
+    """Clipped peaks: (K, H, W) bool, or None where the stack is not memory-mapped or its
+    bit depth unknown (their raw samples would need a second pass). Their positions are
+    re-estimated from the unclipped shoulders (`core.peaks.refine_saturated`, with the
+    median width of this camera's unclipped peaks as the pulse's sigma), and a second
+    peak on the same plateau (a long plateau can hold two local maxima, each about a
+    frame off) is dropped."""
+    level = getattr(reader, "max_value", None)
+    if level is None or not reader.memory_mapped:
+        return None
+    cube = reader.batch(0, len(reader))  # a view of the mapped file
+    kk, ys, xs = np.nonzero(pk.frame >= 0)
+    f = pk.frame[kk, ys, xs]
+    sat = cube[f % nframes, ys, xs] >= level
+    out = np.zeros(pk.frame.shape, bool)
+    if not sat.any():
+        return out
+    kk, ys, xs, f = kk[sat], ys[sat], xs[sat], f[sat]
+    t = f[:, None] + np.arange(-SATURATION_REACH, SATURATION_REACH + 1)
+    t = t % nframes if cyclic else np.clip(t, 0, nframes - 1)
+    window = cube[t, ys[:, None], xs[:, None]]
+    out[kk, ys, xs] = True
+    widths = pk.width[np.isfinite(pk.width) & ~out]
+    sigma = float(np.median(widths)) if widths.size > 100 else design.sigma_frames
+    _, offset, plateau = refine_saturated(window, sigma, level)
+    pk.position[kk, ys, xs] = (f + offset).astype(pk.position.dtype)
+    # one plateau, one peak: the later (weaker) candidates on a plateau already taken go
+    first = f + plateau[:, 0]
+    order = np.lexsort((kk, first, xs, ys))
+    key = np.stack([ys, xs, first], axis=1)[order]
+    dup = np.zeros(len(order), bool)
+    dup[1:] = (key[1:] == key[:-1]).all(axis=1)
+    drop = order[dup]
+    if drop.size:
+        d = (kk[drop], ys[drop], xs[drop])
+        pk.position[d] = pk.amplitude[d] = pk.width[d] = np.nan
+        pk.samples[d] = np.nan
+        pk.frame[d] = -1
+        out[d] = False
+        _compact(pk, out)
+    return out
+
+
+def _compact(pk, flag):
+    """Candidates back to the front of each pixel's K after some were dropped (their order
+    kept: strongest first)."""
+    perm = np.argsort(pk.frame < 0, axis=0, kind="stable")  # (K, H, W)
+    for a in (pk.position, pk.amplitude, pk.width, pk.frame, flag):
+        a[...] = np.take_along_axis(a, perm, axis=0)
+    pk.samples[...] = np.take_along_axis(pk.samples, perm[..., None], axis=0)
 
 
 def _frames(reader, lo, hi, nframes, mapped):
@@ -230,6 +288,14 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
             found = np.isfinite(pk.position).sum(axis=0)
             info.update(pixels_with_peaks=int((found > 0).sum()),
                         peaks_found=int(found.sum()))
+            del info["saturated"]  # written; the summary keeps the count
+            n_sat = info["saturated_peaks"] or 0
+            if n_sat > SATURATION_WARN * max(info["peaks_found"], 1):
+                reporter.warn(f"{capture.folder}: {cam}: {100 * n_sat / info['peaks_found']:.1f} "
+                              f"% of the peaks are clipped at the sensor's maximum; their "
+                              f"positions come from the unclipped shoulders, coarser, and "
+                              f"their glow reaches farther: lower the exposure or the "
+                              f"projector's power")
             summary[cam] = info
             reporter.info(f"{cam}: noise {info['noise_dn']:.2f} DN, threshold "
                           f"{info['threshold_dn']:.1f} DN, {info['peaks_found']} peaks, "
@@ -296,6 +362,11 @@ def _write_camera(w: ArtifactWriter, cam, pk, seq, info):
     w.put(g + "samples", _hwk(pk.samples), units="DN",
           doc="filtered samples at frame-1, frame, frame+1 (for re-interpolation)")
     w.put(g + "count", pk.count, units="1", doc="number of peaks found per pixel")
+    if info.get("saturated") is not None:
+        w.put(g + "saturated", _hwk(info["saturated"]).astype(np.uint8), units="bool",
+              doc="the peak's raw sample is at the sensor's clipping level (its position is "
+                  "from the unclipped shoulders)")
+        w.set_attr("saturated_peaks", info["saturated_peaks"], group=cam)
     for key in ("noise_dn", "threshold_dn", "threshold_rule"):
         w.set_attr(key, info[key], group=cam)
     w.set_attr("highpass", info["highpass"], group=cam)

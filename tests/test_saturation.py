@@ -1,0 +1,99 @@
+"""Clipped peaks: an over-exposed line saturates the sensor, its top is a plateau of equal
+samples, and three-point interpolation puts it mid-plateau (x.5 for two frames; a long
+plateau even holds two local maxima, each about a frame off). `scan` flags such peaks and
+takes their positions from the unclipped shoulders, with the pulse's Gaussian sigma."""
+
+import numpy as np
+import pytest
+
+from turbid3d_cli.core.highpass import design_highpass
+from turbid3d_cli.core.peaks import SATURATION_REACH, refine_saturated
+from turbid3d_cli.io.stacks import StackReader, write_stack
+from turbid3d_cli.stages.scan import scan_camera
+
+LEVEL = 4095
+
+
+def _pulse(mu, sigma, amplitude, background=60.0, n=2 * SATURATION_REACH + 1):
+    t = np.arange(n) - n // 2
+    return np.minimum(background + amplitude * np.exp(-0.5 * ((t - mu) / sigma) ** 2), LEVEL)
+
+
+@pytest.mark.parametrize("amplitude", [6000.0, 20000.0, 300000.0])
+def test_shoulders_give_the_position_of_a_clipped_gaussian(amplitude):
+    mus = np.linspace(-0.49, 0.49, 41)
+    raw = np.stack([_pulse(mu, 0.62, amplitude) for mu in mus])
+    hit, offset, plateau = refine_saturated(raw, 0.62, LEVEL)
+    assert hit.all()
+    np.testing.assert_allclose(offset, mus, atol=1e-9)
+    assert (plateau[:, 0] <= 0).all() and (plateau[:, 1] >= 0).all()
+
+
+def test_unclipped_peaks_are_left_alone_and_a_plateau_without_shoulders_is_its_middle():
+    raw = np.stack([_pulse(0.2, 0.62, 3000.0),  # not clipped
+                    np.r_[np.full(4, 100.0), np.full(9, float(LEVEL))]])  # no right shoulder
+    hit, offset, plateau = refine_saturated(raw, 0.62, LEVEL)
+    assert hit.tolist() == [False, True]
+    assert np.isnan(offset[0])
+    assert plateau[1].tolist() == [-2, 6] and offset[1] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("amplitude", [12000.0, 400000.0])  # 2-3 and ~5 clipped frames
+def test_scan_flags_clipped_peaks_and_places_them_from_the_shoulders(tmp_path, amplitude):
+    """A line sweeping a 12-bit stack, clipped: every pixel's peak is flagged, placed to
+    within 0.02 frames of the truth (mid-plateau reading is off by up to 0.5), and a long
+    plateau gives one peak, not two."""
+    design = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)
+    n, h, w = 80, 8, 40
+    mu = 20.0 + np.arange(w) * 1.0 + np.linspace(0.0, 0.9, w)  # every sub-frame phase
+    t = np.arange(n)[:, None, None]
+    cube = 60.0 + amplitude * np.exp(-0.5 * ((t - mu[None, None, :]) / design.sigma_frames)
+                                     ** 2) * np.ones((1, h, 1))
+    cube = np.minimum(np.rint(cube), LEVEL).astype(np.uint16)
+    write_stack(tmp_path / "cam1.tif", iter(cube), count=n, height=h, width=w, bit_depth=12)
+    with StackReader(tmp_path / "cam1.tif", max_value=LEVEL) as reader:
+        pk, info = scan_camera(reader, design, nframes=n, peaks=2, threshold=100.0,
+                               threshold_sigma=6.0, interpolator="gaussian")
+    sat = info["saturated"]
+    assert sat[0].all() and info["saturated_peaks"] == h * w
+    err = pk.position[0] - mu[None, :]
+    assert np.abs(err).max() < 0.02, np.abs(err).max()
+    assert (pk.frame[1] < 0).all()  # one peak per pixel, however long the plateau
+    # without the flag (bit depth unknown) the positions are read off the plateau
+    with StackReader(tmp_path / "cam1.tif") as reader:
+        raw_pk, raw_info = scan_camera(reader, design, nframes=n, peaks=2, threshold=100.0,
+                                       threshold_sigma=6.0, interpolator="gaussian")
+    assert raw_info["saturated"] is None
+    raw_err = np.nanmax(np.abs(raw_pk.position[0] - mu[None, :]))
+    assert raw_err > 0.1 and raw_err > 8 * np.abs(err).max()
+
+
+def test_two_peaks_on_one_plateau_become_one(tmp_path):
+    """Noise can leave two local maxima on a long plateau, each at one end; the weaker goes,
+    the stronger is placed from the shoulders, and a real second peak elsewhere stays."""
+    from turbid3d_cli.core.peaks import Peaks
+    from turbid3d_cli.stages.scan import _saturated
+
+    design = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)
+    n, mu = 60, 30.3
+    t = np.arange(n)
+    trace = np.minimum(60 + 4e6 * np.exp(-0.5 * ((t - mu) / design.sigma_frames) ** 2)
+                       + 2000 * np.exp(-0.5 * ((t - 45.0) / design.sigma_frames) ** 2), LEVEL)
+    clipped = np.flatnonzero(trace >= LEVEL)
+    assert len(clipped) >= 5
+    cube = np.rint(trace).astype(np.uint16)[:, None, None] * np.ones((1, 1, 2), np.uint16)
+    write_stack(tmp_path / "c.tif", iter(cube), count=n, height=1, width=2, bit_depth=12)
+    f = np.array([[[clipped[0], clipped[0]]], [[clipped[-1], 45]], [[-1, -1]]], np.int32)
+    pos = np.where(f >= 0, f, np.nan).astype(np.float32)
+    pk = Peaks(position=pos.copy(), amplitude=np.where(f >= 0, 3000.0, np.nan).astype(
+        np.float32), width=np.full(f.shape, np.nan, np.float32), frame=f.copy(),
+        samples=np.zeros(f.shape + (3,), np.float32))
+    with StackReader(tmp_path / "c.tif", max_value=LEVEL) as reader:
+        sat = _saturated(pk, reader, design, n, False)
+    # pixel 0: the plateau's two ends -> one peak; pixel 1: the plateau and the real peak
+    assert pk.frame[:, 0, 0].tolist() == [clipped[0], -1, -1]
+    assert abs(pk.position[0, 0, 0] - mu) < 0.02
+    assert pk.frame[:, 0, 1].tolist() == [clipped[0], 45, -1]
+    assert sat[:, 0, 0].tolist() == [True, False, False]
+    assert sat[:, 0, 1].tolist() == [True, False, False]
+    assert abs(pk.position[1, 0, 1] - 45.0) < 1e-6  # unclipped: left as it was
