@@ -29,13 +29,19 @@ def test_shoulders_give_the_position_of_a_clipped_gaussian(amplitude):
     assert (plateau[:, 0] <= 0).all() and (plateau[:, 1] >= 0).all()
 
 
-def test_unclipped_peaks_are_left_alone_and_a_plateau_without_shoulders_is_its_middle():
+def test_no_position_without_two_usable_shoulders():
+    """Unclipped: not touched. A plateau running out of the window or the stack (NaN
+    samples), or a shoulder in the noise: no position (the caller keeps its reading)."""
+    edge = _pulse(-0.3, 0.62, 4e5)
+    edge[:5] = np.nan  # the stack starts one frame before the plateau's left shoulder
     raw = np.stack([_pulse(0.2, 0.62, 3000.0),  # not clipped
-                    np.r_[np.full(4, 100.0), np.full(9, float(LEVEL))]])  # no right shoulder
-    hit, offset, plateau = refine_saturated(raw, 0.62, LEVEL)
-    assert hit.tolist() == [False, True]
-    assert np.isnan(offset[0])
-    assert plateau[1].tolist() == [-2, 6] and offset[1] == pytest.approx(2.0)
+                    np.r_[np.full(4, 100.0), np.full(9, float(LEVEL))],  # no right shoulder
+                    edge,
+                    _pulse(0.3, 0.62, 4e6)])  # shoulders ~1 DN above the background
+    hit, offset, plateau = refine_saturated(raw, 0.62, LEVEL, min_shoulder=3.0)
+    assert hit.tolist() == [False, True, True, True]
+    assert np.isnan(offset).all()
+    assert plateau[1].tolist() == [-2, 6]
 
 
 @pytest.mark.parametrize("amplitude", [12000.0, 400000.0])  # 2-3 and ~5 clipped frames
@@ -77,10 +83,10 @@ def test_two_peaks_on_one_plateau_become_one(tmp_path):
     design = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)
     n, mu = 60, 30.3
     t = np.arange(n)
-    trace = np.minimum(60 + 4e6 * np.exp(-0.5 * ((t - mu) / design.sigma_frames) ** 2)
+    trace = np.minimum(60 + 4e5 * np.exp(-0.5 * ((t - mu) / design.sigma_frames) ** 2)
                        + 2000 * np.exp(-0.5 * ((t - 45.0) / design.sigma_frames) ** 2), LEVEL)
     clipped = np.flatnonzero(trace >= LEVEL)
-    assert len(clipped) >= 5
+    assert len(clipped) >= 4
     cube = np.rint(trace).astype(np.uint16)[:, None, None] * np.ones((1, 1, 2), np.uint16)
     write_stack(tmp_path / "c.tif", iter(cube), count=n, height=1, width=2, bit_depth=12)
     f = np.array([[[clipped[0], clipped[0]]], [[clipped[-1], 45]], [[-1, -1]]], np.int32)
@@ -97,3 +103,69 @@ def test_two_peaks_on_one_plateau_become_one(tmp_path):
     assert sat[:, 0, 0].tolist() == [True, False, False]
     assert sat[:, 0, 1].tolist() == [True, False, False]
     assert abs(pk.position[1, 0, 1] - 45.0) < 1e-6  # unclipped: left as it was
+
+
+def _sweep(tmp_path, mu, amplitude, n, h=8, unclipped_rows=0):
+    design = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)
+    t = np.arange(n)[:, None, None]
+    amp = np.full((1, h, 1), amplitude)
+    amp[:, :unclipped_rows] = 2000.0  # rows whose peaks stay below the clipping level
+    cube = 60.0 + amp * np.exp(-0.5 * ((t - mu[None, None, :]) / design.sigma_frames) ** 2)
+    cube = np.minimum(np.rint(cube), LEVEL).astype(np.uint16)
+    write_stack(tmp_path / "c.tif", iter(cube), count=n, height=h, width=len(mu),
+                bit_depth=12)
+    return design
+
+
+def _scan(tmp_path, design, n, interpolator="gaussian", max_value=LEVEL):
+    with StackReader(tmp_path / "c.tif", max_value=max_value) as reader:
+        return scan_camera(reader, design, nframes=n, peaks=2, threshold=100.0,
+                           threshold_sigma=6.0, interpolator=interpolator)
+
+
+def test_a_clipped_peak_at_the_stacks_end_keeps_its_reading(tmp_path):
+    """Near frame 0 or n - 1 one shoulder is outside the stack: the peak is flagged but
+    its position is the plain reading, never a column the sweep did not light."""
+    n = 40
+    mu = np.array([1.24, 1.68, 20.3, 37.76, 38.2])
+    design = _sweep(tmp_path, mu, 4e5, n)
+    pk, info = _scan(tmp_path, design, n)
+    raw_pk, _ = _scan(tmp_path, design, n, max_value=None)
+    assert info["saturated"][0].all()
+    pos, raw = pk.position[0, 0], raw_pk.position[0, 0]
+    assert (pos >= 0).all() and (pos <= n - 1).all()
+    np.testing.assert_allclose(pos[[0, 1, 3, 4]], raw[[0, 1, 3, 4]])
+    assert abs(pos[2] - 20.3) < 0.02
+
+
+@pytest.mark.parametrize("interpolator", ["parabolic", "centroid"])
+def test_other_interpolators_do_not_lend_the_shoulders_their_widths(tmp_path, interpolator):
+    """Their width is not a Gaussian sigma; the shoulders use the design's then."""
+    n, w = 80, 40
+    mu = 20.0 + np.arange(w) + np.linspace(0.0, 0.9, w)
+    design = _sweep(tmp_path, mu, 4e5, n, unclipped_rows=4)  # 160 unclipped peaks
+    pk, info = _scan(tmp_path, design, n, interpolator=interpolator)
+    assert info["saturated"][0, 4:].all() and not info["saturated"][0, :4].any()
+    assert np.abs(pk.position[0, 4:] - mu[None, :]).max() < 0.02
+
+
+def test_two_peaks_on_one_plateau_across_a_cyclic_seam_become_one(tmp_path):
+    from turbid3d_cli.core.peaks import Peaks
+    from turbid3d_cli.stages.scan import _saturated
+
+    design = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)
+    n, mu = 30, 29.6
+    t = np.arange(n)
+    d = np.minimum(np.abs(t - mu), n - np.abs(t - mu))  # distance around the cycle
+    trace = np.minimum(60 + 4e5 * np.exp(-0.5 * (d / design.sigma_frames) ** 2), LEVEL)
+    cube = np.rint(trace).astype(np.uint16)[:, None, None] * np.ones((1, 1, 2), np.uint16)
+    write_stack(tmp_path / "c.tif", iter(cube), count=n, height=1, width=2, bit_depth=12)
+    f = np.array([[[28, -1]], [[1, -1]]], np.int32)
+    pk = Peaks(position=np.where(f >= 0, f, np.nan).astype(np.float32),
+               amplitude=np.full(f.shape, 3000.0, np.float32),
+               width=np.full(f.shape, np.nan, np.float32), frame=f.copy(),
+               samples=np.zeros(f.shape + (3,), np.float32))
+    with StackReader(tmp_path / "c.tif", max_value=LEVEL) as reader:
+        sat = _saturated(pk, reader, design, n, True)
+    assert pk.frame[:, 0, 0].tolist() == [28, -1] and sat[:, 0, 0].tolist() == [True, False]
+    assert abs(pk.position[0, 0, 0] - mu) < 0.02

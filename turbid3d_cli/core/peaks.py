@@ -52,11 +52,13 @@ QUIET_QUANTILE = 0.1  # the share of pixels assumed unlit in a sample block, at 
 SATURATION_REACH = 6  # frames each side of a peak's sample read to find its plateau
 
 
-def refine_saturated(raw, sigma_frames, level):
+def refine_saturated(raw, sigma_frames, level, *, min_shoulder=0.0):
     """Sub-frame peak positions from the unclipped shoulders of saturated peaks.
 
     `raw` (N, 2 R + 1): each peak's raw samples around its sample frame (the centre,
-    index R = SATURATION_REACH); `level`: the sensor's clipping value (DN). A peak whose
+    index R = SATURATION_REACH; NaN: outside the stack); `level`: the sensor's clipping
+    value (DN); `min_shoulder`: how far (DN) above the background each shoulder must stand
+    to be used (a shoulder at the noise makes the log ratio meaningless). A peak whose
     centre sample is at `level` is clipped: its top is a plateau of equal samples, so
     three-point interpolation puts it mid-plateau (x.5 for two frames) and a long plateau
     can even hold two local maxima. The shoulders just outside the plateau are not
@@ -65,9 +67,10 @@ def refine_saturated(raw, sigma_frames, level):
 
         mu = (t_L + t_R) / 2 - s^2 ln((L - b) / (R - b)) / (t_R - t_L)
 
-    Returns (saturated (N,) bool, offset (N,) of mu from the centre, NaN where not
-    saturated, plateau (N, 2) first and last clipped sample, relative to the centre).
-    Without a usable shoulder the plateau's middle is used.
+    Returns (saturated (N,) bool, offset (N,) of mu from the centre, plateau (N, 2) first
+    and last clipped sample, relative to the centre). The offset is NaN where the peak is
+    not clipped or a shoulder is unusable (outside the window or the stack, or too low):
+    the caller keeps its own reading there.
     """
     x = np.asarray(raw, np.float64)
     n, wlen = x.shape
@@ -89,12 +92,13 @@ def refine_saturated(raw, sigma_frames, level):
     ok = (t_l >= -r) & (t_r <= r)
     rows = np.arange(len(x))
     cl, cr = np.clip(t_l + r, 0, wlen - 1), np.clip(t_r + r, 0, wlen - 1)
-    b = np.minimum(x[:, 0], x[:, -1])
-    a_l, a_r = x[rows, cl] - b, x[rows, cr] - b
-    ok &= (a_l > 0) & (a_r > 0)
+    with np.errstate(invalid="ignore"):
+        b = np.fmin(x[:, 0], x[:, -1])  # the background: the window's lower end
+        a_l, a_r = x[rows, cl] - b, x[rows, cr] - b
+        ok &= (a_l > min_shoulder) & (a_r > min_shoulder)  # NaN (outside the stack): False
     with np.errstate(divide="ignore", invalid="ignore"):
         mu = 0.5 * (t_l + t_r) - sigma_frames ** 2 * np.log(a_l / a_r) / (t_r - t_l)
-    mu = np.where(ok, np.clip(mu, lo - 0.5, hi + 0.5), 0.5 * (lo + hi))
+    mu = np.where(ok, np.clip(mu, lo - 0.5, hi + 0.5), np.nan)
     offset[hit] = mu
     plateau[hit] = np.stack([lo, hi], axis=1)
     return hit, offset, plateau

@@ -199,7 +199,8 @@ class StackReader:
             raise InputError(f"{where}: {img.dtype} pixels, but the stack's first frame has "
                              f"{self.dtype}; every frame of a stack must have one pixel type "
                              f"(one bit depth)")
-        if self.max_value is not None and img.size and int(img.max()) > self.max_value:
+        if (self.max_value is not None and img.dtype.kind in "ui" and img.size
+                and int(img.max()) > self.max_value):
             raise InputError(f"{where}: a pixel of {int(img.max())}, above the capture's bit "
                              f"depth (at most {self.max_value}); check cameras.*.bit_depth "
                              f"in capture.yaml")

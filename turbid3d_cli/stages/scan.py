@@ -150,7 +150,8 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     if wrap:  # back to the real frames' numbering
         pk.position[...] -= wrap
         pk.frame[pk.frame >= 0] -= wrap
-    info["saturated"] = _saturated(pk, reader, design, nframes, cyclic)
+    info["saturated"] = _saturated(pk, reader, design, nframes, cyclic,
+                                   gaussian_widths=interpolator == "gaussian", noise_dn=noise)
     info["saturated_peaks"] = (int(info["saturated"].sum()) if info["saturated"] is not None
                                else None)
     return pk, info
@@ -159,13 +160,16 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
 SATURATION_WARN = 0.01  # warn when more than this fraction of a camera's peaks is clipped
 
 
-def _saturated(pk, reader, design, nframes, cyclic):
+def _saturated(pk, reader, design, nframes, cyclic, *, gaussian_widths=True,
+               noise_dn=float("nan")):
     """Clipped peaks: (K, H, W) bool, or None where the stack is not memory-mapped or its
     bit depth unknown (their raw samples would need a second pass). Their positions are
-    re-estimated from the unclipped shoulders (`core.peaks.refine_saturated`, with the
-    median width of this camera's unclipped peaks as the pulse's sigma), and a second
-    peak on the same plateau (a long plateau can hold two local maxima, each about a
-    frame off) is dropped."""
+    re-estimated from the unclipped shoulders (`core.peaks.refine_saturated`: the pulse's
+    sigma is the median width of this camera's unclipped peaks if those are Gaussian
+    sigmas, else the design's; each shoulder must stand 3 noise sigmas above the
+    background; where one cannot be used, at the stack's ends or in the noise, the
+    reading stays), and a second peak on the same plateau (a long plateau can hold two
+    local maxima, each about a frame off) is dropped."""
     level = getattr(reader, "max_value", None)
     if level is None or not reader.memory_mapped:
         return None
@@ -178,15 +182,19 @@ def _saturated(pk, reader, design, nframes, cyclic):
         return out
     kk, ys, xs, f = kk[sat], ys[sat], xs[sat], f[sat]
     t = f[:, None] + np.arange(-SATURATION_REACH, SATURATION_REACH + 1)
+    inside = np.ones(t.shape, bool) if cyclic else (t >= 0) & (t < nframes)
     t = t % nframes if cyclic else np.clip(t, 0, nframes - 1)
-    window = cube[t, ys[:, None], xs[:, None]]
+    window = np.where(inside, cube[t, ys[:, None], xs[:, None]], np.nan)  # NaN: no sample
     out[kk, ys, xs] = True
     widths = pk.width[np.isfinite(pk.width) & ~out]
-    sigma = float(np.median(widths)) if widths.size > 100 else design.sigma_frames
-    _, offset, plateau = refine_saturated(window, sigma, level)
-    pk.position[kk, ys, xs] = (f + offset).astype(pk.position.dtype)
+    sigma = (float(np.median(widths)) if gaussian_widths and widths.size > 100
+             else design.sigma_frames)
+    floor = 3.0 * (noise_dn if np.isfinite(noise_dn) else 1.0)
+    _, offset, plateau = refine_saturated(window, sigma, level, min_shoulder=floor)
+    use = np.isfinite(offset)
+    pk.position[kk[use], ys[use], xs[use]] = (f[use] + offset[use]).astype(pk.position.dtype)
     # one plateau, one peak: the later (weaker) candidates on a plateau already taken go
-    first = f + plateau[:, 0]
+    first = (f + plateau[:, 0]) % nframes if cyclic else f + plateau[:, 0]
     order = np.lexsort((kk, first, xs, ys))
     key = np.stack([ys, xs, first], axis=1)[order]
     dup = np.zeros(len(order), bool)
