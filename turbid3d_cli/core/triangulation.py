@@ -251,7 +251,9 @@ def _triangulate(origin, rays, columns, spacing, nlines, Rp, tp, pK, pdist, pw, 
                         s2, res2, v2 = _solve_bracketed(ocx, ocy, ocz, dx, dy, dz, u, pfx,
                                                         pskew, pcx, pfy, pcy, k1, k2, p1, p2,
                                                         k3, s_near, s_far, tol)
-                        if s2 == s2 and not (res2 >= res):  # the better of the two
+                        # the better of the two, and only a converged root (a sign
+                        # change across a jump would bisect to the jump, not a root)
+                        if s2 == s2 and res2 < 1e3 * tol and not (res2 >= res):
                             s, res, v = s2, res2, v2
                     if not (s == s):
                         continue
