@@ -414,6 +414,10 @@ def test_process_runs_a_batch_and_skips_a_bad_capture(demo, tmp_path):
             assert int(row["cam1_untrusted"]) == int((a["cam1/trust"] >= 2).sum())
         assert row["capture"] == str(cap) and row["output"] == str(out / cap.name)
         assert (out / cap.name / "crosscheck_trusted.ply").is_file()
+        with read_artifact(out / cap.name / "peaks.h5", "peaks") as p:
+            clipped = int(p["cam1/saturated"].sum())
+        assert int(row["cam1_clipped_peaks"]) == clipped
+    assert int(rows[0]["cam1_clipped_peaks"]) > 0  # the demo's bright rods in clear water
 
 
 def test_process_each_and_verbose_batches(demo, tmp_path):

@@ -52,7 +52,12 @@ def echo_summary(summary):
     for cam, s in summary.items():
         click.echo(f"{cam}: {s['peaks_found']} peaks in {s['pixels_with_peaks']} pixels "
                    f"(noise {s['noise_dn']:.2f} DN, threshold {s['threshold_dn']:.1f} DN, "
-                   f"{s['frames_per_second']:.0f} frames/s{_gated(s)})")
+                   f"{s['frames_per_second']:.0f} frames/s{_gated(s)}{_clipped(s)})")
+
+
+def _clipped(s):
+    n = s.get("saturated_peaks")
+    return f", {n} clipped" if n else ""
 
 
 def _gated(s):

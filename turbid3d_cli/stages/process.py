@@ -35,8 +35,8 @@ OUTPUTS = ("peaks.h5", "points.h5") + tuple(
 #: the batch's one-row-per-capture summary in OUTDIR (rewritten after every capture)
 SUMMARY = "process_summary.csv"
 SUMMARY_FIELDS = ("capture", "output", "status", "error", "cam1_noise_dn", "cam1_peaks",
-                  "cam1_trusted1", "cam1_untrusted", "cam1_trusted1_confirmed_pct",
-                  "seconds")
+                  "cam1_clipped_peaks", "cam1_trusted1", "cam1_untrusted",
+                  "cam1_trusted1_confirmed_pct", "seconds")
 
 
 def run(rig_path, capture_path, calibration_path, outdir,
@@ -111,7 +111,8 @@ def up_to_date(rig_path, capture_path, calibration_path, outdir,
                         return None  # gated with another calibration
                     summary["scan"] = {cam: {
                         "noise_dn": float(a.file[cam].attrs.get("noise_dn", float("nan"))),
-                        "peaks_found": int(a[f"{cam}/count"].sum())}
+                        "peaks_found": int(a[f"{cam}/count"].sum()),
+                        "saturated_peaks": a.file[cam].attrs.get("saturated_peaks", "")}
                         for cam in a.attrs["cameras"]}
                 if kind == "crosscheck":
                     got = prov.get("parameters", {})
@@ -176,9 +177,9 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
     into OUTDIR/<folder name> (`output_dirs`). A capture that fails with an expected
     error (bad input) is reported and skipped; the others still run. A bug stops the
     batch, naming the capture. OUTDIR/process_summary.csv gets one row per capture
-    (status, error, camera 1's noise, peaks, Trusted1 and Untrusted counts, how many of
-    its Trusted1 camera 2 confirms, seconds), rewritten after each, so an interrupted
-    batch still has one. `on_done(capture, outdir, summary or None, error or None)` is
+    (status, error, camera 1's noise, peaks, clipped peaks, Trusted1 and Untrusted
+    counts, how many of its Trusted1 camera 2 confirms, seconds), rewritten after each, so
+    an interrupted batch still has one. `on_done(capture, outdir, summary or None, error or None)` is
     called after each. With `resume`, a capture whose outputs are `up_to_date` is not
     processed again (its row says so). Returns the list of (capture, error) that
     failed."""
@@ -228,6 +229,7 @@ def _summary_row(cap, out, s, error):
         total = sum(seen.values())
         row.update(cam1_noise_dn=f"{s['scan']['cam1']['noise_dn']:.3f}",
                    cam1_peaks=s["scan"]["cam1"]["peaks_found"],
+                   cam1_clipped_peaks=s["scan"]["cam1"].get("saturated_peaks", ""),
                    cam1_trusted1=counts["Trusted1"],
                    cam1_untrusted=sum(v for k, v in counts.items()
                                       if k.startswith("Untrusted")),
