@@ -29,7 +29,7 @@ def atomic_path(final, suffix=None):
                                     dir=final.parent)
         os.close(fd)
         tmp = Path(name)
-        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes 0600; outputs should be shareable
+        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes 0600; outputs are shared
         yield tmp
         os.replace(tmp, final)
     except BaseException:

@@ -179,8 +179,8 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
     batch, naming the capture. OUTDIR/process_summary.csv gets one row per capture
     (status, error, camera 1's noise, peaks, clipped peaks, Trusted1 and Untrusted
     counts, how many of its Trusted1 camera 2 confirms, seconds), rewritten after each, so
-    an interrupted batch still has one. `on_done(capture, outdir, summary or None, error or None)` is
-    called after each. With `resume`, a capture whose outputs are `up_to_date` is not
+    an interrupted batch still has one. `on_done(capture, outdir, summary or None, error
+    or None)` is called after each. With `resume`, a capture whose outputs are `up_to_date` is not
     processed again (its row says so). Returns the list of (capture, error) that
     failed."""
     outs = output_dirs(capture_paths, outdir, each=each)

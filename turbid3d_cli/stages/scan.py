@@ -324,6 +324,7 @@ def _gate_windows(rig, capture, cameras, calibration_path, reporter, memo=None):
         raise InputError(f"{calibration_path}: the calibration has no projector; the depth "
                          f"gate of scan needs it (or scan without --calibration)")
     tri = rig.processing.triangulate
+    cal_sum = checksum_file(calibration_path)
     out = {}
     for cam in cameras:
         if cam not in cal.devices:
@@ -332,8 +333,8 @@ def _gate_windows(rig, capture, cameras, calibration_path, reporter, memo=None):
         with capture.open(cam) as reader:
             check_image_size(capture.folder, cam, "frames", reader.frame_shape, cal,
                              calibration_path)
-        key = ("gate", checksum_file(calibration_path), cam, json.dumps(seq.to_dict()),
-               tri.depth_min_mm, tri.depth_max_mm)
+        key = ("gate", cal_sum, cam, json.dumps(seq.to_dict()), tri.depth_min_mm,
+               tri.depth_max_mm)
         out[cam] = memo_get(memo, key, lambda: gate_windows(cal, cam, seq, tri))
     return out
 

@@ -46,14 +46,14 @@ def _check_gate(peaks_path, pattrs, tri):
                          f"rescan with this rig (or without --calibration)")
 
 
-def _check_windows(peaks_path, pk, cam, cal, calibration_path, seq, tri, reporter):
+def _check_windows(peaks_path, pk, cam, cal, calibration_path, cal_sum, seq, tri, reporter):
     """Peaks scanned inside a depth gate: warn if this calibration needs frames the scan
     did not search (it was gated with another one), as points may then be missing near
     the gate's limits. The scan's windows carry a margin, so a small change passes; the
     very calibration the scan was gated with (same checksum) needs no check."""
     if f"{cam}/gate_windows" not in pk:
         return
-    if pk.attrs.get(GATE_CALIBRATION_ATTR) == checksum_file(calibration_path):
+    if pk.attrs.get(GATE_CALIBRATION_ATTR) == cal_sum:
         return  # its windows, margin 0, lie inside the scan's (`_check_gate`: gate too)
     have = pk[f"{cam}/gate_windows"]
     need = gate_windows(cal, cam, seq, tri, margin=0)
@@ -100,6 +100,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
     tri = rig.processing.triangulate
+    cal_sum = checksum_file(calibration_path)  # the gate's and the rays' key
     if cal.projector is None:
         raise InputError(f"{calibration_path}: the calibration has no projector; "
                          f"triangulation needs the projector as an inverse camera")
@@ -131,9 +132,10 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                 columns = pk[f"{cam}/column"]
                 check_image_size(peaks_path, cam, "peaks", columns.shape, cal,
                                  calibration_path)
-                _check_windows(peaks_path, pk, cam, cal, calibration_path, seq, tri, reporter)
+                _check_windows(peaks_path, pk, cam, cal, calibration_path, cal_sum, seq, tri,
+                               reporter)
                 t0 = time.perf_counter()
-                origin, rays = memo_get(memo, ("rays", checksum_file(calibration_path), cam),
+                origin, rays = memo_get(memo, ("rays", cal_sum, cam),
                                         lambda: camera_rays(cal, cam))
                 t1 = time.perf_counter()
                 out = triangulate_columns(origin, rays, columns, cal.projector,
