@@ -67,6 +67,21 @@ def test_missing_rig_file_is_a_usage_error(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("args, says", [
+    (["scan", "{tmp}/nope.yaml", "{tmp}"], "'RIG': File '{tmp}/nope.yaml' does not exist"),
+    (["scan"], "Missing argument 'RIG'"),
+    (["scan", "--peaks", "9", str(DEMO_RIG), "{tmp}"], "'--peaks': 9 is not in the range"),
+])
+def test_a_subcommands_usage_error_is_one_line_naming_its_help(tmp_path, args, says):
+    result = run(*(a.format(tmp=tmp_path) for a in args))
+    assert result.exit_code == 2 and result.stdout == ""
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("turbid3d: error: ")
+    assert says.format(tmp=tmp_path) in lines[0]
+    assert lines[0].endswith("; see 'turbid3d scan --help'")
+
+
 def test_quiet_silences_progress_on_stderr(tmp_path):
     args = ["patterns", str(DEMO_RIG), "--sequence", "graycode"]
     loud = run(*args, "-o", str(tmp_path / "loud"))

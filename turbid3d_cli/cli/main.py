@@ -43,7 +43,8 @@ _SYSTEM_ERRORS = {
 
 
 class _Group(click.Group):
-    """Lazy subcommands; expected failures become one line and exit status 2."""
+    """Lazy subcommands; expected failures (bad input, and a subcommand's usage errors: a
+    missing file, an option out of range) become one line and exit status 2."""
 
     def list_commands(self, ctx):
         return list(COMMANDS)
@@ -61,6 +62,12 @@ class _Group(click.Group):
             if ctx.obj and ctx.obj.get("verbose"):
                 raise
             raise _Failure(str(exc), exc.exit_code) from None
+        except click.UsageError as exc:  # a missing or bad argument: one line, with the way on
+            if ctx.obj and ctx.obj.get("verbose"):
+                raise
+            where = exc.ctx.command_path if exc.ctx is not None else ctx.command_path
+            raise _Failure(f"{exc.format_message().rstrip('.')}; see '{where} --help'",
+                           exc.exit_code) from None
         except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
         except KeyboardInterrupt:
