@@ -508,7 +508,9 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                 m0 = max(0, m - rows_half)
                 m1 = min(h - 1, m + rows_half)
                 inv = np.float32(1.0 / (cnt * (m1 - m0 + 1))) if cnt > 0 else np.float32(0)
-                # plain indexing throughout: an array view costs two atomic refcounts
+                # plain indexing throughout: an array view costs two atomic refcounts; the
+                # ring sum is cast back to int32 (numba widens int32 arithmetic to int64,
+                # which halves the vector lanes: the cast lets LLVM keep it in int32)
                 if interior:
                     for c in range(nch):
                         if p < twin[band, c, 0] or p >= twin[band, c, 1]:
@@ -518,18 +520,18 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                         if n0 + CHUNK <= w:  # fixed trip count: vectorised with the flag
                             for j in range(CHUNK):
                                 n = n0 + j
-                                s = acc_all[m, n] + (
+                                s = np.int32(acc_all[m, n] + (
                                     (np.int32(buf[ia, m, n]) - np.int32(buf[ib, m, n]))
-                                    - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n])))
+                                    - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n]))))
                                 acc_all[m, n] = s
                                 v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
                                 uring[sl, m, n] = v
                                 k |= np.int32(v > threshold)
                         else:
                             for n in range(n0, w):
-                                s = acc_all[m, n] + (
+                                s = np.int32(acc_all[m, n] + (
                                     (np.int32(buf[ia, m, n]) - np.int32(buf[ib, m, n]))
-                                    - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n])))
+                                    - (np.int32(buf[ic, m, n]) - np.int32(buf[id_, m, n]))))
                                 acc_all[m, n] = s
                                 v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
                                 uring[sl, m, n] = v
