@@ -5,10 +5,11 @@ takes their positions from the unclipped shoulders, with the pulse's Gaussian si
 
 import numpy as np
 import pytest
+import tifffile
 
 from turbid3d_cli.core.highpass import design_highpass
 from turbid3d_cli.core.peaks import SATURATION_REACH, refine_saturated
-from turbid3d_cli.io.stacks import StackReader, write_stack
+from turbid3d_cli.io.stacks import StackReader, write_folder, write_stack
 from turbid3d_cli.stages.scan import scan_camera
 
 LEVEL = 4095
@@ -72,6 +73,59 @@ def test_scan_flags_clipped_peaks_and_places_them_from_the_shoulders(tmp_path, a
     assert raw_info["saturated"] is None
     raw_err = np.nanmax(np.abs(raw_pk.position[0] - mu[None, :]))
     assert raw_err > 0.1 and raw_err > 8 * np.abs(err).max()
+
+
+@pytest.mark.parametrize("kind", ["png folder", "compressed tiff"])
+def test_decoded_stacks_flag_and_place_clipped_peaks_too(tmp_path, kind):
+    """A PNG folder or a compressed TIFF is decoded, not mapped: the pixels that clip are
+    noted while scanning and their samples read in a second pass, so the clipped peaks are
+    flagged and placed from the shoulders as from a mapped TIFF; rows that never clip
+    are left as they were, and a stack that never clips needs no second pass."""
+    design = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)
+    n, h, w = 80, 6, 40
+    mu = 20.0 + np.arange(w) * 1.0 + np.linspace(0.0, 0.9, w)
+    t = np.arange(n)[:, None, None]
+    amp = np.full((1, h, 1), 12000.0)
+    amp[:, :2] = 2000.0  # two rows stay below the clipping level
+    cube = 60.0 + amp * np.exp(-0.5 * ((t - mu[None, None, :]) / design.sigma_frames) ** 2)
+    cube = np.minimum(np.rint(cube), LEVEL).astype(np.uint16)
+    if kind == "png folder":
+        path = tmp_path / "cam1"
+        write_folder(path, iter(cube), count=n, height=h, width=w)
+    else:
+        path = tmp_path / "cam1.tif"
+        tifffile.imwrite(path, cube, compression="zlib")
+    with StackReader(path, max_value=LEVEL) as reader:
+        assert not reader.memory_mapped
+        pk, info = scan_camera(reader, design, nframes=n, peaks=2, threshold=100.0,
+                               threshold_sigma=6.0, interpolator="gaussian")
+    sat = info["saturated"]
+    assert sat is not None and info["saturated_peaks"] == (h - 2) * w
+    assert sat[0, 2:].all() and not sat[0, :2].any() and not sat[1:].any()
+    assert np.abs(pk.position[0] - mu[None, :]).max() < 0.02
+    assert (pk.frame[1] < 0).all()
+
+    reads = []
+
+    class Counting(StackReader):
+        def batch(self, start, stop, **kw):
+            reads.append(stop - start)
+            return super().batch(start, stop, **kw)
+
+    def frames_read(folder, max_value):
+        reads.clear()
+        with Counting(folder, max_value=max_value) as reader:
+            _, info = scan_camera(reader, design, nframes=n, peaks=2, threshold=100.0,
+                                  threshold_sigma=6.0, interpolator="gaussian")
+        return sum(reads), info["saturated_peaks"]
+
+    dim = np.minimum(cube, 3000).astype(np.uint16)  # never reaches the level
+    write_folder(tmp_path / "dim", iter(dim), count=n, height=h, width=w)
+    write_folder(tmp_path / "bright", iter(cube), count=n, height=h, width=w)
+    plain, _ = frames_read(tmp_path / "dim", None)  # the scan's own reading
+    assert frames_read(tmp_path / "dim", LEVEL) == (plain, 0)  # no second pass
+    bright, clipped = frames_read(tmp_path / "bright", LEVEL)
+    assert clipped == (h - 2) * w and bright > plain  # the second pass
 
 
 def test_two_peaks_on_one_plateau_become_one(tmp_path):

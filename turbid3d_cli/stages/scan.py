@@ -135,9 +135,17 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     else:
         batch = max(design.span, BLOCK_BYTES // max(frame_bytes, 1))
     plan = block_plan(total, design, batch)
+    # a decoded stack (PNG folder, compressed TIFF) cannot be read again cheaply: note the
+    # pixels that reach the clipping level on the way (~1 ms a frame against the decoding)
+    level = getattr(reader, "max_value", None)
+    clip = (np.zeros(reader.frame_shape, bool) if level is not None and not mapped
+            else None)
     t0 = time.perf_counter()
     for lo, hi in reporter.progress(plan, length=len(plan), label=label):
-        scanner.feed(_frames(reader, lo - wrap, hi - wrap, nframes, mapped), lo)
+        block = _frames(reader, lo - wrap, hi - wrap, nframes, mapped)
+        if clip is not None:
+            np.logical_or(clip, (block >= level).any(axis=0), out=clip)
+        scanner.feed(block, lo)
     seconds = time.perf_counter() - t0
     info = {"noise_dn": noise, "threshold_dn": thr,
             "threshold_rule": (f"auto: {threshold_sigma} x measured noise"
@@ -150,7 +158,7 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     if wrap:  # back to the real frames' numbering
         pk.position[...] -= wrap
         pk.frame[pk.frame >= 0] -= wrap
-    info["saturated"] = _saturated(pk, reader, design, nframes, cyclic,
+    info["saturated"] = _saturated(pk, reader, design, nframes, cyclic, clip_map=clip,
                                    gaussian_widths=interpolator == "gaussian", noise_dn=noise)
     info["saturated_peaks"] = (int(info["saturated"].sum()) if info["saturated"] is not None
                                else None)
@@ -160,31 +168,48 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
 SATURATION_WARN = 0.01  # warn when more than this fraction of a camera's peaks is clipped
 
 
-def _saturated(pk, reader, design, nframes, cyclic, *, gaussian_widths=True,
+def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_widths=True,
                noise_dn=float("nan")):
-    """Clipped peaks: (K, H, W) bool, or None where the stack is not memory-mapped or its
-    bit depth unknown (their raw samples would need a second pass). Their positions are
-    re-estimated from the unclipped shoulders (`core.peaks.refine_saturated`: the pulse's
-    sigma is the median width of this camera's unclipped peaks if those are Gaussian
-    sigmas, else the design's; each shoulder must stand 3 noise sigmas above the
+    """Clipped peaks: (K, H, W) bool, or None where the bit depth is unknown (or a decoded
+    stack comes without `clip_map`, the pixels that reached the clipping level). Their
+    positions are re-estimated from the unclipped shoulders (`core.peaks.refine_saturated`:
+    the pulse's sigma is the median width of this camera's unclipped peaks if those are
+    Gaussian sigmas, else the design's; each shoulder must stand 3 noise sigmas above the
     background; where one cannot be used, at the stack's ends or in the noise, the
     reading stays), and a second peak on the same plateau (a long plateau can hold two
-    local maxima, each about a frame off) is dropped."""
+    local maxima, each about a frame off) is dropped. A memory-mapped stack is read where
+    needed; a decoded one is decoded once more, only if a pixel clipped, and only the
+    samples around the peaks of such pixels are kept."""
     level = getattr(reader, "max_value", None)
-    if level is None or not reader.memory_mapped:
+    mapped = reader.memory_mapped
+    if level is None or (clip_map is None and not mapped):
         return None
-    cube = reader.batch(0, len(reader))  # a view of the mapped file
     kk, ys, xs = np.nonzero(pk.frame >= 0)
-    f = pk.frame[kk, ys, xs]
-    sat = cube[f % nframes, ys, xs] >= level
     out = np.zeros(pk.frame.shape, bool)
-    if not sat.any():
-        return out
-    kk, ys, xs, f = kk[sat], ys[sat], xs[sat], f[sat]
+    if not mapped:
+        at = clip_map[ys, xs]
+        kk, ys, xs = kk[at], ys[at], xs[at]
+        if not kk.size:
+            return out
+    f = pk.frame[kk, ys, xs]
     t = f[:, None] + np.arange(-SATURATION_REACH, SATURATION_REACH + 1)
     inside = np.ones(t.shape, bool) if cyclic else (t >= 0) & (t < nframes)
     t = t % nframes if cyclic else np.clip(t, 0, nframes - 1)
-    window = np.where(inside, cube[t, ys[:, None], xs[:, None]], np.nan)  # NaN: no sample
+    if mapped:
+        cube = reader.batch(0, len(reader))  # a view of the mapped file
+        sat = cube[f % nframes, ys, xs] >= level  # the centre first: most peaks are not
+        if not sat.any():
+            return out
+        kk, ys, xs, f, t, inside = kk[sat], ys[sat], xs[sat], f[sat], t[sat], inside[sat]
+        window = cube[t, ys[:, None], xs[:, None]]
+    else:
+        window = _gather(reader, t, ys, xs)
+    window = np.where(inside, window, np.nan)  # NaN: no sample
+    if not mapped:
+        sat = window[:, SATURATION_REACH] >= level
+        if not sat.any():
+            return out
+        kk, ys, xs, f, window = kk[sat], ys[sat], xs[sat], f[sat], window[sat]
     out[kk, ys, xs] = True
     widths = pk.width[np.isfinite(pk.width) & ~out]
     sigma = (float(np.median(widths)) if gaussian_widths and widths.size > 100
@@ -208,6 +233,23 @@ def _saturated(pk, reader, design, nframes, cyclic, *, gaussian_widths=True,
         out[d] = False
         _compact(pk, out)
     return out
+
+
+def _gather(reader, t, ys, xs, batch=64):
+    """raw[i, j] = frame t[i, j] at pixel (ys[i], xs[i]), reading the stack once in order
+    (for a decoded stack: only its batches that hold a wanted frame)."""
+    flat = t.ravel()
+    order = np.argsort(flat, kind="stable")
+    frames = flat[order]
+    pix = order // t.shape[1]
+    raw = np.empty(flat.shape, np.float64)
+    for lo in range(int(frames[0]) // batch * batch, int(frames[-1]) + 1, batch):
+        a, b = np.searchsorted(frames, [lo, lo + batch])
+        if a == b:
+            continue
+        block = reader.batch(lo, min(lo + batch, len(reader)))
+        raw[order[a:b]] = block[frames[a:b] - lo, ys[pix[a:b]], xs[pix[a:b]]]
+    return raw.reshape(t.shape)
 
 
 def _compact(pk, flag):
