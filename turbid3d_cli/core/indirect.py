@@ -55,6 +55,8 @@ import math
 import cv2
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba.extending import intrinsic
 
 #: minimum separation of a split Gaussian beam's two centroids, in beam sigmas
 SPLIT_BEAM_SEPARATION_SIGMA = 2.0 * math.sqrt(2.0 / math.pi)
@@ -71,112 +73,296 @@ def row_tolerance(projector_row, *, floor=0.5):
     """tol_v (projector rows): the median projector-row step between vertically adjacent
     camera pixels' strongest candidates (at least `floor`)."""
     v = np.asarray(projector_row)
-    v0 = (v[..., 0] if v.ndim == 3 else v).astype(np.float32)
-    step = np.abs(np.diff(v0, axis=0))
-    step = step[np.isfinite(step) & (step < 10.0)]  # a depth jump is not a row step
-    return max(floor, float(np.median(step))) if step.size else floor
+    v0 = v[..., 0] if v.ndim == 3 else v
+    if v0.ndim == 2 and v0.dtype in (np.float32, np.float64):
+        step = np.empty(max(v0.shape[0] - 1, 0) * v0.shape[1], np.float32)
+        step = step[:_row_steps(v0, step)]
+    else:
+        step = np.abs(np.diff(v0.astype(np.float32), axis=0))
+        step = step[np.isfinite(step) & (step < 10.0)]  # a depth jump is not a row step
+    return max(floor, float(_median(step))) if step.size else floor
+
+
+def _median(a):
+    """np.median of a 1-d array without NaN, with one partition instead of its three."""
+    half = a.size // 2
+    part = np.partition(a, half)
+    middle = part[half:half + 1] if a.size % 2 else np.array([part[:half].max(), part[half]])
+    return np.mean(middle, axis=0)
 
 
 @nb.njit(cache=True)
-def _buckets(u, v, u0, v0, cw, ch, nu, nv):
-    """Counting sort of the candidates into (row, column) cells of the projector grid:
-    CSR `start` over cells, the candidates' fields packed in cell order (the search reads
-    them contiguously) and each cell's largest amplitude (the search skips a neighbourhood
-    that cannot hold a 'ratio' times stronger candidate without reading its entries)."""
-    h, w, k = u.shape
-    ncell = nv * nu
-    cell = np.full(h * w * k, -1, np.int32)
-    count = np.zeros(ncell + 1, np.int64)
-    for m in range(h):
+def _row_steps(v0, step):
+    """Into `step`, the finite projector-row steps |v0[m + 1] - v0[m]| (in float32) under 10
+    (a depth jump is not a row step), in row order; returns their number."""
+    h, w = v0.shape
+    count = 0
+    for m in range(h - 1):
         for n in range(w):
-            for i in range(k):
-                uu = u[m, n, i]
-                vv = v[m, n, i]
-                if not (uu == uu and vv == vv):
-                    continue
-                iu = int(math.floor((uu - u0) / cw))
-                iv = int(math.floor((vv - v0) / ch))
-                if iu < 0 or iu >= nu or iv < 0 or iv >= nv:
-                    continue
-                c = iv * nu + iu
-                cell[(m * w + n) * k + i] = c
-                count[c + 1] += 1
-    for c in range(ncell):
-        count[c + 1] += count[c]
-    return cell, count
+            s = abs(np.float32(v0[m + 1, n]) - np.float32(v0[m, n]))
+            if s < 10.0:  # neither NaN nor inf
+                step[count] = s
+                count += 1
+    return count
+
+
+@intrinsic
+def _bits(typingctx, x):
+    """The bits of a float32, as an int64: for x >= 0 they order as the values do."""
+    def codegen(context, builder, signature, args):
+        return builder.zext(builder.bitcast(args[0], ir.IntType(32)), ir.IntType(64))
+    return nb.types.int64(nb.types.float32), codegen
+
+
+#: no candidate, in the searches' (|u_A - u_B| bits, position) keys
+_NONE = np.iinfo(np.int64).max
 
 
 @nb.njit(cache=True)
-def _pack(u, v, amp, cell, start):
-    h, w, k = u.shape
-    total = start[-1]
-    fill = start[:-1].copy()
-    pu = np.empty(total, np.float32)
-    pv = np.empty(total, np.float32)
-    pa = np.empty(total, np.float32)
-    pj = np.empty(total, np.int32)  # flat index (m * w + n) * k + i: m, n follow from it
-    cmax = np.zeros(start.shape[0] - 1, np.float32)
-    for m in range(h):
-        for n in range(w):
-            for i in range(k):
-                j = (m * w + n) * k + i
-                c = cell[j]
-                if c < 0:
-                    continue
-                q = fill[c]
-                fill[c] += 1
-                pu[q], pv[q], pa[q], pj[q] = u[m, n, i], v[m, n, i], amp[m, n, i], j
-                if amp[m, n, i] > cmax[c]:
-                    cmax[c] = amp[m, n, i]
-    return pu, pv, pa, pj, cmax
+def _at_least(x):
+    """The smallest float32 >= the float64 `x`: a float32 y >= x exactly when y >= it."""
+    y = np.float32(x)
+    return np.nextafter(y, np.float32(np.inf)) if y < x else y
+
+
+def _at_most(x):
+    """The largest float32 <= `x`: a float32 y <= x exactly when y <= it."""
+    y = np.float32(x)
+    return np.nextafter(y, np.float32(-np.inf)) if float(y) > x else y
+
+
+@nb.njit(cache=True)
+def _cell(uu, vv, u0, v0, cw, ch, nu, nv):
+    """The grid cell of (uu, vv), -1 for NaN or outside the grid."""
+    if not (uu == uu and vv == vv):
+        return -1
+    iu = int(math.floor((uu - u0) / cw))
+    iv = int(math.floor((vv - v0) / ch))
+    if iu < 0 or iu >= nu or iv < 0 or iv >= nv:
+        return -1
+    return iv * nu + iu
+
+
+@nb.njit(cache=True)
+def _column(uu, u0, cw, nu):
+    """The column cell of a finite `uu`, -1 for a non-finite one or outside the grid."""
+    if not math.isfinite(uu):
+        return -1
+    iu = int(math.floor((uu - u0) / cw))
+    return iu if 0 <= iu < nu else -1
 
 
 @nb.njit(cache=True, parallel=True)
-def _search(u, v, amp, todo, cell, start, pu, pv, pa, pj, cmax, nu, du, dv, tol_u, tol_v,
-            min2, max2, ratio, out):
-    """For every candidate in `todo`: among the candidates in the cells around its own
-    (du columns, dv rows of the grid) the one closest in u that is `ratio` times
-    stronger, within tol_u and tol_v of it, and min2 < d^2 <= max2 camera px away."""
+def _count(u, v, amp, u0, v0, cw, ch, nu, nv, cell, fill, start):
+    """First half of a stable counting sort of the candidates into (row, column) cells of
+    the projector grid, in parallel over as many bands of camera rows as `fill` has rows:
+    each candidate's `cell`, the CSR `start` over cells and in `fill` each band's first
+    slot per cell, its entries of a cell following those of the band above (so the order
+    is the serial one). Returns the largest amplitude (at least 0)."""
+    h, w, k = u.shape
+    nband, ncell = fill.shape
+    band_max = np.zeros(nband, np.float32)
+    for b in nb.prange(nband):
+        fill[b] = 0
+        for m in range(b * h // nband, (b + 1) * h // nband):
+            for n in range(w):
+                for i in range(k):
+                    c = _cell(u[m, n, i], v[m, n, i], u0, v0, cw, ch, nu, nv)
+                    cell[m, n, i] = c
+                    if c >= 0:
+                        fill[b, c] += 1
+                        if amp[m, n, i] > band_max[b]:
+                            band_max[b] = amp[m, n, i]
+    # the prefix sum over cells, in parallel over blocks of cells
+    nblock = 64
+    block = np.zeros(nblock + 1, np.int64)
+    for bl in nb.prange(nblock):
+        total = 0
+        for c in range(bl * ncell // nblock, (bl + 1) * ncell // nblock):
+            for b in range(nband):
+                total += fill[b, c]
+        block[bl + 1] = total
+    for bl in range(nblock):
+        block[bl + 1] += block[bl]
+    for bl in nb.prange(nblock):
+        total = block[bl]
+        for c in range(bl * ncell // nblock, (bl + 1) * ncell // nblock):
+            start[c] = total
+            for b in range(nband):
+                count = fill[b, c]
+                fill[b, c] = total
+                total += count
+    start[ncell] = block[nblock]
+    return band_max.max()
+
+
+@nb.njit(cache=True, parallel=True)
+def _pack(cell, fill, pm, pn, pj):
+    """Second half: the candidates' flat indices (m * w + n) * k + i in cell order (a
+    search reads a row of cells as one run, and the candidates' fields through them), with
+    their camera row and column (no division in the search)."""
+    h, w, k = cell.shape
+    nband = fill.shape[0]
+    for b in nb.prange(nband):
+        for m in range(b * h // nband, (b + 1) * h // nband):
+            for n in range(w):
+                for i in range(k):
+                    c = cell[m, n, i]
+                    if c < 0:
+                        continue
+                    q = fill[b, c]
+                    fill[b, c] = q + 1
+                    pm[q], pn[q], pj[q] = m, n, (m * w + n) * k + i
+
+
+@nb.njit(cache=True, parallel=True)
+def _search(u, v, amp, strongest, cell, start, pm, pn, pj, nu, du, dv, tol_u, tol_v, min2,
+            ratio, out):
+    """For every candidate: among the candidates in the cells around its own (du columns,
+    dv rows of the grid) the one closest in u that is `ratio` times stronger, within tol_u
+    and tol_v (float32, `_at_most`) of it, and more than sqrt(min2) (an integer) camera px
+    away; of equals, the first in cell order. That is the least key (bits of |u_A - u_B|,
+    position): a minimum without branches, where a branch per test would be mispredicted
+    half the time."""
     h, w, k = u.shape
     nv = (start.shape[0] - 1) // nu
+    uf, vf, af = u.reshape(-1), v.reshape(-1), amp.reshape(-1)
     for m in nb.prange(h):
         for n in range(w):
             for i in range(k):
-                if not todo[m, n, i]:
+                need = ratio * amp[m, n, i]
+                if not need <= strongest:  # none is strong enough (or NaN)
                     continue
-                c = cell[(m * w + n) * k + i]
+                c = cell[m, n, i]
                 if c < 0:
                     continue
+                need = _at_least(need)
                 uu = u[m, n, i]
                 vv = v[m, n, i]
-                need = ratio * amp[m, n, i]
-                iv0 = c // nu
-                iu0 = c % nu
-                best = np.inf
-                for jv in range(max(0, iv0 - dv), min(nv, iv0 + dv + 1)):
-                    for ju in range(max(0, iu0 - du), min(nu, iu0 + du + 1)):
-                        cc = jv * nu + ju
-                        if cmax[cc] < need:
-                            continue
-                        for q in range(start[cc], start[cc + 1]):
-                            d_u = abs(pu[q] - uu)
-                            if not (pa[q] >= need and d_u <= tol_u and d_u < best
-                                    and abs(pv[q] - vv) <= tol_v):
-                                continue
-                            mq = pj[q] // (w * k)
-                            nq = (pj[q] // k) % w
-                            dd = (mq - m) ** 2 + (nq - n) ** 2
-                            if min2 < dd <= max2:
-                                best = d_u
-                                out[m, n, i] = pj[q]
+                lo, hi = max(0, c % nu - du), min(nu, c % nu + du + 1)
+                best = _NONE
+                for jv in range(max(0, c // nu - dv), min(nv, c // nu + dv + 1)):
+                    for q in range(np.uint64(start[jv * nu + lo]), np.uint64(start[jv * nu + hi])):
+                        j = np.uint64(pj[q])
+                        d_u = abs(uf[j] - uu)
+                        ok = ((af[j] >= need) & (d_u <= tol_u) & (abs(vf[j] - vv) <= tol_v)
+                              & ((pm[q] - m) ** 2 + (pn[q] - n) ** 2 > min2))
+                        best = min(best, (_bits(d_u) << 32) | np.int64(q) if ok else _NONE)
+                if best != _NONE:
+                    out[m, n, i] = pj[best & 0xFFFFFFFF]
+
+
+@nb.njit(cache=True, parallel=True)
+def _row_count(u, amp, u0, cw, nu, top):
+    """`_count` for cells of (camera row, projector column): each camera row's first slot
+    (and the total), since a camera row's candidates fill one row of cells. And in `top`
+    each pixel's largest amplitude as np.nan_to_num(np.fmax over k) has it: NaN is no
+    peak, 0 for none, +-inf clipped to the largest float32."""
+    h, w, k = u.shape
+    big = np.finfo(np.float32).max
+    offset = np.zeros(h + 1, np.int64)
+    for m in nb.prange(h):
+        count = 0
+        for n in range(w):
+            t = np.float32(np.nan)
+            for i in range(k):
+                if _column(u[m, n, i], u0, cw, nu) >= 0:
+                    count += 1
+                a = amp[m, n, i]
+                if not t >= a and a == a:
+                    t = a
+            top[m, n] = 0.0 if t != t else min(max(t, -big), big)
+        offset[m + 1] = count
+    for m in range(h):
+        offset[m + 1] += offset[m]
+    return offset
+
+
+@nb.njit(cache=True, parallel=True)
+def _row_pack(u, u0, cw, nu, offset, start, perm):
+    """`_pack` for those cells, each camera row sorted on its own (in parallel): the CSR
+    `start` and in `perm` each candidate's place n * k + i in its row (the search reads
+    its fields through it, within rows it has in cache)."""
+    h, w, k = u.shape
+    start[h * nu] = offset[h]
+    for m in nb.prange(h):
+        cell = np.empty(w * k, np.int32)
+        fill = np.zeros(nu, np.int32)
+        for n in range(w):
+            for i in range(k):
+                c = _column(u[m, n, i], u0, cw, nu)
+                cell[n * k + i] = c
+                if c >= 0:
+                    fill[c] += 1
+        q = offset[m]
+        for c in range(nu):
+            start[m * nu + c] = q
+            count = fill[c]
+            fill[c] = q
+            q += count
+        for p in range(w * k):
+            c = cell[p]
+            if c >= 0:
+                perm[fill[c]] = p
+                fill[c] += 1
+
+
+@nb.njit(cache=True, parallel=True)
+def _glow_search(u, amp, near, offset, start, perm, column, u0, cw, nu, du, reach, tol_u,
+                 max2, ratio, out):
+    """`_search` in the (camera row, projector column) cells of `_row_pack`, for the
+    candidates still unexplained with a `ratio` times stronger one within the square of
+    the reach (`near`, as a float32 product): the one closest in u within tol_u, and
+    0 < d^2 <= max2 (an integer) camera px away. `column`: the camera column of a place
+    in a row."""
+    h, w, k = u.shape
+    ratio32 = np.float32(ratio)
+    u2, amp2 = u.reshape(h, w * k), amp.reshape(h, w * k)
+    for m in nb.prange(h):
+        for n in range(w):
+            for i in range(k):
+                if not (near[m, n] >= ratio32 * amp[m, n, i] and out[m, n, i] < 0):
+                    continue
+                uu = u[m, n, i]
+                c = _column(uu, u0, cw, nu)
+                if c < 0:
+                    continue
+                need = _at_least(ratio * amp[m, n, i])
+                lo, hi = max(0, c - du), min(nu, c + du + 1)
+                best = _NONE
+                for jv in range(max(0, m - reach), min(h, m + reach + 1)):
+                    dm2 = (jv - m) ** 2
+                    if dm2 > max2:
+                        continue
+                    u_row, amp_row = u2[jv], amp2[jv]
+                    for q in range(np.uint64(start[jv * nu + lo]), np.uint64(start[jv * nu + hi])):
+                        p = np.uint64(perm[q])
+                        d_u = abs(u_row[p] - uu)
+                        dd = dm2 + (column[p] - n) ** 2
+                        ok = (amp_row[p] >= need) & (d_u <= tol_u) & (dd > 0) & (dd <= max2)
+                        best = min(best, (_bits(d_u) << 32) | np.int64(q) if ok else _NONE)
+                if best != _NONE:
+                    q = best & 0xFFFFFFFF
+                    row = np.searchsorted(offset, q, side="right") - 1
+                    out[m, n, i] = row * w * k + perm[q]
 
 
 def _span(a):
     """(min, max + 1) of the finite values, the low end at most 0; (0, 1) if none."""
-    finite = a[np.isfinite(a)]
-    if not finite.size:
-        return 0.0, 1.0
-    return min(float(finite.min()), 0.0), float(finite.max()) + 1.0
+    lo = np.fmin.reduce(a, axis=None) if a.size else np.nan  # fmin, fmax: NaN is no peak
+    hi = np.fmax.reduce(a, axis=None) if a.size else np.nan
+    if not (np.isfinite(lo) and np.isfinite(hi)):  # none, or an infinity to leave out
+        finite = a[np.isfinite(a)]
+        if not finite.size:
+            return 0.0, 1.0
+        lo, hi = finite.min(), finite.max()
+    return min(float(lo), 0.0), float(hi) + 1.0
+
+
+def _floor(x):
+    """floor(x) for a camera-px distance^2 bound x >= 0, capped far above any pixel's (and
+    for an infinite one): an integer d^2 is > x or <= x exactly when it is so for this."""
+    return min(math.floor(x), 2 ** 62) if math.isfinite(x) else 2 ** 62
 
 
 def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
@@ -213,7 +399,7 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
     # projector row may be a little outside), with a cell of margin on each side; cells
     # are at least half a column by one row, so its memory (~20 B a cell) stays that of
     # the projector's pixels, whatever the tolerances
-    lo_u, hi_u = _span(u)
+    span_u = lo_u, hi_u = _span(u)
     lo_v, hi_v = _span(v)
     if projector_size is not None:  # no wider than the projector (and a little margin)
         wp, hp = float(projector_size[0]), float(projector_size[1])
@@ -222,14 +408,24 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
     cw, ch = max(tol_u, 0.5), max(tol_v, 1.0)
     u0, v0 = lo_u - cw, lo_v - ch
     nu, nv = int((hi_u - u0) / cw) + 2, int((hi_v - v0) / ch) + 2
-    cell, start = _buckets(u, v, u0, v0, cw, ch, nu, nv)
-    packed = _pack(u, v, amp, cell, start)
+    # the large arrays are numpy's: it reuses memory and asks for huge pages, which
+    # saves most of the page faults on first touch that an allocation inside numba costs
+    nband = max(1, min(nb.get_num_threads(), 4, u.shape[0]))  # a count per cell each
+    cell = np.empty(u.shape, np.int32)
+    fill = np.empty((nband, nv * nu), np.int32)
+    start = np.empty(nv * nu + 1, np.int32)
+    strongest = _count(u, v, amp, u0, v0, cw, ch, nu, nv, cell, fill, start)
+    px = np.int16 if max(u.shape[:2]) < 2 ** 15 else np.int32
+    packed = [np.empty(start[-1], t) for t in (px, px, np.int32)]
+    _pack(cell, fill, *packed)
+    del fill
     out = np.full(u.shape, -1, np.int32)
-    _search(u, v, amp, np.ones(u.shape, np.bool_), cell, start, *packed, nu,
-            int(math.ceil(tol_u / cw)), int(math.ceil(tol_v / ch)), float(tol_u),
-            float(tol_v), float(min_px) ** 2, np.inf, float(ratio), out)
+    _search(u, v, amp, strongest, cell, start, *packed, nu, int(math.ceil(tol_u / cw)),
+            int(math.ceil(tol_v / ch)), _at_most(tol_u), _at_most(tol_v),
+            _floor(float(min_px) ** 2), float(ratio), out)
+    del cell, start, packed
     if glow_px > 0:
-        glow_of(u, amp, tol_u=tol_u, ratio=ratio, reach_px=glow_px, out=out)
+        _glow(u, amp, span_u, tol_u, ratio, glow_px, out)
     return out
 
 
@@ -244,30 +440,32 @@ def glow_of(u, amplitude, *, tol_u, ratio, reach_px, out):
     cross-check cannot reject it. A real surface beside a bright one is in another column
     one footprint per pixel away; what this also takes is the dark side (>= `ratio`
     contrast) of an edge along the line, within the reach."""
-    reach = int(math.ceil(reach_px))
-    amp = np.ascontiguousarray(amplitude, np.float32)
     u = np.ascontiguousarray(u, np.float32)
-    h, w, k = u.shape
-    # only a candidate with a `ratio` times stronger one within a square of the reach (a
-    # cheap dilation of each pixel's strongest) is searched
-    top = amp[..., 0]
-    for i in range(1, k):
-        top = np.fmax(top, amp[..., i])  # fmax: NaN is no peak
-    near = cv2.dilate(np.nan_to_num(top, nan=0.0), np.ones((2 * reach + 1,) * 2, np.uint8))
-    with np.errstate(invalid="ignore"):
-        search = (near[..., None] >= ratio * amp) & (out < 0)  # NaN amplitude: False
-    # candidates sorted into (camera row, projector column) cells: a candidate's search
-    # reads the cells of its column within the reach's rows, and skips a cell whose
-    # strongest candidate is not `ratio` times stronger
-    rows = np.broadcast_to(np.arange(h, dtype=np.float32)[:, None, None], u.shape)
-    rows = np.where(np.isfinite(u), rows, np.float32(np.nan))
-    lo_u, hi_u = _span(u)
-    cw = max(tol_u, 0.5)
-    u0 = lo_u - cw
-    nu = int((hi_u - u0) / cw) + 2
-    cell, start = _buckets(u, rows, u0, -0.5, cw, 1.0, nu, h + 1)
-    packed = _pack(u, rows, amp, cell, start)
-    _search(u, rows, amp, search, cell, start, *packed, nu, int(math.ceil(tol_u / cw)),
-            reach, float(tol_u), float(reach), 0.0, float(reach_px) ** 2, float(ratio), out)
-    return out
+    return _glow(u, np.ascontiguousarray(amplitude, np.float32), _span(u), tol_u, ratio,
+                 reach_px, out)
 
+
+def _glow(u, amp, span_u, tol_u, ratio, reach_px, out):
+    """`glow_of` for float32 `u`, `amp` and the `_span` of `u`."""
+    reach = int(math.ceil(reach_px))
+    h, w, k = u.shape
+    if not u.size:
+        return out
+    # only a candidate with a `ratio` times stronger one within a square of the reach (a
+    # cheap dilation of each pixel's strongest) is searched; candidates are sorted into
+    # (camera row, projector column) cells, and its search reads the cells of its column
+    # within the reach's rows
+    cw = max(tol_u, 0.5)
+    u0 = span_u[0] - cw
+    nu = int((span_u[1] - u0) / cw) + 2
+    top = np.empty((h, w), np.float32)
+    offset = _row_count(u, amp, u0, cw, nu, top)
+    near = cv2.dilate(top, np.ones((2 * reach + 1,) * 2, np.uint8))
+    start = np.empty(h * nu + 1, np.int32)
+    place = np.int16 if w * k < 2 ** 15 else np.int32
+    perm = np.empty(offset[-1], place)
+    _row_pack(u, u0, cw, nu, offset, start, perm)
+    _glow_search(u, amp, near, offset, start, perm, np.arange(w * k, dtype=place) // k, u0,
+                 cw, nu, int(math.ceil(tol_u / cw)), reach, _at_most(tol_u),
+                 _floor(float(reach_px) ** 2), float(ratio), out)
+    return out
