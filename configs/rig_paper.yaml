@@ -78,7 +78,7 @@ processing:
     indirect_ratio: 20.0            # indirect-light test (docs/pipeline.md): a candidate at the
                                     # projector pixel of one 20x brighter is glow; 0 turns it off
     indirect_min_px: 3.0            # camera px: nearer candidates of one projector pixel are one spot
-    indirect_glow_mrad: 7.5         # glow around a bright object: a 20x stronger candidate of the
+    indirect_glow_mrad: 15.0        # glow around a bright object: a 20x stronger candidate of the
                                     # same projector column this near (any row) explains it; 0 off
   crosscheck:
     t_mm: auto                      # Close/Far threshold (mm), or auto: t_sigma x the column floor

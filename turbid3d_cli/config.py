@@ -286,7 +286,7 @@ class TriangulateConfig:
     depth_max_mm: float
     indirect_ratio: float  # core.indirect: the explaining candidate's amplitude ratio; 0 off
     indirect_min_px: float  # core.indirect: camera pixels closer than this never explain
-    indirect_glow_mrad: float = 7.5  # core.indirect: the glow's reach in the image; 0 off
+    indirect_glow_mrad: float = 15.0  # core.indirect: the glow's reach in the image; 0 off
 
 
 @dataclass(frozen=True)
@@ -445,7 +445,7 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
                                 hi=1e6),
         indirect_min_px=r.number(tr, "indirect_min_px", "processing.triangulate", 3.0, lo=0,
                                  hi=1000),
-        indirect_glow_mrad=r.number(tr, "indirect_glow_mrad", "processing.triangulate", 7.5,
+        indirect_glow_mrad=r.number(tr, "indirect_glow_mrad", "processing.triangulate", 15.0,
                                     lo=0, hi=50),
     )
     if 0 < tri.indirect_ratio < 1:
