@@ -6,7 +6,8 @@
    ... and with the paper rig's depth gate (`scan --calibration`: each tile filtered and
    searched only in the frames that can triangulate inside 300-2000 mm);
 2. end to end from an uncompressed multi-page TIFF (written first, so it is in the page
-   cache), through the stage's own reader loop (noise estimate included).
+   cache), through the stage's own reader loop (noise estimate, refinement and the
+   clipped-peak check of the 12-bit stack included, as `scan` runs it).
 
 Other processes may share the machine: each figure is the best and the median of
 repeated runs, plus a CPU-time figure (2 x frames / CPU seconds of this process) that
@@ -195,13 +196,13 @@ def main():
         write_stack(path, iter(cube), count=n, height=h, width=w, bit_depth=12)
         del cube
         walls, cpus, anon, peaks_t = [], [], [], []
-        with StackReader(path) as reader:  # warm-up: loads the compiled code of the stage
+        with StackReader(path, max_value=4095) as reader:  # warm-up: loads the compiled code of the stage
             scan_camera(reader, design, nframes=n, peaks=a.peaks, threshold="auto",
                         threshold_sigma=6.0, interpolator="gaussian")
         base = _status("RssAnon")  # interpreter, numpy, numba runtime and compiled code
         for rep in range(a.reps):
             tracemalloc.start()
-            with RssSampler() as rss, StackReader(path) as reader:
+            with RssSampler() as rss, StackReader(path, max_value=4095) as reader:
                 t0, c0 = time.perf_counter(), time.process_time()
                 pk, info = scan_camera(reader, design, nframes=n, peaks=a.peaks,
                                        threshold="auto", threshold_sigma=6.0,

@@ -8,7 +8,7 @@ import pytest
 import tifffile
 
 from turbid3d_cli.core.highpass import design_highpass
-from turbid3d_cli.core.peaks import SATURATION_REACH, refine_saturated
+from turbid3d_cli.core.peaks import SATURATION_REACH, clipped_at, refine_saturated
 from turbid3d_cli.io.stacks import StackReader, write_folder, write_stack
 from turbid3d_cli.stages.scan import scan_camera
 
@@ -18,6 +18,20 @@ LEVEL = 4095
 def _pulse(mu, sigma, amplitude, background=60.0, n=2 * SATURATION_REACH + 1):
     t = np.arange(n) - n // 2
     return np.minimum(background + amplitude * np.exp(-0.5 * ((t - mu) / sigma) ** 2), LEVEL)
+
+
+def test_clipped_at_reads_each_peaks_own_sample():
+    """The compiled gather agrees with indexing the cube by hand: frame -1 is no peak, and a
+    frame past the end wraps (a cyclic sweep's numbering)."""
+    rng = np.random.default_rng(3)
+    cube = rng.integers(4090, 4096, (12, 5, 7)).astype(np.uint16)  # 4095: 1 in 6
+    frame = rng.integers(-1, 15, (2, 5, 7)).astype(np.int32)
+    got = clipped_at(cube, frame, LEVEL)
+    m, n = np.meshgrid(np.arange(5), np.arange(7), indexing="ij")
+    for k in range(2):
+        want = (frame[k] >= 0) & (cube[frame[k] % 12, m, n] >= LEVEL)
+        assert (got[k] == want).all()
+    assert got.any() and not got.all()
 
 
 @pytest.mark.parametrize("amplitude", [6000.0, 20000.0, 300000.0])

@@ -52,6 +52,32 @@ QUIET_QUANTILE = 0.1  # the share of pixels assumed unlit in a sample block, at 
 SATURATION_REACH = 6  # frames each side of a peak's sample read to find its plateau
 
 
+def clipped_at(cube, frame, level):
+    """(K, H, W) bool: the raw sample of each peak's frame (`frame` (K, H, W), -1: none;
+    taken modulo the cube's length, for a cyclic sweep) is at or above `level`. A compiled
+    gather, row by row: numpy's fancy indexing of millions of peaks into a memory-mapped
+    stack costs several times as long."""
+    frame = np.ascontiguousarray(frame, np.int32)
+    if frame.ndim != 3 or frame.shape[1:] != cube.shape[1:]:
+        raise ValueError(f"`frame` must be (K, {cube.shape[1]}, {cube.shape[2]}), got "
+                         f"{frame.shape}")
+    out = np.zeros(frame.shape, np.bool_)
+    _clipped_at(cube, frame, cube.dtype.type(min(int(level), np.iinfo(cube.dtype).max)), out)
+    return out
+
+
+@nb.njit(cache=True, parallel=True)
+def _clipped_at(cube, frame, level, out):
+    n = cube.shape[0]
+    k_n, h, w = frame.shape
+    for m in nb.prange(h):
+        for k in range(k_n):
+            for j in range(w):
+                f = frame[k, m, j]
+                if f >= 0:
+                    out[k, m, j] = cube[f % n, m, j] >= level
+
+
 def refine_saturated(raw, sigma_frames, level, *, min_shoulder=0.0):
     """Sub-frame peak positions from the unclipped shoulders of saturated peaks.
 

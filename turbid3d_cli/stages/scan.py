@@ -39,7 +39,7 @@ import numpy as np
 from ..config import RigConfig, load_rig
 from ..core.highpass import design_highpass
 from ..core.peaks import (NOISE_BANDS, NOISE_ROWS, SATURATION_REACH, TILE, PeakScanner,
-                          block_plan, estimate_noise, refine_saturated)
+                          block_plan, clipped_at, estimate_noise, refine_saturated)
 from ..core.triangulation import WINDOW_MARGIN, frame_windows
 from ..errors import InputError
 from ..io.calibration import read_calibration
@@ -184,28 +184,22 @@ def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_w
     mapped = reader.memory_mapped
     if level is None or (clip_map is None and not mapped):
         return None
-    kk, ys, xs = np.nonzero(pk.frame >= 0)
     out = np.zeros(pk.frame.shape, bool)
-    if not mapped:
-        at = clip_map[ys, xs]
-        kk, ys, xs = kk[at], ys[at], xs[at]
-        if not kk.size:
-            return out
+    if mapped:  # the peak's own sample first: most are not clipped
+        cube = reader.batch(0, len(reader))  # a view of the mapped file
+        sat = clipped_at(cube, pk.frame, level)
+    else:  # the pixel reached the level in some frame
+        sat = (pk.frame >= 0) & clip_map[None]
+    if not sat.any():
+        return out
+    kk, ys, xs = np.nonzero(sat)
     f = pk.frame[kk, ys, xs]
     t = f[:, None] + np.arange(-SATURATION_REACH, SATURATION_REACH + 1)
     inside = np.ones(t.shape, bool) if cyclic else (t >= 0) & (t < nframes)
     t = t % nframes if cyclic else np.clip(t, 0, nframes - 1)
-    if mapped:
-        cube = reader.batch(0, len(reader))  # a view of the mapped file
-        sat = cube[f % nframes, ys, xs] >= level  # the centre first: most peaks are not
-        if not sat.any():
-            return out
-        kk, ys, xs, f, t, inside = kk[sat], ys[sat], xs[sat], f[sat], t[sat], inside[sat]
-        window = cube[t, ys[:, None], xs[:, None]]
-    else:
-        window = _gather(reader, t, ys, xs)
+    window = cube[t, ys[:, None], xs[:, None]] if mapped else _gather(reader, t, ys, xs)
     window = np.where(inside, window, np.nan)  # NaN: no sample
-    if not mapped:
+    if not mapped:  # the peak's own sample at the level, as above
         sat = window[:, SATURATION_REACH] >= level
         if not sat.any():
             return out
