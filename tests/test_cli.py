@@ -71,6 +71,7 @@ def test_missing_rig_file_is_a_usage_error(tmp_path):
     (["scan", "{tmp}/nope.yaml", "{tmp}"], "'RIG': File '{tmp}/nope.yaml' does not exist"),
     (["scan"], "Missing argument 'RIG'"),
     (["scan", "--peaks", "9", str(DEMO_RIG), "{tmp}"], "'--peaks': 9 is not in the range"),
+    (["scan", "--peaks"], "Option '--peaks' requires an argument"),  # raised without a ctx
 ])
 def test_a_subcommands_usage_error_is_one_line_naming_its_help(tmp_path, args, says):
     result = run(*(a.format(tmp=tmp_path) for a in args))
@@ -80,6 +81,15 @@ def test_a_subcommands_usage_error_is_one_line_naming_its_help(tmp_path, args, s
     assert lines[0].startswith("turbid3d: error: ")
     assert says.format(tmp=tmp_path) in lines[0]
     assert lines[0].endswith("; see 'turbid3d scan --help'")
+
+
+def test_a_usage_error_that_asks_a_question_keeps_it_and_verbose_keeps_clicks_text():
+    result = run("scan", "--peeks", "3")
+    assert result.exit_code == 2
+    assert result.stderr == ("turbid3d: error: No such option '--peeks'. Did you mean "
+                             "'--peaks'? See 'turbid3d scan --help'.\n")
+    verbose = run("-v", "nope")
+    assert verbose.exit_code == 2 and "Usage: turbid3d" in verbose.stderr
 
 
 def test_quiet_silences_progress_on_stderr(tmp_path):

@@ -32,6 +32,8 @@ def test_clipped_at_reads_each_peaks_own_sample():
         want = (frame[k] >= 0) & (cube[frame[k] % 12, m, n] >= LEVEL)
         assert (got[k] == want).all()
     assert got.any() and not got.all()
+    # an 8-bit stack under a 16-bit level (capture.yaml without bit_depth) never clips
+    assert not clipped_at(np.full((4, 2, 2), 255, np.uint8), frame[:, :2, :2] % 4, 65535).any()
 
 
 @pytest.mark.parametrize("amplitude", [6000.0, 20000.0, 300000.0])
@@ -139,7 +141,7 @@ def test_decoded_stacks_flag_and_place_clipped_peaks_too(tmp_path, kind):
     plain, _ = frames_read(tmp_path / "dim", None)  # the scan's own reading
     assert frames_read(tmp_path / "dim", LEVEL) == (plain, 0)  # no second pass
     bright, clipped = frames_read(tmp_path / "bright", LEVEL)
-    assert clipped == (h - 2) * w and bright > plain  # the second pass
+    assert clipped == (h - 2) * w and plain < bright <= plain + n  # one more pass, at most
 
 
 def test_two_peaks_on_one_plateau_become_one(tmp_path):

@@ -63,11 +63,13 @@ class _Group(click.Group):
                 raise
             raise _Failure(str(exc), exc.exit_code) from None
         except click.UsageError as exc:  # a missing or bad argument: one line, with the way on
-            if ctx.obj and ctx.obj.get("verbose"):
+            if ctx.params.get("verbose"):  # (ctx.obj is not set before a subcommand is found)
                 raise
-            where = exc.ctx.command_path if exc.ctx is not None else ctx.command_path
-            raise _Failure(f"{exc.format_message().rstrip('.')}; see '{where} --help'",
-                           exc.exit_code) from None
+            where = (exc.ctx.command_path if exc.ctx is not None
+                     else " ".join(filter(None, (ctx.command_path, ctx.invoked_subcommand))))
+            body, see = exc.format_message().rstrip("."), f"'{where} --help'"
+            message = f"{body} See {see}." if body.endswith("?") else f"{body}; see {see}"
+            raise _Failure(message, exc.exit_code) from None
         except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
         except KeyboardInterrupt:

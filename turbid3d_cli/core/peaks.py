@@ -62,7 +62,9 @@ def clipped_at(cube, frame, level):
         raise ValueError(f"`frame` must be (K, {cube.shape[1]}, {cube.shape[2]}), got "
                          f"{frame.shape}")
     out = np.zeros(frame.shape, np.bool_)
-    _clipped_at(cube, frame, cube.dtype.type(min(int(level), np.iinfo(cube.dtype).max)), out)
+    if cube.dtype.kind in "ui" and int(level) > np.iinfo(cube.dtype).max:
+        return out  # a level the pixel type cannot hold is never reached
+    _clipped_at(cube, frame, cube.dtype.type(level), out)
     return out
 
 
@@ -76,6 +78,31 @@ def _clipped_at(cube, frame, level, out):
                 f = frame[k, m, j]
                 if f >= 0:
                     out[k, m, j] = cube[f % n, m, j] >= level
+
+
+def peak_windows(cube, start, frame, ys, xs, *, reach, nframes, cyclic, out):
+    """Fill `out` (N, 2 reach + 1) with the raw samples of frames frame[i] - reach + j at
+    pixel (ys[i], xs[i]) that `cube` holds (frames [start, start + len(cube))): call it
+    once with a whole mapped stack, or per block of a stack read in order. A cyclic
+    sweep's frames wrap modulo `nframes`; other frames outside the sweep are left as
+    they are."""
+    _peak_windows(cube, int(start), np.asarray(frame, np.int64), np.asarray(ys, np.int64),
+                  np.asarray(xs, np.int64), int(reach), int(nframes), bool(cyclic), out)
+    return out
+
+
+@nb.njit(cache=True, parallel=True)
+def _peak_windows(cube, start, frame, ys, xs, reach, nframes, cyclic, out):
+    stop = start + cube.shape[0]
+    for i in nb.prange(frame.shape[0]):
+        for j in range(2 * reach + 1):
+            t = frame[i] - reach + j
+            if cyclic:
+                t = t % nframes
+            elif t < 0 or t >= nframes:
+                continue
+            if start <= t < stop:
+                out[i, j] = cube[t - start, ys[i], xs[i]]
 
 
 def refine_saturated(raw, sigma_frames, level, *, min_shoulder=0.0):

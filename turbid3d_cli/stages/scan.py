@@ -39,7 +39,8 @@ import numpy as np
 from ..config import RigConfig, load_rig
 from ..core.highpass import design_highpass
 from ..core.peaks import (NOISE_BANDS, NOISE_ROWS, SATURATION_REACH, TILE, PeakScanner,
-                          block_plan, clipped_at, estimate_noise, refine_saturated)
+                          block_plan, clipped_at, estimate_noise, peak_windows,
+                          refine_saturated)
 from ..core.triangulation import WINDOW_MARGIN, frame_windows
 from ..errors import InputError
 from ..io.calibration import read_calibration
@@ -166,6 +167,7 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
 
 
 SATURATION_WARN = 0.01  # warn when more than this fraction of a camera's peaks is clipped
+REFINE_PEAKS = 1 << 18  # clipped peaks refined at a time
 
 
 def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_widths=True,
@@ -194,13 +196,18 @@ def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_w
         return out
     kk, ys, xs = np.nonzero(sat)
     f = pk.frame[kk, ys, xs]
-    t = f[:, None] + np.arange(-SATURATION_REACH, SATURATION_REACH + 1)
-    inside = np.ones(t.shape, bool) if cyclic else (t >= 0) & (t < nframes)
-    t = t % nframes if cyclic else np.clip(t, 0, nframes - 1)
-    window = cube[t, ys[:, None], xs[:, None]] if mapped else _gather(reader, t, ys, xs)
-    window = np.where(inside, window, np.nan)  # NaN: no sample
-    if not mapped:  # the peak's own sample at the level, as above
-        sat = window[:, SATURATION_REACH] >= level
+    # the raw samples in the stack's own type (26 bytes a 16-bit peak: ~80 MB if every
+    # pixel of a 1440 x 1080 camera clips with two peaks each); NaN-marked in parts below
+    window = np.zeros((f.size, 2 * SATURATION_REACH + 1), reader.dtype)
+    spec = dict(reach=SATURATION_REACH, nframes=nframes, cyclic=cyclic, out=window)
+    if mapped:
+        peak_windows(cube, 0, f, ys, xs, **spec)
+    else:  # decoded once more, one block at a time, as the scan read it
+        frame_bytes = int(np.prod(reader.frame_shape)) * np.dtype(reader.dtype).itemsize
+        batch = max(1, BLOCK_BYTES // max(frame_bytes, 1))
+        for lo in range(0, nframes, batch):
+            peak_windows(reader.batch(lo, min(nframes, lo + batch)), lo, f, ys, xs, **spec)
+        sat = window[:, SATURATION_REACH] >= level  # the peak's own sample, as above
         if not sat.any():
             return out
         kk, ys, xs, f, window = kk[sat], ys[sat], xs[sat], f[sat], window[sat]
@@ -209,7 +216,16 @@ def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_w
     sigma = (float(np.median(widths)) if gaussian_widths and widths.size > 100
              else design.sigma_frames)
     floor = 3.0 * (noise_dn if np.isfinite(noise_dn) else 1.0)
-    _, offset, plateau = refine_saturated(window, sigma, level, min_shoulder=floor)
+    offset = np.empty(f.size)
+    plateau = np.empty((f.size, 2), np.int64)
+    steps = np.arange(-SATURATION_REACH, SATURATION_REACH + 1)
+    for a in range(0, f.size, REFINE_PEAKS):  # in parts: the float64 temporaries stay small
+        b = a + REFINE_PEAKS
+        raw = window[a:b].astype(np.float64)
+        if not cyclic:  # frames before or after the sweep: no sample
+            t = f[a:b, None] + steps
+            raw[(t < 0) | (t >= nframes)] = np.nan
+        _, offset[a:b], plateau[a:b] = refine_saturated(raw, sigma, level, min_shoulder=floor)
     use = np.isfinite(offset)
     pk.position[kk[use], ys[use], xs[use]] = (f[use] + offset[use]).astype(pk.position.dtype)
     # one plateau, one peak: the later (weaker) candidates on a plateau already taken go
@@ -227,23 +243,6 @@ def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_w
         out[d] = False
         _compact(pk, out)
     return out
-
-
-def _gather(reader, t, ys, xs, batch=64):
-    """raw[i, j] = frame t[i, j] at pixel (ys[i], xs[i]), reading the stack once in order
-    (for a decoded stack: only its batches that hold a wanted frame)."""
-    flat = t.ravel()
-    order = np.argsort(flat, kind="stable")
-    frames = flat[order]
-    pix = order // t.shape[1]
-    raw = np.empty(flat.shape, np.float64)
-    for lo in range(int(frames[0]) // batch * batch, int(frames[-1]) + 1, batch):
-        a, b = np.searchsorted(frames, [lo, lo + batch])
-        if a == b:
-            continue
-        block = reader.batch(lo, min(lo + batch, len(reader)))
-        raw[order[a:b]] = block[frames[a:b] - lo, ys[pix[a:b]], xs[pix[a:b]]]
-    return raw.reshape(t.shape)
 
 
 def _compact(pk, flag):
