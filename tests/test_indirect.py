@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from turbid3d_cli.core.indirect import (SPLIT_BEAM_SEPARATION_SIGMA, column_tolerance,
-                                        explained_by, row_tolerance)
+                                        explained_by, glow_of, row_tolerance)
 
 
 def _grid(h=20, w=40, k=2):
@@ -92,6 +92,45 @@ def test_matches_a_brute_force_search():
             best = np.min(np.abs(U[cand] - U[idx]))
             assert cand[got] and abs(U[got] - U[idx]) == pytest.approx(best)
     assert n_explained > 20  # the case was exercised
+
+
+@pytest.mark.parametrize("reach", [2.5, 6.0])
+def test_the_glow_search_matches_a_brute_force_search(reach):
+    """`glow_of`: explained iff some candidate within the reach (0 < d <= reach camera px),
+    within tol_u in column and `ratio` times stronger exists, at any projector row; the
+    explainer is one of those closest in column. Bright sources are sparse, as in a scene
+    (the search skips rows with none strong enough), and earlier marks are kept."""
+    rng = np.random.default_rng(7)
+    h, w, k = 30, 36, 2
+    u = (np.arange(w, dtype=np.float32)[None, :, None] * 0.8
+         + rng.normal(0, 0.3, (h, w, k))).astype(np.float32)
+    a = rng.uniform(5, 40, (h, w, k)).astype(np.float32)
+    bright = rng.random((h, w, k)) < 0.04
+    a[bright] = rng.uniform(400, 2000, bright.sum())
+    u[rng.random((h, w, k)) < 0.15] = np.nan
+    tol_u, ratio = 0.46, 20.0
+    out = np.full(u.shape, -1, np.int32)
+    out[0, 0, 0] = 12345  # marked before: kept
+    glow_of(u, a, tol_u=tol_u, ratio=ratio, reach_px=reach, out=out)
+    assert out[0, 0, 0] == 12345
+    m, n = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    M, N = (np.repeat(x.ravel(), k) for x in (m, n))
+    U, A = u.ravel(), a.ravel()
+    ok = np.isfinite(U)
+    n_explained = 0
+    for idx in np.flatnonzero(ok):
+        if idx == 0:
+            continue
+        d2 = (M - M[idx]) ** 2 + (N - N[idx]) ** 2
+        cand = (ok & (np.abs(U - U[idx]) <= tol_u) & (d2 > 0) & (d2 <= reach ** 2)
+                & (A >= ratio * A[idx]))
+        got = out.ravel()[idx]
+        if not cand.any():
+            assert got == -1, idx
+        else:
+            n_explained += 1
+            assert cand[got] and abs(U[got] - U[idx]) == np.min(np.abs(U[cand] - U[idx]))
+    assert n_explained > 20
 
 
 def test_a_split_beam_is_never_explained():

@@ -279,13 +279,17 @@ def _row_count(u, amp, u0, cw, nu, top):
 
 
 @nb.njit(cache=True, parallel=True)
-def _row_pack(u, u0, cw, nu, offset, start, perm):
+def _row_pack(u, amp, u0, cw, nu, offset, start, perm, cmax):
     """`_pack` for those cells, each camera row sorted on its own (in parallel): the CSR
-    `start` and in `perm` each candidate's place n * k + i in its row (the search reads
-    its fields through it, within rows it has in cache)."""
+    `start`, in `perm` each candidate's place n * k + i in its row (the search reads its
+    fields through it, within rows it has in cache), and each cell's largest amplitude
+    `cmax` (-inf if none: the search skips a cell without a strong enough candidate)."""
     h, w, k = u.shape
+    amp2 = amp.reshape(h, w * k)
     start[h * nu] = offset[h]
     for m in nb.prange(h):
+        for c in range(nu):
+            cmax[m * nu + c] = -np.inf
         cell = np.empty(w * k, np.int32)
         fill = np.zeros(nu, np.int32)
         for n in range(w):
@@ -305,11 +309,14 @@ def _row_pack(u, u0, cw, nu, offset, start, perm):
             if c >= 0:
                 perm[fill[c]] = p
                 fill[c] += 1
+                a = amp2[m, p]
+                if a > cmax[m * nu + c]:
+                    cmax[m * nu + c] = a
 
 
 @nb.njit(cache=True, parallel=True)
-def _glow_search(u, amp, near, offset, start, perm, column, u0, cw, nu, du, reach, tol_u,
-                 max2, ratio, out):
+def _glow_search(u, amp, near, offset, start, perm, cmax, column, u0, cw, nu, du, reach,
+                 tol_u, max2, ratio, out):
     """`_search` in the (camera row, projector column) cells of `_row_pack`, for the
     candidates still unexplained with a `ratio` times stronger one within the square of
     the reach (`near`, as a float32 product): the one closest in u within tol_u, and
@@ -333,6 +340,11 @@ def _glow_search(u, amp, near, offset, start, perm, column, u0, cw, nu, du, reac
                 for jv in range(max(0, m - reach), min(h, m + reach + 1)):
                     dm2 = (jv - m) ** 2
                     if dm2 > max2:
+                        continue
+                    strong = cmax[jv * nu + lo]
+                    for cc in range(jv * nu + lo + 1, jv * nu + hi):
+                        strong = max(strong, cmax[cc])
+                    if not strong >= need:  # no candidate in this row's cells is strong enough
                         continue
                     u_row, amp_row = u2[jv], amp2[jv]
                     for q in range(np.uint64(start[jv * nu + lo]), np.uint64(start[jv * nu + hi])):
@@ -464,8 +476,9 @@ def _glow(u, amp, span_u, tol_u, ratio, reach_px, out):
     start = np.empty(h * nu + 1, np.int32)
     place = np.int16 if w * k < 2 ** 15 else np.int32
     perm = np.empty(offset[-1], place)
-    _row_pack(u, u0, cw, nu, offset, start, perm)
-    _glow_search(u, amp, near, offset, start, perm, np.arange(w * k, dtype=place) // k, u0,
-                 cw, nu, int(math.ceil(tol_u / cw)), reach, _at_most(tol_u),
-                 _floor(float(reach_px) ** 2), float(ratio), out)
+    cmax = np.empty(h * nu, np.float32)
+    _row_pack(u, amp, u0, cw, nu, offset, start, perm, cmax)
+    _glow_search(u, amp, near, offset, start, perm, cmax,
+                 np.arange(w * k, dtype=place) // k, u0, cw, nu, int(math.ceil(tol_u / cw)),
+                 reach, _at_most(tol_u), _floor(float(reach_px) ** 2), float(ratio), out)
     return out
