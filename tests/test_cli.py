@@ -209,3 +209,12 @@ def test_real_process_reports_a_bad_config_without_traceback(tmp_path):
     assert proc.stderr.count("\n") == 1
     assert proc.stderr.startswith(f"turbid3d: error: {bad}: 1 problem(s): sensor.bit_depth")
     assert "Traceback" not in proc.stderr
+
+
+def test_an_unexpected_file_system_error_is_one_line_too(tmp_path):
+    (tmp_path / "afile").write_text("")
+    result = run("-q", "patterns", str(DEMO_RIG), "-o", str(tmp_path / "afile" / "out"))
+    assert result.exit_code == 2 and result.stdout == ""
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("turbid3d: error: ")
+    assert "afile" in lines[0] and "Traceback" not in result.output

@@ -276,3 +276,27 @@ def test_wrong_frame_shape_raises_and_leaves_nothing(tmp_path):
     with pytest.raises(ValueError, match="frame 2 has shape"):
         write_stack(path, frames, count=N, height=H, width=W)
     assert os.listdir(tmp_path) == []
+
+
+def test_a_big_endian_tiff_reads_as_native_frames(tmp_path):
+    """ImageJ and Fiji write big-endian TIFFs; the compiled stages need native pixels, so
+    such a stack is decoded page by page rather than mapped, with the same values."""
+    frames = make_frames(np.uint16, seed=5, bit_depth=12)
+    tifffile.imwrite(tmp_path / "be.tif", frames, byteorder=">")
+    with StackReader(tmp_path / "be.tif") as reader:
+        assert not reader.memory_mapped
+        got = reader.batch(0, N)
+    assert got.dtype.isnative and np.array_equal(got, frames)
+
+
+def test_a_damaged_compressed_page_is_an_input_error(tmp_path):
+    rng = np.random.default_rng(2)
+    frames = rng.integers(0, 4000, (5, 64, 80)).astype(np.uint16)  # incompressible pages
+    path = tmp_path / "z.tif"
+    tifffile.imwrite(path, frames, compression="zlib")
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2:len(raw) // 2 + 200] = b"x" * 200  # inside a page's data
+    path.write_bytes(bytes(raw))
+    with StackReader(path) as reader:
+        with pytest.raises(InputError, match=r"\(page \d\): cannot be decoded .*damaged"):
+            reader.batch(0, 5)

@@ -26,14 +26,18 @@ def test_clipped_at_reads_each_peaks_own_sample():
     rng = np.random.default_rng(3)
     cube = rng.integers(4090, 4096, (12, 5, 7)).astype(np.uint16)  # 4095: 1 in 6
     frame = rng.integers(-1, 15, (2, 5, 7)).astype(np.int32)
-    got = clipped_at(cube, frame, LEVEL)
+    got, top = clipped_at(cube, frame, LEVEL)
+    assert top == max(int(cube[f % 12, y, x]) for f, y, x in zip(
+        frame.ravel(), np.tile(np.repeat(np.arange(5), 7), 2), np.tile(np.arange(7), 10))
+        if f >= 0)
     m, n = np.meshgrid(np.arange(5), np.arange(7), indexing="ij")
     for k in range(2):
         want = (frame[k] >= 0) & (cube[frame[k] % 12, m, n] >= LEVEL)
         assert (got[k] == want).all()
     assert got.any() and not got.all()
     # an 8-bit stack under a 16-bit level (capture.yaml without bit_depth) never clips
-    assert not clipped_at(np.full((4, 2, 2), 255, np.uint8), frame[:, :2, :2] % 4, 65535).any()
+    assert not clipped_at(np.full((4, 2, 2), 255, np.uint8), frame[:, :2, :2] % 4,
+                          65535)[0].any()
 
 
 @pytest.mark.parametrize("amplitude", [6000.0, 20000.0, 300000.0])
@@ -239,3 +243,16 @@ def test_two_peaks_on_one_plateau_across_a_cyclic_seam_become_one(tmp_path):
         sat = _saturated(pk, reader, design, n, True)
     assert pk.frame[:, 0, 0].tolist() == [28, -1] and sat[:, 0, 0].tolist() == [True, False]
     assert abs(pk.position[0, 0, 0] - mu) < 0.02
+
+
+def test_a_mapped_stack_above_its_bit_depth_is_refused(tmp_path):
+    """A 12-bit stack declared 10-bit: a decoded stack refuses it frame by frame, a mapped
+    one when the peaks' samples are read (its clipped-peak check would take the tops of
+    every line for plateaus)."""
+    from turbid3d_cli.errors import InputError
+
+    n = 40
+    design = _sweep(tmp_path, np.array([10.3, 20.6, 30.1]), 12000.0, n)
+    with pytest.raises(InputError, match=r"c\.tif: a peak's pixel of 4095, above the "
+                                         r"capture's bit depth \(at most 1023\)"):
+        _scan(tmp_path, design, n, max_value=1023)

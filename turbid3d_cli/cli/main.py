@@ -78,9 +78,10 @@ class _Group(click.Group):
             sys.stdout = open(os.devnull, "w")
             raise click.exceptions.Exit(141) from None
         except OSError as exc:  # the disk or the file system said no: not a bug of ours
-            hint = _SYSTEM_ERRORS.get(exc.errno)
-            if hint is None or (ctx.obj and ctx.obj.get("verbose")):
+            if ctx.obj and ctx.obj.get("verbose"):
                 raise
+            hint = _SYSTEM_ERRORS.get(exc.errno, "check the path and the free space, or write "
+                                                 "the output elsewhere (-o)")
             where = f"{exc.filename}: " if exc.filename else ""
             raise _Failure(f"{where}{exc.strerror or exc}; {hint}", 2) from None
         except Exception as exc:  # a bug: say so in one line unless -v asks for more
@@ -96,7 +97,7 @@ class _Failure(click.ClickException):
         self.exit_code = code
 
     def show(self, file=None):
-        echo_error(self.format_message())
+        echo_error(" ".join(self.format_message().split()))  # one line, whatever it quotes
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})

@@ -53,23 +53,25 @@ SATURATION_REACH = 6  # frames each side of a peak's sample read to find its pla
 
 
 def clipped_at(cube, frame, level):
-    """(K, H, W) bool: the raw sample of each peak's frame (`frame` (K, H, W), -1: none;
-    taken modulo the cube's length, for a cyclic sweep) is at or above `level`. A compiled
-    gather, row by row: numpy's fancy indexing of millions of peaks into a memory-mapped
-    stack costs several times as long."""
+    """((K, H, W) bool, the largest sample): the raw sample of each peak's frame (`frame`
+    (K, H, W), -1: none; taken modulo the cube's length, for a cyclic sweep) is at or
+    above `level`; the largest of those samples lets the caller refuse data above the
+    level it was told. A compiled gather, row by row: numpy's fancy indexing of millions
+    of peaks into a memory-mapped stack costs several times as long."""
     frame = np.ascontiguousarray(frame, np.int32)
     if frame.ndim != 3 or frame.shape[1:] != cube.shape[1:]:
         raise ValueError(f"`frame` must be (K, {cube.shape[1]}, {cube.shape[2]}), got "
                          f"{frame.shape}")
     out = np.zeros(frame.shape, np.bool_)
+    top = np.zeros(frame.shape[1], np.float64)
     if cube.dtype.kind in "ui" and int(level) > np.iinfo(cube.dtype).max:
-        return out  # a level the pixel type cannot hold is never reached
-    _clipped_at(cube, frame, cube.dtype.type(level), out)
-    return out
+        return out, 0.0  # a level the pixel type cannot hold is never reached
+    _clipped_at(cube, frame, cube.dtype.type(level), out, top)  # float stacks: as floats
+    return out, float(top.max()) if top.size else 0.0
 
 
 @nb.njit(cache=True, parallel=True)
-def _clipped_at(cube, frame, level, out):
+def _clipped_at(cube, frame, level, out, top):
     n = cube.shape[0]
     k_n, h, w = frame.shape
     for m in nb.prange(h):
@@ -77,7 +79,10 @@ def _clipped_at(cube, frame, level, out):
             for j in range(w):
                 f = frame[k, m, j]
                 if f >= 0:
-                    out[k, m, j] = cube[f % n, m, j] >= level
+                    x = cube[f % n, m, j]
+                    out[k, m, j] = x >= level
+                    if x > top[m]:
+                        top[m] = x
 
 
 def peak_windows(cube, start, frame, ys, xs, *, reach, nframes, cyclic, out):

@@ -163,6 +163,8 @@ class StackReader:
                 self._mm = tifffile.memmap(self.path, mode="r").reshape(self.shape)
             except Exception:  # compressed or tiled: decode page by page
                 self._mm = None
+            if self._mm is not None and not self._mm.dtype.isnative:
+                self._mm = None  # big-endian (ImageJ, Fiji): decoded pages come native
         else:
             raise InputError(f"{self.path}: no such image stack (a .tif file or a folder)")
 
@@ -186,11 +188,20 @@ class StackReader:
             return np.asarray(self._mm[i])
         if self._files is not None:
             return self._checked(read_image(self._files[i]), self._files[i])
-        return self._checked(self._tif.pages[i].asarray(), f"{self.path} (page {i})")
+        where = f"{self.path} (page {i})"
+        try:
+            img = self._tif.pages[i].asarray()
+        except Exception as exc:  # the codec's and tifffile's own error types
+            raise InputError(f"{where}: cannot be decoded ({exc}); the file is damaged: copy "
+                             f"it again from the camera's disk") from None
+        return self._checked(img, where)
 
     def _checked(self, img, where):
         if img.ndim == 3:
             raise InputError(f"{where}: expected a grey image, got colour")
+        if img.ndim != 2:
+            raise InputError(f"{where}: not an image of rows and columns (shape {img.shape}); "
+                             f"the file may be damaged: copy it again from the camera's disk")
         if img.shape != self.frame_shape:
             (h, w), (fh, fw) = img.shape, self.frame_shape
             raise InputError(f"{where}: {w} x {h} pixels, but the stack's first frame is "

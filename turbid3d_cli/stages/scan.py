@@ -189,7 +189,11 @@ def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_w
     out = np.zeros(pk.frame.shape, bool)
     if mapped:  # the peak's own sample first: most are not clipped
         cube = reader.batch(0, len(reader))  # a view of the mapped file
-        sat = clipped_at(cube, pk.frame, level)
+        sat, top = clipped_at(cube, pk.frame, level)
+        if top > level:  # what a decoded stack refuses frame by frame (`StackReader`)
+            raise InputError(f"{reader.path}: a peak's pixel of {top:g}, above the capture's "
+                             f"bit depth (at most {level}); check cameras.*.bit_depth in "
+                             f"capture.yaml")
     else:  # the pixel reached the level in some frame
         sat = (pk.frame >= 0) & clip_map[None]
     if not sat.any():
