@@ -340,3 +340,15 @@ def test_a_kept_scalar_reads_back_as_from_the_file(tmp_path):
     with read_artifact(path, "points", keep) as a:
         got = a["cam1/n"]
         assert type(got) is type(want) and got == want and np.ndim(got) == 0
+
+
+def test_an_output_that_is_one_of_its_inputs_is_refused_and_left_alone(tmp_path):
+    """`triangulate ... -o peaks.h5` (a typo) must not replace the peaks it reads."""
+    from turbid3d_cli.errors import InputError
+
+    src = tmp_path / "peaks.h5"
+    src.write_bytes(b"the scan's output")
+    prov = {"stage": "triangulate", "inputs": [{"path": str(tmp_path / "." / "peaks.h5")}]}
+    with pytest.raises(InputError, match="is an input of this points artifact"):
+        ArtifactWriter(src, "points", prov)
+    assert src.read_bytes() == b"the scan's output"

@@ -32,7 +32,7 @@ import h5py
 import numpy as np
 
 from .. import __version__
-from ..errors import ArtifactError
+from ..errors import ArtifactError, InputError
 from .atomic import atomic_path
 
 try:  # ISA-L's deflate: a standard zlib stream, ~5x faster than zlib (see the docstring)
@@ -72,6 +72,11 @@ class ArtifactWriter:
         if kind not in SCHEMAS:
             raise ValueError(f"unknown artifact kind {kind!r}")
         self.path = Path(path)
+        target = self.path.resolve()
+        for item in provenance.get("inputs", ()):  # a typo in -o must not replace an input
+            if Path(item["path"]).resolve() == target:
+                raise InputError(f"{path}: is an input of this {kind} artifact, and would be "
+                                 f"replaced by it; write the output elsewhere (-o)")
         self.kind = kind
         self.provenance = provenance
         self.attrs = attrs or {}
