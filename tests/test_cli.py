@@ -218,3 +218,15 @@ def test_an_unexpected_file_system_error_is_one_line_too(tmp_path):
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("turbid3d: error: ")
     assert "afile" in lines[0] and "Traceback" not in result.output
+
+
+@pytest.mark.parametrize("args, says", [
+    (["crosscheck", "--t-mm", "nan"], "'--t-mm': nan is not a number"),
+    (["process", "--t-mm", "nan"], "'--t-mm': nan is not a number"),
+    (["simulate", "--ntu", "0.3,nan"], "'--ntu': expected NTU values between 0 and 50"),
+    (["scan", "--threshold", "inf"], "'--threshold': must be a positive number of DN"),
+])
+def test_not_a_number_is_refused_where_a_range_is_asked(args, says):
+    """NaN passes every `<` and `>` test, so a range check alone lets it through."""
+    result = run(*args, str(DEMO_RIG), "x", "y")
+    assert result.exit_code == 2 and says in result.stderr, result.stderr

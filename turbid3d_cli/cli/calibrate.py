@@ -2,7 +2,7 @@
 
 import click
 
-from .options import output_dir_option, reporter
+from .options import FiniteRange, output_dir_option, reporter
 
 
 def _pair(kind):
@@ -26,11 +26,11 @@ def _pair(kind):
               help="Board kind (default: the rig's, else checkerboard).")
 @click.option("--inner-corners", callback=_pair(int), metavar="COLSxROWS",
               help="Inner corners of the board, e.g. 9x6.")
-@click.option("--square-mm", type=click.FloatRange(min=0, min_open=True),
+@click.option("--square-mm", type=FiniteRange(min=0, min_open=True),
               help="Square size (mm).")
 @click.option("--marker-square", callback=_pair(int), metavar="AxB",
               help="Marked board: (a, b) of the partly filled square.")
-@click.option("--marker-fill", type=click.FloatRange(0.1, 0.9),
+@click.option("--marker-fill", type=FiniteRange(0.1, 0.9),
               help="Marked board: filled fraction of the marker square.")
 @click.option("--projector", callback=_pair(int), metavar="WxH",
               help="Projector size for plain image folders without capture.yaml.")
@@ -45,15 +45,15 @@ def _pair(kind):
 @click.option("--patch-px", type=click.IntRange(3, 100),
               help="Half-size of the decoded patch around a corner for its projector "
                    "coordinates [default: half a square, 5..25].")
-@click.option("--outlier-factor", type=click.FloatRange(min=1), default=3.0,
+@click.option("--outlier-factor", type=FiniteRange(min=1), default=3.0,
               show_default=True,
               help="A pose is dropped for a device when its RMS exceeds this x the median ...")
-@click.option("--outlier-floor-px", type=click.FloatRange(min=0), default=0.5,
+@click.option("--outlier-floor-px", type=FiniteRange(min=0), default=0.5,
               show_default=True, help="... and this many px.")
 @click.option("--no-loo", is_flag=True, help="Skip the leave-one-pose-out validation.")
-@click.option("--shadow-dn", type=click.FloatRange(min=0),
+@click.option("--shadow-dn", type=FiniteRange(min=0),
               help="Decoding: shadow threshold (DN), as decode-graycode.")
-@click.option("--contrast-dn", type=click.FloatRange(min=0),
+@click.option("--contrast-dn", type=FiniteRange(min=0),
               help="Decoding: smallest |pattern - inverse| (DN), as decode-graycode.")
 @click.option("--robust", is_flag=True, help="Decoding: direct/global bit classification.")
 @click.pass_context

@@ -2,7 +2,7 @@
 
 import click
 
-from .options import reporter, rig_argument
+from .options import FiniteRange, reporter, rig_argument
 
 
 def crosscheck_options(f):
@@ -11,7 +11,7 @@ def crosscheck_options(f):
         click.option("--t-mode", type=click.Choice(["fixed", "depth"]), default=None,
                      help="Close/Far threshold: fixed t_mm, or depth: t(Z) per candidate pair "
                           "from its predicted depth uncertainty (default: the rig's)."),
-        click.option("--t-mm", type=click.FloatRange(0, 1000, min_open=True), default=None,
+        click.option("--t-mm", type=FiniteRange(0, 1000, min_open=True), default=None,
                      help="Fixed threshold (mm; default: the rig's t_mm, which 'auto' derives "
                           "from the calibration)."),
         click.option("--radius", type=click.IntRange(0, 3), default=None,

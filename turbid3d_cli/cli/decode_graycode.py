@@ -2,7 +2,7 @@
 
 import click
 
-from .options import output_dir_option, reporter
+from .options import FiniteRange, output_dir_option, reporter
 
 
 def _size(ctx, param, value):
@@ -33,13 +33,13 @@ def _size(ctx, param, value):
                    "count).")
 @click.option("--bit-depth", type=click.IntRange(1, 16),
               help="Plain folder: camera bit depth (default 8 for 8-bit images, else 16).")
-@click.option("--shadow-dn", type=click.FloatRange(min=0),
+@click.option("--shadow-dn", type=FiniteRange(min=0),
               help="A pixel is in shadow when white - black is at most this (DN) "
                    "[default: 4 at 8 bit, scaled to the bit depth; OpenCV uses 40].")
-@click.option("--contrast-dn", type=click.FloatRange(min=0),
+@click.option("--contrast-dn", type=FiniteRange(min=0),
               help="Smallest |pattern - inverse| of every bit (DN) [default: 3 at 8 bit, "
                    "scaled].")
-@click.option("--contrast-rel", type=click.FloatRange(0, 1),
+@click.option("--contrast-rel", type=FiniteRange(0, 1),
               help="... and at least this fraction of the pixel's own white - black "
                    "[default: 0.15].")
 @click.option("--no-consistency", is_flag=True,
@@ -50,7 +50,7 @@ def _size(ctx, param, value):
                    "of keeping them (their error is at most one projector pixel).")
 @click.option("--robust", is_flag=True,
               help="Direct/global bit classification (Moreno & Taubin) for strong scatter.")
-@click.option("--outlier-px", type=click.FloatRange(min=0),
+@click.option("--outlier-px", type=FiniteRange(min=0),
               help="Flag values more than this (projector px) from their 3x3 neighbours' "
                    "median [default: off].")
 @click.option("--no-previews", is_flag=True, help="Do not write the PNG previews.")

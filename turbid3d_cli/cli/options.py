@@ -10,6 +10,16 @@ if TYPE_CHECKING:  # the stages (and the YAML config they import) load with a co
     from ..stages.common import Reporter
 
 
+class FiniteRange(click.FloatRange):
+    """click's FloatRange, which lets NaN through (every comparison with it is false)."""
+
+    def convert(self, value, param, ctx):
+        v = super().convert(value, param, ctx)
+        if v != v:
+            self.fail("nan is not a number", param, ctx)
+        return v
+
+
 def echo_error(message):
     """The one line every expected failure gets on stderr."""
     click.echo(f"turbid3d: error: {message}", err=True)

@@ -12,8 +12,8 @@ def _threshold(ctx, param, value):
         v = float(value)
     except ValueError:
         raise click.BadParameter(f"expected 'auto' or a number of DN, got {value!r}") from None
-    if not v > 0:
-        raise click.BadParameter("must be positive")
+    if not 0 < v < float("inf"):
+        raise click.BadParameter("must be a positive number of DN")
     return v
 
 

@@ -2,7 +2,7 @@
 
 import click
 
-from .options import jobs_option, output_dir_option, reporter
+from .options import FiniteRange, jobs_option, output_dir_option, reporter
 
 
 def _ntu_list(ctx, param, value):
@@ -12,9 +12,9 @@ def _ntu_list(ctx, param, value):
         vals = tuple(float(v) for v in value.split(",") if v.strip())
     except ValueError:
         raise click.BadParameter(f"expected comma-separated numbers, got {value!r}") from None
-    if not vals or any(v < 0 or v > 50 for v in vals):
+    if not vals or any(not 0 <= v <= 50 for v in vals):  # NaN too
         raise click.BadParameter("expected NTU values between 0 and 50")
-    return vals
+    return tuple(dict.fromkeys(vals))  # 0.3,0.30 is one capture
 
 
 @click.command("simulate")
@@ -25,7 +25,7 @@ def _ntu_list(ctx, param, value):
               help="Scan turbidities, e.g. 0,0.3,1.4,3.3,6,8 (default: the scene's list).")
 @click.option("--poses", type=click.IntRange(0, 200), default=None,
               help="Calibration board poses (default: the scene's; 0: none).")
-@click.option("--calib-ntu", type=click.FloatRange(0, 50), default=None,
+@click.option("--calib-ntu", type=FiniteRange(0, 50), default=None,
               help="Turbidity of the calibration captures (default: the scene's, clear).")
 @click.option("--no-scans", is_flag=True, help="Only the calibration captures.")
 @click.option("--components", is_flag=True,
