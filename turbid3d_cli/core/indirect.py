@@ -283,7 +283,8 @@ def _row_pack(u, amp, u0, cw, nu, offset, start, perm, cmax):
     """`_pack` for those cells, each camera row sorted on its own (in parallel): the CSR
     `start`, in `perm` each candidate's place n * k + i in its row (the search reads its
     fields through it, within rows it has in cache), and each cell's largest amplitude
-    `cmax` (-inf if none: the search skips a cell without a strong enough candidate)."""
+    `cmax` (-inf if none: the search skips a row whose cells hold no candidate strong
+    enough)."""
     h, w, k = u.shape
     amp2 = amp.reshape(h, w * k)
     start[h * nu] = offset[h]

@@ -190,7 +190,7 @@ def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_w
     if mapped:  # the peak's own sample first: most are not clipped
         cube = reader.batch(0, len(reader))  # a view of the mapped file
         sat, top = clipped_at(cube, pk.frame, level)
-        if top > level:  # what a decoded stack refuses frame by frame (`StackReader`)
+        if top > level and cube.dtype.kind in "ui":  # as `StackReader` refuses a decoded frame
             raise InputError(f"{reader.path}: a peak's pixel of {top:g}, above the capture's "
                              f"bit depth (at most {level}); check cameras.*.bit_depth in "
                              f"capture.yaml")
