@@ -122,7 +122,8 @@ class StackReader:
     Every decoded frame (a folder's images, a compressed TIFF's pages) is checked against
     the first: the same size and pixel type, and, with `max_value` (the capture's bit
     depth), no value above it. A memory-mapped TIFF is one array of one type; its values
-    are not checked (that would be a second pass over the data).
+    are not checked here (that would be a second pass over the data): `scan` refuses a
+    peak's sample above `max_value` when it reads them for the clipped-peak check.
     """
 
     def __init__(self, path, *, max_value=None):

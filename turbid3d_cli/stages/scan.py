@@ -127,14 +127,13 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     scanner = PeakScanner(reader.frame_shape, total, design, peaks=peaks, threshold=thr,
                           interpolator=interpolator, detect=(wrap, wrap + nframes),
                           windows=windows)
-    frame_bytes = int(np.prod(reader.frame_shape)) * np.dtype(reader.dtype).itemsize
     mapped = getattr(reader, "memory_mapped", False)
     if cyclic and mapped:
         batch = max(design.span, 32)  # short blocks, so the copies at the seams stay small
     elif mapped:
         batch = MAPPED_BATCH  # views of the mapped file: long blocks, few re-read overlaps
     else:
-        batch = max(design.span, BLOCK_BYTES // max(frame_bytes, 1))
+        batch = max(design.span, _decoded_batch(reader))
     plan = block_plan(total, design, batch)
     # a decoded stack (PNG folder, compressed TIFF) cannot be read again cheaply: note the
     # pixels that reach the clipping level on the way (~1 ms a frame against the decoding)
@@ -207,8 +206,7 @@ def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_w
     if mapped:
         peak_windows(cube, 0, f, ys, xs, **spec)
     else:  # decoded once more, one block at a time, as the scan read it
-        frame_bytes = int(np.prod(reader.frame_shape)) * np.dtype(reader.dtype).itemsize
-        batch = max(1, BLOCK_BYTES // max(frame_bytes, 1))
+        batch = _decoded_batch(reader)
         for lo in range(0, nframes, batch):
             peak_windows(reader.batch(lo, min(nframes, lo + batch)), lo, f, ys, xs, **spec)
         sat = window[:, SATURATION_REACH] >= level  # the peak's own sample, as above
@@ -247,6 +245,12 @@ def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_w
         out[d] = False
         _compact(pk, out)
     return out
+
+
+def _decoded_batch(reader):
+    """Frames per block of a decoded stack: BLOCK_BYTES of them (at least one)."""
+    frame_bytes = int(np.prod(reader.frame_shape)) * np.dtype(reader.dtype).itemsize
+    return max(1, BLOCK_BYTES // max(frame_bytes, 1))
 
 
 def _compact(pk, flag):
