@@ -254,3 +254,30 @@ def test_the_noise_of_integer_data_is_at_least_its_rounding_error():
     y = highpass_block(noisy, d)[d.half_window:-d.half_window]
     mad = 1.4826 * np.median(np.abs(y - np.median(y)))
     assert estimate_noise([noisy], d) == pytest.approx(mad, rel=1e-3) and mad > 2.0
+
+
+def test_prefetch_emits_a_prefetch_and_changes_nothing():
+    """The scanner's software prefetch (`core.prefetch`) is a real prefetch instruction
+    in the compiled code (else the gated scan silently loses its speed) and a hint only:
+    the sums it sits in are exact, and it may point past the data."""
+    import platform
+
+    import numba as nb
+
+    from turbid3d_cli.core.prefetch import prefetch
+
+    @nb.njit
+    def total(a):
+        s = 0
+        for i in range(a.shape[0]):
+            prefetch(a, i + 4, 0, 0)  # past the end for the last frames: never faults
+            for j in range(a.shape[1]):
+                for k in range(a.shape[2]):
+                    s += a[i, j, k]
+        return s
+
+    a = np.arange(5 * 3 * 7, dtype=np.uint16).reshape(5, 3, 7)
+    assert total(a) == int(a.sum())
+    if platform.machine() in ("x86_64", "AMD64"):
+        asm = next(iter(total.inspect_asm().values()))
+        assert "prefetcht0" in asm

@@ -36,6 +36,7 @@ import numba as nb
 import numpy as np
 
 from .highpass import HighPassDesign
+from .prefetch import prefetch
 
 INTERPOLATORS = ("gaussian", "parabolic", "centroid")
 NOISE_BANDS = 3  # row bands sampled by `estimate_noise`
@@ -352,6 +353,7 @@ def _highpass_block(x, guard, half, rows_half, cols_guard, cols_half):
 
 BAND = 8  # image rows per work item: the band's ring of frames and state stay in L2
 CHUNK = 32  # columns per lazily evaluated row-ring chunk
+PREFETCH_FRAMES = 2  # the ring's entering frame is fetched this many frames ahead
 
 
 @nb.njit(cache=True, inline="always")
@@ -532,10 +534,13 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
     Bands of BAND rows run in parallel; within a band the frames run in order and each
     frame's BAND rows one after the other, so every read of the capture is a contiguous
     run of BAND rows (hardware prefetch) and the band's ring of frames and state stay in
-    L2: only the frame entering the ring comes from memory.
+    L2: only the frame entering the ring comes from memory, and its lines are asked for
+    PREFETCH_FRAMES frames ahead (`core.prefetch`: with the moving windows of a depth
+    gate the hardware prefetchers do not follow the short runs a frame's read is cut in).
     """
     h, w = acc_all.shape
     nch = umax.shape[2]
+    nbuf = buf.shape[0]
     nbands = (h + BAND - 1) // BAND
     for band in nb.prange(nbands):
         r0 = band * BAND
@@ -575,6 +580,9 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                             continue
                         n0 = c * CHUNK
                         k = np.int32(0)
+                        if ia + PREFETCH_FRAMES < nbuf:  # the chunk's row, a line or two
+                            prefetch(buf, ia + PREFETCH_FRAMES, m, n0)
+                            prefetch(buf, ia + PREFETCH_FRAMES, m, min(w, n0 + CHUNK) - 1)
                         if n0 + CHUNK <= w:  # fixed trip count: vectorised with the flag
                             for j in range(CHUNK):
                                 n = n0 + j
