@@ -263,3 +263,27 @@ def test_cli_capture_yaml_frame_count_checked(tmp_path):
     assert res.exit_code == 2 and "frames" in res.output
     # and the capture.yaml itself stays readable YAML
     assert yaml.safe_load((cap / "capture.yaml").read_text())["kind"] == "turbid3d-capture"
+
+
+def test_a_capture_without_bit_depth_decodes_at_its_pixel_types_depth(tmp_path):
+    """capture.yaml without cameras.cam1.bit_depth: the decoder's thresholds are those of
+    the stack's pixel type (16 bits for uint16, as for a plain folder) or of --bit-depth,
+    and the omission is warned about unless --bit-depth says it."""
+    seq = graycode_sequence(64, 48)
+    u, v = grid(seq, 10, 12)
+    cap = tmp_path / "cap"
+    write_stack(cap / "cam1.tif", render(seq, u, v), count=len(seq), height=10, width=12)
+    write_capture(cap, seq, {"cam1": "cam1.tif"}, {"cam1": 12})
+    data = yaml.safe_load((cap / "capture.yaml").read_text())
+    del data["cameras"]["cam1"]["bit_depth"]
+    (cap / "capture.yaml").write_text(yaml.safe_dump(data))
+    for extra, bits, warned in (([], 16, True), (["--bit-depth", "12"], 12, False)):
+        out = tmp_path / f"o{bits}"
+        res = CliRunner().invoke(cli, ["decode-graycode", str(cap), "-o", str(out)] + extra)
+        assert res.exit_code == 0, res.output
+        assert ("gives no bit_depth for cam1" in res.output) == warned
+        attrs = read_artifact(out / "decoded.h5", "decoded").attrs
+        assert attrs["bit_depth"] == {"cam1": bits}
+        shadow = read_artifact(out / "decoded.h5", "decoded").provenance["parameters"][
+            "decode"]["cam1"]["shadow_dn"]
+        assert shadow == 4.0 * (1 << (bits - 8))

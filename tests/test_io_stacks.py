@@ -300,3 +300,45 @@ def test_a_damaged_compressed_page_is_an_input_error(tmp_path):
     with StackReader(path) as reader:
         with pytest.raises(InputError, match=r"\(page \d\): cannot be decoded .*damaged"):
             reader.batch(0, 5)
+
+
+@pytest.mark.parametrize("numbers, note", [
+    ([1, 2, 3, 4, 5], None),
+    ([0, 2, 4, 6], None),  # a counter shared by two cameras: every second number
+    ([1, 2, 3, 10, 11, 20], "3 is followed by 10 (step 1 elsewhere; 2 such jumps)"),
+    ([5, 6, 8, 9], "6 is followed by 8 (step 1 elsewhere; 1 such jump)"),
+])
+def test_a_folders_uneven_frame_numbers_are_named(tmp_path, numbers, note):
+    """Frames are read in number order whatever the numbers; a jump (a dropped frame?)
+    is named for the stages' warning, an even step is not."""
+    write_numbered(tmp_path / "cam1", numbers)
+    with StackReader(tmp_path / "cam1") as r:
+        assert len(r) == len(numbers)
+        if note is None:
+            assert r.numbering is None
+        else:
+            assert note in r.numbering
+    write_stack(tmp_path / "c.tif", np.zeros((3, H, W), np.uint16), count=3, height=H,
+                width=W)
+    with StackReader(tmp_path / "c.tif") as r:
+        assert r.numbering is None
+
+
+def test_scan_warns_about_a_dropped_frame_in_a_folder(tmp_path):
+    """`scan` of a folder whose numbers jump says so, naming the folder and the jump."""
+    import io
+
+    from turbid3d_cli.core.highpass import design_highpass
+    from turbid3d_cli.stages.common import Reporter
+    from turbid3d_cli.stages.scan import scan_camera
+
+    n = 40
+    write_numbered(tmp_path / "cam1", [i for i in range(n + 1) if i != 17])
+    rep = Reporter(quiet=True, stream=io.StringIO())  # warnings only
+    design = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)
+    with StackReader(tmp_path / "cam1") as reader:
+        scan_camera(reader, design, nframes=n, peaks=1, threshold=50.0, threshold_sigma=6.0,
+                    interpolator="gaussian", reporter=rep)
+    seen = rep.stream.getvalue().splitlines()
+    assert len(seen) == 1 and "cam1: the frame numbers do not step evenly: 16 is followed " \
+                              "by 18" in seen[0]

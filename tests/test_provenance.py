@@ -103,3 +103,28 @@ def test_an_edit_with_its_mtime_set_back_is_hashed_again(tmp_path, fresh_cache):
     assert f.stat().st_mtime_ns == st.st_mtime_ns and f.stat().st_ino == st.st_ino
     again = common.checksum_file(f)
     assert again != first and again == blake3.blake3(bytes(data)).hexdigest()
+
+
+def test_a_folder_stack_is_described_by_its_frames_only(tmp_path, fresh_cache):
+    """A folder input is the stack `StackReader` reads: its numbered images, in frame
+    order. A note, a thumbnail cache or a subfolder beside them is no input (adding one
+    must not make `process --resume` redo the capture); a changed frame is."""
+    import cv2
+    import numpy as np
+
+    folder = tmp_path / "cam1"
+    folder.mkdir()
+    for i in (10, 9, 11):
+        assert cv2.imwrite(str(folder / f"f_{i}.png"), np.full((4, 5), i, np.uint16))
+    before = common.describe_inputs([folder])
+    assert [os.path.basename(d["path"]) for d in before] == ["f_9.png", "f_10.png",
+                                                             "f_11.png"]
+    (folder / "notes.txt").write_text("dive 3, second pass")
+    (folder / "Thumbs.db").write_bytes(b"\0" * 64)
+    (folder / "preview").mkdir()
+    assert cv2.imwrite(str(folder / "preview" / "f_1.png"), np.zeros((4, 5), np.uint16))
+    assert common.describe_inputs([folder]) == before
+    assert cv2.imwrite(str(folder / "f_10.png"), np.full((4, 5), 99, np.uint16))
+    after = common.describe_inputs([folder])
+    assert [d[common.CHECKSUM] == e[common.CHECKSUM] for d, e in zip(before, after)] == \
+           [True, False, True]

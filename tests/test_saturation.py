@@ -256,3 +256,57 @@ def test_a_mapped_stack_above_its_bit_depth_is_refused(tmp_path):
     with pytest.raises(InputError, match=r"c\.tif: a peak's pixel of 4095, above the "
                                          r"capture's bit depth \(at most 1023\)"):
         _scan(tmp_path, design, n, max_value=1023)
+
+
+def _clipped_capture(folder, declared):
+    """A capture of 12-bit data with every pixel's line clipped; capture.yaml declares
+    `declared` bits for cam1 (None: no bit_depth key at all)."""
+    import yaml
+
+    from turbid3d_cli.core.patterns import line_sweep_sequence
+    from turbid3d_cli.io.capture import CAPTURE_FILE, write_capture
+
+    n, h, w = 60, 8, 24
+    seq = line_sweep_sequence(n, 16)
+    t = np.arange(n)[:, None, None]
+    mu = 15.0 + np.arange(w) * 1.3
+    cube = 60.0 + 20000.0 * np.exp(-0.5 * ((t - mu) / 0.6) ** 2) * np.ones((1, h, 1))
+    cube = np.minimum(np.rint(cube), LEVEL).astype(np.uint16)
+    write_stack(folder / "cam1.tif", iter(cube), count=n, height=h, width=w)
+    write_capture(folder, seq, {"cam1": "cam1.tif"}, {"cam1": declared or 12})
+    data = yaml.safe_load((folder / CAPTURE_FILE).read_text())
+    if declared is None:
+        del data["cameras"]["cam1"]["bit_depth"]
+    (folder / CAPTURE_FILE).write_text(yaml.safe_dump(data))
+    return h * w
+
+
+@pytest.mark.parametrize("declared", [None, 12, 16])
+def test_scan_takes_the_rigs_bit_depth_where_capture_yaml_gives_none(tmp_path, declared):
+    """No bit_depth in capture.yaml: the rig's sensor.bit_depth (12 on the demo rig) is the
+    clipping level, so the clipped peaks are found, silently. Declared 16 on 12-bit data:
+    the declaration is followed (nothing reaches 65535) and a warning names both depths."""
+    import io
+    from pathlib import Path
+
+    from turbid3d_cli.io.hdf5 import read_artifact
+    from turbid3d_cli.stages import scan
+    from turbid3d_cli.stages.common import Reporter
+
+    pixels = _clipped_capture(tmp_path, declared)
+    rig = Path(__file__).resolve().parents[1] / "configs" / "rig_demo.yaml"
+    rep = Reporter(quiet=True, stream=io.StringIO())  # warnings only
+    summary = scan.run(rig, tmp_path, tmp_path / "peaks.h5", reporter=rep)
+    warned = rep.stream.getvalue()
+    clipped = summary["cam1"]["saturated_peaks"]
+    params = read_artifact(tmp_path / "peaks.h5", "peaks").provenance["parameters"]
+    if declared == 16:
+        assert clipped == 0
+        assert "capture.yaml says cam1 is 16-bit, the rig's sensor.bit_depth 12" in warned
+        assert params["bit_depth_from"] == {"cam1": "capture.yaml"}
+    else:
+        assert clipped == pixels
+        assert "bit_depth" not in warned
+        assert params["bit_depth"] == {"cam1": 12}
+        assert params["bit_depth_from"] == {"cam1": "capture.yaml" if declared else
+                                             "rig sensor.bit_depth"}

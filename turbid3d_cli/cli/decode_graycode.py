@@ -32,7 +32,8 @@ def _size(ctx, param, value):
               help="Plain folder: row bits (default ceil(log2 height), or from the frame "
                    "count).")
 @click.option("--bit-depth", type=click.IntRange(1, 16),
-              help="Plain folder: camera bit depth (default 8 for 8-bit images, else 16).")
+              help="Camera bit depth where capture.yaml does not give it, or of a plain "
+                   "folder (default 8 for 8-bit images, else 16).")
 @click.option("--shadow-dn", type=FiniteRange(min=0),
               help="A pixel is in shadow when white - black is at most this (DN) "
                    "[default: 4 at 8 bit, scaled to the bit depth; OpenCV uses 40].")

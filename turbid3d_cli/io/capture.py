@@ -6,7 +6,7 @@ of numbered PNG/TIFF images) in projection order, and capture.yaml:
     kind: turbid3d-capture
     schema_version: 1
     sequence: {kind: line_sweep | graycode, projector: [w, h], ...}   # models.Sequence
-    cameras: {cam1: {stack: cam1.tif, bit_depth: 12}, cam2: {...}}
+    cameras: {cam1: {stack: cam1.tif, bit_depth: 12}, cam2: {...}}   # bit_depth optional
     water: {ntu: 1.4, ...}            # what is known of the water (optional)
     truth: truth.h5                   # simulator ground truth (optional)
 """
@@ -14,7 +14,7 @@ of numbered PNG/TIFF images) in projection order, and capture.yaml:
 from __future__ import annotations
 
 import datetime as _dt
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from .. import __version__
@@ -34,7 +34,7 @@ class Capture:
     folder: Path
     sequence: Sequence
     stacks: dict  # camera name -> Path
-    bit_depth: dict  # camera name -> int
+    bit_depth: dict  # camera name -> int, or None where capture.yaml does not say
     water: dict = field(default_factory=dict)
     truth: Path | None = None
     extra: dict = field(default_factory=dict)
@@ -42,6 +42,11 @@ class Capture:
     @property
     def cameras(self):
         return list(self.stacks)
+
+    def with_bit_depth(self, default) -> "Capture":
+        """This capture with `default` for every camera whose bit depth it does not say."""
+        return replace(self, bit_depth={c: self.bit_depth.get(c) or int(default)
+                                        for c in self.stacks})
 
     def open(self, camera) -> StackReader:
         """Open one camera's stack, refusing a frame count that does not match the sequence."""
@@ -108,7 +113,8 @@ def read_capture(folder) -> Capture:
         b = r.section(block, f"cameras.{name}", {"stack", "bit_depth"})
         stack = r.text(b, "stack", f"cameras.{name}")
         stacks[name] = (folder / stack) if stack else folder
-        bits[name] = r.number(b, "bit_depth", f"cameras.{name}", 16, lo=1, hi=16, integer=True)
+        bits[name] = r.number(b, "bit_depth", f"cameras.{name}", None, lo=1, hi=16,
+                              integer=True)
     if not stacks:
         r.fail("cameras", "at least one camera is required")
     r.finish()

@@ -113,6 +113,27 @@ def populate_pages(view) -> bool:
         return False
 
 
+def folder_frames(folder) -> list:
+    """[(frame number, path)] of a folder stack's images in frame order: the PNG/TIFF
+    files whose names carry a number (the last one counts); other files are not frames."""
+    files = [p for p in Path(folder).iterdir()
+             if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()]
+    return sorted((int(m.group(1)), p) for p in files if (m := _NUMBER.search(p.stem)))
+
+
+def _numbering_note(nums):
+    """None if the sorted frame numbers step evenly (1, 2, 3, ...; or every second
+    number, as a counter shared by two cameras gives), else where they jump."""
+    steps = np.diff(np.asarray(nums, np.int64))
+    if steps.size == 0 or (steps == steps.min()).all():
+        return None
+    i = int(np.argmax(steps != steps.min()))
+    odd = int((steps != steps.min()).sum())
+    return (f"the frame numbers do not step evenly: {nums[i]} is followed by {nums[i + 1]} "
+            f"(step {int(steps.min())} elsewhere; {odd} such jump{'s' if odd > 1 else ''}); "
+            f"frames are taken in number order, so a dropped frame shifts every later one")
+
+
 class StackReader:
     """Random and sequential access to the frames of one camera's stack.
 
@@ -132,17 +153,17 @@ class StackReader:
         self._tif = None
         self._mm = None
         self._files = None
+        #: None, or what is irregular in a folder's frame numbers (for a warning)
+        self.numbering = None
         if self.path.is_dir():
-            files = [p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
-            numbered = [(int(_NUMBER.search(p.stem).group(1)), p) for p in files
-                        if _NUMBER.search(p.stem)]
+            numbered = folder_frames(self.path)
             if not numbered:
                 raise InputError(f"{self.path}: no numbered PNG/TIFF images in the folder")
-            numbered.sort()
             nums = [n for n, _ in numbered]
             if len(set(nums)) != len(nums):
                 raise InputError(f"{self.path}: two images carry the same frame number")
             self._files = [p for _, p in numbered]
+            self.numbering = _numbering_note(nums)
             first = read_image(self._files[0])
             self.shape = (len(self._files),) + first.shape[:2]
             self.dtype = first.dtype

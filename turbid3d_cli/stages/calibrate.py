@@ -119,7 +119,7 @@ def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporte
         inputs = [path]
         have_proj = attrs.get("column_bits", 0) > 0 and attrs.get("row_bits", 0) > 0
     else:
-        cap = open_capture(path, projector=opts.projector)
+        cap = open_capture(path, projector=opts.projector, reporter=reporter)
         proj_size = (cap.sequence.projector_width, cap.sequence.projector_height)
         water = cap.water
         inputs = [cap.stacks[c] for c in cap.cameras]

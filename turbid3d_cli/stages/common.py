@@ -16,6 +16,7 @@ import blake3
 from .. import __version__
 from ..config import to_plain
 from ..errors import InputError
+from ..io.stacks import folder_frames
 
 #: the checksum of every input in provenance, and its key there: BLAKE3 (hex), a
 #: cryptographic hash that runs at ~3.3 GB/s on one core here against SHA-256's 1.3 GB/s,
@@ -92,13 +93,15 @@ def _remember(key, digest):
 
 
 def describe_inputs(paths) -> list:
-    """[{path, bytes, blake3}] for files; folders are listed file by file. The files are
-    hashed two at a time (a capture's two stacks at once: reading and hashing release the
-    GIL); the pool is gone when this returns."""
+    """[{path, bytes, blake3}] for files; a folder is a stack, listed frame by frame (the
+    images `io.stacks.StackReader` reads: notes, thumbnails or a subfolder beside them are
+    not inputs, so adding one does not make `process --resume` redo the capture). The
+    files are hashed two at a time (a capture's two stacks at once: reading and hashing
+    release the GIL); the pool is gone when this returns."""
     files = []
     for p in paths:
         p = Path(p)
-        files += sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
+        files += [q for _, q in folder_frames(p)] if p.is_dir() else [p]
     if len(files) > 1:
         with ThreadPoolExecutor(max_workers=2, thread_name_prefix="turbid3d-hash") as ex:
             digests = list(ex.map(checksum_file, files))
@@ -134,6 +137,31 @@ def check_image_size(path, camera, what, shape, cal, calibration_path):
         raise InputError(f"{path}: {camera} {what} are {tuple(shape[:2])} but the calibrated "
                          f"camera in {calibration_path} is {(dev.height, dev.width)}; use the "
                          f"calibration of the rig that captured them")
+
+
+def resolve_bit_depth(capture, sensor_bits, reporter, cameras=None):
+    """(capture, {camera: bits}, {camera: where they come from}): every camera's bit
+    depth, as capture.yaml declares it, else the rig's `sensor_bits` (the clipping level
+    of `scan` and the decoder's thresholds follow from it). A declared depth that is not
+    the rig's is used, with a warning: 12-bit data declared 16 hides every clipped peak."""
+    cams = list(cameras or capture.cameras)
+    source = {}
+    for cam in cams:
+        declared = capture.bit_depth.get(cam)
+        source[cam] = "rig sensor.bit_depth" if declared is None else "capture.yaml"
+        if declared is not None and declared != int(sensor_bits):
+            reporter.warn(f"{capture.folder}: capture.yaml says {cam} is {declared}-bit, the "
+                          f"rig's sensor.bit_depth {sensor_bits}; clipped peaks are looked "
+                          f"for at {(1 << declared) - 1} DN: correct whichever is wrong")
+    capture = capture.with_bit_depth(sensor_bits)
+    return capture, {c: capture.bit_depth.get(c) for c in cams}, source
+
+
+def warn_numbering(reader, reporter):
+    """Warn about a folder stack whose frame numbers jump (`StackReader.numbering`)."""
+    note = getattr(reader, "numbering", None)
+    if note:
+        reporter.warn(f"{reader.path}: {note}; check the folder for a missing frame")
 
 
 class Memo:

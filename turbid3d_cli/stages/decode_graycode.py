@@ -12,7 +12,7 @@ Writes ``decoded.h5`` (kind 'decoded') and PNG previews:
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -25,19 +25,22 @@ from ..io.hdf5 import ArtifactWriter, read_artifact
 from ..io.images import write_png
 from ..io.stacks import StackReader
 from ..models import Sequence, gray_bits_for
-from .common import QUIET, Reporter, provenance
+from .common import QUIET, Reporter, provenance, warn_numbering
 
 DECODED_FILE = "decoded.h5"
 
 
 def open_capture(path, *, projector=None, column_bits=None, row_bits=None, bit_depth=None,
-                 camera="cam1") -> Capture:
+                 camera="cam1", reporter: Reporter = QUIET) -> Capture:
     """A capture folder, or a plain folder of numbered images of one camera.
 
     A folder with capture.yaml is read as it is (the options must then be left unset
     or agree with it). A plain folder needs `projector` (width, height); the column and
     row bit counts default to ceil(log2) of the projector size, and when the frame count
-    says otherwise they are inferred from it (e.g. columns only).
+    says otherwise they are inferred from it (e.g. columns only). A camera whose bit
+    depth neither capture.yaml nor `bit_depth` gives is taken as 8-bit for 8-bit images,
+    else 16-bit (the decoder's thresholds scale with it); capture.yaml's omission is
+    warned about.
     """
     path = Path(path)
     if (path / CAPTURE_FILE).is_file() or path.name == CAPTURE_FILE:
@@ -50,17 +53,23 @@ def open_capture(path, *, projector=None, column_bits=None, row_bits=None, bit_d
             raise InputError(f"{cap.folder}: --projector {projector[0]}x{projector[1]} "
                              f"disagrees with capture.yaml's "
                              f"{cap.sequence.projector_width}x{cap.sequence.projector_height}")
-        return cap
+        bits = dict(cap.bit_depth)
+        for cam in cap.cameras:
+            if bits.get(cam) is None:
+                bits[cam] = bit_depth or _container_bits(cap.stacks[cam])
+                if not bit_depth:
+                    reporter.warn(f"{cap.folder}: {CAPTURE_FILE} gives no bit_depth for "
+                                  f"{cam}; the decoder's thresholds assume {bits[cam]} bits "
+                                  f"(set cameras.{cam}.bit_depth)")
+        return replace(cap, bit_depth=bits)
     if not path.is_dir():
         raise InputError(f"{path}: no such capture folder")
     if projector is None:
         raise InputError(f"{path}: no {CAPTURE_FILE} here; for a plain folder of numbered "
                          f"images give the projector size, e.g. --projector 1024x768")
     pw, ph = (int(v) for v in projector)
-    reader = StackReader(path)
-    n = len(reader)
-    dtype = reader.dtype
-    reader.close()
+    with StackReader(path) as reader:
+        n = len(reader)
     cb = gray_bits_for(pw) if column_bits is None else int(column_bits)
     rb = gray_bits_for(ph) if row_bits is None else int(row_bits)
     if 2 * (cb + rb) + 2 != n and column_bits is None and row_bits is None:
@@ -74,10 +83,14 @@ def open_capture(path, *, projector=None, column_bits=None, row_bits=None, bit_d
         raise InputError(f"{path}: {n} images, but a Gray code of a {pw}x{ph} projector with "
                          f"{cb} column and {rb} row bits has {len(seq)} (2 per bit + white + "
                          f"black); check --projector or give --column-bits/--row-bits")
-    if bit_depth is None:
-        bit_depth = 8 if np.dtype(dtype).itemsize == 1 else 16
     return Capture(folder=path, sequence=seq, stacks={camera: path},
-                   bit_depth={camera: int(bit_depth)})
+                   bit_depth={camera: int(bit_depth or _container_bits(path))})
+
+
+def _container_bits(stack) -> int:
+    """The bit depth of a stack whose sensor's is not known: its pixel type's."""
+    with StackReader(stack) as reader:
+        return 8 if np.dtype(reader.dtype).itemsize == 1 else 16
 
 
 def decode_capture(cap: Capture, *, cameras=None, overrides=None,
@@ -96,6 +109,8 @@ def decode_capture(cap: Capture, *, cameras=None, overrides=None,
     for cam in cams:
         params = DecodeParams.for_bit_depth(cap.bit_depth[cam], **(overrides or {}))
         with cap.open(cam) as reader:
+            warn_numbering(reader, reporter)
+
             def progress(it, n, _cam=cam):
                 return reporter.progress(it, length=n, label=f"{label}{_cam:<5}")
             try:
@@ -164,7 +179,7 @@ def run(capture_path, output, *, cameras=None, projector=None, column_bits=None,
     """Decode a capture into OUT/decoded.h5 (+ previews). Returns a summary per camera:
     {camera: {"valid_fraction": f, "counts": {reason: n}}}."""
     cap = open_capture(capture_path, projector=projector, column_bits=column_bits,
-                       row_bits=row_bits, bit_depth=bit_depth)
+                       row_bits=row_bits, bit_depth=bit_depth, reporter=reporter)
     maps, used = decode_capture(cap, cameras=cameras, overrides=overrides, reporter=reporter)
     out = Path(output)
     params = {"capture": str(cap.folder), "sequence": cap.sequence.to_dict(),

@@ -47,7 +47,7 @@ from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, Kept
 from .common import (GATE_CALIBRATION_ATTR, QUIET, Memo, Reporter, check_image_size,
-                     checksum_file, memo_get, provenance)
+                     checksum_file, memo_get, provenance, resolve_bit_depth, warn_numbering)
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -118,6 +118,7 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     in the real frames, so columns lit in the first or last frame are found too (their
     temporal neighbours are at the other end). Positions are then those of the real
     frames: in [-0.5, nframes - 0.5)."""
+    warn_numbering(reader, reporter)
     noise = _noise(reader, design, nframes, cyclic, threshold)
     thr = float(threshold_sigma) * noise if threshold == "auto" else float(threshold)
     wrap = design.half_window + 2 if cyclic else 0  # the ring + one frame (may wrap twice)
@@ -300,8 +301,11 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     cameras = options.cameras or tuple(c for c in ("cam1", "cam2") if c in capture.stacks)
     if not cameras:
         raise InputError(f"{capture.folder}: the capture has no cam1/cam2 stacks")
+    capture, bits, bits_from = resolve_bit_depth(capture, rig.sensor.bit_depth, reporter,
+                                                 cameras)
     params = {"peaks": k, "threshold": threshold, "threshold_sigma": sc.threshold_sigma,
-              "interpolator": interpolator, "cameras": list(cameras), "rig": rig.name}
+              "interpolator": interpolator, "cameras": list(cameras), "rig": rig.name,
+              "bit_depth": bits, "bit_depth_from": bits_from}
     stacks = [capture.stacks[c] for c in cameras]
     inputs = [rig_path, capture.folder / "capture.yaml"] + stacks
     attrs = {"capture": str(Path(capture.folder).resolve()),
