@@ -83,6 +83,22 @@ def test_a_subcommands_usage_error_is_one_line_naming_its_help(tmp_path, args, s
     assert lines[0].endswith("; see 'turbid3d scan --help'")
 
 
+@pytest.mark.parametrize("args, line", [
+    (["--bogus"], "No such option '--bogus'. Did you mean '--verbose'? See 'turbid3d --help'."),
+    (["--color"], "No such option '--color'; see 'turbid3d --help'"),
+    (["--versio"], "No such option '--versio'. (Did you mean one of: '--verbose', "
+                   "'--version'?) See 'turbid3d --help'."),
+    (["reconstruct"], "No such command 'reconstruct'; see 'turbid3d --help'"),
+])
+def test_a_usage_error_of_the_group_itself_is_one_line_too(args, line):
+    """The group's own options are parsed before any subcommand: the same one line."""
+    result = run(*args)
+    assert result.exit_code == 2 and result.stdout == ""
+    assert result.stderr == f"turbid3d: error: {line}\n"
+    verbose = run("-v", *args)
+    assert verbose.exit_code == 2 and "Usage: turbid3d" in verbose.stderr
+
+
 def test_a_usage_error_that_asks_a_question_keeps_it_and_verbose_keeps_clicks_text():
     result = run("scan", "--peeks", "3")
     assert result.exit_code == 2

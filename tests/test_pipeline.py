@@ -602,6 +602,66 @@ def test_a_crosscheck_that_fails_writing_leaves_its_earlier_outputs_alone(demo, 
     assert sorted(q.name for q in tmp_path.iterdir()) == sorted(p.name for p in files.values())
 
 
+def test_a_crosscheck_whose_last_file_fails_leaves_the_earlier_set_whole(demo, tmp_path,
+                                                                         monkeypatch):
+    """The disk fills while the class map is written, after the HDF5 and both PLYs: none
+    of the four is replaced (no new HDF5 beside old PLYs), and no temporary is left."""
+    import errno
+
+    from turbid3d_cli.io import atomic
+    from turbid3d_cli.stages import crosscheck
+
+    f = demo["files"]["1.4"]
+    out = tmp_path / "cc.h5"
+    files = crosscheck.output_files(out)
+    for p in files.values():
+        p.write_bytes(b"an earlier run")
+    real = atomic._write_parts
+
+    def full_at_the_png(path, data):
+        if ".cc_classes.png." in str(path):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(path, data)
+
+    monkeypatch.setattr(atomic, "_write_parts", full_at_the_png)
+    with pytest.raises(OSError):
+        crosscheck.run(DEMO_RIG, f["dir"] / "points.h5", demo["cal"], out)
+    assert all(p.read_bytes() == b"an earlier run" for p in files.values())
+    assert sorted(q.name for q in tmp_path.iterdir()) == sorted(p.name for p in files.values())
+    monkeypatch.setattr(atomic, "_write_parts", real)  # and with room, all four are new
+    crosscheck.run(DEMO_RIG, f["dir"] / "points.h5", demo["cal"], out)
+    assert not any(p.read_bytes() == b"an earlier run" for p in files.values())
+
+
+def test_an_evaluate_that_fails_writing_leaves_no_half_set(demo, tmp_path, monkeypatch):
+    """A full disk half-way through evaluate's files (the third figure): an earlier run's
+    outputs stay as they were, none of this run's appears, no temporary is left."""
+    import errno
+
+    from turbid3d_cli.io import atomic
+    from turbid3d_cli.stages import evaluate
+
+    runs = [demo["files"][n]["dir"] / "crosscheck.h5" for n in ("0", "1.4")]
+    out = tmp_path / "eval"
+    evaluate.run(DEMO_RIG, runs, out)
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert len([p for p in before if p.suffix == ".png"]) >= 3
+    real, pngs = atomic._write_parts, []
+
+    def full_at_the_third_png(path, data):
+        if str(path).endswith(".tmp") and ".png." in Path(path).name:
+            pngs.append(path)
+            if len(pngs) == 3:
+                raise OSError(errno.ENOSPC, "No space left on device")
+        real(path, data)
+
+    monkeypatch.setattr(atomic, "_write_parts", full_at_the_third_png)
+    with pytest.raises(OSError):
+        evaluate.run(DEMO_RIG, runs[:1], out)  # other metrics, other table
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert len(pngs) == 3
+
+
 def test_a_batch_makes_the_calibrations_rays_and_gate_once(demo, tmp_path, monkeypatch):
     """Over a dive, what follows from the calibration alone (each camera's rays, the depth
     gate's frame windows) is made once, and the results are those of single runs."""

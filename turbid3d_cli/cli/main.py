@@ -55,6 +55,16 @@ class _Group(click.Group):
         module = importlib.import_module(f"{__package__}.{COMMANDS[name]}")
         return module.command
 
+    def parse_args(self, ctx, args):
+        given = list(args)  # the parser consumes `args`
+        try:
+            return super().parse_args(ctx, args)
+        except click.UsageError as exc:  # the group's own options (`turbid3d --bogus`)
+            if any(a == "--verbose" or (a[:1] == "-" and a[1:2] != "-" and "v" in a)
+                   for a in given):  # -v, or in a cluster (-qv)
+                raise
+            raise _Failure(_usage_line(exc, ctx.command_path), exc.exit_code) from None
+
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
@@ -67,9 +77,7 @@ class _Group(click.Group):
                 raise
             where = (exc.ctx.command_path if exc.ctx is not None
                      else " ".join(filter(None, (ctx.command_path, ctx.invoked_subcommand))))
-            body, see = exc.format_message().rstrip("."), f"'{where} --help'"
-            message = f"{body} See {see}." if body.endswith("?") else f"{body}; see {see}"
-            raise _Failure(message, exc.exit_code) from None
+            raise _Failure(_usage_line(exc, where), exc.exit_code) from None
         except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
         except KeyboardInterrupt:
@@ -89,6 +97,12 @@ class _Group(click.Group):
                 raise
             raise _Failure(f"internal error: {type(exc).__name__}: {exc} (rerun with -v for "
                            f"the traceback, and please report it)", 1) from None
+
+
+def _usage_line(exc, where):
+    """A usage error as one line that says where the help is."""
+    body, see = exc.format_message().rstrip("."), f"'{where} --help'"
+    return f"{body} See {see}." if body.endswith(("?", "?)")) else f"{body}; see {see}"
 
 
 class _Failure(click.ClickException):

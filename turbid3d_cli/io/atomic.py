@@ -63,7 +63,26 @@ def write_text(final, text: str):
 
 def write_bytes(final, data):
     """`data`: bytes, or a list of bytes-like parts written one after the other."""
+    with atomic_path(final) as tmp:
+        _write_parts(tmp, data)
+
+
+@contextlib.contextmanager
+def atomic_files():
+    """Yield `put(final, data)` (data as for `write_bytes`) for a set of outputs: each is
+    written to a temporary file beside its path at once, and all are renamed onto their
+    paths together when the block succeeds; on any exception none is, and the earlier
+    files stay as they were (a full disk half-way leaves no mix of two runs' files). An
+    `io.hdf5.ArtifactWriter` entered inside the block joins the set if the files are put
+    before it closes (it renames at its own exit, the others just after)."""
+    with contextlib.ExitStack() as stack:
+        def put(final, data):
+            _write_parts(stack.enter_context(atomic_path(final)), data)
+        yield put
+
+
+def _write_parts(path, data):
     parts = [data] if isinstance(data, (bytes, bytearray, memoryview)) else data
-    with atomic_path(final) as tmp, open(tmp, "wb") as fh:
+    with open(path, "wb") as fh:
         for part in parts:
             fh.write(part)

@@ -38,7 +38,7 @@ from ..core.triangulation import depth_sigma_mm
 from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
-from ..io.atomic import write_bytes
+from ..io.atomic import atomic_files
 from ..io.images import encode_png
 from ..io.ply import encode_ply
 from ..models import Sequence
@@ -148,14 +148,16 @@ def run(rig_path, points_path, calibration_path, output,
                  cameras=json.dumps(["cam1", "cam2"]))
     files = output_files(output)
     # the PLYs and the class map (numpy and encoding, one core) are made on a thread while
-    # the HDF5 is deflated and written; they are written once it is complete
-    with ThreadPoolExecutor(1, thread_name_prefix="turbid3d-ply") as side:
+    # the HDF5 is deflated and written; all four are renamed into place only once every
+    # one is complete (a full disk half-way leaves an earlier run's set as it was)
+    with ThreadPoolExecutor(1, thread_name_prefix="turbid3d-ply") as side, \
+            atomic_files() as put:
         beside = side.submit(_encode_beside, files, res, data)
         with ArtifactWriter(output, "crosscheck", prov, attrs=attrs, shuffle=False) as w:
             for cam in ("cam1", "cam2"):
                 _write_camera(w, cam, res[cam], data[cam])
-        for path, contents in beside.result().items():
-            write_bytes(path, contents)
+            for path, contents in beside.result().items():
+                put(path, contents)
     return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
             "t_rule": t_rule, "files": [str(f) for f in files.values()]}
 

@@ -53,11 +53,11 @@ from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             statistical_outlier_filter, strongest_peak)
 from ..core.snow import PATCH as SNOW_RADIUS_PX
 from ..errors import InputError, Turbid3dError
-from ..io.atomic import write_text
+from ..io.atomic import atomic_files
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, read_artifact
-from ..io.images import write_png
+from ..io.images import encode_png
 from . import crosscheck
 from .common import QUIET, Reporter, provenance
 
@@ -305,7 +305,6 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
     cal = None
     _assign_labels(runs, labels or (), reporter)
     groups = _group_by_label(runs)
-    (out / "figures").mkdir(parents=True, exist_ok=True)
     metrics = {"tolerance_mm": tol, "ntu": []}
     rows = []
     roc_figs, fig_rows = [], {}
@@ -506,29 +505,32 @@ def _pct(v, digits=2):
 
 def _write_outputs(out, metrics, rows, table, roc_figs, rates_fig, fig_rows, rig_path, paths,
                    reference, labels):
-    write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=_json))
-    buf = io.StringIO()
-    if rows:
-        wr = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        wr.writeheader()
-        wr.writerows(rows)
-    write_text(out / "metrics.csv", buf.getvalue())
-    write_text(out / "table.txt", table)
-    fig = out / "figures"
-    write_png(fig / "roc.png", figures.tile(roc_figs, cols=min(3, len(roc_figs))))
-    if rates_fig is not None:
-        write_png(fig / "rates_vs_ntu.png", rates_fig)
-    else:  # a previous run's figure would not be this run's
-        (fig / "rates_vs_ntu.png").unlink(missing_ok=True)
-    for stem, imgs in fig_rows.items():
-        for name, img in imgs.items():
-            write_png(fig / f"{name}_{stem}.png", img)
+    """Every output of the run, or (a failure half-way, a full disk) none of them: all are
+    renamed into place together once each is complete (`io.atomic.atomic_files`)."""
     inputs = [rig_path] + list(paths) + ([reference] if reference else [])
     prov = provenance("evaluate", {"reference": str(reference) if reference else None,
                                    "labels": labels}, inputs)
-    with ArtifactWriter(out / "evaluation.h5", "evaluation", prov,
-                        attrs={"metrics": json.dumps(metrics, default=_json)}) as w:
+    fig = out / "figures"
+    with atomic_files() as put, ArtifactWriter(
+            out / "evaluation.h5", "evaluation", prov,
+            attrs={"metrics": json.dumps(metrics, default=_json)}) as w:
         w.put("table", np.bytes_(table), units="text", doc="the Table 3 analogue")
+        put(out / "metrics.json", json.dumps(metrics, indent=1, default=_json).encode())
+        buf = io.StringIO()
+        if rows:
+            wr = csv.DictWriter(buf, fieldnames=list(rows[0]))
+            wr.writeheader()
+            wr.writerows(rows)
+        put(out / "metrics.csv", buf.getvalue().encode())
+        put(out / "table.txt", table.encode())
+        put(fig / "roc.png", encode_png(figures.tile(roc_figs, cols=min(3, len(roc_figs)))))
+        if rates_fig is not None:
+            put(fig / "rates_vs_ntu.png", encode_png(rates_fig))
+        for stem, imgs in fig_rows.items():
+            for name, img in imgs.items():
+                put(fig / f"{name}_{stem}.png", encode_png(img))
+    if rates_fig is None:  # a previous run's figure would not be this run's
+        (fig / "rates_vs_ntu.png").unlink(missing_ok=True)
 
 
 def _json(o):
