@@ -95,20 +95,27 @@ def test_scan_flags_clipped_peaks_and_places_them_from_the_shoulders(tmp_path, a
     assert raw_err > 0.1 and raw_err > 8 * np.abs(err).max()
 
 
+def _two_dim_rows(noise=0.0, n=80, h=6, w=40):
+    """(design, mu, cube): a line sweeping a 12-bit stack, clipped in all rows but the
+    first two, at every sub-frame phase; `noise` DN of Gaussian noise."""
+    design = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)
+    mu = 20.0 + np.arange(w) * 1.0 + np.linspace(0.0, 0.9, w)
+    t = np.arange(n)[:, None, None]
+    amp = np.full((1, h, 1), 12000.0)
+    amp[:, :2] = 2000.0  # two rows stay below the clipping level
+    cube = 60.0 + amp * np.exp(-0.5 * ((t - mu[None, None, :]) / design.sigma_frames) ** 2)
+    cube = cube + np.random.default_rng(5).normal(0, noise, cube.shape) if noise else cube
+    return design, mu, np.minimum(np.rint(cube), LEVEL).astype(np.uint16)
+
+
 @pytest.mark.parametrize("kind", ["png folder", "compressed tiff"])
 def test_decoded_stacks_flag_and_place_clipped_peaks_too(tmp_path, kind):
     """A PNG folder or a compressed TIFF is decoded, not mapped: the pixels that clip are
     noted while scanning and their samples read in a second pass, so the clipped peaks are
     flagged and placed from the shoulders as from a mapped TIFF; rows that never clip
     are left as they were, and a stack that never clips needs no second pass."""
-    design = design_highpass(width_px=1.0, step_px=1.0, blur_px=0.5, footprint_px=0.8)
-    n, h, w = 80, 6, 40
-    mu = 20.0 + np.arange(w) * 1.0 + np.linspace(0.0, 0.9, w)
-    t = np.arange(n)[:, None, None]
-    amp = np.full((1, h, 1), 12000.0)
-    amp[:, :2] = 2000.0  # two rows stay below the clipping level
-    cube = 60.0 + amp * np.exp(-0.5 * ((t - mu[None, None, :]) / design.sigma_frames) ** 2)
-    cube = np.minimum(np.rint(cube), LEVEL).astype(np.uint16)
+    design, mu, cube = _two_dim_rows()
+    n, h, w = cube.shape
     if kind == "png folder":
         path = tmp_path / "cam1"
         write_folder(path, iter(cube), count=n, height=h, width=w)
@@ -310,3 +317,50 @@ def test_scan_takes_the_rigs_bit_depth_where_capture_yaml_gives_none(tmp_path, d
         assert params["bit_depth"] == {"cam1": 12}
         assert params["bit_depth_from"] == {"cam1": "capture.yaml" if declared else
                                              "rig sensor.bit_depth"}
+
+
+@pytest.mark.parametrize("kind", ["mapped tiff", "png folder"])
+def test_12_bit_data_in_the_high_bits_of_16_clips_at_65520(tmp_path, kind):
+    """12-bit samples stored shifted into the high bits of 16 (declared 16-bit, as such a
+    camera's files are): they clip at 4095 x 16 = 65520, never at 65535. The scan finds
+    that step in its noise samples and flags and places the clipped peaks exactly as it
+    does for the same data stored in the low bits."""
+    from turbid3d_cli.stages.scan import clip_level
+
+    assert clip_level(65535, 0b1010000) == 65520 and clip_level(4095, 0b1011) == 4095
+    assert clip_level(65535, 256) == 65280 and clip_level(65535, 0) == 65535
+    assert clip_level(None, 16) is None
+    design, mu, cube = _two_dim_rows(noise=2.0)
+    n, h, w = cube.shape
+    got = {}
+    for name, data, top, thr in (("low", cube, LEVEL, 100.0),
+                                 ("high", cube << 4, 65535, 1600.0)):
+        path = tmp_path / name
+        if kind == "png folder":
+            write_folder(path, iter(data), count=n, height=h, width=w)
+        else:
+            path = path.with_suffix(".tif")
+            write_stack(path, iter(data), count=n, height=h, width=w)
+        with StackReader(path, max_value=top) as reader:
+            got[name] = scan_camera(reader, design, nframes=n, peaks=2, threshold=thr,
+                                    threshold_sigma=6.0, interpolator="gaussian")
+    (lo_pk, lo), (hi_pk, hi) = got["low"], got["high"]
+    assert lo["clip_level_dn"] == LEVEL and hi["clip_level_dn"] == 65520
+    assert hi["saturated_peaks"] == lo["saturated_peaks"] == (h - 2) * w
+    np.testing.assert_array_equal(hi["saturated"], lo["saturated"])
+    np.testing.assert_allclose(hi_pk.position, lo_pk.position, atol=1e-3, equal_nan=True)
+    assert np.abs(hi_pk.position[0] - mu[None, :]).max() < 0.05
+
+
+def test_a_declared_bit_depth_is_judged_against_the_rig_and_the_data():
+    """A declared depth other than the rig sensor's is warned about, unless the data show
+    the sensor's bits stored in the high bits of the declared ones."""
+    from turbid3d_cli.stages.common import bit_depth_warning
+
+    assert bit_depth_warning("cam1", 12, 12, 4095) is None
+    assert bit_depth_warning("cam1", 16, 12, 65520) is None  # 12 bits in the high bits
+    assert bit_depth_warning("cam1", 16, 10, 65472) is None  # 10 bits in the high bits
+    assert "looked for at 65535 DN" in bit_depth_warning("cam1", 16, 12, 65535)
+    assert "cam2 is 10-bit, the rig's sensor.bit_depth 12" in bit_depth_warning(
+        "cam2", 10, 12, 1023)
+    assert bit_depth_warning("cam1", 16, 12, 65504) is not None  # 11 bits: not the rig's

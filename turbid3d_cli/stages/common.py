@@ -139,22 +139,29 @@ def check_image_size(path, camera, what, shape, cal, calibration_path):
                          f"calibration of the rig that captured them")
 
 
-def resolve_bit_depth(capture, sensor_bits, reporter, cameras=None):
+def resolve_bit_depth(capture, sensor_bits, cameras=None):
     """(capture, {camera: bits}, {camera: where they come from}): every camera's bit
     depth, as capture.yaml declares it, else the rig's `sensor_bits` (the clipping level
-    of `scan` and the decoder's thresholds follow from it). A declared depth that is not
-    the rig's is used, with a warning: 12-bit data declared 16 hides every clipped peak."""
+    of `scan` follows from it; `bit_depth_warning` judges a declared one)."""
     cams = list(cameras or capture.cameras)
-    source = {}
-    for cam in cams:
-        declared = capture.bit_depth.get(cam)
-        source[cam] = "rig sensor.bit_depth" if declared is None else "capture.yaml"
-        if declared is not None and declared != int(sensor_bits):
-            reporter.warn(f"{capture.folder}: capture.yaml says {cam} is {declared}-bit, the "
-                          f"rig's sensor.bit_depth {sensor_bits}; clipped peaks are looked "
-                          f"for at {(1 << declared) - 1} DN: correct whichever is wrong")
+    source = {cam: "rig sensor.bit_depth" if capture.bit_depth.get(cam) is None
+              else "capture.yaml" for cam in cams}
     capture = capture.with_bit_depth(sensor_bits)
     return capture, {c: capture.bit_depth.get(c) for c in cams}, source
+
+
+def bit_depth_warning(camera, declared, sensor_bits, clip_level):
+    """None, or why a bit depth capture.yaml declares does not fit the rig's sensor: it
+    differs and the data do not explain it (`sensor_bits` stored in the high bits of
+    `declared` clip at the sensor's largest value shifted up, e.g. 12 in 16 at 65520).
+    12-bit data declared 16 would hide every clipped peak."""
+    if declared == sensor_bits or (
+            declared > sensor_bits and clip_level is not None
+            and clip_level == ((1 << sensor_bits) - 1) << (declared - sensor_bits)):
+        return None
+    return (f"capture.yaml says {camera} is {declared}-bit, the rig's sensor.bit_depth "
+            f"{sensor_bits}; clipped peaks are looked for at {clip_level} DN: correct "
+            f"whichever is wrong")
 
 
 def warn_numbering(reader, reporter):

@@ -46,8 +46,9 @@ from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, Kept
-from .common import (GATE_CALIBRATION_ATTR, QUIET, Memo, Reporter, check_image_size,
-                     checksum_file, memo_get, provenance, resolve_bit_depth, warn_numbering)
+from .common import (GATE_CALIBRATION_ATTR, QUIET, Memo, Reporter, bit_depth_warning,
+                     check_image_size, checksum_file, memo_get, provenance, resolve_bit_depth,
+                     warn_numbering)
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -76,9 +77,11 @@ def camera_design(rig: RigConfig, camera: str, sequence):
                            rows_half=0)
 
 
-def _noise_blocks(reader, design, nframes, cyclic=False):
+def _noise_blocks(reader, design, nframes, cyclic=False, low_bits=None):
     """A few (frames, rows, cols) samples spread over the sweep and the image (a cyclic
-    sweep's samples may wrap around its end, so a short one still gives full blocks)."""
+    sweep's samples may wrap around its end, so a short one still gives full blocks).
+    `low_bits` (a one-element list): the OR of the integer samples is accumulated in it
+    (`clip_level`)."""
     h = reader.frame_shape[0]
     length = 2 * design.half_window + 9
     if cyclic:
@@ -93,15 +96,32 @@ def _noise_blocks(reader, design, nframes, cyclic=False):
         block = _frames(reader, int(s), int(s) + length, nframes, False)
         for r in rows:
             lo = max(0, r - NOISE_ROWS // 2)
-            yield np.asarray(block[:, lo:lo + NOISE_ROWS])
+            sample = np.asarray(block[:, lo:lo + NOISE_ROWS])
+            if low_bits is not None and sample.dtype.kind in "ui":
+                low_bits[0] |= int(np.bitwise_or.reduce(sample.ravel()))
+            yield sample
 
 
-def _noise(reader, design, nframes, cyclic, threshold):
+def clip_level(max_value, low_bits):
+    """The value at which a stack's samples clip: its bit depth's largest (`max_value`),
+    or where every sampled value is a multiple of 2^s (`low_bits`, the OR of the samples,
+    has s trailing zeros: 12-bit data stored in the high bits of 16, as some cameras and
+    exporters write it), the largest multiple of 2^s at most that (65520 for 12 bits in
+    16). None where the bit depth is unknown."""
+    if max_value is None:
+        return None
+    if not low_bits:  # not measured, or every sample 0
+        return int(max_value)
+    step = low_bits & -low_bits  # the lowest set bit: the samples' common step
+    return int(max_value) // step * step
+
+
+def _noise(reader, design, nframes, cyclic, threshold, low_bits=None):
     """The filtered signal's noise (DN), or NaN when the sweep is too short to measure it
     and the threshold is fixed; a short sweep with threshold auto is refused."""
     if cyclic or nframes > 2 * design.half_window:
-        return estimate_noise(_noise_blocks(reader, design, nframes, cyclic), design,
-                              exclude_lines=cyclic)
+        return estimate_noise(_noise_blocks(reader, design, nframes, cyclic, low_bits),
+                              design, exclude_lines=cyclic)
     if threshold == "auto":
         raise InputError(f"the sweep has {nframes} frames, too few to measure the noise "
                          f"(the high-pass filter spans {2 * design.half_window + 1}); give "
@@ -119,7 +139,9 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     temporal neighbours are at the other end). Positions are then those of the real
     frames: in [-0.5, nframes - 0.5)."""
     warn_numbering(reader, reporter)
-    noise = _noise(reader, design, nframes, cyclic, threshold)
+    low_bits = [0]
+    noise = _noise(reader, design, nframes, cyclic, threshold, low_bits)
+    level = clip_level(getattr(reader, "max_value", None), low_bits[0])
     thr = float(threshold_sigma) * noise if threshold == "auto" else float(threshold)
     wrap = design.half_window + 2 if cyclic else 0  # the ring + one frame (may wrap twice)
     total = nframes + 2 * wrap
@@ -138,7 +160,6 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     plan = block_plan(total, design, batch)
     # a decoded stack (PNG folder, compressed TIFF) cannot be read again cheaply: note the
     # pixels that reach the clipping level on the way (~1 ms a frame against the decoding)
-    level = getattr(reader, "max_value", None)
     clip = (np.zeros(reader.frame_shape, bool) if level is not None and not mapped
             else None)
     t0 = time.perf_counter()
@@ -154,13 +175,14 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
             "highpass": design.to_dict(), "seconds": seconds,
             "frames_per_second": nframes / seconds if seconds > 0 else float("inf"),
             "state_bytes": scanner.state_bytes, "cyclic": bool(cyclic),
-            "filtered_fraction": scanner.filtered_fraction}
+            "filtered_fraction": scanner.filtered_fraction, "clip_level_dn": level}
     pk = scanner.result()
     if wrap:  # back to the real frames' numbering
         pk.position[...] -= wrap
         pk.frame[pk.frame >= 0] -= wrap
-    info["saturated"] = _saturated(pk, reader, design, nframes, cyclic, clip_map=clip,
-                                   gaussian_widths=interpolator == "gaussian", noise_dn=noise)
+    info["saturated"] = _saturated(pk, reader, design, nframes, cyclic, level=level,
+                                   clip_map=clip, gaussian_widths=interpolator == "gaussian",
+                                   noise_dn=noise)
     info["saturated_peaks"] = (int(info["saturated"].sum()) if info["saturated"] is not None
                                else None)
     return pk, info
@@ -170,8 +192,8 @@ SATURATION_WARN = 0.01  # warn when more than this fraction of a camera's peaks 
 REFINE_PEAKS = 1 << 18  # clipped peaks refined at a time
 
 
-def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_widths=True,
-               noise_dn=float("nan")):
+def _saturated(pk, reader, design, nframes, cyclic, *, level=None, clip_map=None,
+               gaussian_widths=True, noise_dn=float("nan")):
     """Clipped peaks: (K, H, W) bool, or None where the bit depth is unknown (or a decoded
     stack comes without `clip_map`, the pixels that reached the clipping level). Their
     positions are re-estimated from the unclipped shoulders (`core.peaks.refine_saturated`:
@@ -182,7 +204,8 @@ def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_w
     local maxima, each about a frame off) is dropped. A memory-mapped stack is read where
     needed; a decoded one is decoded once more, only if a pixel clipped, and only the
     samples around the peaks of such pixels are kept."""
-    level = getattr(reader, "max_value", None)
+    declared = getattr(reader, "max_value", None)
+    level = declared if level is None else level  # where the samples clip (`clip_level`)
     mapped = reader.memory_mapped
     if level is None or (clip_map is None and not mapped):
         return None
@@ -190,10 +213,11 @@ def _saturated(pk, reader, design, nframes, cyclic, *, clip_map=None, gaussian_w
     if mapped:  # the peak's own sample first: most are not clipped
         cube = reader.batch(0, len(reader))  # a view of the mapped file
         sat, top = clipped_at(cube, pk.frame, level)
-        if top > level and cube.dtype.kind in "ui":  # as `StackReader` refuses a decoded frame
+        if top > declared and cube.dtype.kind in "ui":  # as `StackReader` refuses a frame
             raise InputError(f"{reader.path}: a peak's pixel of {top:g}, above the capture's "
-                             f"bit depth (at most {level}); check cameras.*.bit_depth in "
-                             f"capture.yaml")
+                             f"bit depth (at most {declared}); check cameras.*.bit_depth in "
+                             f"capture.yaml (12-bit data stored in the high bits of 16 "
+                             f"reaches 65520: declare 16)")
     else:  # the pixel reached the level in some frame
         sat = (pk.frame >= 0) & clip_map[None]
     if not sat.any():
@@ -301,8 +325,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     cameras = options.cameras or tuple(c for c in ("cam1", "cam2") if c in capture.stacks)
     if not cameras:
         raise InputError(f"{capture.folder}: the capture has no cam1/cam2 stacks")
-    capture, bits, bits_from = resolve_bit_depth(capture, rig.sensor.bit_depth, reporter,
-                                                 cameras)
+    capture, bits, bits_from = resolve_bit_depth(capture, rig.sensor.bit_depth, cameras)
     params = {"peaks": k, "threshold": threshold, "threshold_sigma": sc.threshold_sigma,
               "interpolator": interpolator, "cameras": list(cameras), "rig": rig.name,
               "bit_depth": bits, "bit_depth_from": bits_from}
@@ -344,6 +367,13 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
             info.update(pixels_with_peaks=int((found > 0).sum()),
                         peaks_found=int(found.sum()))
             del info["saturated"]  # written; the summary keeps the count
+            top, level = (1 << bits[cam]) - 1, info["clip_level_dn"]
+            if level is not None and level != top:  # powers of two: top - level = step - 1
+                reporter.info(f"{cam}: every sample is a multiple of {top - level + 1} (data "
+                              f"stored in the high bits): peaks clip at {level} DN")
+            if bits_from[cam] == "capture.yaml" and (note := bit_depth_warning(
+                    cam, bits[cam], rig.sensor.bit_depth, level)):
+                reporter.warn(f"{capture.folder}: {note}")
             n_sat = info["saturated_peaks"] or 0
             if n_sat > SATURATION_WARN * max(info["peaks_found"], 1):
                 reporter.warn(f"{capture.folder}: {cam}: {100 * n_sat / info['peaks_found']:.1f} "
@@ -423,6 +453,7 @@ def _write_camera(w: ArtifactWriter, cam, pk, seq, info):
               doc="the peak's raw sample is at the sensor's clipping level (its position is "
                   "from the unclipped shoulders)")
         w.set_attr("saturated_peaks", info["saturated_peaks"], group=cam)
+        w.set_attr("clip_level_dn", info["clip_level_dn"], group=cam)
     for key in ("noise_dn", "threshold_dn", "threshold_rule"):
         w.set_attr(key, info[key], group=cam)
     w.set_attr("highpass", info["highpass"], group=cam)
