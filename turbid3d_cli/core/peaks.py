@@ -549,7 +549,24 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
         s2 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
         s4 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
         s8 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
+        # the span of chunks this frame filters and searches, found once for the band's
+        # rows: a frame with none is skipped, and the rows skip the chunks outside it with
+        # a test of the chunk index (loops over range(a_lo, a_hi) were not vectorised:
+        # LLVM could no longer tell that the column index is not negative)
         for p in range(p_begin, p_end):  # frame-major: B rows of a frame are contiguous
+            a_lo, a_hi = nch, 0
+            for c in range(nch):
+                if twin[band, c, 0] <= p and p < twin[band, c, 1]:
+                    a_lo = min(a_lo, c)
+                    a_hi = c + 1
+            s_lo, s_hi = nch, 0
+            if p >= 2:
+                for c in range(nch):
+                    if swin[band, c, 0] <= p - 1 and p - 1 < swin[band, c, 1]:
+                        s_lo = min(s_lo, c)
+                        s_hi = c + 1
+            if a_hi <= a_lo and s_hi <= s_lo:
+                continue
             ia = p + half - buf_start  # enters the outer window
             ib = p - half - 1 - buf_start  # leaves it
             ic = p + guard - buf_start  # enters the guard (leaves the ring)
@@ -563,7 +580,7 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                    - (min(nframes - 1, p + guard) - max(0, p - guard)))
             ix = p - buf_start
             sl = p % 3
-            for c in range(nch):  # a tile's first frame: its ring sum at p - 1 afresh
+            for c in range(a_lo, a_hi):  # a tile's first frame: its ring sum at p - 1 afresh
                 if twin[band, c, 0] == p and twin[band, c, 1] > p:
                     _ring_before(buf, buf_start, p, nframes, guard, half, rows_half, r0, r1,
                                  c * CHUNK, min(w, c * CHUNK + CHUNK), acc_all)
@@ -576,7 +593,7 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                 # which halves the vector lanes: the cast lets LLVM keep it in int32)
                 if interior:
                     for c in range(nch):
-                        if p < twin[band, c, 0] or p >= twin[band, c, 1]:
+                        if c < a_lo or c >= a_hi or p < twin[band, c, 0] or p >= twin[band, c, 1]:
                             continue
                         n0 = c * CHUNK
                         k = np.int32(0)
@@ -605,7 +622,7 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                         umax[sl, m, c] = k
                     continue
                 for c in range(nch):  # the sweep's ends, rows averaged along the line
-                    if p < twin[band, c, 0] or p >= twin[band, c, 1]:
+                    if c < a_lo or c >= a_hi or p < twin[band, c, 0] or p >= twin[band, c, 1]:
                         continue
                     n0 = c * CHUNK
                     n1 = min(w, n0 + CHUNK)
@@ -623,7 +640,7 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                             acc_all[m, n] += d
                     k = _u_chunk(buf, ix, m, n0, n1, acc_all, inv, threshold, uring, sl)
                     umax[sl, m, c] = k
-            if p < 2:
+            if s_hi <= s_lo:  # (p < 2 included)
                 continue
             # local maxima at frame q = p - 1: y[q-1] < y[q] >= y[q+1], y[q] > thr (a
             # second pass over the band's rows: the temporal pass above stays a tight loop)
@@ -633,7 +650,7 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
             t0 = p % 3
             for m in range(r0, r1):
                 for c in range(nch):
-                    if q < swin[band, c, 0] or q >= swin[band, c, 1]:
+                    if c < s_lo or c >= s_hi or q < swin[band, c, 0] or q >= swin[band, c, 1]:
                         continue  # outside the frames this tile's peaks are merged in
                     if umax[t1, m, c] == 0:
                         continue
