@@ -99,6 +99,17 @@ def test_a_usage_error_of_the_group_itself_is_one_line_too(args, line):
     assert verbose.exit_code == 2 and "Usage: turbid3d" in verbose.stderr
 
 
+def test_turbid3d_alone_prints_its_help_and_a_later_v_is_not_the_groups():
+    """No arguments: the help, not an error line. -v after the subcommand's name is that
+    subcommand's business: the group's own usage error stays one line."""
+    alone = run()
+    assert "Usage: turbid3d" in alone.output and "Commands:" in alone.output
+    assert "error:" not in alone.output
+    later = run("--bogus", "scan", "-v")
+    assert later.exit_code == 2
+    assert later.stderr.count("\n") == 1 and "No such option '--bogus'" in later.stderr
+
+
 def test_a_usage_error_that_asks_a_question_keeps_it_and_verbose_keeps_clicks_text():
     result = run("scan", "--peeks", "3")
     assert result.exit_code == 2

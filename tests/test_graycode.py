@@ -287,3 +287,28 @@ def test_a_capture_without_bit_depth_decodes_at_its_pixel_types_depth(tmp_path):
         shadow = read_artifact(out / "decoded.h5", "decoded").provenance["parameters"][
             "decode"]["cam1"]["shadow_dn"]
         assert shadow == 4.0 * (1 << (bits - 8))
+
+
+def test_decoding_one_camera_needs_only_its_stack_and_bit_depth_options_must_agree(tmp_path):
+    """--camera cam1 of a capture whose cam2 stack is missing and whose capture.yaml
+    gives no bit depths: cam1 alone is looked at (and warned about). --bit-depth that
+    contradicts capture.yaml's is refused in one line."""
+    seq = graycode_sequence(64, 48)
+    u, v = grid(seq, 10, 12)
+    cap = tmp_path / "cap"
+    write_stack(cap / "cam1.tif", render(seq, u, v), count=len(seq), height=10, width=12)
+    write_capture(cap, seq, {"cam1": "cam1.tif", "cam2": "cam2.tif"}, {"cam1": 12, "cam2": 12})
+    data = yaml.safe_load((cap / "capture.yaml").read_text())
+    for cam in ("cam1", "cam2"):
+        del data["cameras"][cam]["bit_depth"]
+    (cap / "capture.yaml").write_text(yaml.safe_dump(data))
+    res = CliRunner().invoke(cli, ["decode-graycode", str(cap), "--camera", "cam1", "-o",
+                                   str(tmp_path / "o")])
+    assert res.exit_code == 0, res.output
+    assert "no bit_depth for cam1" in res.output and "cam2" not in res.output
+    data["cameras"]["cam1"]["bit_depth"] = 12
+    (cap / "capture.yaml").write_text(yaml.safe_dump(data))
+    res = CliRunner().invoke(cli, ["decode-graycode", str(cap), "--camera", "cam1",
+                                   "--bit-depth", "8", "-o", str(tmp_path / "o2")])
+    assert res.exit_code == 2
+    assert "--bit-depth 8 disagrees with capture.yaml's 12 for cam1" in res.output

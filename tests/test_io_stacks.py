@@ -307,6 +307,7 @@ def test_a_damaged_compressed_page_is_an_input_error(tmp_path):
     ([0, 2, 4, 6], None),  # a counter shared by two cameras: every second number
     ([1, 2, 3, 10, 11, 20], "3 is followed by 10 (step 1 elsewhere; 2 such jumps)"),
     ([5, 6, 8, 9], "6 is followed by 8 (step 1 elsewhere; 1 such jump)"),
+    ([0, 2, 4, 6, 8, 9, 11, 13], "8 is followed by 9 (step 2 elsewhere; 1 such jump)"),
 ])
 def test_a_folders_uneven_frame_numbers_are_named(tmp_path, numbers, note):
     """Frames are read in number order whatever the numbers; a jump (a dropped frame?)

@@ -578,6 +578,37 @@ def test_process_resume_skips_only_what_was_made_from_the_same_inputs(demo, tmp_
     assert process.up_to_date(rig, cap, cal, run_dir) is not None
 
 
+def test_resume_tells_frames_renamed_into_another_order(demo, tmp_path):
+    """A capture of PNG folders: two frames' names swapped is another sweep (the same
+    files' checksums in another order), so `process` must run it again; a note added
+    beside the frames is not (the folder's frames are the inputs)."""
+    import os
+
+    from turbid3d_cli.io.stacks import StackReader, write_folder
+    from turbid3d_cli.stages import process
+
+    cap = tmp_path / "cap"
+    desc = _linked_capture(demo, cap, ntu="1.4")
+    for cam in ("cam1", "cam2"):
+        with StackReader(cap / f"{cam}.tif") as r:
+            n, h, w = r.shape
+            write_folder(cap / cam, iter(r), count=n, height=h, width=w, dtype=r.dtype)
+        (cap / f"{cam}.tif").unlink()
+        desc["cameras"][cam]["stack"] = cam
+    _write_desc(cap, desc)
+    out = tmp_path / "out"
+    process.run(DEMO_RIG, cap, demo["cal"], out)
+    assert process.up_to_date(DEMO_RIG, cap, demo["cal"], out) is not None
+    (cap / "cam1" / "notes.txt").write_text("second pass")
+    assert process.up_to_date(DEMO_RIG, cap, demo["cal"], out) is not None
+    frames = sorted((cap / "cam1").glob("*.png"))
+    a, b = frames[40], frames[41]
+    os.rename(a, tmp_path / "swap.png")
+    os.rename(b, a)
+    os.rename(tmp_path / "swap.png", b)
+    assert process.up_to_date(DEMO_RIG, cap, demo["cal"], out) is None
+
+
 def test_a_crosscheck_that_fails_writing_leaves_its_earlier_outputs_alone(demo, tmp_path,
                                                                           monkeypatch):
     """The PLYs and the class map are made beside the HDF5 but written only once it is
@@ -628,9 +659,19 @@ def test_a_crosscheck_whose_last_file_fails_leaves_the_earlier_set_whole(demo, t
         crosscheck.run(DEMO_RIG, f["dir"] / "points.h5", demo["cal"], out)
     assert all(p.read_bytes() == b"an earlier run" for p in files.values())
     assert sorted(q.name for q in tmp_path.iterdir()) == sorted(p.name for p in files.values())
-    monkeypatch.setattr(atomic, "_write_parts", real)  # and with room, all four are new
-    crosscheck.run(DEMO_RIG, f["dir"] / "points.h5", demo["cal"], out)
-    assert not any(p.read_bytes() == b"an earlier run" for p in files.values())
+    monkeypatch.setattr(atomic, "_write_parts", real)
+    files["trusted_ply"].unlink()  # a folder where a PLY goes: refused before any rename
+    (files["trusted_ply"] / "x").mkdir(parents=True)
+    with pytest.raises(IsADirectoryError, match="is a folder") as err:
+        crosscheck.run(DEMO_RIG, f["dir"] / "points.h5", demo["cal"], out)
+    assert err.value.filename == str(files["trusted_ply"])
+    assert all(p.read_bytes() == b"an earlier run" for k, p in files.items()
+               if k != "trusted_ply")
+    assert sorted(q.name for q in tmp_path.iterdir()) == sorted(p.name for p in files.values())
+    (files["trusted_ply"] / "x").rmdir()
+    files["trusted_ply"].rmdir()
+    crosscheck.run(DEMO_RIG, f["dir"] / "points.h5", demo["cal"], out)  # with room: all new
+    assert all(p.is_file() and p.read_bytes() != b"an earlier run" for p in files.values())
 
 
 def test_an_evaluate_that_fails_writing_leaves_no_half_set(demo, tmp_path, monkeypatch):
@@ -660,6 +701,10 @@ def test_an_evaluate_that_fails_writing_leaves_no_half_set(demo, tmp_path, monke
         evaluate.run(DEMO_RIG, runs[:1], out)  # other metrics, other table
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     assert len(pngs) == 3
+    pngs.clear()  # into a folder that does not exist yet: none is left behind
+    with pytest.raises(OSError):
+        evaluate.run(DEMO_RIG, runs[:1], tmp_path / "new" / "eval")
+    assert not (tmp_path / "new").exists()
 
 
 def test_a_batch_makes_the_calibrations_rays_and_gate_once(demo, tmp_path, monkeypatch):

@@ -265,9 +265,9 @@ def test_a_mapped_stack_above_its_bit_depth_is_refused(tmp_path):
         _scan(tmp_path, design, n, max_value=1023)
 
 
-def _clipped_capture(folder, declared):
-    """A capture of 12-bit data with every pixel's line clipped; capture.yaml declares
-    `declared` bits for cam1 (None: no bit_depth key at all)."""
+def _clipped_capture(folder, declared, png8=False):
+    """A capture of 12-bit data (`png8`: 8-bit, a folder of PNGs) with every pixel's line
+    clipped; capture.yaml declares `declared` bits for cam1 (None: no bit_depth key)."""
     import yaml
 
     from turbid3d_cli.core.patterns import line_sweep_sequence
@@ -279,13 +279,41 @@ def _clipped_capture(folder, declared):
     mu = 15.0 + np.arange(w) * 1.3
     cube = 60.0 + 20000.0 * np.exp(-0.5 * ((t - mu) / 0.6) ** 2) * np.ones((1, h, 1))
     cube = np.minimum(np.rint(cube), LEVEL).astype(np.uint16)
-    write_stack(folder / "cam1.tif", iter(cube), count=n, height=h, width=w)
-    write_capture(folder, seq, {"cam1": "cam1.tif"}, {"cam1": declared or 12})
+    stack = "cam1"
+    if png8:  # a weaker line, as an 8-bit camera's (clipped over a frame or two)
+        cube8 = 10.0 + 400.0 * np.exp(-0.5 * ((t - mu) / 0.6) ** 2) * np.ones((1, h, 1))
+        write_folder(folder / stack, iter(np.minimum(np.rint(cube8), 255).astype(np.uint8)),
+                     count=n, height=h, width=w, dtype=np.uint8)
+    else:
+        stack += ".tif"
+        write_stack(folder / stack, iter(cube), count=n, height=h, width=w)
+    write_capture(folder, seq, {"cam1": stack}, {"cam1": declared or 12})
     data = yaml.safe_load((folder / CAPTURE_FILE).read_text())
     if declared is None:
         del data["cameras"]["cam1"]["bit_depth"]
     (folder / CAPTURE_FILE).write_text(yaml.safe_dump(data))
     return h * w
+
+
+def test_8_bit_images_without_bit_depth_clip_at_255(tmp_path):
+    """A folder of 8-bit PNGs and no bit_depth in capture.yaml: the rig's 12 bits cannot
+    be reached, the images' 8 can: the clipped peaks are found at 255."""
+    import io
+    from pathlib import Path
+
+    from turbid3d_cli.io.hdf5 import read_artifact
+    from turbid3d_cli.stages import scan
+    from turbid3d_cli.stages.common import Reporter
+
+    pixels = _clipped_capture(tmp_path, None, png8=True)
+    rig = Path(__file__).resolve().parents[1] / "configs" / "rig_demo.yaml"
+    summary = scan.run(rig, tmp_path, tmp_path / "peaks.h5",
+                       reporter=Reporter(quiet=True, stream=io.StringIO()))
+    assert summary["cam1"]["saturated_peaks"] == pixels
+    assert summary["cam1"]["clip_level_dn"] == 255
+    params = read_artifact(tmp_path / "peaks.h5", "peaks").provenance["parameters"]
+    assert params["bit_depth"] == {"cam1": 8}
+    assert params["bit_depth_from"] == {"cam1": "the 8-bit images (the rig's sensor has 12)"}
 
 
 @pytest.mark.parametrize("declared", [None, 12, 16])

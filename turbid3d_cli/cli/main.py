@@ -60,9 +60,8 @@ class _Group(click.Group):
         try:
             return super().parse_args(ctx, args)
         except click.UsageError as exc:  # the group's own options (`turbid3d --bogus`)
-            if any(a == "--verbose" or (a[:1] == "-" and a[1:2] != "-" and "v" in a)
-                   for a in given):  # -v, or in a cluster (-qv)
-                raise
+            if type(exc).__name__ == "NoArgsIsHelpError" or _verbose(given):
+                raise  # `turbid3d` alone prints its help (click >= 8.2 raises for it)
             raise _Failure(_usage_line(exc, ctx.command_path), exc.exit_code) from None
 
     def invoke(self, ctx):
@@ -97,6 +96,17 @@ class _Group(click.Group):
                 raise
             raise _Failure(f"internal error: {type(exc).__name__}: {exc} (rerun with -v for "
                            f"the traceback, and please report it)", 1) from None
+
+
+def _verbose(args) -> bool:
+    """-v among the group's own options (alone or in a cluster, -qv), before the
+    subcommand's name."""
+    for a in args:
+        if a == "--" or not a.startswith("-"):
+            return False
+        if a == "--verbose" or (a[1:2] != "-" and "v" in a[1:]):
+            return True
+    return False
 
 
 def _usage_line(exc, where):

@@ -8,8 +8,12 @@ short runs of cache lines per page, and each line the ring's entering frame need
 otherwise arrive from memory while the loop waits (docs/pipeline.md, "Speed and memory").
 
 Numba has no prefetch of its own; this is LLVM's ``llvm.prefetch`` intrinsic (read,
-locality 3, data cache), declared through llvmlite so that its name follows the
-pointer model of the installed LLVM.
+locality 3, data cache), declared through llvmlite, which names it after the pointer
+type of the IR it builds: ``llvm.prefetch.p0i8`` for the typed ``i8*`` numba's IR still
+uses (LLVM 15 and later read typed-pointer IR as opaque and rename the intrinsic to
+``.p0``, its current name), ``.p0`` once llvmlite builds opaque ``ptr``. On a CPU
+without a prefetch instruction LLVM drops it. `tests/test_scan_kernel.py` checks that
+it is in the compiled code on x86-64.
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 import threading
@@ -67,18 +68,68 @@ def write_bytes(final, data):
         _write_parts(tmp, data)
 
 
+class FileSet:
+    """A set of outputs, each written to a temporary file beside its path (`path` gives
+    one to fill, `put` fills it) and all renamed onto their paths together by `commit`,
+    or all removed by `discard`, with the folders made for them (`atomic_files`)."""
+
+    def __init__(self):
+        self._pending = []  # (temporary, final)
+        self._created = []  # folders made for them
+
+    def path(self, final, suffix=None) -> Path:
+        final = Path(final)
+        d = final.parent
+        while not d.exists():
+            self._created.append(d)
+            d = d.parent
+        final.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=suffix or ".tmp",
+                                    dir=final.parent)
+        os.close(fd)
+        tmp = Path(name)
+        self._pending.append((tmp, final))
+        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes 0600; outputs are shared
+        return tmp
+
+    def put(self, final, data):
+        """Write `final` (data as for `write_bytes`) into the set."""
+        _write_parts(self.path(final), data)
+
+    def commit(self):
+        """Rename every file onto its path. A path that is a folder would stop the renames
+        half-way (a mixed set): every path is checked before the first rename."""
+        for _, final in self._pending:
+            if final.is_dir():
+                raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(final))
+        for tmp, final in self._pending:
+            os.replace(tmp, final)
+        self._pending = []
+
+    def discard(self):
+        for tmp, _ in self._pending:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        self._pending = []
+        for d in sorted(set(self._created), key=lambda p: len(p.parts), reverse=True):
+            with contextlib.suppress(OSError):  # not empty (something else is in it now)
+                d.rmdir()
+
+
 @contextlib.contextmanager
 def atomic_files():
-    """Yield `put(final, data)` (data as for `write_bytes`) for a set of outputs: each is
-    written to a temporary file beside its path at once, and all are renamed onto their
-    paths together when the block succeeds; on any exception none is, and the earlier
-    files stay as they were (a full disk half-way leaves no mix of two runs' files). An
-    `io.hdf5.ArtifactWriter` entered inside the block joins the set if the files are put
-    before it closes (it renames at its own exit, the others just after)."""
-    with contextlib.ExitStack() as stack:
-        def put(final, data):
-            _write_parts(stack.enter_context(atomic_path(final)), data)
-        yield put
+    """Yield a `FileSet` for a set of outputs: when the block succeeds all are renamed
+    onto their paths together (renames in one folder each, which need no space); on any
+    exception none is, the earlier files stay as they were and the folders made for the
+    set are removed again: a full disk half-way leaves no mix of two runs' files. An
+    `io.hdf5.ArtifactWriter` joins the set with `files=`."""
+    files = FileSet()
+    try:
+        yield files
+        files.commit()
+    except BaseException:
+        files.discard()
+        raise
 
 
 def _write_parts(path, data):

@@ -43,9 +43,10 @@ class Capture:
     def cameras(self):
         return list(self.stacks)
 
-    def with_bit_depth(self, default) -> "Capture":
-        """This capture with `default` for every camera whose bit depth it does not say."""
-        return replace(self, bit_depth={c: self.bit_depth.get(c) or int(default)
+    def with_bit_depth(self, bits: dict) -> "Capture":
+        """This capture with `bits[camera]` for each camera whose bit depth it does not say
+        (a camera not in `bits` stays unsaid)."""
+        return replace(self, bit_depth={c: self.bit_depth.get(c) or bits.get(c)
                                         for c in self.stacks})
 
     def open(self, camera) -> StackReader:
@@ -60,6 +61,8 @@ class Capture:
             reader.close()
             hint = (" (a stack cut short, e.g. by an interrupted copy?)"
                     if len(reader) < len(self.sequence) else "")
+            if reader.numbering:  # a folder whose numbers jump: a frame was dropped there?
+                hint += f"; {reader.numbering}"
             raise InputError(f"{self.stacks[camera]}: {len(reader)} frames, but the "
                              f"{self.sequence.kind} sequence in {self.folder / CAPTURE_FILE} "
                              f"has {len(self.sequence)}{hint}")

@@ -21,6 +21,7 @@ any inflater reads, made ~5x faster than zlib's level 1 at the same size on thes
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
 import os
@@ -60,7 +61,7 @@ class ArtifactWriter:
     """
 
     def __init__(self, path, kind, provenance: dict, attrs: dict | None = None,
-                 shuffle: bool = True, keep: Kept | None = None):
+                 shuffle: bool = True, keep: Kept | None = None, files=None):
         """`shuffle=False` leaves out HDF5's byte-shuffle filter: for per-pixel candidate
         planes that are mostly NaN it shrinks nothing (70.1 against 70.9 MB for the three
         candidate artifacts of a full-resolution capture) but costs as much as the
@@ -68,7 +69,10 @@ class ArtifactWriter:
 
         `keep`: once the artifact is complete, its `put` datasets are also left in `keep`,
         so that a next stage in the same process reads them from memory (`read_artifact`
-        with the same `keep`) instead of inflating the file again."""
+        with the same `keep`) instead of inflating the file again.
+
+        `files` (an `io.atomic.FileSet`): the artifact is one of a set of outputs, renamed
+        into place with the others when the set commits, not when it closes."""
         if kind not in SCHEMAS:
             raise ValueError(f"unknown artifact kind {kind!r}")
         self.path = Path(path)
@@ -81,13 +85,20 @@ class ArtifactWriter:
         self.provenance = provenance
         self.attrs = attrs or {}
         self.shuffle = bool(shuffle)
+        if keep is not None and files is not None:
+            raise ValueError("an artifact of a file set is not at its path when it closes: "
+                             "it cannot be kept")
         self.keep = keep
+        self.files = files
         self._arrays = {}
         self._ctx = None
         self.file = None
 
     def __enter__(self):
-        self._ctx = atomic_path(self.path, suffix=".h5")
+        if self.files is not None:  # renamed by the set (which removes it on failure)
+            self._ctx = contextlib.nullcontext(self.files.path(self.path, suffix=".h5"))
+        else:
+            self._ctx = atomic_path(self.path, suffix=".h5")
         tmp = self._ctx.__enter__()
         try:
             self.file = h5py.File(tmp, "w")

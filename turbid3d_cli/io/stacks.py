@@ -20,6 +20,10 @@ from .images import read_image
 
 _NUMBER = re.compile(r"(\d+)(?!.*\d)")
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
+#: what to check when samples exceed the bit depth a stack was opened with
+BIT_DEPTH_HINT = ("check cameras.*.bit_depth in capture.yaml, or the rig's sensor.bit_depth "
+                  "where capture.yaml gives none (12-bit data stored in the high bits of 16 "
+                  "reach 65520: declare 16)")
 
 
 def write_stack(path, frames, *, count, height, width, dtype=np.uint16, bit_depth=None):
@@ -123,15 +127,18 @@ def folder_frames(folder) -> list:
 
 def _numbering_note(nums):
     """None if the sorted frame numbers step evenly (1, 2, 3, ...; or every second
-    number, as a counter shared by two cameras gives), else where they jump."""
+    number, as a counter shared by two cameras gives), else the first place where they
+    do not take the most common step."""
     steps = np.diff(np.asarray(nums, np.int64))
-    if steps.size == 0 or (steps == steps.min()).all():
+    if steps.size == 0 or (steps == steps[0]).all():
         return None
-    i = int(np.argmax(steps != steps.min()))
-    odd = int((steps != steps.min()).sum())
+    values, counts = np.unique(steps, return_counts=True)
+    usual = int(values[np.argmax(counts)])
+    i = int(np.argmax(steps != usual))
+    odd = int((steps != usual).sum())
     return (f"the frame numbers do not step evenly: {nums[i]} is followed by {nums[i + 1]} "
-            f"(step {int(steps.min())} elsewhere; {odd} such jump{'s' if odd > 1 else ''}); "
-            f"frames are taken in number order, so a dropped frame shifts every later one")
+            f"(step {usual} elsewhere; {odd} such jump{'s' if odd > 1 else ''}); frames are "
+            f"taken in number order, so a dropped frame shifts every later one")
 
 
 class StackReader:
@@ -235,8 +242,7 @@ class StackReader:
         if (self.max_value is not None and img.dtype.kind in "ui" and img.size
                 and int(img.max()) > self.max_value):
             raise InputError(f"{where}: a pixel of {int(img.max())}, above the capture's bit "
-                             f"depth (at most {self.max_value}); check cameras.*.bit_depth "
-                             f"in capture.yaml")
+                             f"depth (at most {self.max_value}); {BIT_DEPTH_HINT}")
         return img
 
     def batch(self, start, stop, *, populate=False) -> np.ndarray:

@@ -53,6 +53,12 @@ class CalibrateOptions:
     leave_one_out: bool = True
     min_views: int = 3
     water: dict | None = None  # what it was calibrated in (default: from the captures)
+    sensor_bits: int | None = None  # the rig's sensor.bit_depth, where a capture says none
+
+
+def sensor_bits(rig) -> int | None:
+    """The rig config's sensor.bit_depth (None without a rig)."""
+    return load_rig(rig).sensor.bit_depth if rig is not None else None
 
 
 def board_from_options(rig=None, *, kind=None, inner=None, square_mm=None,
@@ -119,7 +125,7 @@ def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporte
         inputs = [path]
         have_proj = attrs.get("column_bits", 0) > 0 and attrs.get("row_bits", 0) > 0
     else:
-        cap = open_capture(path, projector=opts.projector, reporter=reporter)
+        cap = open_capture(path, projector=opts.projector)
         proj_size = (cap.sequence.projector_width, cap.sequence.projector_height)
         water = cap.water
         inputs = [cap.stacks[c] for c in cap.cameras]
@@ -130,7 +136,8 @@ def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporte
         if opts.use_projector and have_proj:
             maps, _ = decode_capture(cap, cameras=[c for c in cap.cameras if not opts.cameras
                                                    or c in opts.cameras],
-                                     overrides=opts.decode, label=label)
+                                     overrides=opts.decode, sensor_bits=opts.sensor_bits,
+                                     reporter=reporter.warnings_only(), label=label)
         else:
             from ..core.graycode import DecodedMaps
             for cam in cap.cameras:

@@ -12,11 +12,12 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import blake3
+import numpy as np
 
 from .. import __version__
 from ..config import to_plain
 from ..errors import InputError
-from ..io.stacks import folder_frames
+from ..io.stacks import StackReader, folder_frames
 
 #: the checksum of every input in provenance, and its key there: BLAKE3 (hex), a
 #: cryptographic hash that runs at ~3.3 GB/s on one core here against SHA-256's 1.3 GB/s,
@@ -139,14 +140,39 @@ def check_image_size(path, camera, what, shape, cal, calibration_path):
                          f"calibration of the rig that captured them")
 
 
-def resolve_bit_depth(capture, sensor_bits, cameras=None):
-    """(capture, {camera: bits}, {camera: where they come from}): every camera's bit
-    depth, as capture.yaml declares it, else the rig's `sensor_bits` (the clipping level
-    of `scan` follows from it; `bit_depth_warning` judges a declared one)."""
+def container_bits(stack) -> int:
+    """The bit depth of a stack's pixel type: 8 for 8-bit images, else 16."""
+    with StackReader(stack) as reader:
+        return 8 if np.dtype(reader.dtype).itemsize == 1 else 16
+
+
+def resolve_bit_depth(capture, sensor_bits, cameras=None, reporter=None):
+    """(capture, {camera: bits}, {camera: where they come from}) for `cameras`: each
+    one's bit depth as capture.yaml declares it, else the rig's `sensor_bits` (no more
+    than its images' pixel type holds: 8-bit PNGs clip at 255), else, without a rig, the
+    pixel type's, with a warning through `reporter` (8 or 16 bits). The clipping level of
+    `scan` and the decoder's thresholds follow from it; `bit_depth_warning` judges a
+    declared one."""
     cams = list(cameras or capture.cameras)
-    source = {cam: "rig sensor.bit_depth" if capture.bit_depth.get(cam) is None
-              else "capture.yaml" for cam in cams}
-    capture = capture.with_bit_depth(sensor_bits)
+    bits, source = {}, {}
+    for cam in cams:
+        if capture.bit_depth.get(cam) is not None:
+            bits[cam], source[cam] = capture.bit_depth[cam], "capture.yaml"
+            continue
+        if cam not in capture.stacks:
+            continue
+        holds = container_bits(capture.stacks[cam])
+        if sensor_bits is not None:
+            bits[cam] = min(int(sensor_bits), holds)
+            source[cam] = ("rig sensor.bit_depth" if bits[cam] == int(sensor_bits) else
+                           f"the {holds}-bit images (the rig's sensor has {sensor_bits})")
+        else:
+            bits[cam], source[cam] = holds, f"the {holds}-bit images"
+            if reporter is not None:
+                reporter.warn(f"{capture.folder}: capture.yaml gives no bit_depth for {cam}; "
+                              f"the decoder's thresholds assume {holds} bits (set "
+                              f"cameras.{cam}.bit_depth, or give --bit-depth)")
+    capture = capture.with_bit_depth(bits)
     return capture, {c: capture.bit_depth.get(c) for c in cams}, source
 
 
@@ -209,6 +235,10 @@ class Reporter:
         with click.progressbar(iterable, length=length, label=label, file=self.stream,
                                show_pos=True, show_eta=True) as bar:
             yield from bar
+
+    def warnings_only(self) -> "Reporter":
+        """This reporter without its progress bars and notes (warnings still show)."""
+        return Reporter(quiet=True, verbose=self.verbose, stream=self.stream)
 
     def info(self, msg):
         if not self.quiet:

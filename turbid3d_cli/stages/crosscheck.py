@@ -151,13 +151,14 @@ def run(rig_path, points_path, calibration_path, output,
     # the HDF5 is deflated and written; all four are renamed into place only once every
     # one is complete (a full disk half-way leaves an earlier run's set as it was)
     with ThreadPoolExecutor(1, thread_name_prefix="turbid3d-ply") as side, \
-            atomic_files() as put:
+            atomic_files() as outputs:
         beside = side.submit(_encode_beside, files, res, data)
-        with ArtifactWriter(output, "crosscheck", prov, attrs=attrs, shuffle=False) as w:
+        with ArtifactWriter(output, "crosscheck", prov, attrs=attrs, shuffle=False,
+                            files=outputs) as w:
             for cam in ("cam1", "cam2"):
                 _write_camera(w, cam, res[cam], data[cam])
-            for path, contents in beside.result().items():
-                put(path, contents)
+        for path, contents in beside.result().items():
+            outputs.put(path, contents)
     return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
             "t_rule": t_rule, "files": [str(f) for f in files.values()]}
 

@@ -12,7 +12,7 @@ Writes ``decoded.h5`` (kind 'decoded') and PNG previews:
 
 from __future__ import annotations
 
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -25,22 +25,22 @@ from ..io.hdf5 import ArtifactWriter, read_artifact
 from ..io.images import write_png
 from ..io.stacks import StackReader
 from ..models import Sequence, gray_bits_for
-from .common import QUIET, Reporter, provenance, warn_numbering
+from .common import (QUIET, Reporter, container_bits, provenance, resolve_bit_depth,
+                     warn_numbering)
 
 DECODED_FILE = "decoded.h5"
 
 
 def open_capture(path, *, projector=None, column_bits=None, row_bits=None, bit_depth=None,
-                 camera="cam1", reporter: Reporter = QUIET) -> Capture:
+                 camera="cam1") -> Capture:
     """A capture folder, or a plain folder of numbered images of one camera.
 
     A folder with capture.yaml is read as it is (the options must then be left unset
     or agree with it). A plain folder needs `projector` (width, height); the column and
     row bit counts default to ceil(log2) of the projector size, and when the frame count
-    says otherwise they are inferred from it (e.g. columns only). A camera whose bit
-    depth neither capture.yaml nor `bit_depth` gives is taken as 8-bit for 8-bit images,
-    else 16-bit (the decoder's thresholds scale with it); capture.yaml's omission is
-    warned about.
+    says otherwise they are inferred from it (e.g. columns only). `bit_depth` fills what
+    capture.yaml leaves out (a plain folder's default: the pixel type's, 8 or 16 bits);
+    a camera whose depth neither gives stays None, for `resolve_bit_depth`.
     """
     path = Path(path)
     if (path / CAPTURE_FILE).is_file() or path.name == CAPTURE_FILE:
@@ -53,15 +53,14 @@ def open_capture(path, *, projector=None, column_bits=None, row_bits=None, bit_d
             raise InputError(f"{cap.folder}: --projector {projector[0]}x{projector[1]} "
                              f"disagrees with capture.yaml's "
                              f"{cap.sequence.projector_width}x{cap.sequence.projector_height}")
-        bits = dict(cap.bit_depth)
-        for cam in cap.cameras:
-            if bits.get(cam) is None:
-                bits[cam] = bit_depth or _container_bits(cap.stacks[cam])
-                if not bit_depth:
-                    reporter.warn(f"{cap.folder}: {CAPTURE_FILE} gives no bit_depth for "
-                                  f"{cam}; the decoder's thresholds assume {bits[cam]} bits "
-                                  f"(set cameras.{cam}.bit_depth)")
-        return replace(cap, bit_depth=bits)
+        if bit_depth:  # fills what capture.yaml leaves out, and must agree with the rest
+            for cam, declared in cap.bit_depth.items():
+                if declared is not None and declared != int(bit_depth):
+                    raise InputError(f"{cap.folder}: --bit-depth {bit_depth} disagrees with "
+                                     f"{CAPTURE_FILE}'s {declared} for {cam}; leave the "
+                                     f"option out, or correct {CAPTURE_FILE}")
+            cap = cap.with_bit_depth({c: int(bit_depth) for c in cap.cameras})
+        return cap
     if not path.is_dir():
         raise InputError(f"{path}: no such capture folder")
     if projector is None:
@@ -84,27 +83,23 @@ def open_capture(path, *, projector=None, column_bits=None, row_bits=None, bit_d
                          f"{cb} column and {rb} row bits has {len(seq)} (2 per bit + white + "
                          f"black); check --projector or give --column-bits/--row-bits")
     return Capture(folder=path, sequence=seq, stacks={camera: path},
-                   bit_depth={camera: int(bit_depth or _container_bits(path))})
+                   bit_depth={camera: int(bit_depth or container_bits(path))})
 
 
-def _container_bits(stack) -> int:
-    """The bit depth of a stack whose sensor's is not known: its pixel type's."""
-    with StackReader(stack) as reader:
-        return 8 if np.dtype(reader.dtype).itemsize == 1 else 16
-
-
-def decode_capture(cap: Capture, *, cameras=None, overrides=None,
+def decode_capture(cap: Capture, *, cameras=None, overrides=None, sensor_bits=None,
                    reporter: Reporter = QUIET, label="") -> tuple[dict, dict]:
     """Decode every (or the chosen) camera of a capture.
 
     `overrides` holds DecodeParams fields; unset thresholds scale with each camera's
-    bit depth. Returns ({camera: DecodedMaps}, {camera: DecodeParams used}).
+    bit depth (`resolve_bit_depth`, with the rig's `sensor_bits` where known). Returns
+    ({camera: DecodedMaps}, {camera: DecodeParams used}).
     """
     cams = list(cameras or cap.cameras)
     for c in cams:
         if c not in cap.stacks:
             raise InputError(f"{cap.folder}: capture has no camera {c!r} (has "
                              f"{', '.join(cap.cameras)})")
+    cap, _, _ = resolve_bit_depth(cap, sensor_bits, cams, reporter)
     maps, used = {}, {}
     for cam in cams:
         params = DecodeParams.for_bit_depth(cap.bit_depth[cam], **(overrides or {}))
@@ -179,7 +174,8 @@ def run(capture_path, output, *, cameras=None, projector=None, column_bits=None,
     """Decode a capture into OUT/decoded.h5 (+ previews). Returns a summary per camera:
     {camera: {"valid_fraction": f, "counts": {reason: n}}}."""
     cap = open_capture(capture_path, projector=projector, column_bits=column_bits,
-                       row_bits=row_bits, bit_depth=bit_depth, reporter=reporter)
+                       row_bits=row_bits, bit_depth=bit_depth)
+    cap, _, _ = resolve_bit_depth(cap, None, cameras or cap.cameras, reporter)
     maps, used = decode_capture(cap, cameras=cameras, overrides=overrides, reporter=reporter)
     out = Path(output)
     params = {"capture": str(cap.folder), "sequence": cap.sequence.to_dict(),

@@ -511,10 +511,12 @@ def _write_outputs(out, metrics, rows, table, roc_figs, rates_fig, fig_rows, rig
     prov = provenance("evaluate", {"reference": str(reference) if reference else None,
                                    "labels": labels}, inputs)
     fig = out / "figures"
-    with atomic_files() as put, ArtifactWriter(
-            out / "evaluation.h5", "evaluation", prov,
-            attrs={"metrics": json.dumps(metrics, default=_json)}) as w:
-        w.put("table", np.bytes_(table), units="text", doc="the Table 3 analogue")
+    with atomic_files() as outputs:
+        with ArtifactWriter(out / "evaluation.h5", "evaluation", prov,
+                            attrs={"metrics": json.dumps(metrics, default=_json)},
+                            files=outputs) as w:
+            w.put("table", np.bytes_(table), units="text", doc="the Table 3 analogue")
+        put = outputs.put
         put(out / "metrics.json", json.dumps(metrics, indent=1, default=_json).encode())
         buf = io.StringIO()
         if rows:

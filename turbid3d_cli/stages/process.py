@@ -93,9 +93,12 @@ def up_to_date(rig_path, capture_path, calibration_path, outdir,
         want = recorded_parameters(crosscheck.parameters(rig, cal, calibration_path, options))
         rig_sum, cal_sum = checksum_file(rig_path), checksum_file(calibration_path)
         stacks = [capture.stacks[c] for c in ("cam1", "cam2") if c in capture.stacks]
+        # the capture's files in order: a folder stack's frames renamed into another
+        # order hold the same checksums, but are another sweep
+        frames = [d[CHECKSUM] for d in describe_inputs([capture.folder / "capture.yaml"]
+                                                         + stacks)]
         made_from = {  # artifact -> checksums its provenance must list among its inputs
-            "peaks.h5": {rig_sum} | {d[CHECKSUM] for d in describe_inputs(
-                [capture.folder / "capture.yaml"] + stacks)},
+            "peaks.h5": {rig_sum} | set(frames),
             "points.h5": {rig_sum, cal_sum, checksum_file(out / "peaks.h5")},
             "crosscheck.h5": {rig_sum, cal_sum, checksum_file(out / "points.h5")}}
         summary = {"seconds": {}, "up_to_date": True}
@@ -103,10 +106,12 @@ def up_to_date(rig_path, capture_path, calibration_path, outdir,
                            ("crosscheck.h5", "crosscheck")):
             with read_artifact(out / name, kind) as a:
                 prov = a.provenance
-                inputs = {d.get(CHECKSUM) for d in prov.get("inputs", [])}
-                if prov.get("tool_version") != __version__ or not made_from[name] <= inputs:
+                listed = [d.get(CHECKSUM) for d in prov.get("inputs", [])]
+                if prov.get("tool_version") != __version__ or not made_from[name] <= set(listed):
                     return None
                 if kind == "peaks":
+                    if not _in_order(frames, listed):
+                        return None
                     if a.attrs.get(GATE_CALIBRATION_ATTR, cal_sum) != cal_sum:
                         return None  # gated with another calibration
                     summary["scan"] = {cam: {
@@ -124,6 +129,12 @@ def up_to_date(rig_path, capture_path, calibration_path, outdir,
     except (Turbid3dError, OSError, KeyError, TypeError, ValueError):
         return None  # unreadable or of another layout: made again
     return summary
+
+
+def _in_order(part, whole) -> bool:
+    """`part` is a contiguous run of `whole`."""
+    n = len(part)
+    return any(whole[i:i + n] == part for i in range(len(whole) - n + 1))
 
 
 def _discard(out, created):

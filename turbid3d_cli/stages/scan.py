@@ -46,6 +46,7 @@ from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, Kept
+from ..io.stacks import BIT_DEPTH_HINT
 from .common import (GATE_CALIBRATION_ATTR, QUIET, Memo, Reporter, bit_depth_warning,
                      check_image_size, checksum_file, memo_get, provenance, resolve_bit_depth,
                      warn_numbering)
@@ -215,9 +216,7 @@ def _saturated(pk, reader, design, nframes, cyclic, *, level=None, clip_map=None
         sat, top = clipped_at(cube, pk.frame, level)
         if top > declared and cube.dtype.kind in "ui":  # as `StackReader` refuses a frame
             raise InputError(f"{reader.path}: a peak's pixel of {top:g}, above the capture's "
-                             f"bit depth (at most {declared}); check cameras.*.bit_depth in "
-                             f"capture.yaml (12-bit data stored in the high bits of 16 "
-                             f"reaches 65520: declare 16)")
+                             f"bit depth (at most {declared}); {BIT_DEPTH_HINT}")
     else:  # the pixel reached the level in some frame
         sat = (pk.frame >= 0) & clip_map[None]
     if not sat.any():
