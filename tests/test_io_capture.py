@@ -156,3 +156,16 @@ def test_a_frames_entry_that_contradicts_the_sequence_is_refused(tmp_path, seq):
     msg = str(ei.value)
     assert f"frames is {len(seq) - 1}" in msg and str(len(seq)) in msg
     assert "\n" not in msg
+
+
+def test_a_folder_short_of_a_frame_says_where_its_numbers_jump(tmp_path):
+    """A dropped frame makes the folder one short: the refusal names the gap."""
+    seq = line_sweep_sequence(8, 4)
+    folder = tmp_path / "cam1"
+    folder.mkdir()
+    for i in range(len(seq)):
+        if i != 5:
+            cv2.imwrite(str(folder / f"frame_{i}.png"), np.full((H, W), i, np.uint16))
+    write_capture(tmp_path, seq, {"cam1": "cam1"}, {"cam1": 12})
+    with pytest.raises(InputError, match=r"cut short.*4 is followed by 6 \(step 1"):
+        read_capture(tmp_path).open("cam1")
