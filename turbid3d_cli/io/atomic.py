@@ -16,33 +16,10 @@ def atomic_path(final, suffix=None):
 
     On any exception the temporary file is removed and `final` is left untouched, and so
     are the folders above it: those created for it are removed again (if still empty).
+    (A set of one: `atomic_files`.)
     """
-    final = Path(final)
-    created = []  # the missing folders above `final`, deepest first
-    d = final.parent
-    while not d.exists():
-        created.append(d)
-        d = d.parent
-    tmp = None
-    try:
-        final.parent.mkdir(parents=True, exist_ok=True)
-        fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=suffix or ".tmp",
-                                    dir=final.parent)
-        os.close(fd)
-        tmp = Path(name)
-        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes 0600; outputs are shared
-        yield tmp
-        os.replace(tmp, final)
-    except BaseException:
-        if tmp is not None:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
-        for d in created:
-            try:
-                d.rmdir()
-            except OSError:  # something else is in it now, or it never was made
-                break
-        raise
+    with atomic_files() as files:
+        yield files.path(final, suffix)
 
 
 _UMASK_LOCK = threading.Lock()

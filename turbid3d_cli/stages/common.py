@@ -171,7 +171,7 @@ def resolve_bit_depth(capture, sensor_bits, cameras=None, reporter=None):
             if reporter is not None:
                 reporter.warn(f"{capture.folder}: capture.yaml gives no bit_depth for {cam}; "
                               f"the decoder's thresholds assume {holds} bits (set "
-                              f"cameras.{cam}.bit_depth, or give --bit-depth)")
+                              f"cameras.{cam}.bit_depth there)")
     capture = capture.with_bit_depth(bits)
     return capture, {c: capture.bit_depth.get(c) for c in cams}, source
 

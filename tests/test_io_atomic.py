@@ -1,0 +1,51 @@
+"""Atomic outputs: a file, or a set of files, appears whole at its path or not at all."""
+
+import pytest
+
+from turbid3d_cli.io.atomic import atomic_files, atomic_path
+
+
+def test_a_failed_file_leaves_no_trace_and_no_folder_made_for_it(tmp_path):
+    final = tmp_path / "a" / "b" / "out.txt"
+    with pytest.raises(RuntimeError):
+        with atomic_path(final) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("killed")
+    assert not (tmp_path / "a").exists()
+    with atomic_path(final) as tmp:
+        tmp.write_text("whole")
+    assert final.read_text() == "whole" and sorted(p.name for p in final.parent.iterdir()) \
+        == ["out.txt"]
+
+
+def test_a_set_is_renamed_together_or_not_at_all(tmp_path):
+    """A failure after some files of the set are complete replaces none of the earlier
+    set; a folder where one file goes is found before the first rename; the folders the
+    set made are removed again; with room, all are replaced."""
+    old = {name: tmp_path / "set" / name for name in ("a.h5", "b.ply", "c.png")}
+    for p in old.values():
+        p.parent.mkdir(exist_ok=True)
+        p.write_text("earlier")
+    with pytest.raises(OSError):
+        with atomic_files() as files:
+            files.put(old["a.h5"], b"new a")
+            files.put(old["b.ply"], b"new b")
+            files.put(tmp_path / "set" / "figures" / "d.png", b"new d")
+            raise OSError(28, "No space left on device")
+    assert all(p.read_text() == "earlier" for p in old.values())
+    assert sorted(p.name for p in (tmp_path / "set").iterdir()) == sorted(old)
+    old["c.png"].unlink()
+    old["c.png"].mkdir()
+    with pytest.raises(IsADirectoryError) as err:
+        with atomic_files() as files:
+            for name, p in old.items():
+                files.put(p, f"new {name}".encode())
+    assert err.value.filename == str(old["c.png"])
+    assert old["a.h5"].read_text() == old["b.ply"].read_text() == "earlier"
+    old["c.png"].rmdir()
+    with atomic_files() as files:
+        for name, p in old.items():
+            files.put(p, [f"new {name}".encode(), b"!"])  # parts, one after the other
+    assert {p.name: p.read_text() for p in old.values()} == {
+        "a.h5": "new a.h5!", "b.ply": "new b.ply!", "c.png": "new c.png!"}
+    assert sorted(p.name for p in (tmp_path / "set").iterdir()) == sorted(old)
