@@ -103,8 +103,8 @@ def test_turbid3d_alone_prints_its_help_and_a_later_v_is_not_the_groups():
     """No arguments: the help, not an error line. -v after the subcommand's name is that
     subcommand's business: the group's own usage error stays one line."""
     alone = run()
-    assert "Usage: turbid3d" in alone.output and "Commands:" in alone.output
-    assert "error:" not in alone.output
+    assert alone.exit_code == 0 and alone.stdout.startswith("Usage: turbid3d")
+    assert "Commands:" in alone.stdout and "error:" not in alone.output
     later = run("--bogus", "scan", "-v")
     assert later.exit_code == 2
     assert later.stderr.count("\n") == 1 and "No such option '--bogus'" in later.stderr

@@ -281,7 +281,7 @@ def test_a_capture_without_bit_depth_decodes_at_its_pixel_types_depth(tmp_path):
         out = tmp_path / f"o{bits}"
         res = CliRunner().invoke(cli, ["decode-graycode", str(cap), "-o", str(out)] + extra)
         assert res.exit_code == 0, res.output
-        assert ("gives no bit_depth for cam1" in res.output) == warned
+        assert ("no bit depth is given for cam1" in res.output) == warned
         attrs = read_artifact(out / "decoded.h5", "decoded").attrs
         assert attrs["bit_depth"] == {"cam1": bits}
         shadow = read_artifact(out / "decoded.h5", "decoded").provenance["parameters"][
@@ -305,10 +305,86 @@ def test_decoding_one_camera_needs_only_its_stack_and_bit_depth_options_must_agr
     res = CliRunner().invoke(cli, ["decode-graycode", str(cap), "--camera", "cam1", "-o",
                                    str(tmp_path / "o")])
     assert res.exit_code == 0, res.output
-    assert "no bit_depth for cam1" in res.output and "cam2" not in res.output
+    assert "no bit depth is given for cam1" in res.output and "cam2" not in res.output
     data["cameras"]["cam1"]["bit_depth"] = 12
     (cap / "capture.yaml").write_text(yaml.safe_dump(data))
     res = CliRunner().invoke(cli, ["decode-graycode", str(cap), "--camera", "cam1",
                                    "--bit-depth", "8", "-o", str(tmp_path / "o2")])
     assert res.exit_code == 2
     assert "--bit-depth 8 disagrees with capture.yaml's 12 for cam1" in res.output
+
+
+def test_plain_folders_take_the_rigs_bit_depth_and_the_option_checks_only_decoded_cameras(
+        tmp_path):
+    """A plain folder says no bit depth: with a rig (calibrate --rig) its 12 bits are
+    used, not the 16 of the pixel type, and without one the warning comes once however
+    many poses. --bit-depth is checked against the cameras decoded only."""
+    import io
+
+    from turbid3d_cli.errors import InputError
+    from turbid3d_cli.stages.common import Reporter, resolve_bit_depth
+    from turbid3d_cli.stages.decode_graycode import bit_depth_option, open_capture
+
+    seq = graycode_sequence(64, 48)
+    u, v = grid(seq, 10, 12)
+    poses = []
+    for k in range(2):
+        folder = tmp_path / f"pose{k}"
+        folder.mkdir()
+        for i, f in enumerate(render(seq, u, v)):
+            assert cv2.imwrite(str(folder / f"f{i:03d}.png"), f)
+        poses.append(open_capture(folder, projector=(64, 48)))
+    assert poses[0].bit_depth == {"cam1": None}
+    _, bits, source = resolve_bit_depth(poses[0], 12, ["cam1"])
+    assert bits == {"cam1": 12} and source == {"cam1": "rig sensor.bit_depth"}
+    rep = Reporter(quiet=True, stream=io.StringIO())
+    for cap in poses:
+        _, bits, _ = resolve_bit_depth(cap, None, ["cam1"], rep.warnings_only())
+        assert bits == {"cam1": 16}
+    assert len(rep.stream.getvalue().splitlines()) == 1
+    cap = tmp_path / "cap"
+    write_stack(cap / "cam2.tif", render(seq, u, v), count=len(seq), height=10, width=12)
+    write_capture(cap, seq, {"cam1": "cam1.tif", "cam2": "cam2.tif"}, {"cam1": 16, "cam2": 16})
+    data = yaml.safe_load((cap / "capture.yaml").read_text())
+    del data["cameras"]["cam2"]["bit_depth"]
+    (cap / "capture.yaml").write_text(yaml.safe_dump(data))
+    both = open_capture(cap)
+    assert bit_depth_option(both, 12, ["cam2"]).bit_depth == {"cam1": 16, "cam2": 12}
+    with pytest.raises(InputError, match="--bit-depth 12 disagrees with capture.yaml's 16"):
+        bit_depth_option(both, 12, ["cam1", "cam2"])
+
+
+def test_decoding_one_camera_again_removes_the_others_previews(tmp_path):
+    """decode-graycode of both cameras, then of cam1 alone into the same folder: the
+    decoded.h5 holds cam1 only, and so do the previews (cam2's would look current)."""
+    seq = graycode_sequence(64, 48)
+    u, v = grid(seq, 10, 12)
+    cap = tmp_path / "cap"
+    for k, cam in enumerate(("cam1", "cam2")):
+        write_stack(cap / f"{cam}.tif", render(seq, (u + 5 * k) % 64, v, seed=k),
+                    count=len(seq), height=10, width=12, bit_depth=12)
+    write_capture(cap, seq, {"cam1": "cam1.tif", "cam2": "cam2.tif"}, {"cam1": 12, "cam2": 12})
+    out = tmp_path / "o"
+    assert CliRunner().invoke(cli, ["decode-graycode", str(cap), "-o", str(out)]).exit_code == 0
+    assert {p.name.split("_")[0] for p in (out / "previews").iterdir()} == {"cam1", "cam2"}
+    (out / "previews" / "mine.png").write_bytes(b"not a preview of ours")
+    res = CliRunner().invoke(cli, ["decode-graycode", str(cap), "--camera", "cam1", "-o",
+                                   str(out)])
+    assert res.exit_code == 0, res.output
+    assert sorted(p.name for p in (out / "previews").iterdir()) == [
+        "cam1_col.png", "cam1_reason.png", "cam1_row.png", "mine.png"]
+    assert read_artifact(out / "decoded.h5", "decoded").attrs["cameras"] == ["cam1"]
+
+
+def test_a_mapped_stack_above_its_bit_depth_is_refused_when_decoded(tmp_path):
+    """An uncompressed TIFF (memory-mapped) of 12-bit data in the high bits of 16,
+    declared 12: decoding reads whole frames, so it refuses them in one line."""
+    seq = graycode_sequence(64, 48)
+    u, v = grid(seq, 10, 12)
+    cap = tmp_path / "cap"
+    frames = [f << 4 for f in render(seq, u, v)]
+    write_stack(cap / "cam1.tif", frames, count=len(seq), height=10, width=12)
+    write_capture(cap, seq, {"cam1": "cam1.tif"}, {"cam1": 12})
+    res = CliRunner().invoke(cli, ["decode-graycode", str(cap), "-o", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    assert "above the capture's bit depth (at most 4095)" in res.output

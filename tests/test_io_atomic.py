@@ -49,3 +49,41 @@ def test_a_set_is_renamed_together_or_not_at_all(tmp_path):
     assert {p.name: p.read_text() for p in old.values()} == {
         "a.h5": "new a.h5!", "b.ply": "new b.ply!", "c.png": "new c.png!"}
     assert sorted(p.name for p in (tmp_path / "set").iterdir()) == sorted(old)
+
+
+def test_stale_files_go_with_the_set_and_errors_name_the_output(tmp_path, monkeypatch):
+    """`remove`: an earlier run's file the set does not replace is removed when the set
+    commits, kept when it fails, and a folder in its place is refused before any rename.
+    A temporary that cannot be made is reported under the output's name."""
+    import errno
+    import tempfile
+
+    keep, stale = tmp_path / "keep.txt", tmp_path / "old_label.png"
+    keep.write_text("earlier")
+    stale.write_text("earlier")
+    with pytest.raises(RuntimeError):
+        with atomic_files() as files:
+            files.put(keep, b"new")
+            files.remove(stale)
+            raise RuntimeError("killed")
+    assert keep.read_text() == stale.read_text() == "earlier"
+    with atomic_files() as files:
+        files.put(keep, b"new")
+        files.remove(stale)
+        files.remove(tmp_path / "never_there.png")
+    assert keep.read_text() == "new" and not stale.exists()
+    stale.mkdir()
+    with pytest.raises(IsADirectoryError):
+        with atomic_files() as files:
+            files.put(keep, b"newer")
+            files.remove(stale)
+    assert keep.read_text() == "new"
+
+    def read_only(*a, **k):
+        raise OSError(errno.EROFS, "Read-only file system", str(tmp_path / ".keep.txt.x.tmp"))
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    with pytest.raises(OSError) as err:
+        with atomic_path(keep):
+            pass
+    assert err.value.filename == str(keep) and err.value.errno == errno.EROFS

@@ -359,6 +359,20 @@ def _write_desc(folder, desc):
     (folder / "capture.yaml").write_text(yaml.safe_dump(desc))
 
 
+def _short_capture(demo, folder):
+    """A capture whose camera 2 stack is one frame short (found after camera 1 is
+    scanned)."""
+    from turbid3d_cli.io.stacks import StackReader, write_stack
+
+    desc = _linked_capture(demo, folder)
+    (folder / "cam2.tif").unlink()
+    with StackReader(demo["files"]["0"]["capture"] / "cam2.tif") as r:
+        frames = [r.frame(i) for i in range(len(r) - 1)]
+    write_stack(folder / "cam2.tif", iter(frames), count=len(frames),
+                height=frames[0].shape[0], width=frames[0].shape[1])
+    _write_desc(folder, desc)
+
+
 def _no_exception(res):
     """Nothing escaped the command but its exit (CliRunner keeps the exception)."""
     return res.exception is None or isinstance(res.exception, SystemExit)
@@ -370,19 +384,12 @@ def test_process_runs_a_batch_and_skips_a_bad_capture(demo, tmp_path):
     end). One that fails after its folder exists (camera 2's stack is short, found after
     camera 1 is scanned) leaves none of its artifacts: neither new ones nor those of an
     earlier run."""
-    from turbid3d_cli.io.stacks import StackReader, write_stack
     from turbid3d_cli.stages.process import OUTPUTS
 
     good = [demo["files"][n]["capture"] for n in ("0", "1.4")]
     bad = _cam1_only(demo, tmp_path / "broken_scan")
     short = tmp_path / "short_scan"
-    desc = _linked_capture(demo, short)
-    (short / "cam2.tif").unlink()
-    with StackReader(demo["files"]["0"]["capture"] / "cam2.tif") as r:
-        frames = [r.frame(i) for i in range(len(r) - 1)]
-    write_stack(short / "cam2.tif", iter(frames), count=len(frames), height=frames[0].shape[0],
-                width=frames[0].shape[1])
-    _write_desc(short, desc)
+    _short_capture(demo, short)
     out = tmp_path / "dive"
     (out / "short_scan").mkdir(parents=True)
     (out / "short_scan" / "crosscheck.h5").write_text("an earlier run's result")
@@ -705,6 +712,35 @@ def test_an_evaluate_that_fails_writing_leaves_no_half_set(demo, tmp_path, monke
     with pytest.raises(OSError):
         evaluate.run(DEMO_RIG, runs[:1], tmp_path / "new" / "eval")
     assert not (tmp_path / "new").exists()
+
+
+def test_evaluate_again_with_fewer_labels_leaves_no_stale_figures(demo, tmp_path):
+    """A second evaluate into the same folder with other inputs: the first run's
+    per-label figures go (they would look current); a file of the user's stays."""
+    from turbid3d_cli.stages import evaluate
+
+    out = tmp_path / "eval"
+    runs = [demo["files"][n]["dir"] / "crosscheck.h5" for n in ("0", "1.4")]
+    evaluate.run(DEMO_RIG, runs, out)
+    first = sorted(p.name for p in (out / "figures").iterdir())
+    assert any("1.4" in n for n in first)
+    (out / "figures" / "notes.txt").write_text("mine")
+    evaluate.run(DEMO_RIG, runs[:1], out)
+    second = sorted(p.name for p in (out / "figures").iterdir())
+    assert not any("1.4" in n for n in second) and "notes.txt" in second
+    assert "roc.png" in second and any(n.startswith("classes_") for n in second)
+
+
+def test_process_into_new_nested_folders_leaves_none_on_failure(demo, tmp_path):
+    """-o a/b, neither there: a capture that fails after they are made (camera 2's stack
+    is short) leaves neither."""
+    from turbid3d_cli.stages import process
+
+    short = tmp_path / "short_scan"
+    _short_capture(demo, short)
+    with pytest.raises(Exception, match="frames"):
+        process.run(DEMO_RIG, short, demo["cal"], tmp_path / "a" / "b")
+    assert not (tmp_path / "a").exists()
 
 
 def test_a_batch_makes_the_calibrations_rays_and_gate_once(demo, tmp_path, monkeypatch):

@@ -295,9 +295,12 @@ def _clipped_capture(folder, declared, png8=False):
     return h * w
 
 
-def test_8_bit_images_without_bit_depth_clip_at_255(tmp_path):
-    """A folder of 8-bit PNGs and no bit_depth in capture.yaml: the rig's 12 bits cannot
-    be reached, the images' 8 can: the clipped peaks are found at 255."""
+@pytest.mark.parametrize("declared", [None, 12])
+def test_8_bit_images_without_bit_depth_clip_at_255(tmp_path, declared):
+    """A folder of 8-bit PNGs and no bit_depth in capture.yaml (or 12, more than they
+    hold): the rig's or the declared 12 bits cannot be reached, the images' 8 can: the
+    clipped peaks are found at 255 (a declaration above the images' depth is warned
+    about)."""
     import io
     from pathlib import Path
 
@@ -305,15 +308,20 @@ def test_8_bit_images_without_bit_depth_clip_at_255(tmp_path):
     from turbid3d_cli.stages import scan
     from turbid3d_cli.stages.common import Reporter
 
-    pixels = _clipped_capture(tmp_path, None, png8=True)
+    pixels = _clipped_capture(tmp_path, declared, png8=True)
     rig = Path(__file__).resolve().parents[1] / "configs" / "rig_demo.yaml"
-    summary = scan.run(rig, tmp_path, tmp_path / "peaks.h5",
-                       reporter=Reporter(quiet=True, stream=io.StringIO()))
+    rep = Reporter(quiet=True, stream=io.StringIO())
+    summary = scan.run(rig, tmp_path, tmp_path / "peaks.h5", reporter=rep)
     assert summary["cam1"]["saturated_peaks"] == pixels
     assert summary["cam1"]["clip_level_dn"] == 255
     params = read_artifact(tmp_path / "peaks.h5", "peaks").provenance["parameters"]
     assert params["bit_depth"] == {"cam1": 8}
-    assert params["bit_depth_from"] == {"cam1": "the 8-bit images (the rig's sensor has 12)"}
+    assert params["bit_depth_from"] == {"cam1": "capture.yaml" if declared else
+                                        "the 8-bit images (the rig's sensor has 12)"}
+    warned = [w for w in rep.stream.getvalue().splitlines() if "bit_depth" in w]
+    assert warned == ([] if declared is None else [
+        f"turbid3d: warning: {tmp_path}: capture.yaml says cam1 is 12-bit, but its images "
+        f"are 8-bit: they clip at 255; set cameras.cam1.bit_depth: 8"])
 
 
 @pytest.mark.parametrize("declared", [None, 12, 16])
@@ -392,3 +400,5 @@ def test_a_declared_bit_depth_is_judged_against_the_rig_and_the_data():
     assert "cam2 is 10-bit, the rig's sensor.bit_depth 12" in bit_depth_warning(
         "cam2", 10, 12, 1023)
     assert bit_depth_warning("cam1", 16, 12, 65504) is not None  # 11 bits: not the rig's
+    assert bit_depth_warning("cam1", 8, 12, 255, holds=8) is None  # an 8-bit export
+    assert bit_depth_warning("cam1", 10, 12, 1023, holds=16) is not None

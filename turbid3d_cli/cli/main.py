@@ -60,8 +60,11 @@ class _Group(click.Group):
         try:
             return super().parse_args(ctx, args)
         except click.UsageError as exc:  # the group's own options (`turbid3d --bogus`)
-            if type(exc).__name__ == "NoArgsIsHelpError" or _verbose(given):
-                raise  # `turbid3d` alone prints its help (click >= 8.2 raises for it)
+            if type(exc).__name__ == "NoArgsIsHelpError":  # `turbid3d` alone (click >= 8.2)
+                click.echo(ctx.get_help(), color=ctx.color)  # on stdout, for `| less`
+                ctx.exit(0)
+            if _verbose(given):
+                raise
             raise _Failure(_usage_line(exc, ctx.command_path), exc.exit_code) from None
 
     def invoke(self, ctx):

@@ -53,6 +53,7 @@ class FileSet:
     def __init__(self):
         self._pending = []  # (temporary, final)
         self._created = []  # folders made for them
+        self._stale = []  # an earlier run's files the set does not hold: removed with it
 
     def path(self, final, suffix=None) -> Path:
         final = Path(final)
@@ -61,8 +62,11 @@ class FileSet:
             self._created.append(d)
             d = d.parent
         final.parent.mkdir(parents=True, exist_ok=True)
-        fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=suffix or ".tmp",
-                                    dir=final.parent)
+        try:
+            fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=suffix or ".tmp",
+                                        dir=final.parent)
+        except OSError as exc:  # (read-only, full, ...): name the output, not the temporary
+            raise type(exc)(exc.errno, exc.strerror, str(final)) from None
         os.close(fd)
         tmp = Path(name)
         self._pending.append((tmp, final))
@@ -73,15 +77,22 @@ class FileSet:
         """Write `final` (data as for `write_bytes`) into the set."""
         _write_parts(self.path(final), data)
 
+    def remove(self, final):
+        """Remove `final` (if it is there) when the set commits: a file of an earlier run
+        that this set does not replace and that would no longer match it."""
+        self._stale.append(Path(final))
+
     def commit(self):
-        """Rename every file onto its path. A path that is a folder would stop the renames
-        half-way (a mixed set): every path is checked before the first rename."""
-        for _, final in self._pending:
+        """Rename every file onto its path and remove the stale ones. A path that is a
+        folder would stop them half-way (a mixed set): every path is checked first."""
+        for final in [f for _, f in self._pending] + self._stale:
             if final.is_dir():
                 raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(final))
         for tmp, final in self._pending:
             os.replace(tmp, final)
-        self._pending = []
+        for final in self._stale:
+            final.unlink(missing_ok=True)
+        self._pending, self._stale = [], []
 
     def discard(self):
         for tmp, _ in self._pending:

@@ -149,9 +149,10 @@ class StackReader:
 
     Every decoded frame (a folder's images, a compressed TIFF's pages) is checked against
     the first: the same size and pixel type, and, with `max_value` (the capture's bit
-    depth), no value above it. A memory-mapped TIFF is one array of one type; its values
-    are not checked here (that would be a second pass over the data): `scan` refuses a
-    peak's sample above `max_value` when it reads them for the clipped-peak check.
+    depth), no value above it, and so is a memory-mapped TIFF's frame read with `frame`
+    (decoding a Gray code, a calibration's white frame). Its `batch` views are not (that
+    would be a second pass over the data): `scan` refuses a peak's sample above
+    `max_value` when it reads them for the clipped-peak check.
     """
 
     def __init__(self, path, *, max_value=None):
@@ -213,8 +214,8 @@ class StackReader:
     def frame(self, i) -> np.ndarray:
         if not 0 <= i < len(self):
             raise IndexError(i)
-        if self._mm is not None:
-            return np.asarray(self._mm[i])
+        if self._mm is not None:  # one frame: its values are checked too (no second pass)
+            return self._checked(np.asarray(self._mm[i]), f"{self.path} (page {i})")
         if self._files is not None:
             return self._checked(read_image(self._files[i]), self._files[i])
         where = f"{self.path} (page {i})"

@@ -9,6 +9,7 @@ import os
 import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import blake3
@@ -148,40 +149,46 @@ def container_bits(stack) -> int:
 
 def resolve_bit_depth(capture, sensor_bits, cameras=None, reporter=None):
     """(capture, {camera: bits}, {camera: where they come from}) for `cameras`: each
-    one's bit depth as capture.yaml declares it, else the rig's `sensor_bits` (no more
-    than its images' pixel type holds: 8-bit PNGs clip at 255), else, without a rig, the
-    pixel type's, with a warning through `reporter` (8 or 16 bits). The clipping level of
-    `scan` and the decoder's thresholds follow from it; `bit_depth_warning` judges a
-    declared one."""
+    one's bit depth as capture.yaml declares it, else the rig's `sensor_bits`, else
+    (no rig) its images' pixel type's, 8 or 16 bits, with a warning; never more than the
+    pixel type holds (8-bit PNGs clip at 255, whatever the sensor's or a declared depth;
+    a declared one above it is warned about). The clipping level of `scan` and the
+    decoder's thresholds follow from it; `bit_depth_warning` judges a declared one."""
     cams = list(cameras or capture.cameras)
+    quiet = reporter if reporter is not None else QUIET
     bits, source = {}, {}
     for cam in cams:
-        if capture.bit_depth.get(cam) is not None:
-            bits[cam], source[cam] = capture.bit_depth[cam], "capture.yaml"
-            continue
         if cam not in capture.stacks:
             continue
         holds = container_bits(capture.stacks[cam])
-        if sensor_bits is not None:
+        declared = capture.bit_depth.get(cam)
+        if declared is not None:
+            bits[cam], source[cam] = min(declared, holds), "capture.yaml"
+            if declared > holds:
+                quiet.warn(f"{capture.folder}: capture.yaml says {cam} is {declared}-bit, but "
+                           f"its images are {holds}-bit: they clip at {(1 << holds) - 1}; "
+                           f"set cameras.{cam}.bit_depth: {holds}")
+        elif sensor_bits is not None:
             bits[cam] = min(int(sensor_bits), holds)
             source[cam] = ("rig sensor.bit_depth" if bits[cam] == int(sensor_bits) else
                            f"the {holds}-bit images (the rig's sensor has {sensor_bits})")
         else:
             bits[cam], source[cam] = holds, f"the {holds}-bit images"
-            if reporter is not None:
-                reporter.warn(f"{capture.folder}: capture.yaml gives no bit_depth for {cam}; "
-                              f"the decoder's thresholds assume {holds} bits (set "
-                              f"cameras.{cam}.bit_depth there)")
-    capture = capture.with_bit_depth(bits)
+            quiet.warn_once(("bit depth", cam), f"{capture.folder}: no bit depth is given for "
+                            f"{cam} (capture.yaml's cameras.{cam}.bit_depth); the decoder's "
+                            f"thresholds assume {holds} bits (declare it, or give the rig "
+                            f"to calibrate, --rig, or decode-graycode --bit-depth)")
+    capture = replace(capture, bit_depth={**capture.bit_depth, **bits})
     return capture, {c: capture.bit_depth.get(c) for c in cams}, source
 
 
-def bit_depth_warning(camera, declared, sensor_bits, clip_level):
+def bit_depth_warning(camera, declared, sensor_bits, clip_level, holds=16):
     """None, or why a bit depth capture.yaml declares does not fit the rig's sensor: it
     differs and the data do not explain it (`sensor_bits` stored in the high bits of
-    `declared` clip at the sensor's largest value shifted up, e.g. 12 in 16 at 65520).
+    `declared` clip at the sensor's largest value shifted up, e.g. 12 in 16 at 65520;
+    images of `holds` bits, fewer than the sensor's, are an export at their own depth).
     12-bit data declared 16 would hide every clipped peak."""
-    if declared == sensor_bits or (
+    if declared == sensor_bits or declared == holds < sensor_bits or (
             declared > sensor_bits and clip_level is not None
             and clip_level == ((1 << sensor_bits) - 1) << (declared - sensor_bits)):
         return None
@@ -225,6 +232,7 @@ class Reporter:
         self.quiet = quiet
         self.verbose = verbose
         self.stream = stream or sys.stderr
+        self._once = set()
 
     def progress(self, iterable, length=None, label=""):
         if self.quiet:
@@ -237,8 +245,18 @@ class Reporter:
             yield from bar
 
     def warnings_only(self) -> "Reporter":
-        """This reporter without its progress bars and notes (warnings still show)."""
-        return Reporter(quiet=True, verbose=self.verbose, stream=self.stream)
+        """This reporter without its progress bars and notes (warnings still show, and
+        `warn_once` keys are shared with it)."""
+        other = Reporter(quiet=True, verbose=self.verbose, stream=self.stream)
+        other._once = self._once
+        return other
+
+    def warn_once(self, key, msg):
+        """`warn`, the first time `key` is seen by this reporter (and those made from it):
+        one line for a whole batch of poses, not one a pose."""
+        if key not in self._once:
+            self._once.add(key)
+            self.warn(msg)
 
     def info(self, msg):
         if not self.quiet:

@@ -22,25 +22,25 @@ from ..core.graycode import (REASON_COLOURS_BGR, REASONS, DecodedMaps, DecodePar
 from ..errors import InputError
 from ..io.capture import CAPTURE_FILE, Capture, read_capture
 from ..io.hdf5 import ArtifactWriter, read_artifact
-from ..io.images import write_png
+from ..io.atomic import FileSet, atomic_files
+from ..io.images import encode_png
 from ..io.stacks import StackReader
 from ..models import Sequence, gray_bits_for
-from .common import (QUIET, Reporter, container_bits, provenance, resolve_bit_depth,
-                     warn_numbering)
+from .common import QUIET, Reporter, provenance, resolve_bit_depth, warn_numbering
 
 DECODED_FILE = "decoded.h5"
 
 
-def open_capture(path, *, projector=None, column_bits=None, row_bits=None, bit_depth=None,
+def open_capture(path, *, projector=None, column_bits=None, row_bits=None,
                  camera="cam1") -> Capture:
     """A capture folder, or a plain folder of numbered images of one camera.
 
     A folder with capture.yaml is read as it is (the options must then be left unset
     or agree with it). A plain folder needs `projector` (width, height); the column and
     row bit counts default to ceil(log2) of the projector size, and when the frame count
-    says otherwise they are inferred from it (e.g. columns only). `bit_depth` fills what
-    capture.yaml leaves out (a plain folder's default: the pixel type's, 8 or 16 bits);
-    a camera whose depth neither gives stays None, for `resolve_bit_depth`.
+    says otherwise they are inferred from it (e.g. columns only). A camera whose bit
+    depth capture.yaml does not give (a plain folder's) stays None: `bit_depth_option`
+    and `resolve_bit_depth` fill it.
     """
     path = Path(path)
     if (path / CAPTURE_FILE).is_file() or path.name == CAPTURE_FILE:
@@ -53,13 +53,6 @@ def open_capture(path, *, projector=None, column_bits=None, row_bits=None, bit_d
             raise InputError(f"{cap.folder}: --projector {projector[0]}x{projector[1]} "
                              f"disagrees with capture.yaml's "
                              f"{cap.sequence.projector_width}x{cap.sequence.projector_height}")
-        if bit_depth:  # fills what capture.yaml leaves out, and must agree with the rest
-            for cam, declared in cap.bit_depth.items():
-                if declared is not None and declared != int(bit_depth):
-                    raise InputError(f"{cap.folder}: --bit-depth {bit_depth} disagrees with "
-                                     f"{CAPTURE_FILE}'s {declared} for {cam}; leave the "
-                                     f"option out, or correct {CAPTURE_FILE}")
-            cap = cap.with_bit_depth({c: int(bit_depth) for c in cap.cameras})
         return cap
     if not path.is_dir():
         raise InputError(f"{path}: no such capture folder")
@@ -82,8 +75,21 @@ def open_capture(path, *, projector=None, column_bits=None, row_bits=None, bit_d
         raise InputError(f"{path}: {n} images, but a Gray code of a {pw}x{ph} projector with "
                          f"{cb} column and {rb} row bits has {len(seq)} (2 per bit + white + "
                          f"black); check --projector or give --column-bits/--row-bits")
-    return Capture(folder=path, sequence=seq, stacks={camera: path},
-                   bit_depth={camera: int(bit_depth or container_bits(path))})
+    return Capture(folder=path, sequence=seq, stacks={camera: path}, bit_depth={camera: None})
+
+
+def bit_depth_option(cap: Capture, bit_depth, cameras) -> Capture:
+    """`cap` with `--bit-depth` for each of `cameras` whose depth it does not say; one it
+    says otherwise is refused (the option must agree with capture.yaml)."""
+    if not bit_depth:
+        return cap
+    for cam in cameras:
+        declared = cap.bit_depth.get(cam)
+        if declared is not None and declared != int(bit_depth):
+            raise InputError(f"{cap.folder}: --bit-depth {bit_depth} disagrees with "
+                             f"{CAPTURE_FILE}'s {declared} for {cam}; leave the option out, "
+                             f"or correct {CAPTURE_FILE}")
+    return cap.with_bit_depth({c: int(bit_depth) for c in cameras})
 
 
 def decode_capture(cap: Capture, *, cameras=None, overrides=None, sensor_bits=None,
@@ -117,14 +123,14 @@ def decode_capture(cap: Capture, *, cameras=None, overrides=None, sensor_bits=No
     return maps, used
 
 
-def write_decoded(path, cap: Capture, maps: dict, used: dict, prov: dict):
+def write_decoded(path, cap: Capture, maps: dict, used: dict, prov: dict, files=None):
     seq = cap.sequence
     attrs = {"projector": [seq.projector_width, seq.projector_height],
              "column_bits": seq.column_bits, "row_bits": seq.row_bits,
              "cameras": list(maps), "reasons": {str(k): v for k, v in REASONS.items()},
              "sequence": seq.to_dict(), "water": cap.water,
              "bit_depth": {c: cap.bit_depth[c] for c in maps}}
-    with ArtifactWriter(path, "decoded", prov, attrs=attrs) as w:
+    with ArtifactWriter(path, "decoded", prov, attrs=attrs, files=files) as w:
         for cam, m in maps.items():
             w.put(f"{cam}/col", m.col, units="projector px",
                   doc="projector column seen by the camera pixel (pixel-centre), -1 invalid")
@@ -157,15 +163,31 @@ def read_decoded(path) -> tuple[dict, dict]:
     return maps, attrs
 
 
-def write_previews(folder, seq: Sequence, maps: dict):
+PREVIEWS = ("col", "row", "reason")  # previews/<camera>_<name>.png
+
+
+def write_previews(folder, seq: Sequence, maps: dict, files: FileSet):
+    """The preview PNGs of `maps` into `files`; an earlier decode's previews that these
+    maps do not replace (another camera, a code without rows) are removed with them."""
     folder = Path(folder)
+    images = {}
     for cam, m in maps.items():
         if seq.column_bits:
-            write_png(folder / f"{cam}_col.png", colour_map(m.col, m.valid, seq.projector_width))
+            images[f"{cam}_col.png"] = colour_map(m.col, m.valid, seq.projector_width)
         if seq.row_bits:
-            write_png(folder / f"{cam}_row.png",
-                      colour_map(m.row, m.valid, seq.projector_height))
-        write_png(folder / f"{cam}_reason.png", reason_image(m.reason))
+            images[f"{cam}_row.png"] = colour_map(m.row, m.valid, seq.projector_height)
+        images[f"{cam}_reason.png"] = reason_image(m.reason)
+    for name, img in images.items():
+        files.put(folder / name, encode_png(img))
+    stale_previews(folder, files, keep=images)
+
+
+def stale_previews(folder, files: FileSet, keep=()):
+    """Remove with `files` the previews in `folder` whose names are not in `keep`."""
+    if Path(folder).is_dir():
+        for p in Path(folder).glob("*_*.png"):
+            if p.stem.rsplit("_", 1)[-1] in PREVIEWS and p.name not in keep:
+                files.remove(p)
 
 
 def run(capture_path, output, *, cameras=None, projector=None, column_bits=None,
@@ -174,8 +196,10 @@ def run(capture_path, output, *, cameras=None, projector=None, column_bits=None,
     """Decode a capture into OUT/decoded.h5 (+ previews). Returns a summary per camera:
     {camera: {"valid_fraction": f, "counts": {reason: n}}}."""
     cap = open_capture(capture_path, projector=projector, column_bits=column_bits,
-                       row_bits=row_bits, bit_depth=bit_depth)
-    cap, _, _ = resolve_bit_depth(cap, None, cameras or cap.cameras, reporter)
+                       row_bits=row_bits)
+    cams = list(cameras or cap.cameras)
+    cap = bit_depth_option(cap, bit_depth, [c for c in cams if c in cap.stacks])
+    cap, _, _ = resolve_bit_depth(cap, None, cams, reporter)
     maps, used = decode_capture(cap, cameras=cameras, overrides=overrides, reporter=reporter)
     out = Path(output)
     params = {"capture": str(cap.folder), "sequence": cap.sequence.to_dict(),
@@ -183,9 +207,12 @@ def run(capture_path, output, *, cameras=None, projector=None, column_bits=None,
     prov = provenance("decode-graycode", params, [cap.stacks[c] for c in maps]
                       + ([cap.folder / CAPTURE_FILE] if (cap.folder / CAPTURE_FILE).is_file()
                          else []))
-    write_decoded(out / DECODED_FILE, cap, maps, used, prov)
-    if previews:
-        write_previews(out / "previews", cap.sequence, maps)
+    with atomic_files() as files:  # the artifact and its previews: all or none
+        write_decoded(out / DECODED_FILE, cap, maps, used, prov, files=files)
+        if previews:
+            write_previews(out / "previews", cap.sequence, maps, files)
+        else:  # an earlier decode's previews would not be this one's
+            stale_previews(out / "previews", files)
     return {c: {"valid_fraction": float(m.valid.mean()), "counts": m.reason_counts(),
                 "shape": list(m.valid.shape)} for c, m in maps.items()}
 

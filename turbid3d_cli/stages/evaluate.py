@@ -525,14 +525,28 @@ def _write_outputs(out, metrics, rows, table, roc_figs, rates_fig, fig_rows, rig
             wr.writerows(rows)
         put(out / "metrics.csv", buf.getvalue().encode())
         put(out / "table.txt", table.encode())
-        put(fig / "roc.png", encode_png(figures.tile(roc_figs, cols=min(3, len(roc_figs)))))
+        images = {"roc.png": figures.tile(roc_figs, cols=min(3, len(roc_figs)))}
         if rates_fig is not None:
-            put(fig / "rates_vs_ntu.png", encode_png(rates_fig))
+            images["rates_vs_ntu.png"] = rates_fig
         for stem, imgs in fig_rows.items():
-            for name, img in imgs.items():
-                put(fig / f"{name}_{stem}.png", encode_png(img))
-    if rates_fig is None:  # a previous run's figure would not be this run's
-        (fig / "rates_vs_ntu.png").unlink(missing_ok=True)
+            images.update({f"{name}_{stem}.png": img for name, img in imgs.items()})
+        for name, img in images.items():
+            put(fig / name, encode_png(img))
+        for old in _figure_files(fig):  # an earlier run's, of labels this one does not
+            if old.name not in images:  # have: they would look current
+                outputs.remove(old)
+
+
+FIGURE_NAMES = ("classes", "depth", "profile")  # per label: <name>_<label>.png (as
+#                                                `_label_figures` names them)
+
+
+def _figure_files(fig):
+    """evaluate's own figures in `fig` (its names; other files there are not touched)."""
+    if not fig.is_dir():
+        return []
+    return [p for p in fig.glob("*.png") if p.name in ("roc.png", "rates_vs_ntu.png")
+            or p.name.split("_", 1)[0] in FIGURE_NAMES]
 
 
 def _json(o):

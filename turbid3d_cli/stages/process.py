@@ -54,7 +54,7 @@ def run(rig_path, capture_path, calibration_path, outdir,
     if check:
         check_calibration(rig_path, calibration_path, options)
     out = Path(outdir)
-    created = not out.exists()
+    created = [d for d in (out, *out.parents) if not d.exists()]  # deepest first
     out.mkdir(parents=True, exist_ok=True)
     seconds = {}
     keep = Kept()  # each stage's arrays pass to the next in memory, not re-read
@@ -138,10 +138,14 @@ def _in_order(part, whole) -> bool:
 
 
 def _discard(out, created):
+    """Remove the outputs and the folders made for them (`created`, deepest first; those
+    something else is in now stay)."""
     for name in OUTPUTS:
         (out / name).unlink(missing_ok=True)
-    if created and not any(out.iterdir()):
-        out.rmdir()
+    for d in created:
+        if any(d.iterdir()):
+            break
+        d.rmdir()
 
 
 def check_calibration(rig_path, calibration_path, options):

@@ -324,7 +324,8 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     cameras = options.cameras or tuple(c for c in ("cam1", "cam2") if c in capture.stacks)
     if not cameras:
         raise InputError(f"{capture.folder}: the capture has no cam1/cam2 stacks")
-    capture, bits, bits_from = resolve_bit_depth(capture, rig.sensor.bit_depth, cameras)
+    capture, bits, bits_from = resolve_bit_depth(capture, rig.sensor.bit_depth, cameras,
+                                                 reporter)
     params = {"peaks": k, "threshold": threshold, "threshold_sigma": sc.threshold_sigma,
               "interpolator": interpolator, "cameras": list(cameras), "rig": rig.name,
               "bit_depth": bits, "bit_depth_from": bits_from}
@@ -351,6 +352,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
         for cam in cameras:
             design = camera_design(rig, cam, seq)
             with capture.open(cam) as reader:
+                holds = 8 if np.dtype(reader.dtype).itemsize == 1 else 16  # pixel type's bits
                 pk, info = scan_camera(reader, design, nframes=len(seq), peaks=k,
                                        threshold=threshold,
                                        threshold_sigma=sc.threshold_sigma,
@@ -371,7 +373,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                 reporter.info(f"{cam}: every sample is a multiple of {top - level + 1} (data "
                               f"stored in the high bits): peaks clip at {level} DN")
             if bits_from[cam] == "capture.yaml" and (note := bit_depth_warning(
-                    cam, bits[cam], rig.sensor.bit_depth, level)):
+                    cam, bits[cam], rig.sensor.bit_depth, level, holds)):
                 reporter.warn(f"{capture.folder}: {note}")
             n_sat = info["saturated_peaks"] or 0
             if n_sat > SATURATION_WARN * max(info["peaks_found"], 1):
