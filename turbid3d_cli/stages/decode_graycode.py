@@ -15,8 +15,6 @@ from __future__ import annotations
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
-
 from ..core.graycode import (REASON_COLOURS_BGR, REASONS, DecodedMaps, DecodeParams,
                              colour_map, decode_graycode, reason_image)
 from ..errors import InputError
