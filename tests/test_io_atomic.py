@@ -87,3 +87,35 @@ def test_stale_files_go_with_the_set_and_errors_name_the_output(tmp_path, monkey
         with atomic_path(keep):
             pass
     assert err.value.filename == str(keep) and err.value.errno == errno.EROFS
+
+
+def test_a_ctrl_c_during_the_renames_comes_after_them(tmp_path, monkeypatch):
+    """Ctrl-C while the set is being renamed: every file is renamed first, then the
+    interrupt arrives (no mixed set)."""
+    import os
+    import signal
+
+    real = os.replace
+    calls = []
+
+    def replace_and_interrupt(src, dst):
+        calls.append(dst)
+        if len(calls) == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+        real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace_and_interrupt)
+    finals = [tmp_path / f"{name}.txt" for name in "abc"]
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_files() as files:
+            for p in finals:
+                files.put(p, p.name.encode())
+    assert [p.read_text() for p in finals] == ["a.txt", "b.txt", "c.txt"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_a_name_near_the_file_systems_limit_still_gets_a_temporary(tmp_path):
+    final = tmp_path / ("x" * 250 + ".h5")
+    with atomic_path(final) as tmp:
+        tmp.write_bytes(b"whole")
+    assert final.read_bytes() == b"whole"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import signal
 import tempfile
 import threading
 from pathlib import Path
@@ -62,8 +63,8 @@ class FileSet:
             self._created.append(d)
             d = d.parent
         final.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            fd, name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=suffix or ".tmp",
+        try:  # (a name near the file system's 255 bytes leaves room for the temporary's)
+            fd, name = tempfile.mkstemp(prefix=f".{final.name[:120]}.", suffix=suffix or ".tmp",
                                         dir=final.parent)
         except OSError as exc:  # (read-only, full, ...): name the output, not the temporary
             raise type(exc)(exc.errno, exc.strerror, str(final)) from None
@@ -88,10 +89,11 @@ class FileSet:
         for final in [f for _, f in self._pending] + self._stale:
             if final.is_dir():
                 raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(final))
-        for tmp, final in self._pending:
-            os.replace(tmp, final)
-        for final in self._stale:
-            final.unlink(missing_ok=True)
+        with _interrupt_after():  # Ctrl-C between two renames would leave a mixed set
+            for tmp, final in self._pending:
+                os.replace(tmp, final)
+            for final in self._stale:
+                final.unlink(missing_ok=True)
         self._pending, self._stale = [], []
 
     def discard(self):
@@ -102,6 +104,23 @@ class FileSet:
         for d in sorted(set(self._created), key=lambda p: len(p.parts), reverse=True):
             with contextlib.suppress(OSError):  # not empty (something else is in it now)
                 d.rmdir()
+
+
+@contextlib.contextmanager
+def _interrupt_after():
+    """Hold a Ctrl-C (SIGINT) that comes during the block until it is done (in the main
+    thread, where Python handles signals; elsewhere the block just runs)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(frame))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if held and callable(previous):
+        previous(signal.SIGINT, held[0])
 
 
 @contextlib.contextmanager
