@@ -105,13 +105,14 @@ def test_a_ctrl_c_during_the_renames_comes_after_them(tmp_path, monkeypatch):
         real(src, dst)
 
     monkeypatch.setattr(os, "replace", replace_and_interrupt)
+    handler = signal.getsignal(signal.SIGINT)
     finals = [tmp_path / f"{name}.txt" for name in "abc"]
     with pytest.raises(KeyboardInterrupt):
         with atomic_files() as files:
             for p in finals:
                 files.put(p, p.name.encode())
     assert [p.read_text() for p in finals] == ["a.txt", "b.txt", "c.txt"]
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is handler  # restored
 
 
 def test_a_name_near_the_file_systems_limit_still_gets_a_temporary(tmp_path):

@@ -206,6 +206,11 @@ class StackReader:
         return self.shape[1:]
 
     @property
+    def container_bits(self) -> int:
+        """The bit depth its pixel type holds: 8 for 8-bit images, else 16."""
+        return 8 if np.dtype(self.dtype).itemsize == 1 else 16
+
+    @property
     def memory_mapped(self) -> bool:
         """True when `batch` returns views of the memory-mapped file (no copies, so a
         long batch costs no memory)."""

@@ -13,7 +13,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import blake3
-import numpy as np
 
 from .. import __version__
 from ..config import to_plain
@@ -142,9 +141,9 @@ def check_image_size(path, camera, what, shape, cal, calibration_path):
 
 
 def container_bits(stack) -> int:
-    """The bit depth of a stack's pixel type: 8 for 8-bit images, else 16."""
+    """The bit depth a stack's pixel type holds (`StackReader.container_bits`)."""
     with StackReader(stack) as reader:
-        return 8 if np.dtype(reader.dtype).itemsize == 1 else 16
+        return reader.container_bits
 
 
 def resolve_bit_depth(capture, sensor_bits, cameras=None, reporter=None):
@@ -155,7 +154,7 @@ def resolve_bit_depth(capture, sensor_bits, cameras=None, reporter=None):
     a declared one above it is warned about). The clipping level of `scan` and the
     decoder's thresholds follow from it; `bit_depth_warning` judges a declared one."""
     cams = list(cameras or capture.cameras)
-    quiet = reporter if reporter is not None else QUIET
+    rep = reporter if reporter is not None else QUIET
     bits, source = {}, {}
     for cam in cams:
         if cam not in capture.stacks:
@@ -165,19 +164,19 @@ def resolve_bit_depth(capture, sensor_bits, cameras=None, reporter=None):
         if declared is not None:
             bits[cam], source[cam] = min(declared, holds), "capture.yaml"
             if declared > holds:
-                quiet.warn(f"{capture.folder}: capture.yaml says {cam} is {declared}-bit, but "
-                           f"its images are {holds}-bit: they clip at {(1 << holds) - 1}; "
-                           f"set cameras.{cam}.bit_depth: {holds}")
+                rep.warn(f"{capture.folder}: capture.yaml says {cam} is {declared}-bit, but "
+                         f"its images are {holds}-bit: they clip at {(1 << holds) - 1}; "
+                         f"set cameras.{cam}.bit_depth: {holds}")
         elif sensor_bits is not None:
             bits[cam] = min(int(sensor_bits), holds)
             source[cam] = ("rig sensor.bit_depth" if bits[cam] == int(sensor_bits) else
                            f"the {holds}-bit images (the rig's sensor has {sensor_bits})")
         else:
             bits[cam], source[cam] = holds, f"the {holds}-bit images"
-            quiet.warn_once(("bit depth", cam), f"{capture.folder}: no bit depth is given for "
-                            f"{cam} (capture.yaml's cameras.{cam}.bit_depth); the decoder's "
-                            f"thresholds assume {holds} bits (declare it, or give the rig "
-                            f"to calibrate, --rig, or decode-graycode --bit-depth)")
+            rep.warn_once(("bit depth", cam), f"{capture.folder}: no bit depth is given for "
+                          f"{cam} (capture.yaml's cameras.{cam}.bit_depth); the decoder's "
+                          f"thresholds assume {holds} bits (declare it, or give the rig "
+                          f"to calibrate, --rig, or decode-graycode --bit-depth)")
     capture = replace(capture, bit_depth={**capture.bit_depth, **bits})
     return capture, {c: capture.bit_depth.get(c) for c in cams}, source
 

@@ -78,11 +78,9 @@ def camera_design(rig: RigConfig, camera: str, sequence):
                            rows_half=0)
 
 
-def _noise_blocks(reader, design, nframes, cyclic=False, low_bits=None):
+def _noise_blocks(reader, design, nframes, cyclic=False):
     """A few (frames, rows, cols) samples spread over the sweep and the image (a cyclic
-    sweep's samples may wrap around its end, so a short one still gives full blocks).
-    `low_bits` (a one-element list): the OR of the integer samples is accumulated in it
-    (`clip_level`)."""
+    sweep's samples may wrap around its end, so a short one still gives full blocks)."""
     h = reader.frame_shape[0]
     length = 2 * design.half_window + 9
     if cyclic:
@@ -97,10 +95,7 @@ def _noise_blocks(reader, design, nframes, cyclic=False, low_bits=None):
         block = _frames(reader, int(s), int(s) + length, nframes, False)
         for r in rows:
             lo = max(0, r - NOISE_ROWS // 2)
-            sample = np.asarray(block[:, lo:lo + NOISE_ROWS])
-            if low_bits is not None and sample.dtype.kind in "ui":
-                low_bits[0] |= int(np.bitwise_or.reduce(sample.ravel()))
-            yield sample
+            yield np.asarray(block[:, lo:lo + NOISE_ROWS])
 
 
 def clip_level(max_value, low_bits):
@@ -117,17 +112,23 @@ def clip_level(max_value, low_bits):
     return int(max_value) // step * step
 
 
-def _noise(reader, design, nframes, cyclic, threshold, low_bits=None):
-    """The filtered signal's noise (DN), or NaN when the sweep is too short to measure it
-    and the threshold is fixed; a short sweep with threshold auto is refused."""
+def _noise(reader, design, nframes, cyclic, threshold):
+    """(noise, low_bits): the filtered signal's noise (DN), or NaN when the sweep is too
+    short to measure it and the threshold is fixed (a short sweep with threshold auto is
+    refused), and the OR of the integer samples it was measured on (0: none; for
+    `clip_level`)."""
     if cyclic or nframes > 2 * design.half_window:
-        return estimate_noise(_noise_blocks(reader, design, nframes, cyclic, low_bits),
-                              design, exclude_lines=cyclic)
+        blocks = list(_noise_blocks(reader, design, nframes, cyclic))
+        low_bits = 0
+        for b in blocks:
+            if b.dtype.kind in "ui":
+                low_bits |= int(np.bitwise_or.reduce(b, axis=None))
+        return estimate_noise(blocks, design, exclude_lines=cyclic), low_bits
     if threshold == "auto":
         raise InputError(f"the sweep has {nframes} frames, too few to measure the noise "
                          f"(the high-pass filter spans {2 * design.half_window + 1}); give "
                          f"processing.scan.threshold in DN, or sweep more frames")
-    return float("nan")
+    return float("nan"), 0
 
 
 def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, interpolator,
@@ -140,9 +141,8 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     temporal neighbours are at the other end). Positions are then those of the real
     frames: in [-0.5, nframes - 0.5)."""
     warn_numbering(reader, reporter)
-    low_bits = [0]
-    noise = _noise(reader, design, nframes, cyclic, threshold, low_bits)
-    level = clip_level(getattr(reader, "max_value", None), low_bits[0])
+    noise, low_bits = _noise(reader, design, nframes, cyclic, threshold)
+    level = clip_level(getattr(reader, "max_value", None), low_bits)
     thr = float(threshold_sigma) * noise if threshold == "auto" else float(threshold)
     wrap = design.half_window + 2 if cyclic else 0  # the ring + one frame (may wrap twice)
     total = nframes + 2 * wrap
@@ -352,7 +352,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
         for cam in cameras:
             design = camera_design(rig, cam, seq)
             with capture.open(cam) as reader:
-                holds = 8 if np.dtype(reader.dtype).itemsize == 1 else 16  # pixel type's bits
+                holds = reader.container_bits
                 pk, info = scan_camera(reader, design, nframes=len(seq), peaks=k,
                                        threshold=threshold,
                                        threshold_sigma=sc.threshold_sigma,
