@@ -98,7 +98,7 @@ def test_matches_a_brute_force_search():
 def test_the_glow_search_matches_a_brute_force_search(reach):
     """`glow_of`: explained iff some candidate within the reach (0 < d <= reach camera px),
     within tol_u in column and `ratio` times stronger exists, at any projector row; the
-    explainer is one of those closest in column. Bright sources are sparse, as in a scene
+    explainer is one of those nearest in the image. Bright sources are sparse, as in a scene
     (the search skips rows with none strong enough), and earlier marks are kept."""
     rng = np.random.default_rng(7)
     h, w, k = 30, 36, 2
@@ -129,7 +129,7 @@ def test_the_glow_search_matches_a_brute_force_search(reach):
             assert got == -1, idx
         else:
             n_explained += 1
-            assert cand[got] and abs(U[got] - U[idx]) == np.min(np.abs(U[cand] - U[idx]))
+            assert cand[got] and d2[got] == d2[cand].min()
     assert n_explained > 20
 
 

@@ -58,6 +58,34 @@ def test_distorted_column_recovers_the_point(cal, cam):
     assert (out["status"][..., 0][~inside] == NO_PEAK).all()
 
 
+def test_each_candidate_gets_its_own_point_among_gaps(cal):
+    """K = 3 candidates a pixel at three depths, a random half of them missing (as peaks
+    are): every present one is solved to its own point, every missing one is 'no peak'
+    (the solver gathers a row's present candidates, solves them together and puts each
+    solution back in its place)."""
+    o, r = camera_rays(cal, "cam1")
+    h, w = r.shape[:2]
+    rng = np.random.default_rng(11)
+    depths = [rng.uniform(lo, hi, (h, w)) for lo, hi in ((500, 700), (800, 1100), (1300, 1600))]
+    truth, cols, inside = [], [], []
+    for s in depths:
+        X, u, v = _columns_of(cal, "cam1", s)
+        ok = (v > -0.5) & (v < cal.projector.height - 0.5) & (u > 0) & (u < 255)
+        truth.append(X)
+        inside.append(ok)
+        cols.append(np.where(ok & (rng.random((h, w)) < 0.5), u, np.nan))
+    cols = np.stack(cols, axis=-1)
+    out = triangulate_columns(o, r, cols, cal.projector, cal.T("projector", "cam1"),
+                              depth_range_mm=(100, 5000))
+    present = np.isfinite(cols)
+    assert 0.3 < present.mean() < 0.6
+    assert (out["status"][present] == OK).all()
+    assert (out["status"][~present] == NO_PEAK).all()
+    for i in range(3):
+        got = out["points"][..., i, :][present[..., i]]
+        np.testing.assert_allclose(got, truth[i][present[..., i]], atol=1e-3)
+
+
 def test_undistorted_projector_is_a_plane_intersection():
     """Without distortion the solution is the closed-form ray-plane intersection."""
     K = np.array([[400.0, 0, 127.5], [0, 400.0, 99.5], [0, 0, 1]])

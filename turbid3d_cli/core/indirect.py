@@ -320,9 +320,10 @@ def _glow_search(u, amp, near, offset, start, perm, cmax, column, u0, cw, nu, du
                  tol_u, max2, ratio, out):
     """`_search` in the (camera row, projector column) cells of `_row_pack`, for the
     candidates still unexplained with a `ratio` times stronger one within the square of
-    the reach (`near`, as a float32 product): the one closest in u within tol_u, and
-    0 < d^2 <= max2 (an integer) camera px away. `column`: the camera column of a place
-    in a row."""
+    the reach (`near`, as a float32 product): the nearest in the image (0 < d^2 <= max2,
+    an integer, camera px) within tol_u in u; of equals, the first in cell order. Rows are
+    visited outwards from the candidate's own, so the search ends at the first row
+    farther than the nearest found. `column`: the camera column of a place in a row."""
     h, w, k = u.shape
     ratio32 = np.float32(ratio)
     u2, amp2 = u.reshape(h, w * k), amp.reshape(h, w * k)
@@ -338,22 +339,27 @@ def _glow_search(u, amp, near, offset, start, perm, cmax, column, u0, cw, nu, du
                 need = _at_least(ratio * amp[m, n, i])
                 lo, hi = max(0, c - du), min(nu, c + du + 1)
                 best = _NONE
-                for jv in range(max(0, m - reach), min(h, m + reach + 1)):
-                    dm2 = (jv - m) ** 2
-                    if dm2 > max2:
-                        continue
-                    strong = cmax[jv * nu + lo]
-                    for cc in range(jv * nu + lo + 1, jv * nu + hi):
-                        strong = max(strong, cmax[cc])
-                    if not strong >= need:  # no candidate in this row's cells is strong enough
-                        continue
-                    u_row, amp_row = u2[jv], amp2[jv]
-                    for q in range(np.uint64(start[jv * nu + lo]), np.uint64(start[jv * nu + hi])):
-                        p = np.uint64(perm[q])
-                        d_u = abs(u_row[p] - uu)
-                        dd = dm2 + (column[p] - n) ** 2
-                        ok = (amp_row[p] >= need) & (d_u <= tol_u) & (dd > 0) & (dd <= max2)
-                        best = min(best, (_bits(d_u) << 32) | np.int64(q) if ok else _NONE)
+                for t in range(reach + 1):
+                    dm2 = t * t
+                    if dm2 > max2 or dm2 > (best >> 32):  # no nearer one in farther rows
+                        break
+                    for jv in (m - t, m + t):
+                        if jv < 0 or jv >= h or (t == 0 and jv != m - t):
+                            continue
+                        strong = cmax[jv * nu + lo]
+                        for cc in range(jv * nu + lo + 1, jv * nu + hi):
+                            strong = max(strong, cmax[cc])
+                        if not strong >= need:  # no candidate in this row's cells is
+                            continue            # strong enough
+                        u_row, amp_row = u2[jv], amp2[jv]
+                        for q in range(np.uint64(start[jv * nu + lo]),
+                                       np.uint64(start[jv * nu + hi])):
+                            p = np.uint64(perm[q])
+                            dd = dm2 + (column[p] - n) ** 2
+                            ok = ((amp_row[p] >= need) & (abs(u_row[p] - uu) <= tol_u)
+                                  & (dd > 0) & (dd <= max2))
+                            best = min(best, (np.int64(dd) << 32) | np.int64(q) if ok
+                                       else _NONE)
                 if best != _NONE:
                     q = best & 0xFFFFFFFF
                     row = np.searchsorted(offset, q, side="right") - 1
@@ -397,7 +403,9 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
         projector row and however near, is glow too (`glow_of`); 0: off
 
     Returns (H, W, K) int32 flat index ``(m * W + n) * K + k`` of the explaining
-    candidate (the one closest in u), -1 where none.
+    candidate, -1 where none: of the same projector pixel, the one closest in u; as glow,
+    the nearest in the image (the likeliest source of a glow that falls off with distance;
+    it also lets the search stop at the first image row farther than it).
     """
     u = np.ascontiguousarray(u, np.float32)
     v = np.ascontiguousarray(v, np.float32)

@@ -11,7 +11,10 @@ equation
 
 by Newton's method on s, starting from the ray's intersection with the undistorted
 plane x/z = (u - cx) / fx. The derivative du/ds is analytic (chain rule through the
-distortion polynomial); 2-4 steps reach 1e-6 px. Where Newton fails or stalls (a ray that
+distortion polynomial); 3-5 steps reach 1e-6 px (the paper rig's projector, k1 = 0.39).
+A row's candidates take NEWTON_STEPS steps together, in a loop without branches that
+the compiler vectorises (`_newton_row`); the few that have not converged by then are
+solved one at a time. Where Newton fails or stalls (a ray that
 runs nearly along the column's distorted surface, as with a small baseline near the
 projector's edge, sends the first step far off), `_solve_bracketed` searches the ray from
 half the depth gate's near end to twice its far end for the first sign change of
@@ -112,6 +115,42 @@ def _project_u(X, Y, Z, fx, skew, cx, fy, cy, k1, k2, p1, p2, k3):
     return fx * xd + skew * yd + cx, fy * yd + cy
 
 
+@nb.njit(cache=True, inline="always")
+def _at(s, cx_, cy_, cz_, dx, dy, dz, k1, k2, p1, p2, k3):
+    """The ray's point at s (projector frame): 1 / Z, its normalised coordinates x, y,
+    r^2, the radial factor and the distorted coordinates xd, yd (one division)."""
+    iz = 1.0 / (cz_ + s * dz)
+    x = (cx_ + s * dx) * iz
+    y = (cy_ + s * dy) * iz
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return iz, x, y, r2, radial, xd, yd
+
+
+@nb.njit(cache=True, inline="always")
+def _slope(iz, x, y, r2, radial, dx, dy, dz, pfx, pskew, k1, k2, p1, p2, k3):
+    """du/ds at a point of `_at`: d(x, y)/ds = (d_xy - (x, y) d_z) / Z, then
+    d(xd, yd)/d(x, y) (chain rule)."""
+    dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    dxs = (dx - x * dz) * iz
+    dys = (dy - y * dz) * iz
+    a11 = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
+    a12 = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+    a22 = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+    return pfx * (a11 * dxs + a12 * dys) + pskew * (a12 * dxs + a22 * dys)
+
+
+@nb.njit(cache=True, inline="always")
+def _start(cx_, cz_, dx, dz, u, pfx, pcx):
+    """Newton's start: the ray's s on the undistorted plane x = xn z of column u (skew
+    ignored), and the denominator (near 0: the ray runs along the plane)."""
+    xn = (u - pcx) / pfx
+    den = dx - xn * dz
+    return -(cx_ - xn * cz_) / den, den
+
+
 @nb.njit(cache=True, inline="always", fastmath={"contract", "arcp"})
 def _solve_one(cx_, cy_, cz_, dx, dy, dz, u, pfx, pskew, pcx, pfy, pcy, k1, k2, p1, p2, k3,
                iterations, tol):
@@ -119,47 +158,70 @@ def _solve_one(cx_, cy_, cz_, dx, dy, dz, u, pfx, pskew, pcx, pfy, pcy, k1, k2, 
 
     Returns (s, residual_px, v) or s = NaN when there is no solution in front of both.
     """
-    xn = (u - pcx) / pfx  # the undistorted plane x = xn z (skew ignored for the start)
-    den = dx - xn * dz
+    s, den = _start(cx_, cz_, dx, dz, u, pfx, pcx)
     if abs(den) < 1e-12:
         return np.nan, np.nan, np.nan
-    s = -(cx_ - xn * cz_) / den
     res = np.inf
     v = np.nan
     for _ in range(iterations):
-        X = cx_ + s * dx
-        Y = cy_ + s * dy
-        Z = cz_ + s * dz
-        if Z <= 1e-9 or s <= 0.0:
+        if cz_ + s * dz <= 1e-9 or s <= 0.0:
             return np.nan, np.nan, np.nan
-        x = X / Z
-        y = Y / Z
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        uu = pfx * xd + pskew * yd + pcx
+        iz, x, y, r2, radial, xd, yd = _at(s, cx_, cy_, cz_, dx, dy, dz, k1, k2, p1, p2, k3)
         v = pfy * yd + pcy
-        f = uu - u
+        f = pfx * xd + pskew * yd + pcx - u
         res = abs(f)
         if res < tol:
             break
-        # chain rule: d(x, y)/ds, then d(xd, yd)/d(x, y), then du/ds
-        dxs = (dx * Z - X * dz) / (Z * Z)
-        dys = (dy * Z - Y * dz) / (Z * Z)
-        a11 = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
-        a12 = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
-        a22 = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
-        dxd = a11 * dxs + a12 * dys
-        dyd = a12 * dxs + a22 * dys
-        dus = pfx * dxd + pskew * dyd
+        dus = _slope(iz, x, y, r2, radial, dx, dy, dz, pfx, pskew, k1, k2, p1, p2, k3)
         if dus == 0.0:
             return np.nan, np.nan, np.nan
         s -= f / dus
     if s <= 0.0:
         return np.nan, np.nan, np.nan
     return s, res, v
+
+
+NEWTON_STEPS = 5  # the vectorised pass's Newton steps (`_newton_row`)
+
+
+@nb.njit(cache=True, inline="always")
+def _newton_step(s, u, cx_, cy_, cz_, dx, dy, dz, pfx, pskew, pcx, k1, k2, p1, p2, k3):
+    """One Newton step from s, and whether s was behind the projector (or s <= 0)."""
+    iz, x, y, r2, radial, xd, yd = _at(s, cx_, cy_, cz_, dx, dy, dz, k1, k2, p1, p2, k3)
+    f = pfx * xd + pskew * yd + pcx - u
+    dus = _slope(iz, x, y, r2, radial, dx, dy, dz, pfx, pskew, k1, k2, p1, p2, k3)
+    return s - f / dus, ~((iz > 0.0) & (iz < 1e9)) | (s <= 0.0)
+
+
+@nb.njit(cache=True, fastmath={"contract", "arcp"}, error_model="numpy")
+def _newton_row(dxs, dys, dzs, us, cx_, cy_, cz_, pfx, pskew, pcx, pfy, pcy, k1, k2, p1, p2,
+                k3, tol, s_out, res_out, v_out):
+    """`_solve_one` for a row of candidates (ray directions `dxs`, `dys`, `dzs` in the
+    projector's frame, columns `us`: contiguous 1-d arrays, since LLVM vectorises a loop
+    over strided ones only where the stride turns out to be 1), as a loop without
+    branches that it vectorises (4 candidates an instruction): NEWTON_STEPS steps from the
+    same start (written out: a loop over them would be the innermost loop, and it is the
+    candidates' loop that must be vectorised), then the residual and projector row at the
+    result. Where an iterate left the projector's front (Z <= 1e-9 or s <= 0:
+    `_solve_one` gives up there) or the residual is not below `tol`, the residual is NaN
+    and `_triangulate` solves that candidate with `_solve_one` and its fallback. Newton's
+    method stays on a root it has reached, so a candidate `_solve_one` solves in fewer
+    steps gets the same root, to within its last bits."""
+    for n in range(us.shape[0]):
+        dx, dy, dz, u = dxs[n], dys[n], dzs[n], us[n]
+        s, den = _start(cx_, cz_, dx, dz, u, pfx, pcx)
+        s, b1 = _newton_step(s, u, cx_, cy_, cz_, dx, dy, dz, pfx, pskew, pcx, k1, k2, p1, p2, k3)
+        s, b2 = _newton_step(s, u, cx_, cy_, cz_, dx, dy, dz, pfx, pskew, pcx, k1, k2, p1, p2, k3)
+        s, b3 = _newton_step(s, u, cx_, cy_, cz_, dx, dy, dz, pfx, pskew, pcx, k1, k2, p1, p2, k3)
+        s, b4 = _newton_step(s, u, cx_, cy_, cz_, dx, dy, dz, pfx, pskew, pcx, k1, k2, p1, p2, k3)
+        s, b5 = _newton_step(s, u, cx_, cy_, cz_, dx, dy, dz, pfx, pskew, pcx, k1, k2, p1, p2, k3)
+        iz, x, y, r2, radial, xd, yd = _at(s, cx_, cy_, cz_, dx, dy, dz, k1, k2, p1, p2, k3)
+        res = abs(pfx * xd + pskew * yd + pcx - u)
+        good = ((res < tol) & (abs(den) >= 1e-12) & ~(b1 | b2 | b3 | b4 | b5)
+                & (iz > 0.0) & (iz < 1e9) & (s > 0.0))
+        s_out[n] = s
+        res_out[n] = res if good else np.nan
+        v_out[n] = pfy * yd + pcy
 
 
 @nb.njit(cache=True, inline="always")
@@ -220,11 +282,30 @@ def _triangulate(origin, rays, columns, spacing, nlines, Rp, tp, pK, pdist, pw, 
     ocy = Rp[1, 0] * origin[0] + Rp[1, 1] * origin[1] + Rp[1, 2] * origin[2] + tp[1]
     ocz = Rp[2, 0] * origin[0] + Rp[2, 1] * origin[1] + Rp[2, 2] * origin[2] + tp[2]
     for m in nb.prange(h):
+        # the row's candidates are first gathered into contiguous arrays (ray direction in
+        # the projector's frame, column) and solved there in vectorised passes, one per
+        # line; the loop below takes each solution where it converged
+        gathered = np.empty((4, w * k), np.float64)  # dx, dy, dz, u
+        cnt = 0
+        for n in range(w):
+            for i in range(k):
+                if columns[m, n, i] == columns[m, n, i]:
+                    for c in range(3):
+                        gathered[c, cnt] = (Rp[c, 0] * rays[m, n, 0] + Rp[c, 1] * rays[m, n, 1]
+                                            + Rp[c, 2] * rays[m, n, 2])
+                    gathered[3, cnt] = columns[m, n, i]
+                    cnt += 1
+        shifted = np.empty(cnt, np.float64)
+        fast = np.empty((nlines, 3, cnt), np.float64)  # s, residual (NaN: not solved), v
+        for j in range(nlines):
+            for q in range(cnt):
+                shifted[q] = gathered[3, q] + j * spacing
+            _newton_row(gathered[0, :cnt], gathered[1, :cnt], gathered[2, :cnt], shifted, ocx,
+                        ocy, ocz, pfx, pskew, pcx, pfy, pcy, k1, k2, p1, p2, k3, tol, fast[j, 0],
+                        fast[j, 1], fast[j, 2])
+        slot = 0  # the next candidate's place in the gathered arrays (the same order)
         for n in range(w):
             d0, d1, d2 = rays[m, n, 0], rays[m, n, 1], rays[m, n, 2]
-            dx = Rp[0, 0] * d0 + Rp[0, 1] * d1 + Rp[0, 2] * d2
-            dy = Rp[1, 0] * d0 + Rp[1, 1] * d1 + Rp[1, 2] * d2
-            dz = Rp[2, 0] * d0 + Rp[2, 1] * d1 + Rp[2, 2] * d2
             # the fallback searches the ray from half the gate's near end to twice its far
             # end (so that a root just outside still reads 'outside the depth gate')
             s_near, s_far = np.nan, np.nan
@@ -241,12 +322,17 @@ def _triangulate(origin, rays, columns, spacing, nlines, Rp, tp, pK, pdist, pw, 
                 if not (u0 == u0):
                     status[m, n, i] = NO_PEAK
                     continue
+                q = slot
+                slot += 1
+                dx, dy, dz = gathered[0, q], gathered[1, q], gathered[2, q]
                 found = 0
                 best_status = NO_SOLUTION
                 for j in range(nlines):
                     u = u0 + j * spacing
-                    s, res, v = _solve_one(ocx, ocy, ocz, dx, dy, dz, u, pfx, pskew, pcx, pfy,
-                                           pcy, k1, k2, p1, p2, k3, iterations, tol)
+                    s, res, v = fast[j, 0, q], fast[j, 1, q], fast[j, 2, q]
+                    if not (res == res):  # not converged in the vectorised pass
+                        s, res, v = _solve_one(ocx, ocy, ocz, dx, dy, dz, u, pfx, pskew, pcx,
+                                               pfy, pcy, k1, k2, p1, p2, k3, iterations, tol)
                     if not (s == s) or res > 10.0 * tol:  # Newton failed or stalled
                         s2, res2, v2 = _solve_bracketed(ocx, ocy, ocz, dx, dy, dz, u, pfx,
                                                         pskew, pcx, pfy, pcy, k1, k2, p1, p2,
