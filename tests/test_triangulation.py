@@ -249,3 +249,28 @@ def test_a_ray_nearly_in_the_column_plane_is_still_solved(tmp_path, cam):
     err = np.linalg.norm(out["points"][..., 0, :] - X, axis=-1)
     assert np.nanmax(err[inside]) < 1e-3
     assert np.nanmax(out["residual_px"]) < 1e-5
+
+
+def test_an_ok_point_lies_on_its_column(tmp_path):
+    """Strong barrel distortion and a gate of 1 mm to 1 km, random rays and columns: every
+    candidate reported OK projects onto its own column (a review found a diverged Newton
+    iterate, 26 px off, reported OK when the fallback found no root either)."""
+    from conftest import write_rig
+
+    rig = write_rig(tmp_path / "rig.yaml", **{"projector.distortion": [-0.45, 0.15, 0, 0, -0.02]})
+    cal = nominal_calibration(load_rig(rig))
+    o, r = camera_rays(cal, "cam2")
+    rng = np.random.default_rng(5)
+    rays = r.reshape(-1, 3)[rng.integers(0, r.shape[0] * r.shape[1], 20000)]
+    rays = np.vstack([rays, [[-0.0799088212678982, 0.8476064844133598, 0.5245739488994854]]])
+    cols = rng.uniform(-5, cal.projector.width + 5, (rays.shape[0], 1, 2))
+    cols[-1, 0, 0] = 254.23267527352606  # the review's case
+    out = triangulate_columns(o, rays[:, None, :], cols, cal.projector,
+                              cal.T("projector", "cam1"), depth_range_mm=(1, 1e6))
+    ok = out["status"] == OK
+    assert ok.mean() > 0.3
+    u, _, _ = project(cal.projector, transform(cal.T("projector", "cam1"),
+                                               out["points"][ok].astype(np.float64)))
+    # the point is float32: its column is good to ~1e-4 px at these ranges
+    assert np.max(np.abs(u - cols[ok])) < 2e-3
+    assert np.nanmax(out["residual_px"]) < 1e-3

@@ -206,7 +206,9 @@ def _newton_row(dxs, dys, dzs, us, cx_, cy_, cz_, pfx, pskew, pcx, pfy, pcy, k1,
     `_solve_one` gives up there) or the residual is not below `tol`, the residual is NaN
     and `_triangulate` solves that candidate with `_solve_one` and its fallback. Newton's
     method stays on a root it has reached, so a candidate `_solve_one` solves in fewer
-    steps gets the same root, to within its last bits."""
+    steps gets the same root, closer: `_solve_one` stops at the first iterate within
+    `tol` (1e-6 px; ~0.01 mm at 5 m). `iterations` below NEWTON_STEPS bound only the
+    fallback."""
     for n in range(us.shape[0]):
         dx, dy, dz, u = dxs[n], dys[n], dzs[n], us[n]
         s, den = _start(cx_, cz_, dx, dz, u, pfx, pcx)
@@ -341,8 +343,8 @@ def _triangulate(origin, rays, columns, spacing, nlines, Rp, tp, pK, pdist, pw, 
                         # change across a jump would bisect to the jump, not a root)
                         if s2 == s2 and res2 < 1e3 * tol and not (res2 >= res):
                             s, res, v = s2, res2, v2
-                    if not (s == s):
-                        continue
+                    if not (s == s) or not (res < 1e3 * tol):  # neither converged: a
+                        continue  # diverged iterate is not a point (it was kept before)
                     if v < -0.5 or v > ph - 0.5:
                         if best_status == NO_SOLUTION:
                             best_status = OUT_OF_FIELD

@@ -203,8 +203,9 @@ def _write_camera(w, cam, out, pk, carried):
     if "explained_by" in out:
         w.put(g + "explained_by", out["explained_by"], units="index",
               doc="indirect-light test: flat index (m * W + n) * K + k of the stronger "
-                  "candidate of this camera at the same projector pixel that explains this "
-                  "one as glow or interreflection; -1: none")
+                  "candidate of this camera that explains this one as glow or "
+                  "interreflection (at the same projector pixel, the closest in column; "
+                  "as glow within the reach, the nearest in the image); -1: none")
     for key, data in carried.items():
         ds = pk.dataset(f"{cam}/{key}")
         w.put(g + key, data, units=ds.attrs["units"], doc=ds.attrs["doc"])
