@@ -89,30 +89,77 @@ def test_stale_files_go_with_the_set_and_errors_name_the_output(tmp_path, monkey
     assert err.value.filename == str(keep) and err.value.errno == errno.EROFS
 
 
-def test_a_ctrl_c_during_the_renames_comes_after_them(tmp_path, monkeypatch):
-    """Ctrl-C while the set is being renamed: every file is renamed first, then the
-    interrupt arrives (no mixed set)."""
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM", "SIGHUP"])
+def test_a_signal_during_the_renames_comes_after_them(tmp_path, monkeypatch, signame):
+    """Ctrl-C, or the SIGTERM / SIGHUP that `turbid3d` turns into `Terminated`, while the
+    set is being renamed: every file is renamed first, then the signal's handler runs (no
+    mixed set), and the handler is the one it was before."""
     import os
     import signal
 
+    from turbid3d_cli.errors import Terminated
+
+    def terminated(signum, frame):
+        raise Terminated(signum)
+
+    sig = getattr(signal, signame)
+    expected, before = KeyboardInterrupt, signal.getsignal(sig)
+    if sig != signal.SIGINT:  # as the console command sets it up
+        signal.signal(sig, terminated)
+        expected = Terminated
     real = os.replace
     calls = []
 
-    def replace_and_interrupt(src, dst):
+    def replace_and_signal(src, dst):
         calls.append(dst)
         if len(calls) == 1:
-            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), sig)
         real(src, dst)
 
-    monkeypatch.setattr(os, "replace", replace_and_interrupt)
-    handler = signal.getsignal(signal.SIGINT)
+    monkeypatch.setattr(os, "replace", replace_and_signal)
+    handler = signal.getsignal(sig)
     finals = [tmp_path / f"{name}.txt" for name in "abc"]
-    with pytest.raises(KeyboardInterrupt):
+    try:
+        with pytest.raises(expected):
+            with atomic_files() as files:
+                for p in finals:
+                    files.put(p, p.name.encode())
+        assert [p.read_text() for p in finals] == ["a.txt", "b.txt", "c.txt"]
+        assert signal.getsignal(sig) is handler  # restored
+    finally:
+        signal.signal(sig, before)
+
+
+def test_a_default_sigterm_during_the_renames_ends_the_process_after_them(tmp_path):
+    """With SIGTERM at its default (a library caller that set no handler), the process
+    still ends by SIGTERM, but only once the whole set is renamed."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(f"""
+        import os, signal
+        from pathlib import Path
+        from turbid3d_cli.io.atomic import atomic_files
+        real = os.replace
+        calls = []
+        def replace_and_signal(src, dst):
+            calls.append(dst)
+            if len(calls) == 1:
+                os.kill(os.getpid(), signal.SIGTERM)
+            real(src, dst)
+        os.replace = replace_and_signal
         with atomic_files() as files:
-            for p in finals:
-                files.put(p, p.name.encode())
-    assert [p.read_text() for p in finals] == ["a.txt", "b.txt", "c.txt"]
-    assert signal.getsignal(signal.SIGINT) is handler  # restored
+            for name in "abc":
+                files.put(Path({str(tmp_path)!r}) / (name + ".txt"), name.encode())
+        print("not reached")
+    """)
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == -15, res.stderr
+    assert "not reached" not in res.stdout
+    assert sorted((p.name, p.read_text()) for p in tmp_path.iterdir()) == [
+        ("a.txt", "a"), ("b.txt", "b"), ("c.txt", "c")]  # renamed, no temporary left
 
 
 def test_a_name_near_the_file_systems_limit_still_gets_a_temporary(tmp_path):

@@ -773,3 +773,36 @@ def _errors(stderr):
     """stderr's lines but the warnings (the demo scene's bright rods clip a few % of the
     peaks, and scan says so)."""
     return [ln for ln in stderr.strip().splitlines() if not ln.startswith("turbid3d: warning:")]
+
+
+def test_a_sigterm_stops_process_cleanly(demo, tmp_path):
+    """`kill` (SIGTERM, as a job scheduler or `timeout` sends it) while `process` writes:
+    exit status 143 with one line that says so, and neither a temporary file nor the
+    folder it made is left (before, the half-written peaks.h5 stayed beside its path)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cap = demo["files"]["1.4"]["capture"]
+    for attempt in range(5):  # the signal must come while a temporary exists
+        out = tmp_path / f"try{attempt}" / "out"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "turbid3d_cli.cli.main", "-q", "process", str(DEMO_RIG),
+             str(cap), str(demo["cal"]), "-o", str(out)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and time.monotonic() < deadline:
+            if out.is_dir() and any(p.name.startswith(".") for p in out.iterdir()):
+                proc.send_signal(signal.SIGTERM)
+                break
+            time.sleep(0.002)
+        stdout, stderr = proc.communicate(timeout=120)
+        if proc.returncode == 0:
+            continue  # it finished before a temporary was seen: try again
+        assert proc.returncode == 128 + signal.SIGTERM, stderr
+        lines = stderr.strip().splitlines()
+        assert len(lines) == 1 and "SIGTERM" in lines[0], stderr
+        assert not (tmp_path / f"try{attempt}").exists()  # no temporary, no folder
+        return
+    pytest.fail("never caught `process` while it was writing")

@@ -29,3 +29,14 @@ class InputError(Turbid3dError):
 
 class ArtifactError(Turbid3dError):
     """An artifact is of the wrong kind, an unknown schema, or incomplete."""
+
+
+class Terminated(BaseException):
+    """SIGTERM or SIGHUP arrived (a job scheduler, `kill`, a closed terminal): raised in the
+    main thread, like KeyboardInterrupt for Ctrl-C, so that every output being written is
+    cleaned up on the way out (not an Exception: nothing may mistake it for a failed
+    capture and go on)."""
+
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum

@@ -8,13 +8,14 @@ import errno
 import importlib
 import logging
 import os
+import signal
 import sys
 import threading
 
 import click
 
 from .. import __version__
-from ..errors import Turbid3dError
+from ..errors import Terminated, Turbid3dError
 from .options import echo_error
 
 #: subcommand name -> module in this package (imported lazily, so --help stays fast)
@@ -84,6 +85,11 @@ class _Group(click.Group):
             raise
         except KeyboardInterrupt:
             raise click.exceptions.Abort() from None
+        except Terminated as exc:  # SIGTERM / SIGHUP: outputs cleaned up on the way here
+            name = signal.Signals(exc.signum).name
+            raise _Failure(f"stopped by {name}: the outputs being written were not written "
+                           f"(those finished before stay; `process --resume` goes on from "
+                           f"there)", 128 + exc.signum) from None
         except BrokenPipeError:  # `turbid3d ... | head`: the reader left; not an error of ours
             sys.stdout = open(os.devnull, "w")
             raise click.exceptions.Exit(141) from None
@@ -157,6 +163,7 @@ def main():
     closed by then. Not under a profiler or tracer, nor while another thread of the
     program still runs: those end the ordinary way."""
     _keep_freed_memory()
+    _stop_cleanly_on_termination()
     try:
         cli(prog_name="turbid3d")  # standalone: always ends in SystemExit
         code = 0
@@ -172,6 +179,21 @@ def main():
             if t is not threading.main_thread()):
         sys.exit(code)
     _exit_now(code)
+
+
+def _stop_cleanly_on_termination():
+    """SIGTERM and SIGHUP raise `Terminated` in the main thread, so that a stage stopped
+    by a job scheduler, `kill` or a closed terminal removes its temporary files and the
+    folders it made, as Ctrl-C does, and exits with 128 + the signal's number. A signal
+    the caller set to be ignored (`nohup`) stays ignored. (Python runs the handler
+    between bytecodes: after the compiled kernel that is running, a second at most.)"""
+    for sig in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)):
+        if sig is not None and signal.getsignal(sig) is signal.SIG_DFL:
+            signal.signal(sig, _raise_terminated)
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(signum)
 
 
 def _keep_freed_memory():

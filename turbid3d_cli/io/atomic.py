@@ -89,7 +89,7 @@ class FileSet:
         for final in [f for _, f in self._pending] + self._stale:
             if final.is_dir():
                 raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(final))
-        with _interrupt_after():  # Ctrl-C between two renames would leave a mixed set
+        with _interrupt_after():  # a signal between two renames would leave a mixed set
             for tmp, final in self._pending:
                 os.replace(tmp, final)
             for final in self._stale:
@@ -106,21 +106,40 @@ class FileSet:
                 d.rmdir()
 
 
+#: the signals a set's renames hold: Ctrl-C, a polite kill (job schedulers, `timeout`) and
+#: a closed terminal
+HELD_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP")
+                     if hasattr(signal, name))
+
+
 @contextlib.contextmanager
 def _interrupt_after():
-    """Hold a Ctrl-C (SIGINT) that comes during the block until it is done (in the main
-    thread, where Python handles signals; elsewhere the block just runs)."""
+    """Hold a SIGINT, SIGTERM or SIGHUP that comes during the block until it is done, then
+    deliver it as it would have been (its Python handler is called; with none, the
+    signal's default action ends the process, after the block). In the main thread,
+    where Python handles signals; elsewhere the block just runs. An ignored signal stays
+    ignored."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    held = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(frame))
+    held, previous = [], {}
+    for sig in HELD_SIGNALS:
+        before = signal.getsignal(sig)
+        if before is signal.SIG_IGN or before is None:  # ignored, or not Python's to set
+            continue
+        previous[sig] = before
+        signal.signal(sig, lambda signum, frame: held.append((signum, frame)))
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
-    if held and callable(previous):
-        previous(signal.SIGINT, held[0])
+        for sig, before in previous.items():
+            signal.signal(sig, before)
+    if held:
+        signum, frame = held[0]
+        if callable(previous[signum]):
+            previous[signum](signum, frame)
+        else:  # SIG_DFL
+            signal.raise_signal(signum)
 
 
 @contextlib.contextmanager
