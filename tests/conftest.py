@@ -12,6 +12,7 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 DEMO_RIG = CONFIGS / "rig_demo.yaml"
+PAPER_RIG = CONFIGS / "rig_paper.yaml"
 DEFAULT_SCENE = CONFIGS / "scene_default.yaml"
 
 

@@ -314,3 +314,16 @@ def test_detectable_needs_two_sigma_above_the_threshold():
     # the extra loss of murkier water: exp(-1 x 1 m) = 0.37 of 20 is 7.4, below 6 + 2
     det = evaluate._detectable(truth, ref, {"c_per_m": 1.5}, water, 6.0, cal, noise_dn=1.0)
     np.testing.assert_array_equal(det, [[False, False, False, False]])
+
+
+def test_the_fpr_gain_claims_nothing_when_neither_method_reports_a_false_point():
+    """Both FPRs 0 (clear water, or a capture with nothing reported): no gain, printed
+    '-' (it read 'inf'); only the cross-check's 0 against a baseline's > 0 is 'inf'."""
+    import math
+
+    from turbid3d_cli.stages.evaluate import fpr_gain
+
+    assert fpr_gain(0.84, 0.0) == math.inf
+    assert math.isnan(fpr_gain(0.0, 0.0))
+    assert fpr_gain(0.70, 0.00614) == pytest.approx(114.0, rel=0.01)
+    assert math.isnan(fpr_gain(0.5, math.nan)) and math.isnan(fpr_gain(math.nan, 0.1))

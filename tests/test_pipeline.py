@@ -806,3 +806,113 @@ def test_a_sigterm_stops_process_cleanly(demo, tmp_path):
         assert not (tmp_path / f"try{attempt}").exists()  # no temporary, no folder
         return
     pytest.fail("never caught `process` while it was writing")
+
+
+@pytest.mark.parametrize("ply", ["peaks", "calibration", "output"])
+def test_triangulate_refuses_a_ply_path_that_is_an_input_or_its_hdf5(demo, tmp_path, ply):
+    """`--ply` onto the peaks, the calibration or `-o` itself: one line, exit 2, and the
+    file there is left as it was (the PLY used to replace it, exit 0)."""
+    import shutil
+
+    d = demo["files"]["0"]["dir"]
+    peaks = tmp_path / "peaks.h5"
+    cal = tmp_path / "calibration.yaml"
+    shutil.copy(d / "peaks.h5", peaks)
+    shutil.copy(demo["cal"], cal)
+    out = tmp_path / "points.h5"
+    out.write_bytes(b"an earlier run")
+    target = {"peaks": peaks, "calibration": cal, "output": out}[ply]
+    before = target.read_bytes()
+    res = CliRunner().invoke(cli, ["-q", "triangulate", str(DEMO_RIG), str(peaks), str(cal),
+                                   "-o", str(out), "--ply", str(target)])
+    assert res.exit_code == 2, res.output
+    assert len(res.output.strip().splitlines()) == 1
+    assert ("is an input" if ply != "output" else "two outputs") in res.output
+    assert target.read_bytes() == before and out.read_bytes() == b"an earlier run"
+
+
+def test_triangulate_writes_its_hdf5_and_ply_together(demo, tmp_path, monkeypatch):
+    """With --ply, a failure while the PLY is written leaves neither new file (the HDF5
+    was already in place before)."""
+    from turbid3d_cli.stages import triangulate
+
+    d = demo["files"]["0"]["dir"]
+
+    def broken(*a, **k):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(triangulate, "encode_ply", broken)
+    out, ply = tmp_path / "points.h5", tmp_path / "points.ply"
+    with pytest.raises(OSError):
+        triangulate.run(DEMO_RIG, d / "peaks.h5", demo["cal"], out, ply=ply)
+    assert sorted(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("stop", ["ctrl-c", "sigterm", "no hard links"])
+def test_a_stopped_process_puts_the_earlier_set_back(demo, tmp_path, monkeypatch, stop):
+    """Stopped after scan and triangulate replaced peaks.h5 and points.h5 (Ctrl-C, or
+    the SIGTERM the command turns into `Terminated`): the earlier run's complete set is
+    back, byte for byte (it used to be deleted); the command says so in one line with
+    exit status 128 + the signal."""
+    import os
+    import shutil
+
+    from turbid3d_cli.errors import Terminated
+    from turbid3d_cli.stages import crosscheck, process
+
+    cap = demo["files"]["1.4"]["capture"]
+    out = tmp_path / "out"
+    process.run(DEMO_RIG, cap, demo["cal"], out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert sorted(before) == sorted(process.OUTPUTS)
+    inode = (out / "points.h5").stat().st_ino
+    exc = Terminated(15) if stop == "sigterm" else KeyboardInterrupt()
+
+    def stopped(*a, **k):
+        assert (out / "points.h5").stat().st_ino != inode  # replaced by now
+        raise exc
+
+    monkeypatch.setattr(crosscheck, "run", stopped)
+    if stop == "no hard links":
+        def no_links(src, dst):
+            raise OSError(1, "Operation not permitted")
+        monkeypatch.setattr(os, "link", no_links)
+    res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(cap), str(demo["cal"]),
+                                   "-o", str(out)], prog_name="turbid3d")
+    assert res.exit_code == (143 if stop == "sigterm" else 130), res.output
+    (line,) = res.stderr.splitlines()
+    assert "stopped by SIG" in line
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing else there
+    shutil.rmtree(out)
+
+
+def test_crosscheck_warns_when_the_points_were_triangulated_with_another_calibration(
+        demo, tmp_path):
+    """The cross-check's calibration must be the file the points were made with: another
+    file (here the same one with a line added, so another checksum) gets a warning, the
+    same file none."""
+    d = demo["files"]["0"]["dir"]
+    other = tmp_path / "other.yaml"
+    other.write_text(demo["cal"].read_text() + "\n# recalibrated\n")
+    for name, path, warned in (("same", demo["cal"], False), ("other", other, True)):
+        res = CliRunner().invoke(cli, ["crosscheck", str(DEMO_RIG), str(d / "points.h5"),
+                                       str(path), "-o", str(tmp_path / f"{name}.h5")])
+        assert res.exit_code == 0, res.output
+        assert ("triangulated with another calibration" in res.stderr) == warned, res.stderr
+
+
+def test_scan_warns_of_a_rig_of_another_resolution(demo, tmp_path):
+    """The paper rig (1440 x 1080) on the demo's 320 x 240 capture: a warning naming both
+    sizes and the rig's key (it scanned with the paper rig's optics without a word); not
+    an error, as a camera read out in a region of interest keeps its optics."""
+    from conftest import PAPER_RIG
+
+    cap = demo["files"]["0"]["capture"]
+    res = CliRunner().invoke(cli, ["-q", "scan", str(PAPER_RIG), str(cap), "-o",
+                                   str(tmp_path / "peaks.h5")])
+    assert res.exit_code == 0, res.output
+    warned = [w for w in res.stderr.splitlines() if "cameras.cam1.resolution" in w]
+    assert len(warned) == 1 and "320 x 240" in warned[0] and "1440 x 1080" in warned[0]
+    res = CliRunner().invoke(cli, ["-q", "scan", str(DEMO_RIG), str(cap), "-o",
+                                   str(tmp_path / "peaks2.h5")])
+    assert res.exit_code == 0 and "resolution" not in res.stderr, res.stderr

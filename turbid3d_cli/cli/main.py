@@ -83,13 +83,12 @@ class _Group(click.Group):
             raise _Failure(_usage_line(exc, where), exc.exit_code) from None
         except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
-        except KeyboardInterrupt:
-            raise click.exceptions.Abort() from None
-        except Terminated as exc:  # SIGTERM / SIGHUP: outputs cleaned up on the way here
-            name = signal.Signals(exc.signum).name
+        except (KeyboardInterrupt, Terminated) as exc:  # outputs cleaned up on the way here
+            signum = getattr(exc, "signum", signal.SIGINT)
+            name = signal.Signals(signum).name + (" (Ctrl-C)" if signum == signal.SIGINT else "")
             raise _Failure(f"stopped by {name}: the outputs being written were not written "
                            f"(those finished before stay; `process --resume` goes on from "
-                           f"there)", 128 + exc.signum) from None
+                           f"there)", 128 + signum) from None
         except BrokenPipeError:  # `turbid3d ... | head`: the reader left; not an error of ours
             sys.stdout = open(os.devnull, "w")
             raise click.exceptions.Exit(141) from None

@@ -24,8 +24,9 @@ from ..io.stacks import StackReader, folder_frames
 #: so a fresh full-resolution capture (two 2.8 GB stacks) is hashed in ~1 s, not ~4-6 s;
 #: `b3sum` (or Python's blake3 package) verifies a recorded value
 CHECKSUM = "blake3"
-#: the peaks attribute with the checksum of the calibration a scan was gated with
-GATE_CALIBRATION_ATTR = f"calibration_{CHECKSUM}"
+#: the attribute with the checksum of the calibration an artifact was made with (peaks: the
+#: one the scan was gated with; points: the one they were triangulated with)
+CALIBRATION_ATTR = f"calibration_{CHECKSUM}"
 _CHUNK = 8 << 20
 
 
@@ -128,6 +129,25 @@ def provenance(stage: str, parameters, inputs) -> dict:
         "parameters": recorded_parameters(parameters),
         "inputs": describe_inputs(inputs),
     }
+
+
+def check_outputs(outputs, inputs):
+    """Refuse, before any work, an output path that is one of the stage's inputs (it would
+    be replaced: `--ply peaks.h5`) or that two outputs share (one would replace the other:
+    `-o points.h5 --ply points.h5`). None in `outputs` is an output not asked for."""
+    given = {Path(p).resolve(): p for p in inputs if p is not None}
+    seen = {}
+    for out in outputs:
+        if out is None:
+            continue
+        where = Path(out).resolve()
+        if where in given:
+            raise InputError(f"{out}: is an input of this stage, and would be replaced by its "
+                             f"output; write the output elsewhere")
+        if where in seen:
+            raise InputError(f"{out}: is given for two outputs, and one would replace the "
+                             f"other; give each its own path")
+        seen[where] = out
 
 
 def check_image_size(path, camera, what, shape, cal, calibration_path):

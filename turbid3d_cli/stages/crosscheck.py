@@ -42,7 +42,8 @@ from ..io.atomic import atomic_files
 from ..io.images import encode_png
 from ..io.ply import encode_ply
 from ..models import Sequence
-from .common import QUIET, Reporter, check_image_size, provenance
+from .common import (CALIBRATION_ATTR, QUIET, Reporter, check_image_size, check_outputs,
+                     checksum_file, provenance)
 
 COLUMN_SIGMA_FLOOR_PX = 0.05  # projector px: interpolation bias + calibration floor
 
@@ -78,6 +79,7 @@ def run(rig_path, points_path, calibration_path, output,
         keep: Kept | None = None) -> dict:
     """Write a 'crosscheck' artifact and, beside it, the PLYs and the class map
     (`output_files`). `keep`: take the points from memory (`io.hdf5.Kept`)."""
+    check_outputs(output_files(output).values(), [rig_path, points_path, calibration_path])
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
     params = parameters(rig, cal, calibration_path, options)
@@ -103,6 +105,13 @@ def run(rig_path, points_path, calibration_path, output,
             data[cam]["indirect"] = (pts[f"{cam}/explained_by"] >= 0
                                      if f"{cam}/explained_by" in pts.file else None)
             data[cam]["noise_dn"] = float(pts.file[cam].attrs.get("noise_dn", np.nan))
+        made_with = pattrs.get(CALIBRATION_ATTR)
+        if made_with is not None and made_with != checksum_file(calibration_path):
+            reporter.warn(f"{points_path}: was triangulated with another calibration file "
+                          f"({pattrs.get('calibration')}) than {calibration_path}: the "
+                          f"cross-check then compares points made with one with cameras "
+                          f"placed by the other, and true points may fail it; triangulate "
+                          f"again with this calibration")
     if t_mode == "depth" or options.fuse:  # t(Z) and the fusion's weights
         for cam in data:
             d = data[cam]

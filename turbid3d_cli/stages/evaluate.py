@@ -475,7 +475,7 @@ def format_table(metrics):
             base = res["methods"].get("baseline", {}).get("FPR", math.nan)
             cc = res["methods"].get("cross-check", res["methods"].get("cross-check t(Z)", {}))
             ccf = cc.get("FPR", math.nan) if cc else math.nan
-            gain = (base / ccf if ccf > 0 else math.inf) if math.isfinite(base) else math.nan
+            gain = fpr_gain(base, ccf)
             gain_s = "inf" if gain == math.inf else ("-" if not math.isfinite(gain) else
                                                       f"{gain:.0f}x")
             buf.write(f"{e['label']:>{width}} |" + "|".join(cells) + f"| {gain_s}\n")
@@ -495,6 +495,16 @@ def format_table(metrics):
             buf.write(f"{_title(e['label'], e['ntu'])} points at marine-snow particles (real "
                       f"returns, left out of the rates): {s}\n")
     return buf.getvalue()
+
+
+def fpr_gain(baseline_fpr, crosscheck_fpr):
+    """The baseline's FPR over the cross-check's: inf where only the cross-check's is 0,
+    NaN (no gain to claim, printed '-') where both are, or either is unknown."""
+    if not (math.isfinite(baseline_fpr) and math.isfinite(crosscheck_fpr)):
+        return math.nan
+    if crosscheck_fpr > 0:
+        return baseline_fpr / crosscheck_fpr
+    return math.inf if baseline_fpr > 0 else math.nan
 
 
 def _pct(v, digits=2):

@@ -8,25 +8,28 @@ resolution), once per batch of captures, and re-reading the artifacts it has jus
 
 A capture's artifacts are one set: a run that fails part-way removes what it wrote and
 what an earlier run left beside it (`OUTPUTS`), so no mix of new and old artifacts, and
-no old set, looks like this run's result; a folder it created is removed again.
+no old set, looks like this run's result; a folder it created is removed again. A run
+that is stopped (Ctrl-C, SIGTERM, SIGHUP) says nothing against its inputs: it puts the
+earlier run's set back as it was.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import os
 import time
 from pathlib import Path
 
 from .. import __version__
 from ..config import load_rig
-from ..errors import InputError, Turbid3dError
+from ..errors import InputError, Terminated, Turbid3dError
 from ..io.calibration import read_calibration
 from ..io.atomic import write_text
 from ..io.capture import read_capture
 from ..io.hdf5 import Kept, read_artifact
 from . import crosscheck, scan, triangulate
-from .common import (CHECKSUM, GATE_CALIBRATION_ATTR, QUIET, Memo, Reporter, checksum_file,
+from .common import (CHECKSUM, CALIBRATION_ATTR, QUIET, Memo, Reporter, checksum_file,
                      describe_inputs, recorded_parameters)
 
 #: what `run` writes into a capture's output folder
@@ -58,6 +61,7 @@ def run(rig_path, capture_path, calibration_path, outdir,
     out.mkdir(parents=True, exist_ok=True)
     seconds = {}
     keep = Kept()  # each stage's arrays pass to the next in memory, not re-read
+    earlier = _set_aside(out)
     try:
         t0 = time.perf_counter()
         s_scan = scan.run(rig_path, capture_path, out / "peaks.h5", reporter=reporter,
@@ -69,9 +73,14 @@ def run(rig_path, capture_path, calibration_path, outdir,
         s_cc = crosscheck.run(rig_path, out / "points.h5", calibration_path,
                               out / "crosscheck.h5", options, reporter=reporter, keep=keep)
         t3 = time.perf_counter()
-    except BaseException:  # bad input, a bug or Ctrl-C: leave no set that looks current
-        _discard(out, created)
+    except (KeyboardInterrupt, Terminated):  # stopped: the folder as it was found
+        _discard(out, created, earlier)
         raise
+    except BaseException:  # bad input or a bug: leave no set that looks current
+        _discard(out, created)
+        _drop(earlier)
+        raise
+    _drop(earlier)
     seconds.update(scan=t1 - t0, triangulate=t2 - t1, crosscheck=t3 - t2, total=t3 - t0)
     return {"scan": s_scan, "triangulate": s_tri, "crosscheck": s_cc, "seconds": seconds}
 
@@ -112,7 +121,7 @@ def up_to_date(rig_path, capture_path, calibration_path, outdir,
                 if kind == "peaks":
                     if not _in_order(frames, listed):
                         return None
-                    if a.attrs.get(GATE_CALIBRATION_ATTR, cal_sum) != cal_sum:
+                    if a.attrs.get(CALIBRATION_ATTR, cal_sum) != cal_sum:
                         return None  # gated with another calibration
                     summary["scan"] = {cam: {
                         "noise_dn": float(a.file[cam].attrs.get("noise_dn", float("nan"))),
@@ -137,11 +146,45 @@ def _in_order(part, whole) -> bool:
     return any(whole[i:i + n] == part for i in range(len(whole) - n + 1))
 
 
-def _discard(out, created):
-    """Remove the outputs and the folders made for them (`created`, deepest first; those
-    something else is in now stay)."""
+def _set_aside(out) -> dict:
+    """An earlier run's outputs in `out`, kept aside (a hard link beside each, or the file
+    itself moved there where the file system has no hard links) so that a stopped run can
+    put them back: {path: kept copy}."""
+    kept = {}
     for name in OUTPUTS:
-        (out / name).unlink(missing_ok=True)
+        path = out / name
+        if not path.is_file():
+            continue
+        aside = out / f".{name}.earlier-{os.getpid()}"
+        aside.unlink(missing_ok=True)
+        try:
+            os.link(path, aside)
+        except OSError:  # no hard links here (exFAT, some network shares)
+            os.replace(path, aside)
+        kept[path] = aside
+    return kept
+
+
+def _drop(kept):
+    for aside in kept.values():
+        aside.unlink(missing_ok=True)
+
+
+def _discard(out, created, earlier=None):
+    """Remove the outputs and the folders made for them (`created`, deepest first; those
+    something else is in now stay); with `earlier` (`_set_aside`), put the earlier run's
+    outputs back instead."""
+    earlier = earlier or {}
+    for name in OUTPUTS:
+        path = out / name
+        if path in earlier:
+            aside = earlier[path]
+            if path.exists() and os.path.samefile(path, aside):  # not replaced yet (rename
+                aside.unlink()  # between two links of one file would leave both)
+            else:
+                os.replace(aside, path)
+        else:
+            path.unlink(missing_ok=True)
     for d in created:
         if any(d.iterdir()):
             break

@@ -12,6 +12,8 @@ leaves explained candidates out.
 
 from __future__ import annotations
 
+import contextlib
+
 import json
 import time
 from pathlib import Path
@@ -23,12 +25,13 @@ from ..core.indirect import column_tolerance, explained_by, row_tolerance
 from ..core.triangulation import (AMBIGUOUS, OK, STATUS_NAMES, camera_rays,
                                   triangulate_columns)
 from ..errors import InputError
+from ..io.atomic import atomic_files
 from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
-from ..io.ply import write_ply
+from ..io.ply import encode_ply
 from ..models import Sequence
-from .common import (GATE_CALIBRATION_ATTR, QUIET, Memo, Reporter, check_image_size,
-                     checksum_file, memo_get, provenance)
+from .common import (CALIBRATION_ATTR, QUIET, Memo, Reporter, check_image_size,
+                     check_outputs, checksum_file, memo_get, provenance)
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
@@ -53,7 +56,7 @@ def _check_windows(peaks_path, pk, cam, cal, calibration_path, cal_sum, seq, tri
     very calibration the scan was gated with (same checksum) needs no check."""
     if f"{cam}/gate_windows" not in pk:
         return
-    if pk.attrs.get(GATE_CALIBRATION_ATTR) == cal_sum:
+    if pk.attrs.get(CALIBRATION_ATTR) == cal_sum:
         return  # its windows, margin 0, lie inside the scan's (`_check_gate`: gate too)
     have = pk[f"{cam}/gate_windows"]
     need = gate_windows(cal, cam, seq, tri, margin=0)
@@ -97,6 +100,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
     """Write a 'points' artifact (and a PLY of all valid candidates if `ply`). `keep`:
     take the peaks from, and leave the points in, memory (`io.hdf5.Kept`); `memo`: the
     cameras' rays are made once per calibration for a batch (`common.Memo`)."""
+    check_outputs([output, ply], [rig_path, peaks_path, calibration_path])
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
     tri = rig.processing.triangulate
@@ -105,7 +109,8 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         raise InputError(f"{calibration_path}: the calibration has no projector; "
                          f"triangulation needs the projector as an inverse camera")
     summary = {}
-    with read_artifact(peaks_path, "peaks", keep) as pk:
+    with contextlib.ExitStack() as stack:
+        pk = stack.enter_context(read_artifact(peaks_path, "peaks", keep))
         pattrs = pk.attrs
         seq = Sequence.from_dict(json.loads(pattrs["sequence"]) if isinstance(
             pattrs["sequence"], str) else pattrs["sequence"])
@@ -123,9 +128,12 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                  if k in pattrs}
         attrs.update(cameras=json.dumps(cameras), peaks=str(Path(peaks_path).resolve()),
                      calibration=str(Path(calibration_path).resolve()))
+        attrs[CALIBRATION_ATTR] = cal_sum
         clouds = []
+        # with --ply the HDF5 and the PLY are one set: renamed together, or neither
+        files = stack.enter_context(atomic_files()) if ply else None
         with ArtifactWriter(output, "points", prov, attrs=attrs, shuffle=False,
-                            keep=keep) as w:
+                            keep=None if ply else keep, files=files) as w:
             for ci, cam in enumerate(cameras):
                 if cam not in cal.devices:
                     raise InputError(f"{calibration_path}: has no camera {cam!r}")
@@ -178,12 +186,13 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                     cand = np.broadcast_to(np.arange(ok.shape[2], dtype=np.uint8), ok.shape)
                     clouds.append((out["points"][ok], amplitude[ok], cand[ok],
                                    np.full(int(ok.sum()), ci + 1, np.uint8)))
-    if ply:
-        xyz = np.concatenate([c[0] for c in clouds])
-        write_ply(ply, xyz, scalars={"amplitude": np.concatenate([c[1] for c in clouds]),
-                                     "candidate": np.concatenate([c[2] for c in clouds]),
-                                     "camera": np.concatenate([c[3] for c in clouds])},
-                  comments=["turbid3d triangulate: candidate points in camera 1's frame (mm)"])
+        if ply:
+            xyz = np.concatenate([c[0] for c in clouds])
+            files.put(ply, encode_ply(
+                xyz, scalars={"amplitude": np.concatenate([c[1] for c in clouds]),
+                              "candidate": np.concatenate([c[2] for c in clouds]),
+                              "camera": np.concatenate([c[3] for c in clouds])},
+                comments=["turbid3d triangulate: candidate points in camera 1's frame (mm)"]))
     return summary
 
 
