@@ -352,3 +352,29 @@ def test_an_output_that_is_one_of_its_inputs_is_refused_and_left_alone(tmp_path)
     with pytest.raises(InputError, match="is an input of this points artifact"):
         ArtifactWriter(src, "points", prov)
     assert src.read_bytes() == b"the scan's output"
+
+
+def test_a_full_disk_found_by_hdf5_is_the_file_systems_error_for_the_artifact(tmp_path,
+                                                                               monkeypatch):
+    """HDF5 finds a full disk when the file is closed (its cache is flushed); h5py's error
+    names the temporary and hides errno 28 in its text. It comes out as ENOSPC for the
+    artifact's own path, and neither the artifact nor its temporary is left."""
+    import errno
+
+    final = tmp_path / "peaks.h5"
+    with pytest.raises(OSError) as err:
+        with ArtifactWriter(final, "peaks", {"stage": "test", "inputs": []}) as w:
+            w.put("a", np.arange(10.0), units="-", doc="-")
+            real = w.file.close
+
+            def full(*a):
+                real()
+                raise OSError(f"Can't close file (file write failed: time = now, filename = "
+                              f"'{tmp_path}/.peaks.h5.x.h5', file descriptor = 7, errno = 28, "
+                              f"error message = 'No space left on device', buf = 0x1, "
+                              f"total write size = 4096)")
+
+            w.file.close = full
+    assert err.value.errno == errno.ENOSPC and err.value.filename == str(final)
+    assert err.value.strerror == "No space left on device"
+    assert list(tmp_path.iterdir()) == []

@@ -916,3 +916,55 @@ def test_scan_warns_of_a_rig_of_another_resolution(demo, tmp_path):
     res = CliRunner().invoke(cli, ["-q", "scan", str(DEMO_RIG), str(cap), "-o",
                                    str(tmp_path / "peaks2.h5")])
     assert res.exit_code == 0 and "resolution" not in res.stderr, res.stderr
+
+
+@pytest.mark.parametrize("stop", ["full disk", "ctrl-c"])
+def test_a_batch_stopped_by_the_machine_or_the_user_says_where_in_its_summary(
+        demo, tmp_path, monkeypatch, stop):
+    """The second of three captures hits a full disk (or Ctrl-C): the batch stops there,
+    and process_summary.csv has a row for each capture: ok, failed (with the error) or
+    stopped, not started (it listed the first one only)."""
+    import csv
+    import shutil
+
+    from turbid3d_cli.stages import process
+
+    caps = [demo["files"][n]["capture"] for n in ("0", "1.4")]
+    caps.append(tmp_path / "scan_other")  # a third, under another folder name
+    shutil.copytree(caps[0], caps[2])
+    real = process.run
+    calls = []
+
+    def second_fails(*a, **k):
+        calls.append(a[1])
+        if len(calls) == 2:
+            raise (OSError(28, "No space left on device", str(tmp_path / "x.h5"))
+                   if stop == "full disk" else KeyboardInterrupt())
+        return real(*a, **k)
+
+    monkeypatch.setattr(process, "run", second_fails)
+    with pytest.raises(OSError if stop == "full disk" else KeyboardInterrupt):
+        process.run_batch(DEMO_RIG, caps, demo["cal"], tmp_path / "dive")
+    with open(tmp_path / "dive" / process.SUMMARY, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["capture"] for r in rows] == [str(c) for c in caps]
+    assert [r["status"] for r in rows] == ["ok", "failed" if stop == "full disk" else "stopped",
+                                           "not started"]
+    assert ("No space left" in rows[1]["error"]) == (stop == "full disk")
+
+
+def test_a_capture_given_by_a_symlink_keeps_its_own_name(tmp_path, monkeypatch):
+    """dive3/scan_0001 -> sim/scan_ntu0.3 goes to DIR/scan_0001 (it went under the
+    target's name); `.` is the folder's own name."""
+    import os
+
+    from turbid3d_cli.stages.process import output_dirs
+
+    (tmp_path / "sim" / "scan_ntu0.3").mkdir(parents=True)
+    (tmp_path / "dive3").mkdir()
+    os.symlink(tmp_path / "sim" / "scan_ntu0.3", tmp_path / "dive3" / "scan_0001")
+    out = tmp_path / "out"
+    assert output_dirs([tmp_path / "dive3" / "scan_0001"], out, each=True) == [
+        out / "scan_0001"]
+    monkeypatch.chdir(tmp_path / "sim" / "scan_ntu0.3")
+    assert output_dirs(["."], out, each=True) == [out / "scan_ntu0.3"]

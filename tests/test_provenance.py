@@ -128,3 +128,20 @@ def test_a_folder_stack_is_described_by_its_frames_only(tmp_path, fresh_cache):
     after = common.describe_inputs([folder])
     assert [d[common.CHECKSUM] == e[common.CHECKSUM] for d, e in zip(before, after)] == \
            [True, False, True]
+
+
+def test_inputs_given_by_relative_path_are_recorded_by_absolute_path(tmp_path, monkeypatch):
+    """`triangulate st/peaks.h5 ...` run from some folder: the provenance says where the
+    file was (a relative path would not, once the artifact moves), keeping a symlink's own
+    name."""
+    import os
+
+    from turbid3d_cli.stages.common import describe_inputs
+
+    (tmp_path / "st").mkdir()
+    (tmp_path / "st" / "peaks.h5").write_bytes(b"peaks")
+    os.symlink(tmp_path / "st" / "peaks.h5", tmp_path / "link.h5")
+    monkeypatch.chdir(tmp_path)
+    got = describe_inputs(["st/peaks.h5", "link.h5"])
+    assert [d["path"] for d in got] == [str(tmp_path / "st" / "peaks.h5"),
+                                        str(tmp_path / "link.h5")]

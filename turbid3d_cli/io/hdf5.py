@@ -25,6 +25,7 @@ import contextlib
 import datetime as _dt
 import json
 import os
+import re
 import zlib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -125,14 +126,15 @@ class ArtifactWriter:
 
     def put(self, name, data, *, units: str, doc: str, compress=True):
         data = np.asarray(data)
-        if not (compress and data.size > 4096):
-            ds = self.file.create_dataset(name, data=data)
-        elif data.ndim >= 1 and data.dtype.isnative and data.dtype.kind in "biuf":
-            ds = _put_deflated(self.file, name, data, self.shuffle)
-        else:  # other dtypes: HDF5's own (single-core) filters
-            ds = self.file.create_dataset(name, data=data, compression="gzip",
-                                          compression_opts=DEFLATE_LEVEL,
-                                          shuffle=self.shuffle)
+        with _named(self.path):
+            if not (compress and data.size > 4096):
+                ds = self.file.create_dataset(name, data=data)
+            elif data.ndim >= 1 and data.dtype.isnative and data.dtype.kind in "biuf":
+                ds = _put_deflated(self.file, name, data, self.shuffle)
+            else:  # other dtypes: HDF5's own (single-core) filters
+                ds = self.file.create_dataset(name, data=data, compression="gzip",
+                                              compression_opts=DEFLATE_LEVEL,
+                                              shuffle=self.shuffle)
         ds.attrs["units"] = units
         ds.attrs["doc"] = doc
         if self.keep is not None:
@@ -153,11 +155,14 @@ class ArtifactWriter:
 
     def __exit__(self, exc_type, exc, tb):
         try:
-            if exc_type is None:
-                self.file.attrs["complete"] = True
-            self.file.close()
-        finally:
-            self._ctx.__exit__(exc_type, exc, tb)
+            with _named(self.path):
+                if exc_type is None:
+                    self.file.attrs["complete"] = True
+                self.file.close()
+        except BaseException as err:  # not written whole (a full disk found when HDF5
+            self._ctx.__exit__(type(err), err, err.__traceback__)  # flushed): not renamed
+            raise
+        self._ctx.__exit__(exc_type, exc, tb)
         if exc_type is None and self.keep is not None:
             self.keep.add(self.path, self._arrays)
         return False
@@ -190,6 +195,25 @@ class Kept:
             return {}
         got = self._by_path.pop(where, None)
         return got[1] if got is not None and got[0] == stamp else {}
+
+
+_ERRNO_IN_TEXT = re.compile(r"errno = (\d+)")
+
+
+@contextlib.contextmanager
+def _named(path):
+    """An OSError of HDF5's (a full disk found on a write or when the file is closed) as
+    the file system's own error, for the artifact's path: h5py's names the temporary and
+    gives its errno only inside a paragraph of HDF5's text."""
+    try:
+        yield
+    except OSError as exc:
+        code = exc.errno
+        if code is None and (m := _ERRNO_IN_TEXT.search(str(exc))):
+            code = int(m.group(1))
+        if code is None:
+            raise
+        raise OSError(code, os.strerror(code), str(path)) from exc
 
 
 # --------------------------------------------------------------------------- filters

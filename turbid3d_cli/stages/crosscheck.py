@@ -23,6 +23,7 @@ that width and SNR, plus a floor for interpolation bias and calibration).
 from __future__ import annotations
 
 import json
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -187,7 +188,7 @@ def parameters(rig, cal, calibration_path, options: CrosscheckOptions) -> dict:
     return {"t_mode": t_mode, "t_mm": t_mm, "t_rule": t_rule, "t_sigma": t_sigma,
             "neighbourhood_px": radius, "fuse": options.fuse,
             "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
-            "calibration": str(calibration_path), "rig": rig.name}
+            "calibration": os.path.abspath(calibration_path), "rig": rig.name}
 
 
 def output_files(output) -> dict:

@@ -15,6 +15,7 @@ earlier run's set back as it was.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import os
@@ -205,7 +206,9 @@ def check_calibration(rig_path, calibration_path, options):
 
 
 def _folder_name(capture):
-    p = Path(capture).resolve()
+    """The capture's folder name as given (`.` and `..` made absolute, a symlink's own
+    name kept: dive3/scan_0001 -> sim/scan_ntu0.3 goes to DIR/scan_0001)."""
+    p = Path(os.path.abspath(capture))
     return (p if p.is_dir() else p.parent).name  # a folder, or its capture.yaml
 
 
@@ -263,7 +266,15 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
             if on_done:
                 on_done(cap, out, None, exc)
             continue
-        except OSError:  # the machine (a full disk, permissions): stop; its path says where
+        except (OSError, KeyboardInterrupt, Terminated) as exc:  # the machine (a full
+            # disk, permissions) or the user stops the batch, but the summary says where
+            stopped = not isinstance(exc, OSError)
+            rows.append(_summary_row(cap, out, None, "" if stopped else exc,
+                                     status="stopped" if stopped else "failed"))
+            rows += [_summary_row(c, o, None, None, status="not started")
+                     for c, o in zip(capture_paths[i + 1:], outs[i + 1:])]
+            with contextlib.suppress(OSError):  # (it may not fit on a full disk either)
+                _write_summary(Path(outdir) / SUMMARY, rows)
             raise
         except Exception as exc:  # a bug: stop, and say where the batch got to
             raise RuntimeError(
@@ -277,8 +288,9 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
     return failed
 
 
-def _summary_row(cap, out, s, error):
-    status = "failed" if error else "up to date" if s.get("up_to_date") else "ok"
+def _summary_row(cap, out, s, error, status=None):
+    if status is None:
+        status = "failed" if error else "up to date" if s.get("up_to_date") else "ok"
     row = {"capture": str(cap), "output": str(out), "status": status,
            "error": str(error) if error else ""}
     if s is not None:

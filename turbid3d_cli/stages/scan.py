@@ -30,6 +30,7 @@ scanned over all its frames (with a warning).
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -363,7 +364,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
             gate = [rig.processing.triangulate.depth_min_mm,
                     rig.processing.triangulate.depth_max_mm]
             params.update(gate_depth_mm=gate, gate_margin_frames=WINDOW_MARGIN,
-                          calibration=str(calibration))
+                          calibration=os.path.abspath(calibration))
             attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()))
             attrs[CALIBRATION_ATTR] = checksum_file(calibration)
             inputs.append(calibration)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -120,7 +121,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                   "indirect_ratio": tri.indirect_ratio, "indirect_min_px": tri.indirect_min_px,
                   "indirect_tol_columns": tol_u,
                   "indirect_glow_mrad": tri.indirect_glow_mrad,
-                  "calibration": str(calibration_path),
+                  "calibration": os.path.abspath(calibration_path),
                   "rig": rig.name}
         prov = provenance("triangulate", params, [rig_path, peaks_path, calibration_path])
         cameras = pattrs["cameras"]
