@@ -968,3 +968,30 @@ def test_a_capture_given_by_a_symlink_keeps_its_own_name(tmp_path, monkeypatch):
         out / "scan_0001"]
     monkeypatch.chdir(tmp_path / "sim" / "scan_ntu0.3")
     assert output_dirs(["."], out, each=True) == [out / "scan_ntu0.3"]
+
+
+@pytest.mark.parametrize("each", [False, True])
+def test_process_refuses_a_folder_another_turbid3d_is_writing_into(demo, tmp_path, each):
+    """A second `process` into the folder a first one is writing into (a second terminal,
+    a second make): one line naming the first one's process id, exit 2, nothing written
+    (two such runs left a capture's peaks from one and its points from the other). Once
+    a run is done, its lock file is gone."""
+    import os
+
+    from turbid3d_cli.io.atomic import LOCK_NAME, exclusive
+
+    cap = demo["files"]["1.4"]["capture"]
+    out = tmp_path / "out"
+    out.mkdir()
+    args = ["-q", "process", str(DEMO_RIG), str(cap), str(demo["cal"]), "-o", str(out)]
+    args += ["--each"] if each else []
+    with exclusive(out):  # "the other run"
+        res = CliRunner().invoke(cli, args, prog_name="turbid3d")
+        assert (out / LOCK_NAME).read_text() == str(os.getpid())
+    assert res.exit_code == 2, res.output
+    (line,) = res.stderr.splitlines()
+    assert f"another turbid3d (process {os.getpid()}) is writing into it" in line
+    assert sorted(p.name for p in out.iterdir()) == []
+    res = CliRunner().invoke(cli, args, prog_name="turbid3d")
+    assert res.exit_code == 0, res.output
+    assert not list(out.rglob(LOCK_NAME))

@@ -281,3 +281,27 @@ def test_prefetch_emits_a_prefetch_and_changes_nothing():
     if platform.machine() in ("x86_64", "AMD64"):
         asm = next(iter(total.inspect_asm().values()))
         assert "prefetcht0" in asm
+
+
+def test_a_scan_that_compiled_its_kernels_says_so(tmp_path):
+    """The first scan after installation compiles the kernels (seconds): `compilations`
+    counts that (numba's cache misses), so its frames/s can say why it is slow; with the
+    compiled kernels in the cache, nothing is counted and nothing said."""
+    import os
+    import subprocess
+    import sys
+
+    from turbid3d_cli.stages.scan import compiling
+
+    code = ("import numpy as np; from turbid3d_cli.core import peaks; "
+            "from turbid3d_cli.core.highpass import HighPassDesign; "
+            "b = peaks.compilations(); "
+            "peaks.highpass_block(np.zeros((30, 4, 8), np.uint16), HighPassDesign(2, 10)); "
+            "print(peaks.compilations() - b)")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    counts = [int(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                                 text=True, check=True, timeout=300).stdout)
+              for _ in range(2)]
+    assert counts[0] >= 1 and counts[1] == 0
+    assert "compiling" in compiling({"compiled": True})
+    assert compiling({"compiled": False}) == "" and compiling({}) == ""

@@ -49,10 +49,13 @@ def command(ctx, rig, capture, output, peaks, threshold, interpolator, calibrati
 
 
 def echo_summary(summary):
+    from ..stages import scan
+
     for cam, s in summary.items():
         click.echo(f"{cam}: {s['peaks_found']} peaks in {s['pixels_with_peaks']} pixels "
                    f"(noise {s['noise_dn']:.2f} DN, threshold {s['threshold_dn']:.1f} DN, "
-                   f"{s['frames_per_second']:.0f} frames/s{_gated(s)}{_clipped(s)})")
+                   f"{s['frames_per_second']:.0f} frames/s{scan.compiling(s)}{_gated(s)}"
+                   f"{_clipped(s)})")
 
 
 def _clipped(s):

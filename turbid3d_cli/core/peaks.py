@@ -782,6 +782,13 @@ def _filter_windows(dwin, reach, nframes):
     return twin
 
 
+def compilations() -> int:
+    """How many times the scanner's kernels were compiled in this process (numba's cache
+    misses): a scan that compiled them is slow once, the first after installation."""
+    kernels = (_scan_block, _commit_pending, _refine_and_order, _highpass_block)
+    return sum(sum(k.stats.cache_misses.values()) for k in kernels)
+
+
 class PeakScanner:
     """Streaming high-pass + top-K peak search for one camera.
 

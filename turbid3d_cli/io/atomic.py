@@ -10,6 +10,13 @@ import tempfile
 import threading
 from pathlib import Path
 
+from ..errors import InputError
+
+try:  # advisory locks (POSIX); elsewhere `exclusive` does not lock
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None
+
 
 @contextlib.contextmanager
 def atomic_path(final, suffix=None):
@@ -163,3 +170,39 @@ def _write_parts(path, data):
     with open(path, "wb") as fh:
         for part in parts:
             fh.write(part)
+
+
+LOCK_NAME = ".turbid3d.lock"
+
+
+@contextlib.contextmanager
+def exclusive(folder):
+    """While the block runs, the folder (which must exist) is ours to write into: a second
+    turbid3d that asks for it (`process` into the same output folder, from another
+    terminal or a second `make`) is refused with one line naming this one's process id,
+    rather than both writing and leaving a mix of their artifacts. An advisory lock
+    (`fcntl.flock`) on FOLDER/.turbid3d.lock, released however this process ends (the
+    file is removed when the block is done); no lock where there is no fcntl."""
+    if fcntl is None:  # pragma: no cover
+        yield
+        return
+    path = Path(folder) / LOCK_NAME
+    fh = open(path, "a+", encoding="utf-8")
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.seek(0)
+            pid = fh.read().strip() or "?"
+            raise InputError(f"{folder}: another turbid3d (process {pid}) is writing into "
+                             f"it; wait for it to finish, or write elsewhere (-o)") from None
+        fh.seek(0)
+        fh.truncate()
+        fh.write(str(os.getpid()))
+        fh.flush()
+        try:
+            yield
+        finally:
+            path.unlink(missing_ok=True)  # (before the lock goes: no one else holds it)
+    finally:
+        fh.close()

@@ -26,7 +26,7 @@ from .. import __version__
 from ..config import load_rig
 from ..errors import InputError, Terminated, Turbid3dError
 from ..io.calibration import read_calibration
-from ..io.atomic import write_text
+from ..io.atomic import exclusive, write_text
 from ..io.capture import read_capture
 from ..io.hdf5 import Kept, read_artifact
 from . import crosscheck, scan, triangulate
@@ -60,6 +60,17 @@ def run(rig_path, capture_path, calibration_path, outdir,
     out = Path(outdir)
     created = [d for d in (out, *out.parents) if not d.exists()]  # deepest first
     out.mkdir(parents=True, exist_ok=True)
+    try:
+        with exclusive(out):  # another turbid3d writing here is refused, not mixed in
+            summary = _run_stages(rig_path, capture_path, calibration_path, out, options,
+                                  reporter, memo)
+    except BaseException:
+        _remove_created(created)
+        raise
+    return summary
+
+
+def _run_stages(rig_path, capture_path, calibration_path, out, options, reporter, memo):
     seconds = {}
     keep = Kept()  # each stage's arrays pass to the next in memory, not re-read
     earlier = _set_aside(out)
@@ -75,10 +86,10 @@ def run(rig_path, capture_path, calibration_path, outdir,
                               out / "crosscheck.h5", options, reporter=reporter, keep=keep)
         t3 = time.perf_counter()
     except (KeyboardInterrupt, Terminated):  # stopped: the folder as it was found
-        _discard(out, created, earlier)
+        _discard(out, earlier)
         raise
     except BaseException:  # bad input or a bug: leave no set that looks current
-        _discard(out, created)
+        _discard(out)
         _drop(earlier)
         raise
     _drop(earlier)
@@ -171,10 +182,9 @@ def _drop(kept):
         aside.unlink(missing_ok=True)
 
 
-def _discard(out, created, earlier=None):
-    """Remove the outputs and the folders made for them (`created`, deepest first; those
-    something else is in now stay); with `earlier` (`_set_aside`), put the earlier run's
-    outputs back instead."""
+def _discard(out, earlier=None):
+    """Remove the outputs; with `earlier` (`_set_aside`), put the earlier run's outputs
+    back instead."""
     earlier = earlier or {}
     for name in OUTPUTS:
         path = out / name
@@ -186,6 +196,11 @@ def _discard(out, created, earlier=None):
                 os.replace(aside, path)
         else:
             path.unlink(missing_ok=True)
+
+
+def _remove_created(created):
+    """Remove the folders made for a run (`created`, deepest first), unless something else
+    is in one now."""
     for d in created:
         if any(d.iterdir()):
             break
@@ -246,6 +261,16 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
     failed."""
     outs = output_dirs(capture_paths, outdir, each=each)
     check_calibration(rig_path, calibration_path, options)  # shared: fail once, up front
+    Path(outdir).mkdir(parents=True, exist_ok=True)
+    # the batch's folder (its summary) is this batch's; `run` holds each capture's own
+    whole = contextlib.nullcontext() if Path(outdir) in outs else exclusive(outdir)
+    with whole:
+        return _batch(rig_path, capture_paths, calibration_path, outdir, outs, options,
+                      reporter, on_done, resume)
+
+
+def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, reporter,
+           on_done, resume):
     failed, rows = [], []
     memo = Memo()  # the cameras' rays and gate windows: one calibration for the whole batch
     for i, (cap, out) in enumerate(zip(capture_paths, outs)):

@@ -40,7 +40,7 @@ import numpy as np
 from ..config import RigConfig, load_rig
 from ..core.highpass import design_highpass
 from ..core.peaks import (NOISE_BANDS, NOISE_ROWS, SATURATION_REACH, TILE, PeakScanner,
-                          block_plan, clipped_at, estimate_noise, peak_windows,
+                          block_plan, clipped_at, compilations, estimate_noise, peak_windows,
                           refine_saturated)
 from ..core.triangulation import WINDOW_MARGIN, frame_windows
 from ..errors import InputError
@@ -184,7 +184,7 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     # pixels that reach the clipping level on the way (~1 ms a frame against the decoding)
     clip = (np.zeros(reader.frame_shape, bool) if level is not None and not mapped
             else None)
-    t0 = time.perf_counter()
+    t0, compiled = time.perf_counter(), compilations()
     for lo, hi in reporter.progress(plan, length=len(plan), label=label):
         block = _frames(reader, lo - wrap, hi - wrap, nframes, mapped)
         if clip is not None:
@@ -196,6 +196,7 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
                                if threshold == "auto" else "fixed (rig config)"),
             "highpass": design.to_dict(), "seconds": seconds,
             "frames_per_second": nframes / seconds if seconds > 0 else float("inf"),
+            "compiled": compilations() > compiled,  # the kernels, in this scan: slow once
             "state_bytes": scanner.state_bytes, "cyclic": bool(cyclic),
             "filtered_fraction": scanner.filtered_fraction, "clip_level_dn": level}
     pk = scanner.result()
@@ -407,8 +408,14 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
             summary[cam] = info
             reporter.info(f"{cam}: noise {info['noise_dn']:.2f} DN, threshold "
                           f"{info['threshold_dn']:.1f} DN, {info['peaks_found']} peaks, "
-                          f"{info['frames_per_second']:.0f} frames/s")
+                          f"{info['frames_per_second']:.0f} frames/s{compiling(info)}")
     return summary
+
+
+def compiling(info) -> str:
+    """The note for a scan whose speed includes compiling the kernels."""
+    return (", compiling the scanner's kernels (once after installation)"
+            if info.get("compiled") else "")
 
 
 def _gate_windows(rig, capture, cameras, calibration_path, reporter, memo=None):
