@@ -995,3 +995,17 @@ def test_process_refuses_a_folder_another_turbid3d_is_writing_into(demo, tmp_pat
     res = CliRunner().invoke(cli, args, prog_name="turbid3d")
     assert res.exit_code == 0, res.output
     assert not list(out.rglob(LOCK_NAME))
+
+
+def test_evaluate_says_when_an_input_was_cross_checked_with_another_t(demo, tmp_path):
+    """Wrong depth is judged at the rig's t for every input (one yardstick); an input
+    cross-checked with --t-mm 5 is named with both values (it was silent)."""
+    d = demo["files"]["1.4"]["dir"]
+    run("crosscheck", DEMO_RIG, d / "points.h5", demo["cal"], "-o", tmp_path / "t5.h5",
+        "--t-mm", "5")
+    res = CliRunner().invoke(cli, ["evaluate", str(DEMO_RIG), str(tmp_path / "t5.h5"),
+                                   str(d / "crosscheck.h5"), "-o", str(tmp_path / "ev"),
+                                   "--label", f"{tmp_path / 't5.h5'}=t 5 mm"])
+    assert res.exit_code == 0, res.output
+    notes = [line for line in res.stderr.splitlines() if "cross-checked with t =" in line]
+    assert len(notes) == 1 and "t5.h5" in notes[0] and "t = 5.00 mm" in notes[0], res.stderr

@@ -291,6 +291,11 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
     if not runs:
         raise InputError("evaluate needs at least one crosscheck artifact")
     tol = _rig_tolerance(rig, runs[0])
+    for r in runs:  # one yardstick for every input: say so where an input used another t
+        used = float(r["attrs"].get("t_mm", math.nan))
+        if math.isfinite(used) and not math.isclose(used, tol, rel_tol=1e-6):
+            reporter.info(f"{r['path']}: cross-checked with t = {used:.2f} mm; wrong depth "
+                          f"is judged at the rig's t = {tol:.2f} mm for every input")
     ref = _load(reference) if reference else None
     if ref is not None:
         for r in runs:
