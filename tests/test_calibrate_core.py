@@ -142,3 +142,25 @@ def test_opencv_flags_are_explicit(model, flags):
     assert flags <= names
     if not flags:
         assert not names & {"CALIB_FIX_K1", "CALIB_FIX_K2", "CALIB_FIX_K3"}
+
+
+def test_the_verdict_counts_the_poses_used_and_judges_the_focal_lengths_uncertainty():
+    """A review's cases: six poses given of which three had no board (GOOD with '6
+    given'), and fronto-parallel poses only (GOOD, with every focal length 1.7 % off and
+    +-1 % reported). Both are POOR now, each saying why; a well-posed fit stays GOOD."""
+    from turbid3d_cli.stages.calibrate import FOCAL_REL_STD_GOOD, _verdict
+
+    def dev(poses, rel):
+        return {"rms_px": 0.1, "poses": poses, "std": {}, "focal_rel_std": rel,
+                "leave_one_out_px": 0.12}
+
+    good = {"cam1": dev(12, 0.0008), "cam2": dev(12, 0.0009), "projector": dev(12, 0.0008)}
+    assert _verdict(good, None, {}, None) == ("good", [])
+    few = dict(good, cam2=dev(3, 0.0009))
+    verdict, problems = _verdict(few, None, {}, None)
+    assert verdict == "poor" and any("only 3 poses used" in p for p in problems)
+    fronto = dict(good, cam1=dev(12, 0.0099))
+    verdict, problems = _verdict(fronto, None, {}, None)
+    assert verdict == "poor" and len(problems) == 1
+    assert "cam1 focal length uncertain by +-0.99 %" in problems[0]
+    assert FOCAL_REL_STD_GOOD < 0.0099

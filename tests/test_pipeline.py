@@ -1009,3 +1009,25 @@ def test_evaluate_says_when_an_input_was_cross_checked_with_another_t(demo, tmp_
     assert res.exit_code == 0, res.output
     notes = [line for line in res.stderr.splitlines() if "cross-checked with t =" in line]
     assert len(notes) == 1 and "t5.h5" in notes[0] and "t = 5.00 mm" in notes[0], res.stderr
+
+
+def test_a_poor_calibration_is_warned_about_once_by_the_pipeline(demo, tmp_path):
+    """A calibration `calibrate` judged POOR (a review: used by process without a word):
+    process warns once, naming its first problem; a GOOD one is used silently."""
+    from turbid3d_cli.io.calibration import read_calibration, write_calibration
+
+    cal = read_calibration(demo["cal"])
+    poor, good = tmp_path / "poor.yaml", tmp_path / "good.yaml"
+    write_calibration(poor, cal.with_quality({"verdict": "poor", "problems": [
+        "only 3 poses used: 10-20 varied poses constrain distortion and extrinsics much "
+        "better"]}))
+    write_calibration(good, cal.with_quality({"verdict": "good", "problems": []}))
+    cap = demo["files"]["1.4"]["capture"]
+    for path, warned in ((poor, 1), (good, 0)):
+        res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(cap), str(path),
+                                       "-o", str(tmp_path / path.stem)])
+        assert res.exit_code == 0, res.output
+        lines = [w for w in res.stderr.splitlines() if "judged this calibration" in w]
+        assert len(lines) == warned, res.stderr
+        if warned:
+            assert "POOR (only 3 poses used" in lines[0] and str(poor) in lines[0]

@@ -405,6 +405,8 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhan
             "per_view_rms_px": {pose_names[p["view"]]: p["rms"] for p in rows},
             "distortion_model": sol.devices[d].model,
             "std": joint["std"][d],
+            "focal_rel_std": max(joint["std"][d].get("fx", 0.0) / sol.devices[d].K[0, 0],
+                                 joint["std"][d].get("fy", 0.0) / sol.devices[d].K[1, 1]),
             "leave_one_out_px": loo_overall.get(d),
         }
     T = sol.T_dev_ref
@@ -421,7 +423,7 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhan
                 calib.inv_T(Tba)[:3, 3])),
             "vs_joint_mm": float(np.linalg.norm(D[:3, 3])),
             "vs_joint_deg": calib.rotation_angle_deg(D[:3, :3])}
-    verdict, problems = _verdict(per_dev, loop, loo_overall, len(pose_names), options)
+    verdict, problems = _verdict(per_dev, loop, loo_overall, options)
     q = {
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "verdict": verdict,
@@ -457,19 +459,33 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhan
     return q
 
 
-def _verdict(per_dev, loop, loo, n_poses, options):
+#: the largest relative uncertainty of a focal length a GOOD calibration may have: depths
+#: scale with it (0.3 % is 3 mm at 1 m; a calibration from 10-20 tilted poses reaches
+#: ~0.1 %, one from fronto-parallel poses only ~1 %, which cannot tell focal length from
+#: distance)
+FOCAL_REL_STD_GOOD = 0.003
+
+
+def _verdict(per_dev, loop, loo, options):
     problems = []
     for d, s in per_dev.items():
         limit = 1.0 if d == PROJECTOR else 0.5
         if s["rms_px"] is not None and s["rms_px"] > limit:
             problems.append(f"{d} reprojection RMS {s['rms_px']:.2f} px is above {limit} px")
+        rel = s.get("focal_rel_std", 0.0)
+        if rel > FOCAL_REL_STD_GOOD:
+            problems.append(f"{d} focal length uncertain by +-{100 * rel:.2f} % (a depth scale "
+                            f"error of that size; above {100 * FOCAL_REL_STD_GOOD:.1f} %): the "
+                            f"poses do not separate focal length from distance; tilt the "
+                            f"board 20-40 deg in varied directions")
         if loo.get(d) is not None and s["rms_px"] and loo[d] > 3 * max(s["rms_px"], 0.1):
             problems.append(f"{d} leave-one-out error {loo[d]:.2f} px is far above its fit "
                             f"({s['rms_px']:.2f} px): the poses do not constrain the model")
     if loop is not None and loop[0] > 1.0:
         problems.append(f"loop closure {loop[0]:.2f} mm: the pairwise calibrations disagree")
-    if n_poses < 6:
-        problems.append(f"only {n_poses} poses: 10-20 varied poses constrain distortion and "
+    used = min((s["poses"] for s in per_dev.values()), default=0)  # in the joint fit
+    if used < 6:
+        problems.append(f"only {used} poses used: 10-20 varied poses constrain distortion and "
                         f"extrinsics much better")
     return ("good" if not problems else "poor"), problems
 
@@ -491,7 +507,9 @@ def format_summary(cal: Calibration, q: dict) -> str:
     L.append(f"turbid3d calibration: {v}" + ("" if v == "GOOD" else "  <-- READ THE PROBLEMS"))
     for p in q["problems"]:
         L.append(f"  PROBLEM: {p}")
-    L.append(f"poses: {q['poses']['given']} given; reference frame {q['reference']}")
+    used = min((s["poses"] for s in q["devices"].values()), default=0)
+    L.append(f"poses: {q['poses']['given']} given, {used} used; reference frame "
+             f"{q['reference']}")
     for d, s in q["devices"].items():
         dev = cal.devices["cam1" if d == q["reference"] else d]
         std = s["std"]

@@ -151,6 +151,20 @@ def check_outputs(outputs, inputs):
         seen[where] = out
 
 
+def warn_calibration_verdict(cal, calibration_path, reporter):
+    """Warn (once per reporter) when `calibrate` judged this calibration POOR: every depth
+    made with it may be off by what its problems say."""
+    verdict = (cal.quality or {}).get("verdict")
+    if verdict is None or verdict == "good":
+        return
+    problems = (cal.quality.get("problems") or ["see its summary"])
+    reporter.warn_once(("calibration verdict", str(calibration_path)),
+                       f"{calibration_path}: calibrate judged this calibration "
+                       f"{verdict.upper()} ({problems[0]}{'; ...' if len(problems) > 1 else ''})"
+                       f": depths made with it may be wrong; see its summary.txt, or "
+                       f"calibrate again")
+
+
 def check_image_size(path, camera, what, shape, cal, calibration_path):
     """InputError unless per-pixel arrays of `shape` (H, W, ...) fit the calibrated camera:
     an artifact made with another rig or calibration."""

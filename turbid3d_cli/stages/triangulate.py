@@ -32,7 +32,8 @@ from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
 from ..io.ply import encode_ply
 from ..models import Sequence
 from .common import (CALIBRATION_ATTR, QUIET, Memo, Reporter, check_image_size,
-                     check_outputs, checksum_file, memo_get, provenance)
+                     check_outputs, checksum_file, memo_get, provenance,
+                     warn_calibration_verdict)
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
@@ -104,6 +105,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
     check_outputs([output, ply], [rig_path, peaks_path, calibration_path])
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
+    warn_calibration_verdict(cal, calibration_path, reporter)
     tri = rig.processing.triangulate
     cal_sum = checksum_file(calibration_path)  # the gate's and the rays' key
     if cal.projector is None:
