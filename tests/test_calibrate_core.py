@@ -164,3 +164,16 @@ def test_the_verdict_counts_the_poses_used_and_judges_the_focal_lengths_uncertai
     assert verdict == "poor" and len(problems) == 1
     assert "cam1 focal length uncertain by +-0.99 %" in problems[0]
     assert FOCAL_REL_STD_GOOD < 0.0099
+
+
+def test_the_boards_coverage_of_an_image():
+    """Corners everywhere cover every cell and reach the corners; the centre and a point
+    half-way to a corner cover 2 of the 48 cells and reach half-way."""
+    from turbid3d_cli.stages.calibrate import _coverage
+
+    xs, ys = np.meshgrid(np.linspace(0, 319, 40), np.linspace(0, 239, 30))
+    assert _coverage([np.c_[xs.ravel(), ys.ravel()]], (320, 240)) == {"cells": 1.0,
+                                                                       "reach": 1.0}
+    got = _coverage([np.array([[159.5, 119.5]]), np.array([[239.25, 179.25]])], (320, 240))
+    assert got["cells"] == 2 / 48 and got["reach"] == pytest.approx(0.5)
+    assert _coverage([], (320, 240)) == {"cells": 0.0, "reach": 0.0}

@@ -14,6 +14,7 @@ Writes:
 from __future__ import annotations
 
 import datetime as _dt
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -258,7 +259,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
                                              np.asarray(pts, np.float64)))
             extras[(k, dev)] = extra
     for w in warnings:
-        reporter.info(f"warning: {w}")
+        reporter.warn(w)
     devices_seen = sorted({o.device for o in all_obs}, key=_device_order)
     cameras = [d for d in devices_seen if d != PROJECTOR]
     if not cameras:
@@ -287,7 +288,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
             for v, why in bad.items():
                 dropped.append({"pose": pose_names[v], "device": dev, "reason": why})
                 warnings.append(f"{pose_names[v]}: {dev}: dropped: {why}")
-                reporter.info(f"warning: {pose_names[v]}: {dev}: dropped: {why}")
+                reporter.warn(f"{pose_names[v]}: {dev}: dropped: {why}")
             all_obs = [o for o in all_obs if not (o.device == dev and o.view in bad)]
             obs_d = [o for o in obs_d if o.view not in bad]
             fit = calib.zhang(obs_d, objp, sizes[dev], chosen)
@@ -324,7 +325,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
             why = f"joint fit: {why}"
             dropped.append({"pose": pose_names[v], "device": dev, "reason": why})
             warnings.append(f"{pose_names[v]}: {dev}: dropped: {why}")
-            reporter.info(f"warning: {pose_names[v]}: {dev}: dropped: {why}")
+            reporter.warn(f"{pose_names[v]}: {dev}: dropped: {why}")
         all_obs = [o for o in all_obs if (o.view, o.device) not in bad]
         for dev in names:
             n_left = len({o.view for o in all_obs if o.device == dev})
@@ -408,6 +409,8 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhan
             "focal_rel_std": max(joint["std"][d].get("fx", 0.0) / sol.devices[d].K[0, 0],
                                  joint["std"][d].get("fy", 0.0) / sol.devices[d].K[1, 1]),
             "leave_one_out_px": loo_overall.get(d),
+            "coverage": _coverage([o.pts for o in all_obs if o.device == d],
+                                  sol.devices[d].size),
         }
     T = sol.T_dev_ref
     pair_out = {}
@@ -466,6 +469,26 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhan
 FOCAL_REL_STD_GOOD = 0.003
 
 
+COVERAGE_CELLS = (8, 6)  # the image grid the board's coverage is counted in
+COVERAGE_REACH = 0.8  # the share of the half-diagonal the corners should reach
+
+
+def _coverage(pts, size):
+    """Where the board's corners reached in a device's image: the share of COVERAGE_CELLS
+    cells holding one, and the farthest one from the centre as a share of the
+    half-diagonal. Distortion beyond is extrapolated (a review found cy 3.4 sigma off and
+    true points lost in the uncovered corners of a rig with tangential distortion)."""
+    w, h = float(size[0]), float(size[1])
+    p = np.concatenate(pts) if pts else np.zeros((0, 2))
+    gx, gy = COVERAGE_CELLS
+    cells = {(int(min(max(x / w * gx, 0), gx - 1)), int(min(max(y / h * gy, 0), gy - 1)))
+             for x, y in p}
+    half = math.hypot((w - 1) / 2, (h - 1) / 2)
+    reach = float(np.max(np.hypot(p[:, 0] - (w - 1) / 2, p[:, 1] - (h - 1) / 2))) / half \
+        if len(p) else 0.0
+    return {"cells": len(cells) / (gx * gy), "reach": reach}
+
+
 def _verdict(per_dev, loop, loo, options):
     problems = []
     for d, s in per_dev.items():
@@ -516,6 +539,14 @@ def format_summary(cal: Calibration, q: dict) -> str:
         L.append("")
         L.append(f"{d} ({dev.kind}, {dev.width}x{dev.height}), distortion model "
                  f"{s['distortion_model']}, {s['poses']} poses, {s['corners']} corners")
+        cov = s.get("coverage")
+        if cov:
+            L.append(f"  the corners cover {100 * cov['cells']:.0f} % of the image's "
+                     f"{COVERAGE_CELLS[0]} x {COVERAGE_CELLS[1]} cells and reach "
+                     f"{100 * cov['reach']:.0f} % of the way to its corners"
+                     + ("" if cov["reach"] >= COVERAGE_REACH else
+                        "  <-- distortion beyond is extrapolated: add poses near the "
+                        "image's corners"))
         L.append(f"  fx {dev.K[0, 0]:.3f} +- {std['fx']:.3f}   fy {dev.K[1, 1]:.3f} +- "
                  f"{std['fy']:.3f}   cx {dev.K[0, 2]:.3f} +- {std['cx']:.3f}   cy "
                  f"{dev.K[1, 2]:.3f} +- {std['cy']:.3f}  (px)")
