@@ -257,3 +257,42 @@ def test_not_a_number_is_refused_where_a_range_is_asked(args, says):
     """NaN passes every `<` and `>` test, so a range check alone lets it through."""
     result = run(*args, str(DEMO_RIG), "x", "y")
     assert result.exit_code == 2 and says in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_simulate_stops_promptly_on_a_signal_to_its_process_group(tmp_path, signame):
+    """Ctrl-C in a terminal (and systemd or docker stopping a service) signals the whole
+    process group, the simulator's render workers too: it stops within seconds with one
+    line and 128 + the signal, and leaves neither a worker nor a temporary file (it hung
+    for ever: the workers died with frames the parent then waited for)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import DEFAULT_SCENE
+
+    out = tmp_path / "sim"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "turbid3d_cli.cli.main", "-q", "simulate", str(DEMO_RIG),
+         str(DEFAULT_SCENE), "-o", str(out), "--ntu", "0,1.4", "--poses", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and proc.poll() is None:  # rendering a stack
+            if out.is_dir() and any(p.name.startswith(".") for p in out.rglob("*")):
+                break
+            time.sleep(0.05)
+        assert proc.poll() is None, proc.communicate()
+        os.killpg(proc.pid, getattr(signal, signame))
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 128 + getattr(signal, signame), stderr
+    assert len(stderr.strip().splitlines()) == 1 and signame in stderr, stderr
+    time.sleep(0.5)
+    with pytest.raises(ProcessLookupError):  # no worker left in the group
+        os.killpg(proc.pid, 0)
+    assert not [p for p in out.rglob("*") if p.name.startswith(".")]

@@ -167,3 +167,36 @@ def test_a_name_near_the_file_systems_limit_still_gets_a_temporary(tmp_path):
     with atomic_path(final) as tmp:
         tmp.write_bytes(b"whole")
     assert final.read_bytes() == b"whole"
+
+
+def test_a_full_disk_while_writing_names_the_output(tmp_path, monkeypatch):
+    """A write that fails (ENOSPC) names the output, not the temporary; the OSError of a
+    write names no file at all."""
+    import errno
+
+    from turbid3d_cli.io import atomic
+
+    real_open = open
+
+    class Full:
+        def __init__(self, path, mode):
+            self.fh = real_open(path, mode)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.fh.close()
+
+        def write(self, data):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(atomic, "open", Full, raising=False)
+    final = tmp_path / "cloud.ply"
+    files = atomic.FileSet()
+    for write in (lambda: atomic.write_bytes(final, b"ply"), lambda: files.put(final, b"ply")):
+        with pytest.raises(OSError) as err:
+            write()
+        assert err.value.errno == errno.ENOSPC and err.value.filename == str(final)
+    files.discard()
+    assert list(tmp_path.iterdir()) == []

@@ -354,11 +354,13 @@ def test_an_output_that_is_one_of_its_inputs_is_refused_and_left_alone(tmp_path)
     assert src.read_bytes() == b"the scan's output"
 
 
+@pytest.mark.parametrize("kind", [OSError, RuntimeError])
 def test_a_full_disk_found_by_hdf5_is_the_file_systems_error_for_the_artifact(tmp_path,
-                                                                               monkeypatch):
+                                                                               kind):
     """HDF5 finds a full disk when the file is closed (its cache is flushed); h5py's error
-    names the temporary and hides errno 28 in its text. It comes out as ENOSPC for the
-    artifact's own path, and neither the artifact nor its temporary is left."""
+    names the temporary and hides errno 28 in its text (an OSError, or for some a
+    RuntimeError). It comes out as ENOSPC for the artifact's own path, and neither the
+    artifact nor its temporary is left."""
     import errno
 
     final = tmp_path / "peaks.h5"
@@ -369,7 +371,7 @@ def test_a_full_disk_found_by_hdf5_is_the_file_systems_error_for_the_artifact(tm
 
             def full(*a):
                 real()
-                raise OSError(f"Can't close file (file write failed: time = now, filename = "
+                raise kind(f"Can't close file (file write failed: time = now, filename = "
                               f"'{tmp_path}/.peaks.h5.x.h5', file descriptor = 7, errno = 28, "
                               f"error message = 'No space left on device', buf = 0x1, "
                               f"total write size = 4096)")

@@ -656,10 +656,10 @@ def test_a_crosscheck_whose_last_file_fails_leaves_the_earlier_set_whole(demo, t
         p.write_bytes(b"an earlier run")
     real = atomic._write_parts
 
-    def full_at_the_png(path, data):
+    def full_at_the_png(path, data, *final):
         if ".cc_classes.png." in str(path):
             raise OSError(errno.ENOSPC, "No space left on device")
-        real(path, data)
+        real(path, data, *final)
 
     monkeypatch.setattr(atomic, "_write_parts", full_at_the_png)
     with pytest.raises(OSError):
@@ -696,12 +696,12 @@ def test_an_evaluate_that_fails_writing_leaves_no_half_set(demo, tmp_path, monke
     assert len([p for p in before if p.suffix == ".png"]) >= 3
     real, pngs = atomic._write_parts, []
 
-    def full_at_the_third_png(path, data):
+    def full_at_the_third_png(path, data, *final):
         if str(path).endswith(".tmp") and ".png." in Path(path).name:
             pngs.append(path)
             if len(pngs) == 3:
                 raise OSError(errno.ENOSPC, "No space left on device")
-        real(path, data)
+        real(path, data, *final)
 
     monkeypatch.setattr(atomic, "_write_parts", full_at_the_third_png)
     with pytest.raises(OSError):
@@ -1031,3 +1031,24 @@ def test_a_poor_calibration_is_warned_about_once_by_the_pipeline(demo, tmp_path)
         assert len(lines) == warned, res.stderr
         if warned:
             assert "POOR (only 3 poses used" in lines[0] and str(poor) in lines[0]
+
+
+def test_a_run_killed_outright_leaves_its_earlier_set_to_the_next(tmp_path):
+    """A process killed by SIGKILL (or a power cut) while the earlier set was aside: the
+    next run puts back what was only aside (no hard links) and removes the links of what
+    is still in place (they held ~84 MB of old artifacts each time, hidden)."""
+    import os
+
+    from turbid3d_cli.stages.process import _set_aside
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "peaks.h5").write_text("the earlier peaks")
+    (out / ".peaks.h5.earlier-999999").write_text("older peaks, linked aside")
+    (out / ".points.h5.earlier-999999").write_text("the earlier points, moved aside")
+    kept = _set_aside(out)
+    assert (out / "points.h5").read_text() == "the earlier points, moved aside"
+    assert (out / "peaks.h5").read_text() == "the earlier peaks"
+    assert sorted(p.name for p in out.iterdir() if not p.name.endswith(f"-{os.getpid()}")) \
+        == ["peaks.h5", "points.h5"]
+    assert set(kept) == {out / "peaks.h5", out / "points.h5"}

@@ -86,9 +86,9 @@ class _Group(click.Group):
         except (KeyboardInterrupt, Terminated) as exc:  # outputs cleaned up on the way here
             signum = getattr(exc, "signum", signal.SIGINT)
             name = signal.Signals(signum).name + (" (Ctrl-C)" if signum == signal.SIGINT else "")
-            raise _Failure(f"stopped by {name}: the outputs being written were not written "
-                           f"(those finished before stay; `process --resume` goes on from "
-                           f"there)", 128 + signum) from None
+            raise _Failure(f"stopped by {name}: nothing it had not finished writing is left "
+                           f"(outputs finished before stay; rerun it, or `process --resume` "
+                           f"for a batch)", 128 + signum) from None
         except BrokenPipeError:  # `turbid3d ... | head`: the reader left; not an error of ours
             sys.stdout = open(os.devnull, "w")
             raise click.exceptions.Exit(141) from None

@@ -36,8 +36,8 @@ def command(ctx, rig, captures, calibration, output, each, resume, t_mode, t_mm,
     --each, write into DIR/<capture folder name> each, and a capture with bad input is
     reported in one line and skipped while the others run (exit status 2 at the end);
     DIR/process_summary.csv then lists every capture's status and counts. A capture that
-    fails leaves none of its artifacts, old or new; a run stopped by Ctrl-C or SIGTERM
-    puts an earlier run's back as they were. The rig's processing settings apply
+    fails leaves none of its artifacts, old or new; a run stopped by Ctrl-C, SIGTERM or
+    a full disk puts an earlier run's back as they were. The rig's processing settings apply
     to every stage. With --resume, captures already done are skipped (listed as
     'up to date')."""
     from ..errors import InputError

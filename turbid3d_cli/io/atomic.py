@@ -50,7 +50,7 @@ def write_text(final, text: str):
 def write_bytes(final, data):
     """`data`: bytes, or a list of bytes-like parts written one after the other."""
     with atomic_path(final) as tmp:
-        _write_parts(tmp, data)
+        _write_parts(tmp, data, final)
 
 
 class FileSet:
@@ -83,7 +83,7 @@ class FileSet:
 
     def put(self, final, data):
         """Write `final` (data as for `write_bytes`) into the set."""
-        _write_parts(self.path(final), data)
+        _write_parts(self.path(final), data, final)
 
     def remove(self, final):
         """Remove `final` (if it is there) when the set commits: a file of an earlier run
@@ -96,7 +96,7 @@ class FileSet:
         for final in [f for _, f in self._pending] + self._stale:
             if final.is_dir():
                 raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(final))
-        with _interrupt_after():  # a signal between two renames would leave a mixed set
+        with signals_held():  # a signal between two renames would leave a mixed set
             for tmp, final in self._pending:
                 os.replace(tmp, final)
             for final in self._stale:
@@ -120,7 +120,7 @@ HELD_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SI
 
 
 @contextlib.contextmanager
-def _interrupt_after():
+def signals_held():
     """Hold a SIGINT, SIGTERM or SIGHUP that comes during the block until it is done, then
     deliver it as it would have been (its Python handler is called; with none, the
     signal's default action ends the process, after the block). In the main thread,
@@ -165,11 +165,18 @@ def atomic_files():
         raise
 
 
-def _write_parts(path, data):
+def _write_parts(path, data, final=None):
+    """Write `data` into `path`; a failed write (a full disk) names `final`, the output,
+    not the temporary (a write's OSError names no file at all)."""
     parts = [data] if isinstance(data, (bytes, bytearray, memoryview)) else data
-    with open(path, "wb") as fh:
-        for part in parts:
-            fh.write(part)
+    try:
+        with open(path, "wb") as fh:
+            for part in parts:
+                fh.write(part)
+    except OSError as exc:
+        if exc.errno is None:
+            raise
+        raise OSError(exc.errno, exc.strerror, str(final or path)) from exc
 
 
 LOCK_NAME = ".turbid3d.lock"

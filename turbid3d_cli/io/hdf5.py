@@ -207,11 +207,11 @@ def _named(path):
     gives its errno only inside a paragraph of HDF5's text."""
     try:
         yield
-    except OSError as exc:
-        code = exc.errno
+    except (OSError, RuntimeError) as exc:  # (h5py raises RuntimeError for some, the
+        code = getattr(exc, "errno", None)  # flush of a full disk among them)
         if code is None and (m := _ERRNO_IN_TEXT.search(str(exc))):
             code = int(m.group(1))
-        if code is None:
+        if not code:
             raise
         raise OSError(code, os.strerror(code), str(path)) from exc
 

@@ -26,7 +26,7 @@ from .. import __version__
 from ..config import load_rig
 from ..errors import InputError, Terminated, Turbid3dError
 from ..io.calibration import read_calibration
-from ..io.atomic import exclusive, write_text
+from ..io.atomic import exclusive, signals_held, write_text
 from ..io.capture import read_capture
 from ..io.hdf5 import Kept, read_artifact
 from . import crosscheck, scan, triangulate
@@ -73,7 +73,8 @@ def run(rig_path, capture_path, calibration_path, outdir,
 def _run_stages(rig_path, capture_path, calibration_path, out, options, reporter, memo):
     seconds = {}
     keep = Kept()  # each stage's arrays pass to the next in memory, not re-read
-    earlier = _set_aside(out)
+    with signals_held():  # a Ctrl-C half-way would hide part of the earlier set
+        earlier = _set_aside(out)
     try:
         t0 = time.perf_counter()
         s_scan = scan.run(rig_path, capture_path, out / "peaks.h5", reporter=reporter,
@@ -85,12 +86,14 @@ def _run_stages(rig_path, capture_path, calibration_path, out, options, reporter
         s_cc = crosscheck.run(rig_path, out / "points.h5", calibration_path,
                               out / "crosscheck.h5", options, reporter=reporter, keep=keep)
         t3 = time.perf_counter()
-    except (KeyboardInterrupt, Terminated):  # stopped: the folder as it was found
-        _discard(out, earlier)
+    except (KeyboardInterrupt, Terminated, OSError):  # stopped, or the machine said no
+        with signals_held():  # (a full disk): nothing against the capture, so the folder
+            _discard(out, earlier)  # as it was found; a second Ctrl-C waits for it
         raise
     except BaseException:  # bad input or a bug: leave no set that looks current
-        _discard(out)
-        _drop(earlier)
+        with signals_held():
+            _discard(out)
+            _drop(earlier)
         raise
     _drop(earlier)
     seconds.update(scan=t1 - t0, triangulate=t2 - t1, crosscheck=t3 - t2, total=t3 - t0)
@@ -165,6 +168,11 @@ def _set_aside(out) -> dict:
     kept = {}
     for name in OUTPUTS:
         path = out / name
+        for stale in sorted(out.glob(f".{name}.earlier-*")):  # of a run killed outright
+            if path.exists():  # (SIGKILL, power): no one else writes here (`exclusive`)
+                stale.unlink()
+            else:  # moved aside where hard links are not to be had: put back
+                os.replace(stale, path)
         if not path.is_file():
             continue
         aside = out / f".{name}.earlier-{os.getpid()}"
@@ -274,7 +282,12 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
     failed, rows = [], []
     memo = Memo()  # the cameras' rays and gate windows: one calibration for the whole batch
     for i, (cap, out) in enumerate(zip(capture_paths, outs)):
-        done = up_to_date(rig_path, cap, calibration_path, out, options) if resume else None
+        try:  # (hashing a capture for --resume takes a second or more: it can be stopped)
+            done = (up_to_date(rig_path, cap, calibration_path, out, options) if resume
+                    else None)
+        except (KeyboardInterrupt, Terminated):
+            _stopped_summary(outdir, rows, capture_paths, outs, i, None)
+            raise
         if done is not None:
             rows.append(_summary_row(cap, out, done, None))
             _write_summary(Path(outdir) / SUMMARY, rows)
@@ -293,13 +306,8 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
             continue
         except (OSError, KeyboardInterrupt, Terminated) as exc:  # the machine (a full
             # disk, permissions) or the user stops the batch, but the summary says where
-            stopped = not isinstance(exc, OSError)
-            rows.append(_summary_row(cap, out, None, "" if stopped else exc,
-                                     status="stopped" if stopped else "failed"))
-            rows += [_summary_row(c, o, None, None, status="not started")
-                     for c, o in zip(capture_paths[i + 1:], outs[i + 1:])]
-            with contextlib.suppress(OSError):  # (it may not fit on a full disk either)
-                _write_summary(Path(outdir) / SUMMARY, rows)
+            _stopped_summary(outdir, rows, capture_paths, outs, i,
+                             exc if isinstance(exc, OSError) else None)
             raise
         except Exception as exc:  # a bug: stop, and say where the batch got to
             raise RuntimeError(
@@ -311,6 +319,17 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
         if on_done:
             on_done(cap, out, summary, None)
     return failed
+
+
+def _stopped_summary(outdir, rows, capture_paths, outs, i, error):
+    """The summary of a batch stopped at capture i: it failed (`error`, the machine's) or
+    was stopped, and the rest did not start."""
+    rows = rows + [_summary_row(capture_paths[i], outs[i], None, error or "",
+                                status="failed" if error else "stopped")]
+    rows += [_summary_row(c, o, None, None, status="not started")
+             for c, o in zip(capture_paths[i + 1:], outs[i + 1:])]
+    with contextlib.suppress(OSError):  # (it may not fit on a full disk either)
+        _write_summary(Path(outdir) / SUMMARY, rows)
 
 
 def _summary_row(cap, out, s, error, status=None):

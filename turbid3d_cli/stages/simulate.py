@@ -128,9 +128,22 @@ def _pool(jobs):
     before = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        return mp.get_context("fork").Pool(jobs)
+        return mp.get_context("fork").Pool(jobs, initializer=_worker_signals)
     finally:
         cv2.setNumThreads(before)
+
+
+def _worker_signals():
+    """A worker leaves stopping to the parent: Ctrl-C and SIGHUP, which a terminal sends
+    to the whole process group, are ignored (a worker that died of them lost its frames,
+    and the parent waited for them forever); SIGTERM is the default again (the parent's
+    `Terminated` handler is not inherited: `Pool.terminate` ends the workers with it)."""
+    import signal
+
+    for name in ("SIGINT", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _frames(pool, cam, n):
@@ -358,6 +371,10 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
                 else:
                     write_stack(folder / f"{cam}.tif", frames(), count=n, height=H, width=W,
                                 dtype=dtype, bit_depth=rig.sensor.bit_depth)
+    except BaseException:  # a stop or a failure: the frames still queued are not wanted
+        if pool is not None:
+            pool.terminate()
+        raise
     finally:
         if pool is not None:
             pool.close()
