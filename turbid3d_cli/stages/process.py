@@ -9,8 +9,9 @@ resolution), once per batch of captures, and re-reading the artifacts it has jus
 A capture's artifacts are one set: a run that fails part-way removes what it wrote and
 what an earlier run left beside it (`OUTPUTS`), so no mix of new and old artifacts, and
 no old set, looks like this run's result; a folder it created is removed again. A run
-that is stopped (Ctrl-C, SIGTERM, SIGHUP) says nothing against its inputs: it puts the
-earlier run's set back as it was.
+that is stopped (Ctrl-C, SIGTERM, SIGHUP) or that the machine stops (an OSError: a full
+disk) says nothing against its inputs: it puts the earlier run's set back as it was. One
+run at a time writes into a folder (`io.atomic.exclusive`).
 """
 
 from __future__ import annotations

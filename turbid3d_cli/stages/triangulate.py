@@ -13,7 +13,6 @@ leaves explained candidates out.
 from __future__ import annotations
 
 import contextlib
-
 import json
 import os
 import time
