@@ -332,3 +332,24 @@ def test_rectification_puts_true_corners_on_the_same_row(sim_clear, cal_clear):
         dy.append(ys[0] - ys[1])
     dy = np.concatenate(dy)
     assert np.sqrt(np.mean(dy ** 2)) < 0.3, f"rectified rows differ by {np.abs(dy).max():.2f}"
+
+
+def test_a_wrong_square_size_is_caught_by_the_rigs_baselines(sim_clear, tmp_path):
+    """A wrong --square-mm (36 mm for the rig's board) scales every length, and depth, by
+    36 / its square without raising any reprojection error: the baselines against the
+    rig's nominal ones catch it (POOR, saying what to check); the right size passes."""
+    factor = 36.0 / calibrate.board_from_options(RIG).square_mm
+    assert abs(factor - 1) > 0.15
+    board = calibrate.board_from_options(RIG, square_mm=36.0)
+    opts = calibrate.CalibrateOptions(nominal_centres=calibrate.nominal_centres(RIG),
+                                      leave_one_out=False)
+    res = calibrate.run([sim_clear], tmp_path / "wrong", board=board, options=opts)
+    q = res["quality"]
+    assert q["verdict"] == "poor"
+    scaled = [p for p in q["problems"] if "--square-mm" in p]
+    assert scaled and all(f"{100 * (factor - 1):+.0f} %" in p for p in scaled), q["problems"]
+    assert q["devices"]["cam2"]["baseline_mm"] == pytest.approx(
+        factor * q["devices"]["cam2"]["nominal_baseline_mm"], rel=0.01)
+    ok = calibrate.run([sim_clear], tmp_path / "right", board=calibrate.board_from_options(RIG),
+                       options=opts)["quality"]
+    assert not [p for p in ok["problems"] if "--square-mm" in p]

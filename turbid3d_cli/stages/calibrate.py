@@ -55,11 +55,29 @@ class CalibrateOptions:
     min_views: int = 3
     water: dict | None = None  # what it was calibrated in (default: from the captures)
     sensor_bits: int | None = None  # the rig's sensor.bit_depth, where a capture says none
+    nominal_centres: dict | None = None  # the rig's device centres (mm, cam1's frame)
 
 
 def sensor_bits(rig) -> int | None:
     """The rig config's sensor.bit_depth (None without a rig)."""
     return load_rig(rig).sensor.bit_depth if rig is not None else None
+
+
+def nominal_centres(rig) -> dict | None:
+    """The rig config's device centres in camera 1's frame (mm; None without a rig): what
+    the estimated baselines are checked against."""
+    if rig is None:
+        return None
+    from ..core.rig import nominal_calibration
+
+    cal = nominal_calibration(load_rig(rig))
+    return {d: [float(v) for v in dev.centre_cam1] for d, dev in cal.devices.items()}
+
+
+#: how far an estimated baseline may be from the rig's nominal one (a share of it) before
+#: the board's scale is suspected: a wrong square size scales every length (and depth) by
+#: the same factor without raising any reprojection error
+BASELINE_REL_TOLERANCE = 0.1
 
 
 def board_from_options(rig=None, *, kind=None, inner=None, square_mm=None,
@@ -426,6 +444,14 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhan
                 calib.inv_T(Tba)[:3, 3])),
             "vs_joint_mm": float(np.linalg.norm(D[:3, 3])),
             "vs_joint_deg": calib.rotation_angle_deg(D[:3, :3])}
+    ref = copts.reference
+    for d in per_dev:  # each device's distance from the reference, against the rig's
+        if d != ref and d in T and ref in T and options.nominal_centres and {d, ref} <= set(
+                options.nominal_centres):
+            per_dev[d]["baseline_mm"] = float(np.linalg.norm(
+                calib.inv_T(T[d])[:3, 3] - calib.inv_T(T[ref])[:3, 3]))
+            per_dev[d]["nominal_baseline_mm"] = float(np.linalg.norm(
+                np.subtract(options.nominal_centres[d], options.nominal_centres[ref])))
     verdict, problems = _verdict(per_dev, loop, loo_overall, options)
     q = {
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
@@ -504,6 +530,13 @@ def _verdict(per_dev, loop, loo, options):
         if loo.get(d) is not None and s["rms_px"] and loo[d] > 3 * max(s["rms_px"], 0.1):
             problems.append(f"{d} leave-one-out error {loo[d]:.2f} px is far above its fit "
                             f"({s['rms_px']:.2f} px): the poses do not constrain the model")
+        est, nominal = s.get("baseline_mm"), s.get("nominal_baseline_mm")
+        if est is not None and nominal and abs(est - nominal) > BASELINE_REL_TOLERANCE * nominal:
+            problems.append(f"{d} is {est:.1f} mm from the reference but the rig places it "
+                            f"{nominal:.1f} mm away ({100 * (est / nominal - 1):+.0f} %): a "
+                            f"wrong square size or corner count of the board scales every "
+                            f"length and depth; check --square-mm / --inner-corners (or the "
+                            f"rig's board and geometry)")
     if loop is not None and loop[0] > 1.0:
         problems.append(f"loop closure {loop[0]:.2f} mm: the pairwise calibrations disagree")
     used = min((s["poses"] for s in per_dev.values()), default=0)  # in the joint fit

@@ -134,16 +134,25 @@ def _pool(jobs):
 
 
 def _worker_signals():
-    """A worker leaves stopping to the parent: Ctrl-C and SIGHUP, which a terminal sends
-    to the whole process group, are ignored (a worker that died of them lost its frames,
-    and the parent waited for them forever); SIGTERM is the default again (the parent's
-    `Terminated` handler is not inherited: `Pool.terminate` ends the workers with it)."""
+    """A worker leaves stopping to the parent: Ctrl-C, SIGTERM and SIGHUP, which a
+    terminal, systemd or docker send to the whole process group, are ignored (a worker
+    that died of them lost its frames, and the parent waited for them for ever; one that
+    died was replaced by a fork that could catch the signal half-made); the parent ends
+    the workers itself (`_stop_workers`)."""
     import signal
 
-    for name in ("SIGINT", "SIGHUP"):
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _stop_workers(pool):
+    """End a pool whose workers ignore SIGTERM (`_worker_signals`): SIGKILL them (they
+    hold nothing but frames no longer wanted), then let the pool clean up."""
+    for worker in list(getattr(pool, "_pool", ())):  # multiprocessing.Pool's processes
+        if worker.is_alive():
+            worker.kill()
+    pool.terminate()
 
 
 def _frames(pool, cam, n):
@@ -373,7 +382,7 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
                                 dtype=dtype, bit_depth=rig.sensor.bit_depth)
     except BaseException:  # a stop or a failure: the frames still queued are not wanted
         if pool is not None:
-            pool.terminate()
+            _stop_workers(pool)
         raise
     finally:
         if pool is not None:
