@@ -27,6 +27,7 @@ from ..core.board import object_points
 from ..core.board_detect import detect_board
 from ..core.calib_report import report_image
 from ..core.procam import projector_corners
+from ..core.rig import nominal_calibration
 from ..errors import ArtifactError, InputError
 from ..io.atomic import write_text
 from ..io.calibration import write_calibration
@@ -68,8 +69,6 @@ def nominal_centres(rig) -> dict | None:
     the estimated baselines are checked against."""
     if rig is None:
         return None
-    from ..core.rig import nominal_calibration
-
     cal = nominal_calibration(load_rig(rig))
     return {d: [float(v) for v in dev.centre_cam1] for d, dev in cal.devices.items()}
 

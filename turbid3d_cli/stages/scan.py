@@ -47,7 +47,7 @@ from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, Kept
-from ..io.stacks import BIT_DEPTH_HINT, StackReader
+from ..io.stacks import BIT_DEPTH_HINT
 from .common import (CALIBRATION_ATTR, QUIET, Memo, Reporter, bit_depth_warning,
                      check_image_size, checksum_file, memo_get, provenance, resolve_bit_depth,
                      warn_calibration_verdict, warn_numbering)
@@ -67,24 +67,18 @@ class ScanOptions:
     cameras: tuple | None = None
 
 
-def _check_rig_size(rig, rig_path, capture, cameras, reporter):
-    """Warn where a camera's frames are not the size the rig gives it: the filter is
-    designed from the rig's optics (and the sensor's depth), so another rig's would scan
-    with the wrong line footprint and noise model without a word. Not an error: a
-    camera read out in a region of interest keeps its optics."""
-    for cam in cameras:
-        try:
-            dev = rig.camera(cam)
-        except KeyError:
-            raise InputError(f"the rig {rig_path} has no camera {cam!r}") from None
-        with StackReader(capture.stacks[cam]) as reader:
-            shape = tuple(reader.frame_shape)
-        if shape != (dev.height, dev.width):
-            reporter.warn(f"{capture.stacks[cam]}: {cam}'s frames are {shape[1]} x {shape[0]} "
-                          f"px but the rig {rig_path} gives it {dev.width} x {dev.height} "
-                          f"(cameras.{cam}.resolution); unless they are a region of that "
-                          f"camera, give the rig this capture was taken with (the filter "
-                          f"follows the rig's optics)")
+def _check_rig_size(rig, rig_path, cam, stack, shape, reporter):
+    """Warn where a camera's frames (`shape`, rows x columns) are not the size the rig
+    gives it: the filter is designed from the rig's optics (and the sensor's depth), so
+    another rig's would scan with the wrong line footprint and noise model without a
+    word. Not an error: a camera read out in a region of interest keeps its optics."""
+    dev = rig.camera(cam)  # (`camera_design` has said it if there is none)
+    if tuple(shape) != (dev.height, dev.width):
+        reporter.warn(f"{stack}: {cam}'s frames are {shape[1]} x {shape[0]} px but the rig "
+                      f"{rig_path} gives it {dev.width} x {dev.height} "
+                      f"(cameras.{cam}.resolution); unless they are a region of that camera, "
+                      f"give the rig this capture was taken with (the filter follows the "
+                      f"rig's optics)")
 
 
 def camera_design(rig: RigConfig, camera: str, sequence):
@@ -348,7 +342,6 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
         raise InputError(f"{capture.folder}: the capture has no cam1/cam2 stacks")
     capture, bits, bits_from = resolve_bit_depth(capture, rig.sensor.bit_depth, cameras,
                                                  reporter)
-    _check_rig_size(rig, rig_path, capture, cameras, reporter)
     params = {"peaks": k, "threshold": threshold, "threshold_sigma": sc.threshold_sigma,
               "interpolator": interpolator, "cameras": list(cameras), "rig": rig.name,
               "bit_depth": bits, "bit_depth_from": bits_from}
@@ -375,6 +368,8 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
         for cam in cameras:
             design = camera_design(rig, cam, seq)
             with capture.open(cam) as reader:
+                _check_rig_size(rig, rig_path, cam, capture.stacks[cam], reader.frame_shape,
+                                reporter)
                 holds = reader.container_bits
                 pk, info = scan_camera(reader, design, nframes=len(seq), peaks=k,
                                        threshold=threshold,
