@@ -37,6 +37,19 @@ def test_rates_counts_and_wrong_depth():
     assert rates(rep, lab, points=pts, true_points=truth, tol_mm=tol)["wrong_depth"] == 0
 
 
+
+def test_range_scale_error_is_the_common_factor_and_ignores_a_few_outliers():
+    rng = np.random.default_rng(2)
+    truth = rng.uniform([-300, -200, 600], [300, 200, 1500], (1, 200, 3))
+    pts = truth * 1.015  # every length 1.5 % long: 9-23 mm, under a 30 mm tolerance
+    pts[0, :10] += (0, 0, 400)  # a few wrong peaks do not move the median
+    lab = np.full((1, 200), POSITIVE)
+    r = rates(np.ones((1, 200), bool), lab, points=pts, true_points=truth, tol_mm=30.0)
+    assert r["wrong_depth"] == 10
+    assert r["range_scale_error"] == pytest.approx(0.015, abs=1e-3)
+    assert rates(np.ones((1, 200), bool), lab, points=truth, true_points=truth,
+                 tol_mm=30.0)["range_scale_error"] == 0.0
+
 def test_roc_is_monotone_and_spans_the_baseline():
     rng = np.random.default_rng(0)
     lab = np.where(rng.random((50, 50)) < 0.3, POSITIVE, NEGATIVE).astype(np.uint8)

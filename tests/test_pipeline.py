@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import yaml
 import pytest
 from click.testing import CliRunner
 from conftest import DEFAULT_SCENE, DEMO_RIG, run_cli, simulate_in_subprocess
@@ -888,13 +889,18 @@ def test_a_stopped_process_puts_the_earlier_set_back(demo, tmp_path, monkeypatch
 
 def test_crosscheck_warns_when_the_points_were_triangulated_with_another_calibration(
         demo, tmp_path):
-    """The cross-check's calibration must be the file the points were made with: another
-    file (here the same one with a line added, so another checksum) gets a warning, the
-    same file none."""
+    """The cross-check's calibration must be the one the points were made with: one with
+    camera 2 moved by 0.5 mm gets a warning; the same one, or a copy that differs only in
+    a comment and its layout (another checksum, the same geometry), none."""
     d = demo["files"]["0"]["dir"]
-    other = tmp_path / "other.yaml"
-    other.write_text(demo["cal"].read_text() + "\n# recalibrated\n")
-    for name, path, warned in (("same", demo["cal"], False), ("other", other, True)):
+    data = yaml.safe_load(demo["cal"].read_text())
+    edited = tmp_path / "edited.yaml"
+    edited.write_text("# checked by hand\n" + yaml.safe_dump(data, default_flow_style=True))
+    data["devices"]["cam2"]["T_cam1_cam2"][0][3] += 0.5
+    moved = tmp_path / "moved.yaml"
+    moved.write_text(yaml.safe_dump(data))
+    for name, path, warned in (("same", demo["cal"], False), ("edited", edited, False),
+                               ("moved", moved, True)):
         res = CliRunner().invoke(cli, ["crosscheck", str(DEMO_RIG), str(d / "points.h5"),
                                        str(path), "-o", str(tmp_path / f"{name}.h5")])
         assert res.exit_code == 0, res.output
@@ -1052,3 +1058,27 @@ def test_a_run_killed_outright_leaves_its_earlier_set_to_the_next(tmp_path):
     assert sorted(p.name for p in out.iterdir() if not p.name.endswith(f"-{os.getpid()}")) \
         == ["peaks.h5", "points.h5"]
     assert set(kept) == {out / "peaks.h5", out / "points.h5"}
+
+
+def test_evaluate_reports_a_calibration_scale_error_under_the_tolerance(demo, tmp_path):
+    """Every translation of the calibration 1 % long (a board square given 1 % too large)
+    is a similar rig: every point moves 1 % away from camera 1 (9 mm at 0.9 m, under the
+    wrong-depth tolerance, and both cameras agree, so the cross-check keeps them), and the
+    range scale error reads +1 %; with the true calibration it reads ~0."""
+    data = yaml.safe_load(demo["cal"].read_text())
+    for name, dev in data["devices"].items():
+        for row in dev[f"T_cam1_{name}"][:3]:
+            row[3] *= 1.01
+    cal = tmp_path / "calibration_long.yaml"
+    cal.write_text(yaml.safe_dump(data))
+    d = demo["files"]["0"]["dir"]
+    run("triangulate", DEMO_RIG, d / "peaks.h5", cal, "-o", tmp_path / "points.h5")
+    run("crosscheck", DEMO_RIG, tmp_path / "points.h5", cal, "-o", tmp_path / "cc.h5")
+    run("evaluate", DEMO_RIG, tmp_path / "cc.h5", "-o", tmp_path / "eval")
+    long = json.loads((tmp_path / "eval" / "metrics.json").read_text())["ntu"][0]
+    for method in ("baseline", "cross-check"):
+        got = long["labels"]["truth"]["methods"][method]["range_scale_error"]
+        assert got == pytest.approx(0.01, abs=5e-4), method
+        true = _entry(demo, "0")["labels"]["truth"]["methods"][method]["range_scale_error"]
+        assert abs(true) < 5e-4, method
+    assert "range scale error against truth" in demo["table"]

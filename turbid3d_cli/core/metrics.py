@@ -123,7 +123,11 @@ def rates(reported, labels, *, points=None, true_points=None, tol_mm=None):
 
     `reported` (H, W) bool; `labels` (H, W) from `labels_from_*`. With `points`,
     `true_points` (H, W, 3) and `tol_mm` (scalar or (H, W)), the reported positives are
-    also checked for depth: wrong if |point - truth| > tol_mm.
+    also checked for depth: wrong if |point - truth| > tol_mm. They also give the range
+    scale error, the median over them of |point| / |truth| - 1 (ranges from camera 1's
+    centre): a calibration whose lengths are all off by a factor (a wrong board square,
+    a focal length common to both cameras) moves every point by a few mm at 1 m, under
+    the tolerance and unseen by the cross-check, but shows here as that factor - 1.
     """
     rep = np.asarray(reported, bool)
     pos = labels == POSITIVE
@@ -144,11 +148,17 @@ def rates(reported, labels, *, points=None, true_points=None, tol_mm=None):
         wrong = ~(err <= tol)  # NaN counts as wrong
         dz = np.abs(np.asarray(points)[sel][:, 2] - np.asarray(true_points)[sel][:, 2])
         good = ~wrong
+        P, T = np.asarray(points, np.float64)[sel], np.asarray(true_points, np.float64)[sel]
+        both = np.isfinite(P).all(axis=1) & np.isfinite(T).all(axis=1)
+        r_true = np.linalg.norm(T[both], axis=1)
+        scale = (np.linalg.norm(P[both], axis=1) - r_true) / np.maximum(r_true, 1e-9)
         out.update(wrong_depth=int(wrong.sum()),
                    wrong_depth_rate=float(wrong.mean()) if sel.any() else float("nan"),
                    depth_error_median_mm=float(np.median(dz[good])) if good.any()
                    else float("nan"),
                    depth_error_rms_mm=float(np.sqrt(np.mean(dz[good] ** 2))) if good.any()
+                   else float("nan"),
+                   range_scale_error=float(np.median(scale)) if scale.size
                    else float("nan"),
                    tolerance_mm=float(np.median(tol)) if sel.any() else float("nan"))
     return out

@@ -13,6 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import blake3
+import numpy as np
 
 from .. import __version__
 from ..config import to_plain
@@ -27,6 +28,9 @@ CHECKSUM = "blake3"
 #: the attribute with the checksum of the calibration an artifact was made with (peaks: the
 #: one the scan was gated with; points: the one they were triangulated with)
 CALIBRATION_ATTR = f"calibration_{CHECKSUM}"
+#: the attribute with the `geometry_digest` of that calibration: what its numbers say,
+#: whatever its comments, layout or metadata
+CALIBRATION_GEOMETRY_ATTR = f"calibration_geometry_{CHECKSUM}"
 _CHUNK = 8 << 20
 
 
@@ -53,6 +57,21 @@ def checksum_file(path) -> str:
             cache[key] = digest
             _remember(key, digest)
     return digest
+
+
+def geometry_digest(cal) -> str:
+    """BLAKE3 (hex) of what places and models a calibration's devices: every device's
+    name, kind, size, intrinsics, distortion and pose, and the water it was made in. Two
+    files that differ only in comments, layout, quality figures or provenance (a copy
+    edited by hand, or written again) have the same digest."""
+    h = blake3.blake3()
+    for name in sorted(cal.devices):
+        d = cal.devices[name]
+        h.update(f"{name}|{d.kind}|{d.width}|{d.height}|".encode())
+        for a in (d.K, d.dist, d.T_cam1_dev):
+            h.update(np.ascontiguousarray(a, np.float64).tobytes())
+    h.update(json.dumps(to_plain(cal.water), sort_keys=True).encode())
+    return h.hexdigest()
 
 
 _CACHE_MIN_BYTES = 16 << 20  # small files are hashed faster than looked up

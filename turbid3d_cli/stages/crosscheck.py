@@ -43,8 +43,9 @@ from ..io.atomic import atomic_files
 from ..io.images import encode_png
 from ..io.ply import encode_ply
 from ..models import Sequence
-from .common import (CALIBRATION_ATTR, QUIET, Reporter, check_image_size, check_outputs,
-                     checksum_file, provenance, warn_calibration_verdict)
+from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Reporter,
+                     check_image_size, check_outputs, checksum_file, geometry_digest,
+                     provenance, warn_calibration_verdict)
 
 COLUMN_SIGMA_FLOOR_PX = 0.05  # projector px: interpolation bias + calibration floor
 
@@ -107,9 +108,8 @@ def run(rig_path, points_path, calibration_path, output,
             data[cam]["indirect"] = (pts[f"{cam}/explained_by"] >= 0
                                      if f"{cam}/explained_by" in pts.file else None)
             data[cam]["noise_dn"] = float(pts.file[cam].attrs.get("noise_dn", np.nan))
-        made_with = pattrs.get(CALIBRATION_ATTR)
-        if made_with is not None and made_with != checksum_file(calibration_path):
-            reporter.warn(f"{points_path}: was triangulated with another calibration file "
+        if _made_with_another(pattrs, cal, calibration_path):
+            reporter.warn(f"{points_path}: was triangulated with another calibration "
                           f"({pattrs.get('calibration')}) than {calibration_path}: the "
                           f"cross-check then compares points made with one with cameras "
                           f"placed by the other, and true points may fail it; triangulate "
@@ -172,6 +172,16 @@ def run(rig_path, points_path, calibration_path, output,
             outputs.put(path, contents)
     return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
             "t_rule": t_rule, "files": [str(f) for f in files.values()]}
+
+
+def _made_with_another(pattrs, cal, calibration_path) -> bool:
+    """The points were triangulated with a calibration whose geometry is not `cal`'s
+    (points of older versions, which recorded only the file's checksum: another file)."""
+    geometry = pattrs.get(CALIBRATION_GEOMETRY_ATTR)
+    if geometry is not None:
+        return geometry != geometry_digest(cal)
+    made_with = pattrs.get(CALIBRATION_ATTR)
+    return made_with is not None and made_with != checksum_file(calibration_path)
 
 
 def parameters(rig, cal, calibration_path, options: CrosscheckOptions) -> dict:

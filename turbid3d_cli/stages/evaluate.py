@@ -406,6 +406,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                                                       "FP", "TN", "FN", "reported",
                                                       "depth_error_median_mm",
                                                       "depth_error_rms_mm",
+                                                      "range_scale_error",
                                                       "particle_points")},
                              "label": label})
         if truth is not None:
@@ -487,11 +488,20 @@ def format_table(metrics):
     for e in metrics["ntu"]:
         if e.get("planes"):
             for nm, per in e["planes"].items():
-                s = ", ".join(f"{m} {v['precision_mm']:.3f} mm ({v['points']})"
+                s = ", ".join(f"{m} {v['precision_mm']:.3f} mm ({v['points']}"
+                              + (f"; {v['offset_mm']:+.2f} mm off" if math.isfinite(
+                                  v.get("offset_mm", math.nan)) else "") + ")"
                               for m, v in per.items() if math.isfinite(v["precision_mm"]))
                 if s:
-                    buf.write(f"{_title(e['label'], e['ntu'])} plane precision on {nm}: "
-                              f"{s}\n")
+                    buf.write(f"{_title(e['label'], e['ntu'])} plane precision on {nm} "
+                              f"(points; mean offset from the true plane): {s}\n")
+    for e in metrics["ntu"]:  # a calibration's scale error hides under the tolerance
+        per = e["labels"].get("truth", {}).get("methods", {})
+        s = ", ".join(f"{m} {100 * v['range_scale_error']:+.3f} %" for m, v in per.items()
+                      if math.isfinite(v.get("range_scale_error", math.nan)))
+        if s:
+            buf.write(f"{_title(e['label'], e['ntu'])} range scale error against truth "
+                      f"(median |point| / |true point| - 1): {s}\n")
     for e in metrics["ntu"]:  # marine snow: real returns, left out of the rates above
         per = next(iter(e["labels"].values()), {}).get("methods", {})
         s = ", ".join(f"{m} {v['particle_points']}" for m, v in per.items()

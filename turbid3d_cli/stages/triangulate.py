@@ -30,9 +30,9 @@ from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
 from ..io.ply import encode_ply
 from ..models import Sequence
-from .common import (CALIBRATION_ATTR, QUIET, Memo, Reporter, check_image_size,
-                     check_outputs, checksum_file, memo_get, provenance,
-                     warn_calibration_verdict)
+from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Memo, Reporter,
+                     check_image_size, check_outputs, checksum_file, geometry_digest,
+                     memo_get, provenance, warn_calibration_verdict)
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
@@ -131,6 +131,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         attrs.update(cameras=json.dumps(cameras), peaks=str(Path(peaks_path).resolve()),
                      calibration=str(Path(calibration_path).resolve()))
         attrs[CALIBRATION_ATTR] = cal_sum
+        attrs[CALIBRATION_GEOMETRY_ATTR] = geometry_digest(cal)
         clouds = []
         # with --ply the HDF5 and the PLY are one set: renamed together, or neither
         files = stack.enter_context(atomic_files()) if ply else None
