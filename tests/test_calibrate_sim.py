@@ -293,6 +293,19 @@ def test_too_few_poses_is_a_clear_error(sim_clear, tmp_path):
     assert "too few good poses" in r.output and "Traceback" not in r.output
 
 
+def test_a_wrong_corner_count_says_what_to_check(sim_clear, tmp_path):
+    """The rig's board has 9x6 inner corners; told 8x6, the detector finds the board in
+    few poses (a grid of exactly that size is required), and the error names the board it
+    looked for and the options that describe it."""
+    r = CliRunner().invoke(cli, ["calibrate", str(sim_clear / "calibration"), "--rig",
+                                 str(RIG), "--inner-corners", "8x6", "-o",
+                                 str(tmp_path / "c")])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    last = r.output.strip().splitlines()[-1]
+    assert "too few good poses" in last and "8x6 inner corners" in last, last
+    assert "--inner-corners" in last
+
+
 def test_calibrate_from_decoded_files(sim_clear, tmp_path):
     files = []
     for k in range(POSES):

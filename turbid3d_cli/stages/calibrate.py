@@ -294,7 +294,8 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         obs_d = [o for o in all_obs if o.device == dev]
         if len(obs_d) < options.min_views:
             raise InputError(f"too few good poses for {dev}: {len(obs_d)} (need at least "
-                             f"{options.min_views}); see the warnings above")
+                             f"{options.min_views}); "
+                             + _board_hint(board, len(obs_d), len(waters)))
         reporter.info(f"{dev}: choosing the distortion model over {len(obs_d)} poses")
         chosen, fits, notes = calib.select_model(obs_d, objp, sizes[dev], copts)
         if chosen is None:
@@ -496,6 +497,18 @@ FOCAL_REL_STD_GOOD = 0.003
 
 COVERAGE_CELLS = (8, 6)  # the image grid the board's coverage is counted in
 COVERAGE_REACH = 0.8  # the share of the half-diagonal the corners should reach
+
+
+def _board_hint(board: BoardConfig, found, read) -> str:
+    """What to check when a device has too few poses: the board's description where it
+    was not found in most of the poses that were read (a wrong corner count finds no
+    grid, or a part of one), else the warnings."""
+    if read and found < read / 2:
+        c, r = board.inner_cols, board.inner_rows
+        return (f"the board was not found in {read - found} of the {read} poses read: is it "
+                f"a {board.kind} with {c}x{r} inner corners (where four squares meet: "
+                f"{c + 1}x{r + 1} squares)? Check --rig or --board / --inner-corners")
+    return "see the warnings above"
 
 
 def _coverage(pts, size):
