@@ -80,7 +80,9 @@ acquisition:
   supersample: 2                    # sub-pixel rays per axis for albedo and texture edges
   range_bins: 6                     # range bins of the forward-scatter kernels
   calibration:
-    poses: 12                       # board poses (override with simulate --poses)
+    poses: 12                       # board poses every device sees whole (simulate --poses)
+    corner_poses: 8                 # + poses one camera sees whole, near its image corners
+                                    # (--corner-poses): there the distortion is decided
     distance_mm: [600.0, 1000.0]    # board centre distance from the rig
     max_tilt_deg: 35.0              # largest board tilt against the rig's axis
     ntu: 0.0                        # calibration in clear water (optionally turbid)

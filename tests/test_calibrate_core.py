@@ -169,11 +169,23 @@ def test_the_verdict_counts_the_poses_used_and_judges_the_focal_lengths_uncertai
 def test_the_boards_coverage_of_an_image():
     """Corners everywhere cover every cell and reach the corners; the centre and a point
     half-way to a corner cover 2 of the 48 cells and reach half-way."""
-    from turbid3d_cli.stages.calibrate import _coverage
+    from turbid3d_cli.core.board import coverage
 
     xs, ys = np.meshgrid(np.linspace(0, 319, 40), np.linspace(0, 239, 30))
-    assert _coverage([np.c_[xs.ravel(), ys.ravel()]], (320, 240)) == {"cells": 1.0,
-                                                                       "reach": 1.0}
-    got = _coverage([np.array([[159.5, 119.5]]), np.array([[239.25, 179.25]])], (320, 240))
+    assert coverage(np.c_[xs.ravel(), ys.ravel()], (320, 240)) == {"cells": 1.0,
+                                                                   "reach": 1.0}
+    got = coverage(np.array([[159.5, 119.5], [239.25, 179.25]]), (320, 240))
     assert got["cells"] == 2 / 48 and got["reach"] == pytest.approx(0.5)
-    assert _coverage([], (320, 240)) == {"cells": 0.0, "reach": 0.0}
+    assert coverage(np.zeros((0, 2)), (320, 240)) == {"cells": 0.0, "reach": 0.0}
+
+
+def test_image_cells_and_the_greedy_cover():
+    from turbid3d_cli.core.board import image_cells, pick_covering
+
+    # outside the image counts in the nearest cell; the grid's last cell ends at the edge
+    assert image_cells([[-5, -5], [319.9, 239.9], [400, 10]], (320, 240)) == {
+        (0, 0), (7, 5), (7, 0)}
+    cells = [{1, 2}, {2, 3, 4}, {4, 5}, {1}]
+    assert pick_covering(cells, set(), 3) == [1, 0, 2]  # most new first; ties: the first
+    assert pick_covering(cells, {2, 3, 4}, 5) == [0, 2]  # stops when nothing is new
+    assert pick_covering(cells, set(), 0) == []

@@ -21,6 +21,7 @@ from click.testing import CliRunner
 from turbid3d_cli.cli.main import cli
 from turbid3d_cli.config import BoardConfig, load_rig
 from turbid3d_cli.core.board import albedo
+from turbid3d_cli.core.board import coverage as board_coverage
 from turbid3d_cli.core.board_detect import detect_board
 from turbid3d_cli.core.calibration import rotation_angle_deg
 from turbid3d_cli.core.geometry import device_rays, project, transform
@@ -140,6 +141,21 @@ def test_outputs_and_summary(cal_clear, sim_clear):
     assert "leave-one-pose-out" in s and "CALIB_FIX_INTRINSIC" in s
     assert est.source == "estimated" and est.inputs
     assert "rectification" in est.quality and "R1" in est.quality["rectification"]["cam1_cam2"]
+
+
+def test_corner_poses_reach_the_image_corners(sim_clear, cal_clear):
+    """The 12 poses every device sees whole reach ~70 % of the way to the cameras' image
+    corners (their views differ); the 8 corner poses, each seen whole by one camera,
+    take the board's corners into every cell, and calibrate finds and uses them."""
+    res, _ = cal_clear
+    poses = sorted((sim_clear / "calibration").glob("pose_*"))
+    assert len(poses) == POSES + 8
+    for cam in ("cam1", "cam2"):
+        got = res["quality"]["devices"][cam]["coverage"]
+        assert got["cells"] >= 0.95 and got["reach"] >= 0.8, (cam, got)
+        first = np.concatenate([yaml.safe_load((p / "board_truth.yaml").read_text())[
+            "corners_px"][cam] for p in poses[:POSES]])
+        assert board_coverage(first, (320, 240))["reach"] < got["reach"] - 0.05
 
 
 # --------------------------------------------------------------------------- detection
@@ -291,6 +307,18 @@ def test_too_few_poses_is_a_clear_error(sim_clear, tmp_path):
                                  str(tmp_path / "c")])
     assert r.exit_code == 2
     assert "too few good poses" in r.output and "Traceback" not in r.output
+    assert "only 2 poses could be read; give at least 3" in r.output
+
+
+def test_the_few_poses_hint_names_what_to_check():
+    board = load_rig(RIG).board
+    hint = calibrate._few_poses_hint
+    assert "--inner-corners" in hint(board, "cam1", 12, 10, 12, 3)
+    assert "--marker-square" in hint(board, "cam1", 12, 10, 12, 3)
+    assert hint(board, "cam1", 12, 2, 12, 3) == "see the warnings above"  # found: other
+    assert "--contrast-dn" in hint(board, "projector", 12, 0, 12, 3)  # reasons
+    assert "--inner-corners" not in hint(board, "projector", 12, 0, 12, 3)
+    assert hint(board, "cam1", 2, 0, 2, 3) == "only 2 poses could be read; give at least 3"
 
 
 def test_a_wrong_corner_count_says_what_to_check(sim_clear, tmp_path):

@@ -257,6 +257,7 @@ def test_parse_refuses_missing_cam1():
     (lambda d: d["devices"]["cam2"].update(model="fisheye-kb4"), "devices.cam2.model",
      "pinhole-radtan"),
     (lambda d: d["devices"]["cam2"].update(kind="lidar"), "devices.cam2.kind", "projector"),
+    (lambda d: d["devices"]["cam2"].update(kind="projector"), "devices", "one projector"),
     (lambda d: d["devices"]["cam2"].pop("T_cam1_cam2"), "devices.cam2.T_cam1_cam2",
      "required"),
     (lambda d: d["devices"]["cam2"].update(T_cam2_cam1=np.eye(4).tolist()),

@@ -5,6 +5,7 @@ NTU 0 (the clear-water reference) and 1.4 on the demo rig: ~40 s in all.
 """
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -891,9 +892,12 @@ def test_crosscheck_warns_when_the_points_were_triangulated_with_another_calibra
         demo, tmp_path):
     """The cross-check's calibration must be the one the points were made with: one with
     camera 2 moved by 0.5 mm gets a warning; the same one, or a copy that differs only in
-    a comment and its layout (another checksum, the same geometry), none."""
+    a comment, its layout and what the points do not depend on (the water's temperature,
+    a zero's sign; another checksum, the same geometry), none."""
     d = demo["files"]["0"]["dir"]
     data = yaml.safe_load(demo["cal"].read_text())
+    data["water"]["temperature_c"] += 1.0
+    data["devices"]["cam1"]["T_cam1_cam1"][0][1] = -0.0
     edited = tmp_path / "edited.yaml"
     edited.write_text("# checked by hand\n" + yaml.safe_dump(data, default_flow_style=True))
     data["devices"]["cam2"]["T_cam1_cam2"][0][3] += 0.5
@@ -1074,11 +1078,18 @@ def test_evaluate_reports_a_calibration_scale_error_under_the_tolerance(demo, tm
     d = demo["files"]["0"]["dir"]
     run("triangulate", DEMO_RIG, d / "peaks.h5", cal, "-o", tmp_path / "points.h5")
     run("crosscheck", DEMO_RIG, tmp_path / "points.h5", cal, "-o", tmp_path / "cc.h5")
-    run("evaluate", DEMO_RIG, tmp_path / "cc.h5", "-o", tmp_path / "eval")
+    run("evaluate", DEMO_RIG, tmp_path / "cc.h5", "-o", tmp_path / "eval", "--reference",
+        demo["files"]["0"]["dir"] / "crosscheck.h5")
     long = json.loads((tmp_path / "eval" / "metrics.json").read_text())["ntu"][0]
     for method in ("baseline", "cross-check"):
         got = long["labels"]["truth"]["methods"][method]["range_scale_error"]
         assert got == pytest.approx(0.01, abs=5e-4), method
         true = _entry(demo, "0")["labels"]["truth"]["methods"][method]["range_scale_error"]
         assert abs(true) < 5e-4, method
+        # the reference was made with the true calibration, but it cannot tell which of
+        # two calibrations is right: against it the figure is not given
+        assert math.isnan(long["labels"]["reference"]["methods"][method]["range_scale_error"])
+    for plane in ("grey_plane", "backdrop"):  # 1 % farther: 9-10 mm behind the true plane
+        off = long["planes"][plane]["cross-check"]["offset_mm"]
+        assert 7 < off < 12, (plane, off)
     assert "range scale error against truth" in demo["table"]

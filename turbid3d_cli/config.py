@@ -544,7 +544,8 @@ class MarineSnowConfig:
 
 @dataclass(frozen=True)
 class CalibrationPosesConfig:
-    poses: int
+    poses: int  # poses every device sees whole
+    corner_poses: int  # and poses one camera sees whole, towards its image corners
     distance_mm: tuple  # min, max board distance from the rig
     max_tilt_deg: float
     ntu: float
@@ -686,10 +687,12 @@ def parse_scene(data, path="scene.yaml") -> SceneConfig:
         ntu = [0.0]
     ntu = r.vector({"ntu": ntu}, "ntu", "acquisition", len(ntu), lo=0, hi=50)
     cal = r.section(a.get("calibration"), "acquisition.calibration",
-                    {"poses", "distance_mm", "max_tilt_deg", "ntu", "max_board_fraction"})
+                    {"poses", "corner_poses", "distance_mm", "max_tilt_deg", "ntu",
+                     "max_board_fraction"})
     cw = "acquisition.calibration"
     calib = CalibrationPosesConfig(
         poses=r.number(cal, "poses", cw, 12, lo=1, hi=200, integer=True),
+        corner_poses=r.number(cal, "corner_poses", cw, 8, lo=0, hi=200, integer=True),
         distance_mm=r.vector(cal, "distance_mm", cw, 2, default=(600, 1000), lo=50, hi=1e5),
         max_tilt_deg=r.number(cal, "max_tilt_deg", cw, 35.0, lo=0, hi=70),
         ntu=r.number(cal, "ntu", cw, 0.0, lo=0, hi=50),

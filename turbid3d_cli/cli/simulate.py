@@ -24,7 +24,11 @@ def _ntu_list(ctx, param, value):
 @click.option("--ntu", callback=_ntu_list, default=None,
               help="Scan turbidities, e.g. 0,0.3,1.4,3.3,6,8 (default: the scene's list).")
 @click.option("--poses", type=click.IntRange(0, 200), default=None,
-              help="Calibration board poses (default: the scene's; 0: none).")
+              help="Calibration board poses every device sees whole (default: the "
+                   "scene's; 0: no calibration captures).")
+@click.option("--corner-poses", type=click.IntRange(0, 200), default=None,
+              help="... and poses one camera sees whole, towards its image corners "
+                   "(default: the scene's).")
 @click.option("--calib-ntu", type=FiniteRange(0, 50), default=None,
               help="Turbidity of the calibration captures (default: the scene's, clear).")
 @click.option("--no-scans", is_flag=True, help="Only the calibration captures.")
@@ -37,15 +41,16 @@ def _ntu_list(ctx, param, value):
               help="Camera stacks as multi-page TIFF, or folders of numbered PNGs.")
 @jobs_option
 @click.pass_context
-def command(ctx, rig, scene, output, ntu, poses, calib_ntu, no_scans, components, seed,
-            stack_format, jobs):
+def command(ctx, rig, scene, output, ntu, poses, corner_poses, calib_ntu, no_scans, components,
+            seed, stack_format, jobs):
     """Render the rig in turbid water: calibration captures (Gray code on a board), line-sweep
     scans of the scene at each NTU, the true calibration and per-pixel ground truth."""
     from ..stages import simulate
 
-    opts = simulate.SimulateOptions(ntu=ntu, poses=poses, calib_ntu=calib_ntu,
-                                    scans=not no_scans, components=components, seed=seed,
-                                    jobs=jobs, stack_format=stack_format)
+    opts = simulate.SimulateOptions(ntu=ntu, poses=poses, corner_poses=corner_poses,
+                                    calib_ntu=calib_ntu, scans=not no_scans,
+                                    components=components, seed=seed, jobs=jobs,
+                                    stack_format=stack_format)
     made = simulate.run(rig, scene, output, opts, reporter=reporter(ctx))
     click.echo(f"calibration_true.yaml -> {output}/calibration_true.yaml")
     for key in ("calibration", "scans"):

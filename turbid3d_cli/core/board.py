@@ -65,19 +65,23 @@ def marker_is_valid(board: BoardConfig) -> bool:
     return (ma + mb) % 2 == 1 and 0 <= ma <= board.inner_cols and 0 <= mb <= board.inner_rows
 
 
-def board_pose_candidates(board: BoardConfig, rng, *, distance_mm, max_tilt_deg, count):
+def board_pose_candidates(board: BoardConfig, rng, *, distance_mm, max_tilt_deg, count,
+                          square_on=False):
     """Random board poses (T_rig_board 4x4) facing the rig: centre at a random distance and
-    lateral offset, tilted about a random in-plane axis, rolled by any angle. The caller
-    keeps those that every device sees whole."""
+    lateral offset, tilted about a random in-plane axis, rolled by any angle (with
+    `square_on`, within 10 deg of a quarter turn and offset farther out: a board's corner
+    can then sit in an image corner). The caller keeps those the devices see whole."""
     from ..models import make_transform, rotation_xyz_deg
 
     out = []
     c_b = centre(board)
+    rx, ry = (0.5, 0.375) if square_on else (0.35, 0.26)  # lateral offset / distance
     for _ in range(count):
         d = rng.uniform(*distance_mm)
         # lateral offsets reach the image corners, where the distortion terms are decided
-        target = np.array([rng.uniform(-0.35, 0.35) * d, rng.uniform(-0.26, 0.26) * d, d])
-        roll = rng.uniform(-180, 180)
+        target = np.array([rng.uniform(-rx, rx) * d, rng.uniform(-ry, ry) * d, d])
+        roll = (90.0 * rng.integers(4) + rng.uniform(-10, 10) if square_on
+                else rng.uniform(-180, 180))
         tilt = rng.uniform(0.25, 1.0) * max_tilt_deg
         axis_ang = rng.uniform(0, 2 * np.pi)
         ax = np.array([np.cos(axis_ang), np.sin(axis_ang), 0.0])
@@ -87,3 +91,46 @@ def board_pose_candidates(board: BoardConfig, rng, *, distance_mm, max_tilt_deg,
         R = R_tilt @ rotation_xyz_deg(0, 0, roll)
         out.append(make_transform(R, target - R @ c_b))
     return out
+
+
+# --------------------------------------------------------------------------- coverage
+
+COVERAGE_GRID = (8, 6)  # the image grid (columns, rows) a board's coverage is counted in
+
+
+def image_cells(uv, size, grid=COVERAGE_GRID) -> set:
+    """The cells (column, row) of a `grid` over an image of `size` (width, height) that
+    pixel positions `uv` (N, 2) fall in (those outside count in the nearest cell)."""
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    (w, h), (gx, gy) = size, grid
+    cx = np.clip(np.floor(uv[:, 0] / w * gx), 0, gx - 1).astype(int)
+    cy = np.clip(np.floor(uv[:, 1] / h * gy), 0, gy - 1).astype(int)
+    return set(zip(cx.tolist(), cy.tolist()))
+
+
+def coverage(uv, size, grid=COVERAGE_GRID) -> dict:
+    """Where board corners `uv` (N, 2) reached in an image of `size`: `cells`, the share
+    of the grid's cells holding one, and `reach`, the farthest from the image centre as a
+    share of the half-diagonal (distortion beyond is extrapolated)."""
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    w, h = float(size[0]), float(size[1])
+    half = np.hypot((w - 1) / 2, (h - 1) / 2)
+    reach = (float(np.max(np.hypot(uv[:, 0] - (w - 1) / 2, uv[:, 1] - (h - 1) / 2))) / half
+             if len(uv) else 0.0)
+    return {"cells": len(image_cells(uv, size, grid)) / (grid[0] * grid[1]), "reach": reach}
+
+
+def pick_covering(cells, covered, count) -> list:
+    """Greedy cover: indices of up to `count` candidates, each in turn the one whose set
+    `cells[i]` adds the most elements not yet `covered` (ties: the first); it stops early
+    when no candidate adds any."""
+    covered = set(covered)
+    picked = []
+    for _ in range(int(count)):
+        gains = [len(c - covered) if i not in picked else -1 for i, c in enumerate(cells)]
+        if not gains or max(gains) <= 0:
+            break
+        best = int(np.argmax(gains))
+        picked.append(best)
+        covered |= cells[best]
+    return picked

@@ -125,9 +125,11 @@ def rates(reported, labels, *, points=None, true_points=None, tol_mm=None):
     `true_points` (H, W, 3) and `tol_mm` (scalar or (H, W)), the reported positives are
     also checked for depth: wrong if |point - truth| > tol_mm. They also give the range
     scale error, the median over them of |point| / |truth| - 1 (ranges from camera 1's
-    centre): a calibration whose lengths are all off by a factor (a wrong board square,
-    a focal length common to both cameras) moves every point by a few mm at 1 m, under
-    the tolerance and unseen by the cross-check, but shows here as that factor - 1.
+    centre): a calibration whose lengths are all off by one factor (a wrong board square
+    size scales every translation) moves every point by that factor about camera 1, a
+    few mm at 1 m, under the tolerance and unseen by the cross-check, and shows here as
+    the factor - 1. Against points made with the same calibration (a clear-water
+    reference) it cancels, so the caller should not report it there.
     """
     rep = np.asarray(reported, bool)
     pos = labels == POSITIVE
@@ -260,7 +262,8 @@ def planar_surfaces(true_points, surface_id, *, max_rms_mm=0.01, min_points=50):
 def plane_precision(points, reported, surface_id, sid, *, true_points=None, min_points=30):
     """Precision on a planar surface: std of the reported points about their own fitted
     plane (the paper's Fig. 12 measure); with `true_points`, also the mean offset from the
-    true plane. Points more than 5 robust sigmas off the plane are dropped first."""
+    true plane (mm, + farther from camera 1). Points more than 5 robust sigmas off the
+    plane are dropped first."""
     sel = np.asarray(reported, bool) & (surface_id == sid) & np.isfinite(points[..., 0])
     n = int(sel.sum())
     if n < min_points:
@@ -274,5 +277,7 @@ def plane_precision(points, reported, surface_id, sid, *, true_points=None, min_
     if true_points is not None:
         tsel = (surface_id == sid) & np.isfinite(true_points[..., 0])
         tn, tc, _ = fit_plane(true_points[tsel])
+        if tn @ tc < 0:  # the normal away from camera 1: + is farther than the plane
+            tn = -tn
         out["offset_mm"] = float(np.mean((P[keep] - tc) @ tn))
     return out

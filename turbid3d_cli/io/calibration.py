@@ -109,6 +109,10 @@ def parse_calibration(data, path="calibration.yaml") -> Calibration:
         K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=np.float64)
         devices[name] = Device(name=name, width=w, height=h, K=K, dist=np.array(dist),
                                T_cam1_dev=T, kind=kind)
+    projectors = [n for n, d in devices.items() if d.kind == "projector"]
+    if len(projectors) > 1:
+        r.fail("devices", f"one projector is supported, found {len(projectors)} "
+                          f"({', '.join(projectors)}): keep the one the scans were made with")
     if devs and "cam1" not in devices:
         r.fail("devices", "camera 'cam1' (the reference frame) is required")
     elif "cam1" in devices and np.abs(devices["cam1"].T_cam1_dev - np.eye(4)).max() > 1e-9:

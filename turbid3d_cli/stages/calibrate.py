@@ -14,7 +14,7 @@ Writes:
 from __future__ import annotations
 
 import datetime as _dt
-import math
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -23,7 +23,8 @@ import numpy as np
 
 from ..config import BoardConfig, load_rig
 from ..core import calibration as calib
-from ..core.board import object_points
+from ..core.board import COVERAGE_GRID, object_points
+from ..core.board import coverage as board_coverage
 from ..core.board_detect import detect_board
 from ..core.calib_report import report_image
 from ..core.procam import projector_corners
@@ -246,6 +247,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
     input_files = []
     pose_names = []
     extras = {}
+    looked, missed = Counter(), Counter()  # per device: poses searched, board not found
     for k, path in enumerate(reporter.progress(poses, length=len(poses), label="poses")):
         name = path.stem if path.suffix in (".h5", ".hdf5") else path.name
         pose_names.append(name)
@@ -264,6 +266,8 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         for w in warn:
             warnings.append(f"{name}: {w}")
         for dev, s in sz.items():
+            looked[dev] += 1  # an image of this device was searched for the board
+            missed[dev] += dev not in obs
             if dev in sizes and sizes[dev] != s:
                 raise InputError(f"{path}: {dev} is {s[0]}x{s[1]} here but "
                                  f"{sizes[dev][0]}x{sizes[dev][1]} in earlier poses")
@@ -295,7 +299,8 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         if len(obs_d) < options.min_views:
             raise InputError(f"too few good poses for {dev}: {len(obs_d)} (need at least "
                              f"{options.min_views}); "
-                             + _board_hint(board, len(obs_d), len(waters)))
+                             + _few_poses_hint(board, dev, looked[dev], missed[dev],
+                                               len(waters), options.min_views))
         reporter.info(f"{dev}: choosing the distortion model over {len(obs_d)} poses")
         chosen, fits, notes = calib.select_model(obs_d, objp, sizes[dev], copts)
         if chosen is None:
@@ -427,8 +432,9 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhan
             "focal_rel_std": max(joint["std"][d].get("fx", 0.0) / sol.devices[d].K[0, 0],
                                  joint["std"][d].get("fy", 0.0) / sol.devices[d].K[1, 1]),
             "leave_one_out_px": loo_overall.get(d),
-            "coverage": _coverage([o.pts for o in all_obs if o.device == d],
-                                  sol.devices[d].size),
+            "coverage": board_coverage(np.concatenate(
+                [o.pts for o in all_obs if o.device == d] or [np.zeros((0, 2))]),
+                sol.devices[d].size),
         }
     T = sol.T_dev_ref
     pair_out = {}
@@ -495,36 +501,27 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhan
 FOCAL_REL_STD_GOOD = 0.003
 
 
-COVERAGE_CELLS = (8, 6)  # the image grid the board's coverage is counted in
 COVERAGE_REACH = 0.8  # the share of the half-diagonal the corners should reach
 
 
-def _board_hint(board: BoardConfig, found, read) -> str:
-    """What to check when a device has too few poses: the board's description where it
-    was not found in most of the poses that were read (a wrong corner count finds no
-    grid, or a part of one), else the warnings."""
-    if read and found < read / 2:
+def _few_poses_hint(board: BoardConfig, dev, looked, missed, read, need) -> str:
+    """What to check when device `dev` has too few poses: too few poses read; for the
+    projector, the decoding its corners come from; the board's description where it was
+    not found in most of the poses searched (a wrong corner count finds no grid); else the
+    warnings."""
+    if read < need:
+        return f"only {read} poses could be read; give at least {need}"
+    if dev == PROJECTOR:
+        return ("its corners come from the Gray code decoded around the cameras' corners: "
+                "see the warnings above, and check the decoding (--contrast-dn, --shadow-dn, "
+                "--robust) and that the poses hold the projector's Gray code")
+    if looked and missed > looked / 2:
         c, r = board.inner_cols, board.inner_rows
-        return (f"the board was not found in {read - found} of the {read} poses read: is it "
+        return (f"the board was not found in {missed} of the {looked} poses searched: is it "
                 f"a {board.kind} with {c}x{r} inner corners (where four squares meet: "
-                f"{c + 1}x{r + 1} squares)? Check --rig or --board / --inner-corners")
+                f"{c + 1}x{r + 1} squares)? Check --rig or --board / --inner-corners"
+                + (" / --marker-square" if board.kind == "marked_checkerboard" else ""))
     return "see the warnings above"
-
-
-def _coverage(pts, size):
-    """Where the board's corners reached in a device's image: the share of COVERAGE_CELLS
-    cells holding one, and the farthest one from the centre as a share of the
-    half-diagonal. Distortion beyond is extrapolated (a review found cy 3.4 sigma off and
-    true points lost in the uncovered corners of a rig with tangential distortion)."""
-    w, h = float(size[0]), float(size[1])
-    p = np.concatenate(pts) if pts else np.zeros((0, 2))
-    gx, gy = COVERAGE_CELLS
-    cells = {(int(min(max(x / w * gx, 0), gx - 1)), int(min(max(y / h * gy, 0), gy - 1)))
-             for x, y in p}
-    half = math.hypot((w - 1) / 2, (h - 1) / 2)
-    reach = float(np.max(np.hypot(p[:, 0] - (w - 1) / 2, p[:, 1] - (h - 1) / 2))) / half \
-        if len(p) else 0.0
-    return {"cells": len(cells) / (gx * gy), "reach": reach}
 
 
 def _verdict(per_dev, loop, loo, options):
@@ -587,7 +584,7 @@ def format_summary(cal: Calibration, q: dict) -> str:
         cov = s.get("coverage")
         if cov:
             L.append(f"  the corners cover {100 * cov['cells']:.0f} % of the image's "
-                     f"{COVERAGE_CELLS[0]} x {COVERAGE_CELLS[1]} cells and reach "
+                     f"{COVERAGE_GRID[0]} x {COVERAGE_GRID[1]} cells and reach "
                      f"{100 * cov['reach']:.0f} % of the way to its corners"
                      + ("" if cov["reach"] >= COVERAGE_REACH else
                         "  <-- distortion beyond is extrapolated: add poses near the "

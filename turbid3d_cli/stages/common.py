@@ -60,17 +60,19 @@ def checksum_file(path) -> str:
 
 
 def geometry_digest(cal) -> str:
-    """BLAKE3 (hex) of what places and models a calibration's devices: every device's
-    name, kind, size, intrinsics, distortion and pose, and the water it was made in. Two
-    files that differ only in comments, layout, quality figures or provenance (a copy
-    edited by hand, or written again) have the same digest."""
+    """BLAKE3 (hex) of what the pipeline takes from a calibration: the size, intrinsics,
+    distortion and pose of cam1, cam2 and the projector (other devices, the water and
+    the quality figures change no point). Two files that differ only in comments, layout,
+    those or provenance (a copy edited by hand, or written again) have the same digest."""
     h = blake3.blake3()
-    for name in sorted(cal.devices):
+    used = [n for n in ("cam1", "cam2") if n in cal.devices]
+    if cal.projector is not None:
+        used.append(cal.projector.name)
+    for name in used:
         d = cal.devices[name]
         h.update(f"{name}|{d.kind}|{d.width}|{d.height}|".encode())
-        for a in (d.K, d.dist, d.T_cam1_dev):
-            h.update(np.ascontiguousarray(a, np.float64).tobytes())
-    h.update(json.dumps(to_plain(cal.water), sort_keys=True).encode())
+        for a in (d.K, d.dist, d.T_cam1_dev):  # (+ 0.0: -0.0 and 0.0 are one number)
+            h.update((np.ascontiguousarray(a, np.float64) + 0.0).tobytes())
     return h.hexdigest()
 
 

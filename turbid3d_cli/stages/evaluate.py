@@ -383,6 +383,8 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                 lab_m = np.where(snow_at[mname], EXCLUDED, lab).astype(lab.dtype)
                 res["methods"][mname] = rates(rep, lab_m, points=pts, true_points=tp,
                                               tol_mm=tol_map)
+                if lname == "reference":  # made with the same calibration: its scale cancels
+                    res["methods"][mname]["range_scale_error"] = math.nan
                 if truth is not None and "snow" in truth:
                     res["methods"][mname]["particle_points"] = int(snow_at[mname].sum())
                 if tp is not None:

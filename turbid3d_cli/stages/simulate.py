@@ -61,6 +61,7 @@ COMPONENT_DOCS = {
 class SimulateOptions:
     ntu: tuple | None = None  # None: the scene's acquisition.ntu
     poses: int | None = None  # None: the scene's acquisition.calibration.poses; 0: none
+    corner_poses: int | None = None  # None: the scene's acquisition.calibration.corner_poses
     calib_ntu: float | None = None
     scans: bool = True
     components: bool = False
@@ -194,10 +195,12 @@ def run(rig_path, scene_path, output, options: SimulateOptions = SimulateOptions
     prov = provenance("simulate", params, [rig_path, scene_path])
     made = {"calibration": [], "scans": []}
 
-    poses = scene.acquisition.calibration.poses if options.poses is None else options.poses
+    cc = scene.acquisition.calibration
+    poses = cc.poses if options.poses is None else options.poses
+    corner = cc.corner_poses if options.corner_poses is None else options.corner_poses
     if poses:
-        made["calibration"] = _calibration_captures(r, scene, out, poses, seed, jobs, options,
-                                                    prov, reporter)
+        made["calibration"] = _calibration_captures(r, scene, out, poses, corner, seed, jobs,
+                                                    options, prov, reporter)
     if options.scans:
         ntus = scene.acquisition.ntu if options.ntu is None else options.ntu
         made["scans"] = _scan_captures(r, scene, out, ntus, seed, jobs, options, prov,
@@ -214,8 +217,8 @@ def run(rig_path, scene_path, output, options: SimulateOptions = SimulateOptions
     return made
 
 
-def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, seed, jobs, options, prov,
-                          reporter):
+def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, corner_poses, seed, jobs,
+                          options, prov, reporter):
     rig = r.cfg
     board = rig.board
     if board.kind == "marked_checkerboard" and not board_geom.marker_is_valid(board):
@@ -236,6 +239,9 @@ def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, seed, jobs, o
     if len(found) < poses:
         raise InputError(f"only {len(found)} of {poses} board poses fit in every device's "
                          f"view; use a smaller board, a larger distance_mm or fewer poses")
+    if corner_poses:  # their own random stream: the poses above stay as they were
+        found += _corner_poses(r, board, cc, found, corner_poses,
+                               np.random.default_rng([seed, 0xC0C0]))
     made = []
     for k, T_rig_board in enumerate(found):
         folder = out / "calibration" / f"pose_{k:02d}"
@@ -251,28 +257,66 @@ def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, seed, jobs, o
 
 
 def _pose_ok(r: _Rig, board, T_rig_board, max_fraction):
+    """Every device sees the board whole."""
+    return all(_seen_whole(r, board, T_rig_board, name, max_fraction)
+               for name in r.calibration.devices)
+
+
+def _seen_whole(r: _Rig, board, T_rig_board, name, max_fraction, margin=0.05):
+    """Device `name` sees the board whole (its squares around the inner corners) a
+    `margin` (a share of its size) inside its image, not wider than `max_fraction` of it
+    and not too obliquely."""
     x0, y0, x1, y1 = board_geom.outline(board)
     s = board.square_mm
     corners = np.array([[x0 + s, y0 + s, 0], [x1 - s, y0 + s, 0], [x1 - s, y1 - s, 0],
                         [x0 + s, y1 - s, 0]], dtype=np.float64)
     pts = transform(T_rig_board, corners)
-    normal = T_rig_board[:3, 2]
-    for name, dev in r.calibration.devices.items():
-        T_dev_rig = invert_transform(r.T_rig[name])
-        Xd = transform(T_dev_rig, pts)
-        u, v, z = project(dev, Xd)
-        if np.any(z <= 0):
-            return False
-        mu, mv = 0.05 * dev.width, 0.05 * dev.height
-        if np.any((u < mu) | (u > dev.width - mu) | (v < mv) | (v > dev.height - mv)):
-            return False
-        if u.max() - u.min() > max_fraction * dev.width:
-            return False
-        view_dir = pts.mean(axis=0) - r.T_rig[name][:3, 3]
-        view_dir /= np.linalg.norm(view_dir)
-        if abs(view_dir @ normal) < 0.35:  # too oblique for reliable corners
-            return False
-    return True
+    dev = r.calibration.devices[name]
+    u, v, z = project(dev, transform(invert_transform(r.T_rig[name]), pts))
+    if np.any(z <= 0):
+        return False
+    mu, mv = margin * dev.width, margin * dev.height
+    if np.any((u < mu) | (u > dev.width - mu) | (v < mv) | (v > dev.height - mv)):
+        return False
+    if u.max() - u.min() > max_fraction * dev.width:
+        return False
+    view_dir = pts.mean(axis=0) - r.T_rig[name][:3, 3]
+    view_dir /= np.linalg.norm(view_dir)
+    return abs(view_dir @ T_rig_board[:3, 2]) >= 0.35  # else too oblique for its corners
+
+
+CORNER_MARGIN = 0.01  # corner poses: the board's outer squares this close to the edge
+
+
+def _corner_poses(r: _Rig, board, cc, chosen, count, rng):
+    """Up to `count` more poses, each seen whole by at least one camera (the others may
+    see part of the board, or none), chosen in turn to cover the most cells of the
+    cameras' images (`core.board.image_cells`) that the poses `chosen` left empty: the
+    image corners, which poses every device sees whole do not reach (the views differ),
+    and where the distortion terms are decided. Real calibrations take such poses too."""
+    obj = board_geom.object_points(board)
+    cams = [c.name for c in r.cfg.cameras]
+
+    def cells(T, names):
+        out = set()
+        for name in names:
+            dev = r.calibration.devices[name]
+            u, v, _ = project(dev, transform(invert_transform(r.T_rig[name]) @ T, obj))
+            out |= {(name, c) for c in board_geom.image_cells(np.stack([u, v], -1),
+                                                              dev.size)}
+        return out
+
+    covered = set().union(*(cells(T, cams) for T in chosen))
+    candidates, sets = [], []
+    for T in board_geom.board_pose_candidates(board, rng, distance_mm=cc.distance_mm,
+                                              max_tilt_deg=cc.max_tilt_deg, count=2000,
+                                              square_on=True):
+        seen = [n for n in cams if _seen_whole(r, board, T, n, cc.max_board_fraction,
+                                               margin=CORNER_MARGIN)]
+        if seen:
+            candidates.append(T)
+            sets.append(cells(T, seen))
+    return [candidates[i] for i in board_geom.pick_covering(sets, covered, count)]
 
 
 def _write_board_truth(r: _Rig, board, T_rig_board, folder):
