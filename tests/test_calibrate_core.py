@@ -189,3 +189,46 @@ def test_image_cells_and_the_greedy_cover():
     assert pick_covering(cells, set(), 3) == [1, 0, 2]  # most new first; ties: the first
     assert pick_covering(cells, {2, 3, 4}, 5) == [0, 2]  # stops when nothing is new
     assert pick_covering(cells, set(), 0) == []
+
+
+def _corner_views(dist, n, noise, seed):
+    """`n` views of the board by a 320 x 240 camera with distortion `dist`, rolled square
+    on and spread to the image corners, with corner noise (px)."""
+    K = np.array([[520.0, 0, 160], [0, 520, 120], [0, 0, 1]])
+    cam = Device("cam1", 320, 240, K, np.array(dist), np.eye(4))
+    rng = np.random.default_rng(seed)
+    objp = object_points(BOARD)
+    c = objp.mean(axis=0)
+    obs = []
+    while len(obs) < n:
+        R = rotation_xyz_deg(*rng.uniform(-30, 30, 2),
+                             90 * rng.integers(4) + rng.uniform(-10, 10))
+        z = rng.uniform(700, 1100)
+        t = np.array([rng.uniform(-0.3, 0.3) * z, rng.uniform(-0.22, 0.22) * z, z])
+        u, v, zz = project(cam, transform(make_transform(R, t - R @ c), objp))
+        if np.any(zz <= 0) or u.min() < 3 or v.min() < 3 or u.max() > 317 or v.max() > 237:
+            continue
+        pts = np.stack([u, v], 1) + rng.normal(0, noise, (len(u), 2))
+        obs.append(calib.Observation(len(obs), "cam1", np.arange(len(u)), pts))
+    return obs, objp, cam
+
+
+def test_a_determined_k2_is_kept_though_the_error_barely_sees_it():
+    """The demo's lens (k1 0.39, k2 0.23, k3 0.15): 20 views reaching the corners with
+    0.1 px noise determine k2 at 3 sigma while the leave-one-out error is the same to
+    0.1 %, so the error alone keeps k1; k1k2 is chosen, and it is closer to the true lens
+    at the image's corner. A lens with k1 only keeps k1."""
+    obs, objp, cam = _corner_views([0.39, 0.23, 0, 0, 0.15], 20, 0.1, 3)
+    chosen, fits, notes = calib.select_model(obs, objp, cam.size, calib.CalibOptions())
+    assert chosen == "k1k2" and any("rather than k1" in n for n in notes), notes
+    assert fits["k1k2"]["loo_rms"] <= fits["k1"]["loo_rms"] * (1 + 0.02)  # error: no help
+
+    def corner_error(f):  # the true ray through the image's corner, projected with f
+        import cv2
+        ray = cv2.undistortPoints(np.array([[[0.0, 0.0]]]), cam.K, cam.dist).reshape(2)
+        uv, _ = cv2.projectPoints(np.array([[*ray, 1.0]]), np.zeros(3), np.zeros(3),
+                                  f["K"], f["dist"])
+        return float(np.hypot(*uv.reshape(2)))
+    assert corner_error(fits["k1k2"]) < 0.5 * corner_error(fits["k1"])
+    obs, objp, cam = _corner_views([0.39, 0, 0, 0, 0], 20, 0.1, 3)
+    assert calib.select_model(obs, objp, cam.size, calib.CalibOptions())[0] == "k1"

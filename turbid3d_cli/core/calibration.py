@@ -42,6 +42,9 @@ DISTORTION_MODELS = {
     "k1k2p1p2k3": (0, 1, 2, 3, 4),
 }
 _TERM = ("k1", "k2", "p1", "p2", "k3")
+#: a distortion term is determined by the data when it lies this many of its standard
+#: deviations from 0 (`select_model`)
+DETERMINED_SIGMA = 3.0
 _OPENCV_FIX = {0: cv2.CALIB_FIX_K1, 1: cv2.CALIB_FIX_K2, 4: cv2.CALIB_FIX_K3}
 
 
@@ -221,7 +224,8 @@ def select_model(obs: list, objp, size, options: CalibOptions, *, progress=None)
     The cross-validation leaves one view out (six folds at most: with many views every
     sixth view is left out together), fits the model on the rest and measures the held-out
     views' residual after solvePnP. Among the models that pass the sanity checks, the
-    simplest whose error is within `loo_tolerance` of the best is chosen.
+    simplest whose error is within `loo_tolerance` of the best is chosen, or a richer one
+    whose extra terms the data determine (DETERMINED_SIGMA) at no cost in error.
 
     Returns (chosen name, fits {name: zhang result + loo + sane + reasons}, notes)."""
     fits = {}
@@ -272,12 +276,34 @@ def select_model(obs: list, objp, size, options: CalibOptions, *, progress=None)
     if not sane:
         notes.append("no distortion model passed the sanity checks; using the best anyway")
     if len(obs) >= 3 and options.leave_one_out:
+        err = "loo_rms"
         best = min(fits[n]["loo_rms"] for n in pool)
         chosen = next(n for n in pool if fits[n]["loo_rms"] <= best * (1 + options.loo_tolerance)
                       + 1e-3)
     else:
+        err = "rms"
         best = min(fits[n]["rms"] for n in pool)
         chosen = next(n for n in pool if fits[n]["rms"] <= best * (1 + options.loo_tolerance))
+    # The error over every corner is mostly the corners' noise and most corners lie near
+    # the middle, so it barely sees terms that act towards the image's corners: a richer
+    # sane model is taken when the data determine each of its extra terms and its error is
+    # no worse (the demo rig: k2 at 3.4-5.5 sigma takes the error at the image corners
+    # from 0.3-0.7 px to ~0.1 px, with the leave-one-out error 0.001 px lower).
+    simplest = chosen
+    for n in pool[pool.index(chosen) + 1:]:
+        have, more = DISTORTION_MODELS[chosen], DISTORTION_MODELS[n]
+        f = fits[n]
+        if (set(have) <= set(more) and f[err] <= fits[chosen][err] + 1e-3
+                and all(abs(f["dist"][i]) >= DETERMINED_SIGMA * f["std"][_TERM[i]] > 0
+                        for i in more if i not in have)):
+            chosen = n
+    if chosen != simplest:
+        extra = [i for i in DISTORTION_MODELS[chosen] if i not in DISTORTION_MODELS[simplest]]
+        notes.append(f"distortion model {chosen} rather than {simplest}: the data determine "
+                     + ", ".join(f"{_TERM[i]} = {fits[chosen]['dist'][i]:.3g} +- "
+                                 f"{fits[chosen]['std'][_TERM[i]]:.2g}" for i in extra)
+                     + f" (>= {DETERMINED_SIGMA:g} sigma), which acts towards the image's "
+                       f"corners, at no cost in error")
     richest = names[-1]
     if richest in fits and richest != chosen:
         f = fits[richest]
