@@ -213,22 +213,34 @@ def _corner_views(dist, n, noise, seed):
     return obs, objp, cam
 
 
-def test_a_determined_k2_is_kept_though_the_error_barely_sees_it():
-    """The demo's lens (k1 0.39, k2 0.23, k3 0.15): 20 views reaching the corners with
-    0.1 px noise determine k2 at 3 sigma while the leave-one-out error is the same to
-    0.1 %, so the error alone keeps k1; k1k2 is chosen, and it is closer to the true lens
-    at the image's corner. A lens with k1 only keeps k1."""
-    obs, objp, cam = _corner_views([0.39, 0.23, 0, 0, 0.15], 20, 0.1, 3)
-    chosen, fits, notes = calib.select_model(obs, objp, cam.size, calib.CalibOptions())
-    assert chosen == "k1k2" and any("rather than k1" in n for n in notes), notes
-    assert fits["k1k2"]["loo_rms"] <= fits["k1"]["loo_rms"] * (1 + 0.02)  # error: no help
+def _corner_error(cam, f):
+    """px between the image's corner and the true ray through it projected with f."""
+    import cv2
+    ray = cv2.undistortPoints(np.array([[[0.0, 0.0]]]), cam.K, cam.dist).reshape(2)
+    uv, _ = cv2.projectPoints(np.array([[*ray, 1.0]]), np.zeros(3), np.zeros(3), f["K"],
+                              f["dist"])
+    return float(np.hypot(*uv.reshape(2)))
 
-    def corner_error(f):  # the true ray through the image's corner, projected with f
-        import cv2
-        ray = cv2.undistortPoints(np.array([[[0.0, 0.0]]]), cam.K, cam.dist).reshape(2)
-        uv, _ = cv2.projectPoints(np.array([[*ray, 1.0]]), np.zeros(3), np.zeros(3),
-                                  f["K"], f["dist"])
-        return float(np.hypot(*uv.reshape(2)))
-    assert corner_error(fits["k1k2"]) < 0.5 * corner_error(fits["k1"])
-    obs, objp, cam = _corner_views([0.39, 0, 0, 0, 0], 20, 0.1, 3)
-    assert calib.select_model(obs, objp, cam.size, calib.CalibOptions())[0] == "k1"
+
+@pytest.mark.slow
+def test_a_determined_k2_is_kept_though_the_error_barely_sees_it():
+    """The demo's lens (k1 0.39, k2 0.23, k3 0.15), 40 views reaching the corners with
+    0.1 px of noise, six draws: the leave-one-out error alone keeps k1 (k1k2's is within
+    its 2 %), but k2 is determined in most draws, and with it the estimate is closer to
+    the true lens at the image's corner on average (a single draw can go either way near
+    3 sigma). A lens with k1 only keeps k1 in every draw (20 views)."""
+    chosen, err, err_k1 = [], [], []
+    for seed in range(6):
+        obs, objp, cam = _corner_views([0.39, 0.23, 0, 0, 0.15], 40, 0.1, seed)
+        c, fits, notes = calib.select_model(obs, objp, cam.size, calib.CalibOptions())
+        assert fits["k1k2"]["loo_rms"] >= fits["k1"]["loo_rms"] / (1 + 0.02)  # no help
+        chosen.append(c)
+        err.append(_corner_error(cam, fits[c]))
+        err_k1.append(_corner_error(cam, fits["k1"]))
+        if c != "k1":
+            assert any("rather than k1" in n for n in notes), notes
+    assert set(chosen) <= {"k1", "k1k2", "k1k2k3"} and chosen.count("k1k2") >= 4, chosen
+    assert np.mean(err) < 0.8 * np.mean(err_k1), (err, err_k1)
+    for seed in range(6):
+        obs, objp, cam = _corner_views([0.39, 0, 0, 0, 0], 20, 0.1, seed)
+        assert calib.select_model(obs, objp, cam.size, calib.CalibOptions())[0] == "k1"

@@ -186,6 +186,34 @@ def test_board_detection_identity_and_accuracy(sim_clear):
     assert np.sqrt(np.mean(np.concatenate(errs) ** 2)) < 0.12
 
 
+def test_a_board_cut_by_the_image_edge_is_detected_from_its_visible_corners(sim_clear):
+    """Each white frame cropped so that the board's leftmost corner lies 1-2 px outside:
+    the grid is found with that corner (and any with it) filled in and not used, the
+    others within 0.5 px of the truth. (The filled-in corner went to OpenCV's sub-pixel
+    refinement, which refused the whole call: calibrate lost the pose for every device.)"""
+    rig = load_rig(RIG)
+    tried = 0
+    for k in range(POSES):
+        folder = sim_clear / "calibration" / f"pose_{k:02d}"
+        truth = np.asarray(yaml.safe_load((folder / "board_truth.yaml").read_text())[
+            "corners_px"]["cam1"])
+        i = int(np.argmin(truth[:, 0]))
+        if np.sort(truth[:, 0])[1] - truth[i, 0] < 4:  # a column of corners: not one
+            continue
+        cap = read_capture(folder)
+        with cap.open("cam1") as rd:
+            white = rd.frame(len(cap.sequence) - 2)
+        cut = int(np.floor(truth[i, 0])) + 2
+        det = detect_board(np.ascontiguousarray(white[:, cut:]), rig.board)
+        assert det is not None, f"pose {k}"
+        assert not det.usable[i] and det.usable.sum() >= 45, f"pose {k}"
+        err = np.linalg.norm(det.corners - (truth - [cut, 0]), axis=1)[det.usable]
+        assert err.max() < 0.5, f"pose {k}: {err.max():.2f} px"
+        tried += 1
+    assert tried >= 2
+
+
+# --------------------------------------------------------------------------- decoding
 # --------------------------------------------------------------------------- decoding
 
 

@@ -296,3 +296,14 @@ def test_simulate_stops_promptly_on_a_signal_to_its_process_group(tmp_path, sign
     with pytest.raises(ProcessLookupError):  # no worker left in the group
         os.killpg(proc.pid, 0)
     assert not [p for p in out.rglob("*") if p.name.startswith(".")]
+
+
+def test_corner_poses_without_calibration_poses_is_one_line(tmp_path):
+    scene = DEMO_RIG.parent / "scene_default.yaml"
+    r = CliRunner().invoke(cli, ["simulate", str(DEMO_RIG), str(scene), "-o",
+                                 str(tmp_path / "s"), "--no-scans", "--poses", "0",
+                                 "--corner-poses", "3"])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    (line,) = [x for x in r.output.splitlines() if x.strip()]
+    assert "--corner-poses 3 needs the poses every device sees whole" in line
+    assert "--poses N > 0" in line

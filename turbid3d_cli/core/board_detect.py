@@ -336,19 +336,28 @@ def _finish(grid, imgf, img8, board: BoardConfig, method):
             flat[k] = cv2.perspectiveTransform(obj[k][None, None].astype(np.float64),
                                                Hl)[0, 0]
         notes.append(f"{int(missing.sum())} corner(s) not seen, filled in and not used")
-    # Sub-pixel refinement with a window that stays inside the squares.
+    # Sub-pixel refinement with a window that stays inside the squares, of the corners
+    # whose window lies inside the image (a corner filled in beyond the edge of a board
+    # seen in part: OpenCV refuses the whole call for one outside)
     win = int(np.clip(round(0.3 * spacing), 2, 6))
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 0.001)
-    refined = cv2.cornerSubPix(imgf.copy(), flat.astype(np.float32).reshape(-1, 1, 2),
-                               (win, win), (-1, -1), crit).reshape(-1, 2).astype(np.float64)
+    h, w = imgf.shape
+
+    def inside(p):
+        return ((p[:, 0] >= win) & (p[:, 0] <= w - 1 - win)
+                & (p[:, 1] >= win) & (p[:, 1] <= h - 1 - win))
+
+    refined = flat.copy()
+    fits = inside(flat)
+    if fits.any():
+        refined[fits] = cv2.cornerSubPix(
+            imgf.copy(), flat[fits].astype(np.float32).reshape(-1, 1, 2), (win, win),
+            (-1, -1), crit).reshape(-1, 2).astype(np.float64)
     jump = np.linalg.norm(refined - flat, axis=1)
     t_junction = marker_junctions(board)
-    usable = ~missing & ~t_junction & (jump < 0.25 * spacing)
+    usable = ~missing & ~t_junction & fits & (jump < 0.25 * spacing)
     corners = np.where(usable[:, None], refined, flat)
-    h, w = imgf.shape
-    inside = ((corners[:, 0] >= win) & (corners[:, 0] <= w - 1 - win)
-              & (corners[:, 1] >= win) & (corners[:, 1] <= h - 1 - win))
-    usable &= inside
+    usable &= inside(corners)
     return BoardDetection(corners=corners, usable=usable, method=method,
                           spacing_px=float(spacing), orientation_margin=float(margin),
                           notes=notes)

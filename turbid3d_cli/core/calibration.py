@@ -45,6 +45,7 @@ _TERM = ("k1", "k2", "p1", "p2", "k3")
 #: a distortion term is determined by the data when it lies this many of its standard
 #: deviations from 0 (`select_model`)
 DETERMINED_SIGMA = 3.0
+RADIAL_HIGHER = {1, 4}  # k2, k3: the terms `select_model` may add on their significance
 _OPENCV_FIX = {0: cv2.CALIB_FIX_K1, 1: cv2.CALIB_FIX_K2, 4: cv2.CALIB_FIX_K3}
 
 
@@ -225,7 +226,7 @@ def select_model(obs: list, objp, size, options: CalibOptions, *, progress=None)
     sixth view is left out together), fits the model on the rest and measures the held-out
     views' residual after solvePnP. Among the models that pass the sanity checks, the
     simplest whose error is within `loo_tolerance` of the best is chosen, or a richer one
-    whose extra terms the data determine (DETERMINED_SIGMA) at no cost in error.
+    whose extra radial terms the data determine (DETERMINED_SIGMA) at no larger error.
 
     Returns (chosen name, fits {name: zhang result + loo + sane + reasons}, notes)."""
     fits = {}
@@ -285,25 +286,30 @@ def select_model(obs: list, objp, size, options: CalibOptions, *, progress=None)
         best = min(fits[n]["rms"] for n in pool)
         chosen = next(n for n in pool if fits[n]["rms"] <= best * (1 + options.loo_tolerance))
     # The error over every corner is mostly the corners' noise and most corners lie near
-    # the middle, so it barely sees terms that act towards the image's corners: a richer
-    # sane model is taken when the data determine each of its extra terms and its error is
-    # no worse (the demo rig: k2 at 3.4-5.5 sigma takes the error at the image corners
-    # from 0.3-0.7 px to ~0.1 px, with the leave-one-out error 0.001 px lower).
+    # the middle, so it barely sees the higher radial terms, which act towards the image's
+    # corners: a richer sane model is taken when it adds only radial terms (k2, k3), the
+    # data determine each, and its error is within 0.001 px of the simplest's (the demo
+    # rig: k2 at 3.4-5.5 sigma takes the error at the image corners from 0.3-0.7 px to
+    # ~0.1-0.25 px). Tangential terms are left to the error alone: a board that is not
+    # flat can make them look determined (a review: p1, p2 at 3-4 sigma, corners worse).
     simplest = chosen
     for n in pool[pool.index(chosen) + 1:]:
         have, more = DISTORTION_MODELS[chosen], DISTORTION_MODELS[n]
+        extra = [i for i in more if i not in have]
         f = fits[n]
-        if (set(have) <= set(more) and f[err] <= fits[chosen][err] + 1e-3
+        if (set(have) <= set(more) and set(extra) <= RADIAL_HIGHER
+                and f[err] <= fits[simplest][err] + 1e-3
                 and all(abs(f["dist"][i]) >= DETERMINED_SIGMA * f["std"][_TERM[i]] > 0
-                        for i in more if i not in have)):
+                        for i in extra)):
             chosen = n
     if chosen != simplest:
         extra = [i for i in DISTORTION_MODELS[chosen] if i not in DISTORTION_MODELS[simplest]]
-        notes.append(f"distortion model {chosen} rather than {simplest}: the data determine "
+        notes.append(f"distortion model {chosen} rather than {simplest}: this device's own "
+                     f"fit determines "
                      + ", ".join(f"{_TERM[i]} = {fits[chosen]['dist'][i]:.3g} +- "
                                  f"{fits[chosen]['std'][_TERM[i]]:.2g}" for i in extra)
                      + f" (>= {DETERMINED_SIGMA:g} sigma), which acts towards the image's "
-                       f"corners, at no cost in error")
+                       f"corners, and its error is within 0.001 px")
     richest = names[-1]
     if richest in fits and richest != chosen:
         f = fits[richest]

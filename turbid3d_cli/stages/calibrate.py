@@ -177,7 +177,12 @@ def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporte
             continue
         h, w = m.white.shape
         sizes[cam] = (w, h)
-        det = detect_board(m.white, board)
+        try:
+            det = detect_board(m.white, board)
+        except cv2.error as exc:  # this camera's image only: the pose's others still count
+            warnings.append(f"{cam}: board detection failed (OpenCV: "
+                            f"{str(exc).strip().splitlines()[-1]})")
+            continue
         if det is None:
             warnings.append(f"{cam}: board not found in the white frame")
             continue

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
+import signal
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -128,23 +129,38 @@ def _pool(jobs):
 
     before = cv2.getNumThreads()
     cv2.setNumThreads(1)
+    # the stop signals are held while the workers are forked: a worker forked as a signal
+    # to the process group arrives would run the parent's handler before `_worker_signals`
+    # sets it aside; held, they wait in the parent, which then stops as usual (the suite's
+    # SIGTERM test failed once in a loaded run, not reproduced since)
+    held = (signal.pthread_sigmask(signal.SIG_BLOCK, _stop_signals())
+            if hasattr(signal, "pthread_sigmask") else None)
     try:
-        return mp.get_context("fork").Pool(jobs, initializer=_worker_signals)
+        return mp.get_context("fork").Pool(jobs, initializer=_worker_signals,
+                                           initargs=(held,))
     finally:
+        if held is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
         cv2.setNumThreads(before)
 
 
-def _worker_signals():
+def _stop_signals():
+    """SIGINT, SIGTERM and SIGHUP, those the platform has."""
+    return {getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)}
+
+
+def _worker_signals(mask=None):
     """A worker leaves stopping to the parent: Ctrl-C, SIGTERM and SIGHUP, which a
     terminal, systemd or docker send to the whole process group, are ignored (a worker
     that died of them lost its frames, and the parent waited for them for ever; one that
     died was replaced by a fork that could catch the signal half-made); the parent ends
-    the workers itself (`_stop_workers`)."""
-    import signal
-
-    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
-        if hasattr(signal, name):
-            signal.signal(getattr(signal, name), signal.SIG_IGN)
+    the workers itself (`_stop_workers`). The worker is forked with them held (`_pool`);
+    once ignored, the parent's signal mask `mask` is restored (one held meanwhile is
+    dropped)."""
+    for sig in _stop_signals():
+        signal.signal(sig, signal.SIG_IGN)
+    if mask is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _stop_workers(pool):
@@ -193,14 +209,17 @@ def run(rig_path, scene_path, output, options: SimulateOptions = SimulateOptions
                    "EMVA sensor)",
     }
     prov = provenance("simulate", params, [rig_path, scene_path])
-    made = {"calibration": [], "scans": []}
+    made = {"calibration": [], "corner_poses": [], "scans": []}
 
     cc = scene.acquisition.calibration
     poses = cc.poses if options.poses is None else options.poses
     corner = cc.corner_poses if options.corner_poses is None else options.corner_poses
+    if options.corner_poses and not poses:
+        raise InputError(f"--corner-poses {options.corner_poses} needs the poses every "
+                         f"device sees whole, which they add to: give --poses N > 0")
     if poses:
-        made["calibration"] = _calibration_captures(r, scene, out, poses, corner, seed, jobs,
-                                                    options, prov, reporter)
+        made["calibration"], made["corner_poses"] = _calibration_captures(
+            r, scene, out, poses, corner, seed, jobs, options, prov, reporter)
     if options.scans:
         ntus = scene.acquisition.ntu if options.ntu is None else options.ntu
         made["scans"] = _scan_captures(r, scene, out, ntus, seed, jobs, options, prov,
@@ -239,9 +258,13 @@ def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, corner_poses,
     if len(found) < poses:
         raise InputError(f"only {len(found)} of {poses} board poses fit in every device's "
                          f"view; use a smaller board, a larger distance_mm or fewer poses")
+    whole = len(found)
     if corner_poses:  # their own random stream: the poses above stay as they were
         found += _corner_poses(r, board, cc, found, corner_poses,
                                np.random.default_rng([seed, 0xC0C0]))
+        if len(found) - whole < corner_poses:
+            reporter.info(f"{len(found) - whole} of the {corner_poses} corner poses asked "
+                          f"for: no other candidate adds an image cell")
     made = []
     for k, T_rig_board in enumerate(found):
         folder = out / "calibration" / f"pose_{k:02d}"
@@ -253,7 +276,7 @@ def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, corner_poses,
         _write_board_truth(r, board, T_rig_board, folder)
         _write_truth(r, objects, views, folder / "truth.h5", prov)
         made.append(str(folder.relative_to(out)))
-    return made
+    return made, made[whole:]
 
 
 def _pose_ok(r: _Rig, board, T_rig_board, max_fraction):
