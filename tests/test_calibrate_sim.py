@@ -213,7 +213,19 @@ def test_a_board_cut_by_the_image_edge_is_detected_from_its_visible_corners(sim_
     assert tried >= 2
 
 
-# --------------------------------------------------------------------------- decoding
+def test_a_rerun_with_fewer_poses_leaves_no_stale_pose_folder(tmp_path):
+    """calibrate takes every capture in the folder: poses an earlier run made beyond the
+    new count would be calibrated too. The simulator's own go; another folder stays."""
+    out = tmp_path / "sim"
+    simulate.run(RIG, SCENE, out, simulate.SimulateOptions(poses=3, corner_poses=1,
+                                                           scans=False, jobs=1))
+    (out / "calibration" / "pose_90").mkdir()  # not the simulator's: kept
+    simulate.run(RIG, SCENE, out, simulate.SimulateOptions(poses=2, corner_poses=0,
+                                                           scans=False, jobs=1))
+    names = sorted(p.name for p in (out / "calibration").iterdir())
+    assert names == ["pose_00", "pose_01", "pose_90"], names
+
+
 # --------------------------------------------------------------------------- decoding
 
 

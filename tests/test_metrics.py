@@ -37,7 +37,6 @@ def test_rates_counts_and_wrong_depth():
     assert rates(rep, lab, points=pts, true_points=truth, tol_mm=tol)["wrong_depth"] == 0
 
 
-
 def test_range_scale_error_is_the_common_factor_and_ignores_a_few_outliers():
     rng = np.random.default_rng(2)
     truth = rng.uniform([-300, -200, 600], [300, 200, 1500], (1, 200, 3))
@@ -49,6 +48,10 @@ def test_range_scale_error_is_the_common_factor_and_ignores_a_few_outliers():
     assert r["range_scale_error"] == pytest.approx(0.015, abs=1e-3)
     assert rates(np.ones((1, 200), bool), lab, points=truth, true_points=truth,
                  tol_mm=30.0)["range_scale_error"] == 0.0
+    few = np.zeros((1, 200), bool)
+    few[0, 150:179] = True  # 29 points: too few to speak for a calibration
+    r = rates(few, lab, points=pts, true_points=truth, tol_mm=30.0)
+    assert r["range_scale_points"] == 29 and np.isnan(r["range_scale_error"])
 
 def test_roc_is_monotone_and_spans_the_baseline():
     rng = np.random.default_rng(0)

@@ -225,8 +225,9 @@ def select_model(obs: list, objp, size, options: CalibOptions, *, progress=None)
     The cross-validation leaves one view out (six folds at most: with many views every
     sixth view is left out together), fits the model on the rest and measures the held-out
     views' residual after solvePnP. Among the models that pass the sanity checks, the
-    simplest whose error is within `loo_tolerance` of the best is chosen, or a richer one
-    whose extra radial terms the data determine (DETERMINED_SIGMA) at no larger error.
+    simplest whose error is within `loo_tolerance` of the best is chosen, or a richer sane
+    one whose extra radial terms the data determine (DETERMINED_SIGMA) with an error
+    within 0.001 px of it.
 
     Returns (chosen name, fits {name: zhang result + loo + sane + reasons}, notes)."""
     fits = {}
@@ -297,7 +298,7 @@ def select_model(obs: list, objp, size, options: CalibOptions, *, progress=None)
         have, more = DISTORTION_MODELS[chosen], DISTORTION_MODELS[n]
         extra = [i for i in more if i not in have]
         f = fits[n]
-        if (set(have) <= set(more) and set(extra) <= RADIAL_HIGHER
+        if (f["sane"] and set(have) <= set(more) and set(extra) <= RADIAL_HIGHER
                 and f[err] <= fits[simplest][err] + 1e-3
                 and all(abs(f["dist"][i]) >= DETERMINED_SIGMA * f["std"][_TERM[i]] > 0
                         for i in extra)):

@@ -118,6 +118,9 @@ def at_particles(points, reported, particle_points, particle_pixels, *, tol_mm, 
     return out
 
 
+SCALE_MIN_POINTS = 30  # the range scale error is not given from fewer reported positives
+
+
 def rates(reported, labels, *, points=None, true_points=None, tol_mm=None):
     """Confusion counts, FPR, FNR and depth correctness of one method's output.
 
@@ -128,8 +131,9 @@ def rates(reported, labels, *, points=None, true_points=None, tol_mm=None):
     centre): a calibration whose lengths are all off by one factor (a wrong board square
     size scales every translation) moves every point by that factor about camera 1, a
     few mm at 1 m, under the tolerance and unseen by the cross-check, and shows here as
-    the factor - 1. Against points made with the same calibration (a clear-water
-    reference) it cancels, so the caller should not report it there.
+    the factor - 1 (NaN from fewer than SCALE_MIN_POINTS of them). Against points made
+    with the same calibration (a clear-water reference) it cancels, so the caller should
+    not report it there.
     """
     rep = np.asarray(reported, bool)
     pos = labels == POSITIVE
@@ -160,8 +164,9 @@ def rates(reported, labels, *, points=None, true_points=None, tol_mm=None):
                    else float("nan"),
                    depth_error_rms_mm=float(np.sqrt(np.mean(dz[good] ** 2))) if good.any()
                    else float("nan"),
-                   range_scale_error=float(np.median(scale)) if scale.size
-                   else float("nan"),
+                   range_scale_error=float(np.median(scale))
+                   if scale.size >= SCALE_MIN_POINTS else float("nan"),
+                   range_scale_points=int(scale.size),
                    tolerance_mm=float(np.median(tol)) if sel.any() else float("nan"))
     return out
 

@@ -409,6 +409,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                                                       "depth_error_median_mm",
                                                       "depth_error_rms_mm",
                                                       "range_scale_error",
+                                                      "range_scale_points",
                                                       "particle_points")},
                              "label": label})
         if truth is not None:
@@ -499,11 +500,12 @@ def format_table(metrics):
                               f"(points; mean offset from the true plane): {s}\n")
     for e in metrics["ntu"]:  # a calibration's scale error hides under the tolerance
         per = e["labels"].get("truth", {}).get("methods", {})
-        s = ", ".join(f"{m} {100 * v['range_scale_error']:+.3f} %" for m, v in per.items()
+        s = ", ".join(f"{m} {100 * v['range_scale_error']:+.3f} % ({v['range_scale_points']})"
+                      for m, v in per.items()
                       if math.isfinite(v.get("range_scale_error", math.nan)))
         if s:
             buf.write(f"{_title(e['label'], e['ntu'])} range scale error against truth "
-                      f"(median |point| / |true point| - 1): {s}\n")
+                      f"(median |point| / |true point| - 1; points): {s}\n")
     for e in metrics["ntu"]:  # marine snow: real returns, left out of the rates above
         per = next(iter(e["labels"].values()), {}).get("methods", {})
         s = ", ".join(f"{m} {v['particle_points']}" for m, v in per.items()

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
+import shutil
 import signal
 import zlib
 from dataclasses import dataclass
@@ -276,6 +277,16 @@ def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, corner_poses,
         _write_board_truth(r, board, T_rig_board, folder)
         _write_truth(r, objects, views, folder / "truth.h5", prov)
         made.append(str(folder.relative_to(out)))
+    # poses an earlier run made beyond these would be calibrated with them (calibrate
+    # takes every capture in the folder): the simulator's own (with a board truth) go
+    stale = sorted(p for p in (out / "calibration").glob("pose_*")
+                   if p.is_dir() and str(p.relative_to(out)) not in made
+                   and (p / "board_truth.yaml").is_file())
+    for p in stale:
+        shutil.rmtree(p)
+    if stale:
+        reporter.info(f"removed {len(stale)} pose folders of an earlier run "
+                      f"({stale[0].name} ... {stale[-1].name})")
     return made, made[whole:]
 
 
