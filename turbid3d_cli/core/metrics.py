@@ -148,13 +148,12 @@ def rates(reported, labels, *, points=None, true_points=None, tol_mm=None):
            "FNR": fn / (tp + fn) if tp + fn else float("nan")}
     if points is not None and true_points is not None and tol_mm is not None:
         sel = rep & pos
-        err = np.linalg.norm(np.asarray(points, np.float64)[sel]
-                             - np.asarray(true_points, np.float64)[sel], axis=-1)
+        P, T = np.asarray(points, np.float64)[sel], np.asarray(true_points, np.float64)[sel]
+        err = np.linalg.norm(P - T, axis=-1)
         tol = np.broadcast_to(np.asarray(tol_mm, np.float64), rep.shape)[sel]
         wrong = ~(err <= tol)  # NaN counts as wrong
-        dz = np.abs(np.asarray(points)[sel][:, 2] - np.asarray(true_points)[sel][:, 2])
+        dz = np.abs(P[:, 2] - T[:, 2])
         good = ~wrong
-        P, T = np.asarray(points, np.float64)[sel], np.asarray(true_points, np.float64)[sel]
         both = np.isfinite(P).all(axis=1) & np.isfinite(T).all(axis=1)
         r_true = np.linalg.norm(T[both], axis=1)
         scale = (np.linalg.norm(P[both], axis=1) - r_true) / np.maximum(r_true, 1e-9)

@@ -118,8 +118,9 @@ def _remember(key, digest):
 def describe_inputs(paths) -> list:
     """[{path, bytes, blake3}] for files, by absolute path (a symlink's own: the path
     given, made absolute, as a relative one would not say later where the file was); a
-    folder is a stack, listed frame by frame (the images `io.stacks.StackReader` reads: notes, thumbnails or a subfolder beside them are
-    not inputs, so adding one does not make `process --resume` redo the capture). The
+    folder is a stack, listed frame by frame (the images `io.stacks.StackReader` reads:
+    notes, thumbnails or a subfolder beside them are not inputs, so adding one does not
+    make `process --resume` redo the capture). The
     files are hashed two at a time (a capture's two stacks at once: reading and hashing
     release the GIL); the pool is gone when this returns."""
     files = []
