@@ -23,7 +23,6 @@ import contextlib
 import multiprocessing as mp
 import os
 import shutil
-import signal
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -130,38 +129,23 @@ def _pool(jobs):
 
     before = cv2.getNumThreads()
     cv2.setNumThreads(1)
-    # the stop signals are held while the workers are forked: a worker forked as a signal
-    # to the process group arrives would run the parent's handler before `_worker_signals`
-    # sets it aside; held, they wait in the parent, which then stops as usual (the suite's
-    # SIGTERM test failed once in a loaded run, not reproduced since)
-    held = (signal.pthread_sigmask(signal.SIG_BLOCK, _stop_signals())
-            if hasattr(signal, "pthread_sigmask") else None)
     try:
-        return mp.get_context("fork").Pool(jobs, initializer=_worker_signals,
-                                           initargs=(held,))
+        return mp.get_context("fork").Pool(jobs, initializer=_worker_signals)
     finally:
-        if held is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, held)
         cv2.setNumThreads(before)
 
 
-def _stop_signals():
-    """SIGINT, SIGTERM and SIGHUP, those the platform has."""
-    return {getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n)}
-
-
-def _worker_signals(mask=None):
+def _worker_signals():
     """A worker leaves stopping to the parent: Ctrl-C, SIGTERM and SIGHUP, which a
     terminal, systemd or docker send to the whole process group, are ignored (a worker
     that died of them lost its frames, and the parent waited for them for ever; one that
     died was replaced by a fork that could catch the signal half-made); the parent ends
-    the workers itself (`_stop_workers`). The worker is forked with them held (`_pool`);
-    once ignored, the parent's signal mask `mask` is restored (one held meanwhile is
-    dropped)."""
-    for sig in _stop_signals():
-        signal.signal(sig, signal.SIG_IGN)
-    if mask is not None:
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    the workers itself (`_stop_workers`)."""
+    import signal
+
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
 
 
 def _stop_workers(pool):
