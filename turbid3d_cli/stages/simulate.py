@@ -20,7 +20,6 @@ drawn from a generator seeded with (seed, k, c, f), whichever worker renders it.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing as mp
 import os
 import shutil
 import zlib
@@ -48,6 +47,7 @@ from ..io.yamlio import write_yaml
 from ..models import invert_transform
 from .common import QUIET, Reporter, provenance
 from .sequences import graycode_for, line_sweep_for
+from .workers import ForkWorkers
 
 CAMERAS = ("cam1", "cam2")
 COMPONENT_DOCS = {
@@ -118,7 +118,7 @@ def _render_task(args):
 
 
 def _pool(jobs):
-    """A fork pool of render workers (they inherit the renderers set up in _JOB).
+    """Forked render workers (they inherit the renderers set up in _JOB), or None for one.
 
     Frames are the unit of parallelism, so OpenCV runs single-threaded in the workers.
     That must be set before forking: a child that calls into a thread pool the parent had
@@ -130,38 +130,16 @@ def _pool(jobs):
     before = cv2.getNumThreads()
     cv2.setNumThreads(1)
     try:
-        return mp.get_context("fork").Pool(jobs, initializer=_worker_signals)
+        return ForkWorkers(_render_task, jobs)
     finally:
         cv2.setNumThreads(before)
-
-
-def _worker_signals():
-    """A worker leaves stopping to the parent: Ctrl-C, SIGTERM and SIGHUP, which a
-    terminal, systemd or docker send to the whole process group, are ignored (a worker
-    that died of them lost its frames, and the parent waited for them for ever; one that
-    died was replaced by a fork that could catch the signal half-made); the parent ends
-    the workers itself (`_stop_workers`)."""
-    import signal
-
-    for name in ("SIGINT", "SIGTERM", "SIGHUP"):
-        if hasattr(signal, name):
-            signal.signal(getattr(signal, name), signal.SIG_IGN)
-
-
-def _stop_workers(pool):
-    """End a pool whose workers ignore SIGTERM (`_worker_signals`): SIGKILL them (they
-    hold nothing but frames no longer wanted), then let the pool clean up."""
-    for worker in list(getattr(pool, "_pool", ())):  # multiprocessing.Pool's processes
-        if worker.is_alive():
-            worker.kill()
-    pool.terminate()
 
 
 def _frames(pool, cam, n):
     tasks = [(cam, i) for i in range(n)]
     if pool is None:
         return map(_render_task, tasks)
-    return pool.imap(_render_task, tasks, chunksize=4)
+    return pool.imap(tasks)
 
 
 # --------------------------------------------------------------------------- stage
@@ -410,8 +388,9 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
                      "cam_index": ci, "components": components}
     n = len(seq)
     dtype = np.uint8 if rig.sensor.bit_depth <= 8 else np.uint16
-    pool = _pool(min(jobs, n))
+    pool = None
     try:
+        pool = _pool(min(jobs, n))
         for cam in CAMERAS:
             view = views[cam]
             H, W = view.height, view.width
@@ -442,14 +421,14 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
                 else:
                     write_stack(folder / f"{cam}.tif", frames(), count=n, height=H, width=W,
                                 dtype=dtype, bit_depth=rig.sensor.bit_depth)
-    except BaseException:  # a stop or a failure: the frames still queued are not wanted
+    except BaseException:  # a stop or a failure: the frames still due are not wanted
         if pool is not None:
-            _stop_workers(pool)
+            pool.kill()
         raise
-    finally:
+    else:
         if pool is not None:
             pool.close()
-            pool.join()
+    finally:
         _JOB.clear()
     write_capture(folder, seq, {c: (f"{c}.tif" if stack_format == "tiff" else c)
                                 for c in CAMERAS},
