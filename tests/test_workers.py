@@ -49,10 +49,26 @@ def test_an_unfinished_map_is_killed_when_left_not_waited_for():
     assert all(_gone(p) for p in pids)
 
 
-def test_a_worker_that_raises_ends_the_map_with_its_traceback():
-    with pytest.raises(WorkerError, match="ZeroDivisionError"):
+def test_a_worker_that_raises_raises_its_exception_with_the_traceback_as_cause():
+    with pytest.raises(ZeroDivisionError) as info:
         with ForkWorkers(lambda x: 1 / x, 2) as w:
             list(w.imap([1, 2, 0, 3]))
+    assert "1 / x" in str(info.value.__cause__)  # the worker's line
+
+
+class _Unpicklable(Exception):
+    def __reduce__(self):
+        raise TypeError("not picklable")
+
+
+def _raise_unpicklable(x):
+    raise _Unpicklable("deep inside")
+
+
+def test_an_exception_that_does_not_pickle_still_ends_the_map_with_its_message():
+    with pytest.raises(WorkerError, match="_Unpicklable: deep inside"):
+        with ForkWorkers(_raise_unpicklable, 2) as w:
+            list(w.imap([1]))
 
 
 def test_a_worker_that_dies_ends_the_map_instead_of_waiting_for_it():

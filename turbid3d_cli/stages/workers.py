@@ -15,7 +15,8 @@ is shared that a killed worker could leave locked:
 - those signals are held while the workers are forked, so that none reaches a half-made
   worker; one that came meanwhile is raised in the parent once all are made, and the
   workers are then killed;
-- a worker that dies (the kernel's OOM killer) or raises ends the map with an error,
+- an exception in a worker is raised in the parent, with the worker's traceback as its
+  cause; a worker that dies (the kernel's OOM killer) ends the map with `WorkerError`,
   where a Pool would wait for its answer for ever.
 """
 
@@ -64,10 +65,20 @@ def _serve(fn, conn, inherited):
         if task is None:
             return
         try:
-            answer = (True, fn(task))
-        except BaseException:  # noqa: BLE001 - handed to the parent, which re-raises
-            answer = (False, traceback.format_exc())
-        conn.send(answer)
+            conn.send((True, fn(task)))
+        except BaseException as exc:  # noqa: BLE001 - handed to the parent, which raises it
+            tb = traceback.format_exc()
+            try:
+                conn.send((False, (exc, tb)))
+            except Exception:  # noqa: BLE001 - an exception that does not pickle
+                conn.send((False, (None, tb)))
+
+
+class RemoteTraceback(Exception):
+    """The traceback of an exception raised in a worker, as its cause in the parent."""
+
+    def __str__(self):
+        return self.args[0]
 
 
 class ForkWorkers:
@@ -138,8 +149,12 @@ class ForkWorkers:
                 proc.join(1.0)
                 raise WorkerError(f"worker {proc.pid} died (exit code {proc.exitcode}) "
                                   f"before it answered") from None
-            if not ok:
-                raise WorkerError(f"worker {self._procs[w].pid} failed:\n{value}")
+            if not ok:  # the worker's exception, as the same function in-process would
+                exc, tb = value
+                if exc is None:
+                    exc = WorkerError(f"worker {self._procs[w].pid} failed: "
+                                      f"{tb.strip().splitlines()[-1]}")
+                raise exc from RemoteTraceback(tb)
             send(w)
             yield value
 
