@@ -156,6 +156,22 @@ def test_corner_poses_reach_the_image_corners(sim_clear, cal_clear):
         first = np.concatenate([yaml.safe_load((p / "board_truth.yaml").read_text())[
             "corners_px"][cam] for p in poses[:POSES]])
         assert board_coverage(first, (320, 240))["reach"] < got["reach"] - 0.05
+    whole = {}  # the devices with every corner on their pixels, per pose
+    for p in poses:
+        bt = yaml.safe_load((p / "board_truth.yaml").read_text())
+        whole[p.name] = set()
+        for dev, flags in bt["corners_in_image"].items():
+            inside = np.asarray(flags)
+            assert len(inside) == len(bt["corners_px"][dev])
+            if dev != "projector":  # a flagged corner is on the image, another one off it
+                uv = np.asarray(bt["corners_px"][dev])
+                on = ((uv >= -0.5) & (uv <= np.array([319.5, 239.5]))).all(axis=1)
+                assert (inside == on).all(), (p.name, dev)
+            if inside.all():
+                whole[p.name].add(dev)
+    assert all(len(whole[p.name]) == 3 for p in poses[:POSES])  # every device sees it whole
+    corner = [whole[p.name] for p in poses[POSES:]]  # one camera at least
+    assert all(w & {"cam1", "cam2"} for w in corner), corner
 
 
 # --------------------------------------------------------------------------- detection

@@ -319,14 +319,19 @@ def _write_board_truth(r: _Rig, board, T_rig_board, folder):
     obj = board_geom.object_points(board)
     T_cam1_rig = invert_transform(r.T_rig["cam1"])
     data = {"T_cam1_board": (T_cam1_rig @ T_rig_board).tolist(),
-            "board": to_plain(board), "corners_px": {}}
+            "board": to_plain(board), "corners_px": {}, "corners_in_image": {}}
     for name, dev in r.calibration.devices.items():
         Xd = transform(invert_transform(r.T_rig[name]) @ T_rig_board, obj)
         u, v, _ = project(dev, Xd)
         data["corners_px"][name] = np.stack([u, v], axis=-1).round(6).tolist()
+        # a corner pose is seen whole by one camera only: the others' corners_px run past
+        # their image edges, where no detector can find them
+        data["corners_in_image"][name] = [bool(b) for b in
+                                          (in_image(dev, u, v) & (Xd[:, 2] > 0))]
     write_yaml(folder / "board_truth.yaml", data,
-               "# turbid3d simulate: true board pose and corner pixels "
-               "(row-major inner corners)")
+               "# turbid3d simulate: true board pose and corner pixels (row-major inner "
+               "corners, every one, also those outside a device's image: see "
+               "corners_in_image)")
 
 
 def _scan_captures(r: _Rig, scene: SceneConfig, out, ntus, seed, jobs, options, prov,
