@@ -81,6 +81,8 @@ processing:
   crosscheck:
     t_mm: auto                      # Close/Far threshold (mm), or auto: t_sigma x the column floor
                                     # of both cameras at the working distance (11.0 mm here)
-    t_mode: fixed                   # fixed | depth (t(Z) from the calibration's depth uncertainty)
+    t_mode: scaled                  # scaled: t_mm at the working distance, in proportion to
+                                    # each pair's depth | fixed: t_mm at every depth (the paper)
+                                    # | depth: t(Z) from each candidate's predicted uncertainty
     t_sigma: 6.0                    # multiples of the predicted uncertainty (depth; and auto t_mm)
     neighbourhood_px: 1             # search camera 2's pixel and its neighbours within this radius

@@ -206,6 +206,28 @@ def test_depth_dependent_threshold_uses_both_sigmas():
     assert r["match"][10, 20, 0] == CLOSE
 
 
+def test_scaled_threshold_grows_in_proportion_to_the_pairs_depth():
+    """t_mm holds at t_ref_mm; a pair at mean depth z has t = t_mm z / t_ref_mm: 4 mm apart
+    is Far at 500 mm (t 2.5) and Close at 1000 (t 5) and 1600 mm (t 8), where a fixed
+    5 mm would call it Close, Close and Close."""
+    cal = _rig()
+    T21 = cal.T("cam2", "cam1")
+    for z, close in ((500.0, False), (1000.0, True), (1600.0, True)):
+        X = np.array([150.0 - 0.15 * z, 0.0, z], np.float32)  # on camera 2's axis
+        p1 = _empty()
+        p1[10, 20, 0] = X
+        u, v, _ = project(cal["cam2"], transform(T21, X))
+        p2 = _empty()
+        p2[int(round(float(v))), int(round(float(u))), 0] = X + (0, 0, 4.0)
+        r = match_candidates(p1, p2, cal["cam2"], T21, t_mm=5.0, t_ref_mm=1000.0)
+        assert r["t_mm"][10, 20, 0] == pytest.approx(5.0 * (z + 2.0) / 1000.0, rel=1e-5)
+        assert (r["match"][10, 20, 0] == CLOSE) == close, z
+        fixed = match_candidates(p1, p2, cal["cam2"], T21, t_mm=5.0)
+        assert fixed["match"][10, 20, 0] == CLOSE
+    with pytest.raises(ValueError, match="t_ref_mm"):
+        match_candidates(p1, p2, cal["cam2"], T21, t_mm=5.0, t_ref_mm=0.0)
+
+
 def _plane_candidates(cal, *, noise_mm=0.0, rng=None):
     """Each camera's candidate 0: its ray's intersection with the plane z = 1000 (camera
     1's frame), moved along the ray by Gaussian noise of `noise_mm`."""
@@ -264,6 +286,10 @@ def test_choose_and_fuse():
     assert fused[0, 0, 2] == pytest.approx(20.0 + 2.0 * 1 / (1 + 4))  # inverse variances
     fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 1.0)
     assert fused[0, 0, 2] == pytest.approx(20.0)  # nothing within t there: camera 1 alone
+    # scaled: t = 1 mm at 10 mm depth is 2.1 mm for this pair (mean depth 21): fused
+    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 1.0,
+                        t_ref_mm=10.0)
+    assert fused[0, 0, 2] == pytest.approx(21.0)
     glow = np.array([[[True, False]]])
     fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 30.0,
                         other_indirect=glow)

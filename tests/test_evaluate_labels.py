@@ -27,7 +27,7 @@ H, W, K = 20, 24, 2
 PLANE_COLS = 12
 
 
-def write_crosscheck(path, *, scatter_rows=0, ntu=None, t_mode="fixed", capture="capture_a",
+def write_crosscheck(path, *, scatter_rows=0, ntu=None, t_mode="scaled", capture="capture_a",
                      t_mm=5.0, size=(H, W)):
     h, w = size
     v, u = np.mgrid[0:h, 0:w].astype(np.float64)

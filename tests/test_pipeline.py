@@ -305,7 +305,8 @@ def test_process_needs_both_cameras_and_says_so_first(demo, tmp_path):
 
 def test_auto_t_needs_converging_cameras_and_says_so(demo, tmp_path):
     """t_mm auto with a calibration whose cameras look parallel: crosscheck and process
-    refuse in one line before writing anything; depth mode and --t-mm still run."""
+    refuse in one line before writing anything; depth mode and --t-mm still run (the rig's
+    t_mode scaled then keeps that t at every depth, and says so)."""
     import yaml
 
     cal = yaml.safe_load(demo["cal"].read_text())
@@ -330,7 +331,7 @@ def test_auto_t_needs_converging_cameras_and_says_so(demo, tmp_path):
         text = run("crosscheck", DEMO_RIG, f["dir"] / "points.h5", bad, "-o",
                    tmp_path / "ok.h5", *extra)
         assert "Trusted1" in text
-    assert "t = 7.50 mm (fixed" in text
+    assert "t = 7.50 mm (fixed" in text and "not scaled (t_mode fixed)" in text
 
 
 def _cam1_only(demo, folder):
@@ -1019,6 +1020,8 @@ def test_evaluate_says_when_an_input_was_cross_checked_with_another_t(demo, tmp_
     assert res.exit_code == 0, res.output
     notes = [line for line in res.stderr.splitlines() if "cross-checked with t =" in line]
     assert len(notes) == 1 and "t5.h5" in notes[0] and "t = 5.00 mm" in notes[0], res.stderr
+    # no --reference: why there is no 'detectable' table is said, once for both inputs
+    assert sum("needs --reference" in line for line in res.stderr.splitlines()) == 1
 
 
 def test_a_poor_calibration_is_warned_about_once_by_the_pipeline(demo, tmp_path):

@@ -28,13 +28,13 @@ def turbid_run(tmp_path_factory):
         d = out / f"ntu{ntu}"
         run("scan", DEMO_RIG, sim / f"scan_ntu{ntu}", "-o", d / "peaks.h5")
         run("triangulate", DEMO_RIG, d / "peaks.h5", cal, "-o", d / "points.h5")
-        for mode in ("fixed", "depth"):
+        for mode in ("scaled", "depth"):  # "cross-check" and "cross-check t(Z)"
             run("crosscheck", DEMO_RIG, d / "points.h5", cal, "-o", d / f"cc_{mode}.h5",
                 "--t-mode", mode)
             if ntu != "0":
                 ccs.append(d / f"cc_{mode}.h5")
     run("evaluate", DEMO_RIG, *ccs, "-o", out / "eval", "--reference", out / "ntu0" /
-        "cc_fixed.h5")
+        "cc_scaled.h5")
     m = json.loads((out / "eval" / "metrics.json").read_text())
     return out, {e["ntu"]: e["labels"] for e in m["ntu"]}
 

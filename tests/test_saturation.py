@@ -388,6 +388,21 @@ def test_12_bit_data_in_the_high_bits_of_16_clips_at_65520(tmp_path, kind):
     assert np.abs(hi_pk.position[0] - mu[None, :]).max() < 0.05
 
 
+def test_a_constant_stack_says_nothing_about_a_step_in_its_samples(tmp_path):
+    """Open water in the dark: every sample at the black level 4 is a multiple of 4, which
+    is no sign of 6-bit data in the high bits of 8: the clip level stays 255."""
+    design, _, cube = _two_dim_rows(noise=2.0)
+    n, h, w = cube.shape
+    flat = np.full((n, h, w), 4, np.uint8)
+    path = tmp_path / "flat.tif"
+    write_stack(path, iter(flat), count=n, height=h, width=w, dtype=np.uint8)
+    with StackReader(path, max_value=255) as reader:
+        pk, info = scan_camera(reader, design, nframes=n, peaks=2, threshold=10.0,
+                               threshold_sigma=6.0, interpolator="gaussian")
+    assert info["clip_level_dn"] == 255
+    assert not np.isfinite(pk.position).any()
+
+
 def test_a_declared_bit_depth_is_judged_against_the_rig_and_the_data():
     """A declared depth other than the rig sensor's is warned about, unless the data show
     the sensor's bits stored in the high bits of the declared ones."""

@@ -292,7 +292,7 @@ class TriangulateConfig:
 @dataclass(frozen=True)
 class CrosscheckConfig:
     t_mm: float | str  # "auto" (from the calibration, see core.crosscheck) or mm
-    t_mode: str  # "fixed" | "depth"
+    t_mode: str  # "fixed" | "scaled" | "depth"
     t_sigma: float  # with "depth": multiples of the predicted depth uncertainty
     neighbourhood_px: int
 
@@ -457,7 +457,8 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
     t_mm = r.number_or_auto(cc, "t_mm", "processing.crosscheck", "mm", hi=1000)
     cross = CrosscheckConfig(
         t_mm=t_mm,
-        t_mode=r.choice(cc, "t_mode", "processing.crosscheck", ("fixed", "depth"), "fixed"),
+        t_mode=r.choice(cc, "t_mode", "processing.crosscheck", ("fixed", "scaled", "depth"),
+                        "fixed"),
         t_sigma=r.number(cc, "t_sigma", "processing.crosscheck", 6.0, lo=0.5, hi=100),
         neighbourhood_px=r.number(cc, "neighbourhood_px", "processing.crosscheck", 1, lo=0,
                                   hi=3, integer=True),

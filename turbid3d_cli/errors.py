@@ -22,6 +22,9 @@ class ConfigError(Turbid3dError):
         lines = "; ".join(self.problems)
         super().__init__(f"{self.path}: {len(self.problems)} problem(s): {lines}")
 
+    def __reduce__(self):  # picklable (from a worker process) with its own arguments
+        return type(self), (self.path, self.problems)
+
 
 class InputError(Turbid3dError):
     """An input file or folder is missing, unreadable or inconsistent."""

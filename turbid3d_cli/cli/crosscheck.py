@@ -8,9 +8,12 @@ from .options import FiniteRange, reporter, rig_argument
 def crosscheck_options(f):
     """--t-mode, --t-mm, --radius, --fuse (shared with `process`)."""
     for option in reversed([
-        click.option("--t-mode", type=click.Choice(["fixed", "depth"]), default=None,
-                     help="Close/Far threshold: fixed t_mm, or depth: t(Z) per candidate pair "
-                          "from its predicted depth uncertainty (default: the rig's)."),
+        click.option("--t-mode", type=click.Choice(["fixed", "scaled", "depth"]),
+                     default=None,
+                     help="Close/Far threshold: fixed t_mm; scaled: t_mm at the rig's working "
+                          "distance, in proportion to each pair's depth; or depth: t(Z) per "
+                          "candidate pair from its predicted depth uncertainty (default: "
+                          "the rig's)."),
         click.option("--t-mm", type=FiniteRange(0, 1000, min_open=True), default=None,
                      help="Fixed threshold (mm; default: the rig's t_mm, which 'auto' derives "
                           "from the calibration)."),
@@ -52,7 +55,7 @@ def command(ctx, rig, points, calibration, output, t_mode, t_mm, radius, fuse):
 
 
 def echo_summary(s):
-    if s["t_mode"] == "fixed":
+    if s["t_mode"] in ("fixed", "scaled"):
         click.echo(f"t = {s['t_mm']:.2f} mm ({s['t_rule']})")
     else:
         click.echo("t = t(Z) per candidate pair (t_mode depth)")

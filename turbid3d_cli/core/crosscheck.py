@@ -143,7 +143,7 @@ def _choose(points, match, distance, tpair, idx, pt, dd):
 
 @nb.njit(cache=True, parallel=True, fastmath={"contract", "arcp"})
 def _match(p1, sig1, p2, sig2, skip1, skip2, R, tv, K2, dist2, w2, h2, radius, t_fixed,
-           t_sigma, use_sigma, distance, tpair, match, pix, k2_of):
+           t_sigma, use_sigma, z_ref, distance, tpair, match, pix, k2_of):
     h1, w1, k1n, _ = p1.shape
     k2n = p2.shape[2]
     fx, skew, cx, fy, cy = K2[0, 0], K2[0, 1], K2[0, 2], K2[1, 1], K2[1, 2]
@@ -200,6 +200,9 @@ def _match(p1, sig1, p2, sig2, skip1, skip2, R, tv, K2, dist2, w2, h2, radius, t
                                 s1 = sig1[m, n, i]
                                 s2 = sig2[mm, nn, j]
                                 t2 = t_sigma * t_sigma * (s1 * s1 + s2 * s2)
+                            elif z_ref > 0.0:  # t in proportion to the pair's depth
+                                zs = 0.5 * (Z + p2[mm, nn, j, 2]) / z_ref
+                                t2 = t_fixed * t_fixed * zs * zs
                             else:
                                 t2 = t_fixed * t_fixed
                             score = d2 / t2  # (d / t)^2: no square root in the loop
@@ -217,7 +220,7 @@ def _match(p1, sig1, p2, sig2, skip1, skip2, R, tv, K2, dist2, w2, h2, radius, t
 
 def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=None,
                      sigma=None, other_sigma=None, t_sigma=None, radius_px=1,
-                     indirect=None, other_indirect=None):
+                     indirect=None, other_indirect=None, t_ref_mm=None):
     """Close / Far / None for every candidate of one camera against the other camera.
 
     Parameters
@@ -228,6 +231,9 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
     T_other_cam1 : 4x4, camera 1's frame -> the other camera's frame
     t_mm : fixed threshold (mm); or give `sigma`, `other_sigma` (per candidate, mm) and
         `t_sigma` for ``t = t_sigma * sqrt(sigma1^2 + sigma2^2)``
+    t_ref_mm : with `t_mm`, the depth at which t is `t_mm`: a pair's t is then
+        ``t_mm * z / t_ref_mm``, z the mean of the two candidates' z in camera 1's frame
+        (t_mode scaled); None: t is `t_mm` at every depth
     radius_px : search the projected pixel and its neighbours within this radius
     indirect, other_indirect : optional (H, W, K) bool, candidates explained as indirect
         light (`core.indirect`) in this camera and in the other; they take no part
@@ -263,6 +269,9 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
         s1 = np.zeros((1, 1, 1), np.float32)
         s2 = s1
         tf, ts = float(t_mm), 0.0
+    if t_ref_mm is not None and not t_ref_mm > 0:
+        raise ValueError(f"`t_ref_mm` must be positive, got {t_ref_mm}")
+    z_ref = 0.0 if t_ref_mm is None or use_sigma else float(t_ref_mm)
     skip1 = _mask(indirect, p1.shape[:3], "indirect")
     skip2 = _mask(other_indirect, p2.shape[:3], "other_indirect")
     T = np.asarray(T_other_cam1, dtype=np.float64)
@@ -275,7 +284,7 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
     _match(p1, s1, p2, s2, skip1, skip2, np.ascontiguousarray(T[:3, :3]),
            np.ascontiguousarray(T[:3, 3]),
            other.K, np.ascontiguousarray(other.dist), other.width, other.height,
-           int(radius_px), tf, ts, use_sigma, distance, tpair, match, pix, k2_of)
+           int(radius_px), tf, ts, use_sigma, z_ref, distance, tpair, match, pix, k2_of)
     return {"match": match, "distance": distance, "t_mm": tpair, "pixel": pix,
             "other_index": k2_of}
 
@@ -380,13 +389,15 @@ def crosscheck_camera(points, other_points, other: Device, T_other_cam1, **kw):
 
 
 def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
-                other_sigma=None, t_sigma=None, trusted=None, other_indirect=None):
+                other_sigma=None, t_sigma=None, trusted=None, other_indirect=None,
+                t_ref_mm=None):
     """Trusted1 points fused with the other camera's measurement of the same spot.
 
     The partner is the other camera's candidate *at the pixel the chosen point projects
     to* (`pixel` (H, W, K, 2) from `match_candidates`) that is closest to it, if it is
-    Close: within `t_mm` (a scalar), or with `t_sigma` within
-    ``t_sigma * sqrt(s1^2 + s2^2)`` of that pair (t(Z)). Else the point stays camera 1's
+    Close: within `t_mm` (a scalar; with `t_ref_mm`, scaled by the pair's depth as in
+    `match_candidates`), or with `t_sigma` within ``t_sigma * sqrt(s1^2 + s2^2)`` of that
+    pair (t(Z)). Else the point stays camera 1's
     alone. Not the closest in the whole search window: picking the nearest of nine
     pixels would pick the one whose error best matches this one's, and the average would
     gain little (on the paper rig's grey plane at NTU 1.6: 0.32 mm instead of 0.26 mm).
@@ -413,12 +424,14 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     out = np.empty(p1.shape, np.float32)
     _fuse(p1, p2, pix, np.ascontiguousarray(chosen, np.int8),
           float(t_mm) if t_sigma is None else 0.0,
-          0.0 if t_sigma is None else float(t_sigma), s1, s2, weighted, fuse, skip, out)
+          0.0 if t_sigma is None else float(t_sigma),
+          0.0 if t_ref_mm is None or t_sigma is not None else float(t_ref_mm),
+          s1, s2, weighted, fuse, skip, out)
     return out
 
 
 @nb.njit(cache=True, parallel=True)
-def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, s1, s2, weighted, fuse, skip, out):
+def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, z_ref, s1, s2, weighted, fuse, skip, out):
     h, w = chosen.shape
     k2n = p2.shape[2]
     for m in nb.prange(h):
@@ -449,7 +462,12 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, s1, s2, weighted, fuse, skip, o
                 continue
             a = s1[m, n, c] * s1[m, n, c]
             b = s2[m2, n2, bj] * s2[m2, n2, bj]
-            t = t_fixed if t_sigma == 0.0 else t_sigma * math.sqrt(a + b)
+            if t_sigma != 0.0:
+                t = t_sigma * math.sqrt(a + b)
+            elif z_ref > 0.0:
+                t = t_fixed * 0.5 * (z + p2[m2, n2, bj, 2]) / z_ref
+            else:
+                t = t_fixed
             if not best < t:
                 continue
             wgt = 0.5

@@ -10,9 +10,12 @@ reports whether the two directions agree. Writes, next to the HDF5 output:
     <stem>_classes.png   class maps of camera 1 | camera 2
 
 Threshold t: processing.crosscheck.t_mode ``fixed`` uses t_mm, in mm or ``auto``: the t
-the calibration implies for noise-free peaks at the rig's working distance
+the calibration implies for noise-free peaks at the rig's working distance Z_w
 (`core.crosscheck.auto_threshold_mm`: ``t_sigma x sqrt(s1^2 + s2^2)`` with each camera's
-column floor only); ``depth`` uses
+column floor only); ``scaled`` (the bundled rigs') takes that t_mm at Z_w and scales it
+in proportion to each pair's mean depth z, ``t_mm x z / Z_w``: the cameras' disagreement
+on a true point grows with depth (as z for the footprint of the matched pixel, as z^2 for
+a column error), so one t in mm is loose near the rig and tight far from it; ``depth`` uses
 ``t = t_sigma x sqrt(s1^2 + s2^2)`` with each candidate's predicted depth uncertainty
 ``s = Z^2 / (f_p B) x sigma_u``: Z its depth in its camera, f_p the projector's focal
 length (columns), B the camera-projector baseline, and sigma_u its column uncertainty,
@@ -126,7 +129,7 @@ def run(rig_path, points_path, calibration_path, output,
                                             step_px=seq.step_px)
     res = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
-        kw = ({"t_mm": t_mm} if t_mode == "fixed" else
+        kw = ({"t_mm": t_mm, "t_ref_mm": params["t_ref_mm"]} if t_mode != "depth" else
               {"sigma": data[cam]["sigma"], "other_sigma": data[other]["sigma"],
                "t_sigma": t_sigma})
         res[cam] = crosscheck_camera(data[cam]["point"], data[other]["point"], cal[other],
@@ -139,7 +142,8 @@ def run(rig_path, points_path, calibration_path, output,
                 res[cam]["chosen"], t_mm, sigma=data[cam]["sigma"],
                 other_sigma=data[other]["sigma"],
                 t_sigma=t_sigma if t_mode == "depth" else None,
-                trusted=res[cam]["trust"] == TRUSTED1, other_indirect=data[other]["indirect"])
+                trusted=res[cam]["trust"] == TRUSTED1, other_indirect=data[other]["indirect"],
+                t_ref_mm=params["t_ref_mm"])
     agreement = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         r = res[cam]
@@ -155,6 +159,7 @@ def run(rig_path, points_path, calibration_path, output,
     attrs.update(points=str(Path(points_path).resolve()), trust_names=json.dumps(TRUST_NAMES),
                  trust_colours_rgb=json.dumps(TRUST_COLOURS.tolist()), t_mode=t_mode,
                  t_mm=t_mm, t_rule=t_rule, t_sigma=t_sigma, neighbourhood_px=radius,
+                 t_ref_mm=float("nan") if params["t_ref_mm"] is None else params["t_ref_mm"],
                  agreement=json.dumps(agreement), class_counts=json.dumps(counts),
                  cameras=json.dumps(["cam1", "cam2"]))
     files = output_files(output)
@@ -190,13 +195,23 @@ def parameters(rig, cal, calibration_path, options: CrosscheckOptions) -> dict:
     cc = rig.processing.crosscheck
     t_mode = options.t_mode or cc.t_mode
     t_sigma = options.t_sigma or cc.t_sigma
-    if t_mode == "fixed":
+    t_ref = None
+    if t_mode in ("fixed", "scaled"):
         t_mm, t_rule = threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
                                     t_sigma=t_sigma)
+        if t_mode == "scaled":  # (t_mm auto has already refused a rig without Z_w)
+            t_ref = convergence_depth_mm(cal)
+            if t_ref is None:  # a t in mm for cameras that do not converge: as it is
+                t_mode = "fixed"
+                t_rule += ("; not scaled (t_mode fixed): the cameras' optical axes do not "
+                           "meet, so there is no working distance to scale it from")
+            else:
+                t_rule += f"; scaled: t_mm x z / {t_ref:.0f} mm, z the pair's mean depth"
     else:  # t(Z) per pair: no single t
         t_mm, t_rule = None, "unused (t_mode depth: t(Z) per candidate pair)"
     radius = cc.neighbourhood_px if options.radius_px is None else options.radius_px
-    return {"t_mode": t_mode, "t_mm": t_mm, "t_rule": t_rule, "t_sigma": t_sigma,
+    return {"t_mode": t_mode, "t_mm": t_mm, "t_rule": t_rule, "t_ref_mm": t_ref,
+            "t_sigma": t_sigma,
             "neighbourhood_px": radius, "fuse": options.fuse,
             "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
             "calibration": os.path.abspath(calibration_path), "rig": rig.name}

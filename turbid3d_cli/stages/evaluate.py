@@ -66,6 +66,12 @@ ROC_POINTS = 40
 _NUMBER = re.compile(r"(\d+(\.\d*)?|\.\d+)", re.ASCII)
 
 
+#: the method name of a cross-check by its t_mode: the rigs' default (scaled) is plain
+#: "cross-check"; the FPR gain is the first of these present
+METHOD_OF_T_MODE = {"scaled": "cross-check", "fixed": "cross-check fixed t",
+                    "depth": "cross-check t(Z)"}
+
+
 def _load(path):
     with read_artifact(path, "crosscheck") as a:
         at = a.attrs
@@ -313,6 +319,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
     metrics = {"tolerance_mm": tol, "ntu": []}
     rows = []
     roc_figs, fig_rows = [], {}
+    detectable_noted = False
     for label, group in groups.items():
         first = group[0]
         ntu = first["label_ntu"]
@@ -322,6 +329,11 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
             cal = _calibration_of(first)
         label_sets = {}
         edge = None
+        if truth is not None and ref is None and not detectable_noted:
+            detectable_noted = True
+            reporter.info("no 'detectable' table (FNR against what each turbidity still "
+                          "shows): it needs --reference, a clear-water capture of the same "
+                          "scene processed the same way")
         if truth is not None:
             edge = boundary_pixels(truth["sees_surface"], truth["point_cam1"][..., 2],
                                    jump_mm=tol)
@@ -358,7 +370,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
         sor_rep = statistical_outlier_filter(base_pts, base_rep)
         methods = {"baseline": (base_rep, base_pts), "baseline+SOR": (sor_rep, base_pts)}
         for r in group:
-            name = "cross-check" if r["t_mode"] == "fixed" else "cross-check t(Z)"
+            name = METHOD_OF_T_MODE.get(r["t_mode"], "cross-check t(Z)")
             methods[name] = (r["cam1"]["trust"] == TRUSTED1, r["cam1"]["chosen_point"])
             if "fused_point" in r["cam1"]:  # the same points, fused with camera 2's
                 methods[name + " fused"] = (methods[name][0], r["cam1"]["fused_point"])
@@ -482,7 +494,8 @@ def format_table(metrics):
                 cells.append(f" {_pct(r['FPR']):>7} {_pct(r['FNR']):>7} "
                              f"{_pct(r.get('wrong_depth_rate'), 3):>8} ")
             base = res["methods"].get("baseline", {}).get("FPR", math.nan)
-            cc = res["methods"].get("cross-check", res["methods"].get("cross-check t(Z)", {}))
+            cc = next((res["methods"][n] for n in METHOD_OF_T_MODE.values()
+                       if n in res["methods"]), {})
             ccf = cc.get("FPR", math.nan) if cc else math.nan
             gain = fpr_gain(base, ccf)
             gain_s = "inf" if gain == math.inf else ("-" if not math.isfinite(gain) else

@@ -224,9 +224,8 @@ def check_calibration(rig_path, calibration_path, options):
         raise InputError(f"{calibration_path}: needs cam1, cam2 and the projector; it has "
                          f"{', '.join(sorted(cal.devices))}")
     rig = load_rig(rig_path)
-    if (options.t_mode or rig.processing.crosscheck.t_mode) == "fixed":  # t_mm auto: now
-        crosscheck.threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
-                                t_sigma=options.t_sigma)
+    if (options.t_mode or rig.processing.crosscheck.t_mode) != "depth":  # t_mm auto: now
+        crosscheck.parameters(rig, cal, calibration_path, options)
 
 
 def _folder_name(capture):

@@ -134,10 +134,14 @@ def _noise(reader, design, nframes, cyclic, threshold):
     `clip_level`)."""
     if cyclic or nframes > 2 * design.half_window:
         blocks = list(_noise_blocks(reader, design, nframes, cyclic))
-        low_bits = 0
+        low_bits, lo, hi = 0, None, None
         for b in blocks:
-            if b.dtype.kind in "ui":
+            if b.dtype.kind in "ui" and b.size:
                 low_bits |= int(np.bitwise_or.reduce(b, axis=None))
+                lo = min(int(b.min()), lo if lo is not None else int(b.min()))
+                hi = max(int(b.max()), hi if hi is not None else int(b.max()))
+        if lo == hi:  # a constant stack (open water in the dark) says nothing of its step
+            low_bits = 0
         return estimate_noise(blocks, design, exclude_lines=cyclic), low_bits
     if threshold == "auto":
         raise InputError(f"the sweep has {nframes} frames, too few to measure the noise "

@@ -426,13 +426,12 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
                 else:
                     write_stack(folder / f"{cam}.tif", frames(), count=n, height=H, width=W,
                                 dtype=dtype, bit_depth=rig.sensor.bit_depth)
+        if pool is not None:
+            pool.close()
     except BaseException:  # a stop or a failure: the frames still due are not wanted
         if pool is not None:
             pool.kill()
         raise
-    else:
-        if pool is not None:
-            pool.close()
     finally:
         _JOB.clear()
     write_capture(folder, seq, {c: (f"{c}.tif" if stack_format == "tiff" else c)
