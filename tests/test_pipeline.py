@@ -331,7 +331,41 @@ def test_auto_t_needs_converging_cameras_and_says_so(demo, tmp_path):
         text = run("crosscheck", DEMO_RIG, f["dir"] / "points.h5", bad, "-o",
                    tmp_path / "ok.h5", *extra)
         assert "Trusted1" in text
-    assert "t = 7.50 mm (fixed" in text and "not scaled (t_mode fixed)" in text
+    assert "t = 7.50 mm (given in mm" in text and "not scaled (t_mode fixed)" in text
+
+
+def test_scaled_t_grows_with_each_pairs_depth_from_the_working_distance(demo, tmp_path):
+    """The stage's t_mode scaled (the demo rig's): t_mm holds at Z_w, where the cameras'
+    axes meet, and a Close candidate's t is t_mm z / Z_w (z its pair's mean depth, within
+    t of its own); with Z_w outside the depth gate a t in mm stays fixed, and says so."""
+    import h5py
+
+    from turbid3d_cli.core.crosscheck import CLOSE, convergence_depth_mm
+    from turbid3d_cli.io.calibration import read_calibration
+
+    d = demo["files"]["1.4"]["dir"]
+    with h5py.File(d / "crosscheck.h5") as f:
+        t, z_w = f.attrs["t_mm"], f.attrs["t_ref_mm"]
+        assert f.attrs["t_mode"] == "scaled"
+        tz = f["cam1/t_mm"][:]
+        close = f["cam1/match"][:] == CLOSE
+        z = f["cam1/point"][..., 2]
+    assert z_w == pytest.approx(convergence_depth_mm(read_calibration(demo["cal"])))
+    assert close.sum() > 10_000
+    ratio = tz[close] / (t * z[close] / z_w)
+    assert np.abs(ratio - 1).max() < 0.01  # |z_pair - z| < t / 2 = 0.6 % of the depth
+    assert np.ptp(tz[close]) > 0.3 * t  # the rods at 0.7 m and the backdrop at 1.1 m
+    rig = tmp_path / "rig.yaml"  # the axes meet at 0.9 m, beyond this gate
+    rig.write_text(Path(DEMO_RIG).read_text().replace("depth_max_mm: 2000.0",
+                                                      "depth_max_mm: 850.0"))
+    text = run("crosscheck", rig, d / "points.h5", demo["cal"], "-o", tmp_path / "cc.h5",
+               "--t-mm", "7.5")
+    assert "t = 7.50 mm" in text and "not scaled (t_mode fixed)" in text
+    assert "outside the depth gate" in text
+    with h5py.File(tmp_path / "cc.h5") as f:
+        assert f.attrs["t_mode"] == "fixed" and np.isnan(f.attrs["t_ref_mm"])
+        tz = f["cam1/t_mm"][:]
+    assert np.all(tz[np.isfinite(tz)] == np.float32(7.5))
 
 
 def _cam1_only(demo, folder):

@@ -133,6 +133,34 @@ def test_a_stop_signal_while_forking_is_raised_after_and_leaves_no_worker(monkey
     assert all(_gone(p) for p in started)
 
 
+def test_an_ignored_signal_while_forking_stays_ignored(monkeypatch):
+    """Under nohup SIGHUP is ignored: one that comes while the workers are forked leaves
+    a working pool (it was noted, and the pool killed for it)."""
+    real_start = workers_mod._start
+
+    def start(*args):
+        os.kill(os.getpid(), signal.SIGHUP)
+        return real_start(*args)
+
+    old = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    monkeypatch.setattr(workers_mod, "_start", start)
+    try:
+        with ForkWorkers(_square_slowly, 2) as w:
+            assert list(w.imap(range(6))) == [x * x for x in range(6)]
+        assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, old)
+
+
+def test_two_maps_at_once_are_refused():
+    with ForkWorkers(_square_slowly, 2) as w:
+        a = w.imap(range(5))
+        with pytest.raises(RuntimeError, match="answers due"):
+            w.imap(range(100, 105))  # before a's first answer: they would swap answers
+        assert list(a) == [x * x for x in range(5)]
+        assert list(w.imap(range(3))) == [0, 1, 4]  # once a is done
+
+
 _SCRIPT = """
 import os, sys, time
 sys.path.insert(0, {root!r})

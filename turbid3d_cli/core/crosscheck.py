@@ -17,9 +17,11 @@ they get the match class **Indirect**, count as absent in the trust table and ar
 the partner of the other camera's candidates. A pixel whose only candidates are indirect
 is Trusted0: it reports nothing, exactly as if the glow had stayed below the threshold.
 
-`t` is fixed (the paper) or per candidate pair, ``t = t_sigma * sqrt(s1^2 + s2^2)`` from
-each candidate's predicted depth uncertainty (`core.triangulation.depth_sigma_mm`); the
-closest Z2 is then the one with the smallest ``|Z2 - Z1| / t``.
+`t` is fixed (the paper); or scaled, ``t_mm * z / t_ref_mm`` with z the pair's mean depth
+(t_ref_mm the working distance, `working_distance_mm`); or per candidate pair,
+``t = t_sigma * sqrt(s1^2 + s2^2)`` from each candidate's predicted depth uncertainty
+(`core.triangulation.depth_sigma_mm`). The closest Z2 is the one with the smallest
+``|Z2 - Z1| / t``.
 
 Trust classes (DESIGN §1 table, generalised to K <= 4 candidates)
 -----------------------------------------------------------------
@@ -319,6 +321,20 @@ def convergence_depth_mm(cal) -> float | None:
     return z
 
 
+def working_distance_mm(cal, depth_range_mm) -> float:
+    """Z_w: where the cameras' optical axes meet (`convergence_depth_mm`), which must lie
+    in `depth_range_mm`, the depths the rig measures. ValueError (saying why) if not."""
+    z = convergence_depth_mm(cal)
+    if z is None:
+        raise ValueError("the cameras' optical axes do not meet in front of the rig, so "
+                         "there is no working distance")
+    lo, hi = depth_range_mm
+    if not lo <= z <= hi:
+        raise ValueError(f"the cameras' optical axes meet at {z:.0f} mm, outside the depth "
+                         f"gate [{lo:g}, {hi:g}] mm, so that is no working distance")
+    return z
+
+
 def auto_threshold_mm(cal, *, t_sigma, column_sigma_px, depth_range_mm):
     """The fixed Close/Far threshold t (mm) this rig's calibration implies.
 
@@ -335,14 +351,7 @@ def auto_threshold_mm(cal, *, t_sigma, column_sigma_px, depth_range_mm):
     proj = cal.projector
     if proj is None:
         raise ValueError("the calibration has no projector")
-    z = convergence_depth_mm(cal)
-    if z is None:
-        raise ValueError("the cameras' optical axes do not meet in front of the rig, so "
-                         "there is no working distance to derive t from")
-    lo, hi = depth_range_mm
-    if not lo <= z <= hi:
-        raise ValueError(f"the cameras' optical axes meet at {z:.0f} mm, outside the depth "
-                         f"gate [{lo:g}, {hi:g}] mm, so that is no working distance")
+    z = working_distance_mm(cal, depth_range_mm)
     f_p = float(proj.K[0, 0])
     var = 0.0
     for cam in ("cam1", "cam2"):

@@ -36,7 +36,8 @@ import numpy as np
 from ..config import load_rig
 from ..core.crosscheck import (MATCH_NAMES, TRUST_COLOURS, TRUST_NAMES, TRUSTED1,
                                auto_threshold_mm, class_colours, convergence_depth_mm,
-                               crosscheck_camera, direction_agreement, fuse_points)
+                               crosscheck_camera, direction_agreement, fuse_points,
+                               working_distance_mm)
 from ..core.figures import class_map_image
 from ..core.triangulation import depth_sigma_mm
 from ..errors import InputError
@@ -200,13 +201,14 @@ def parameters(rig, cal, calibration_path, options: CrosscheckOptions) -> dict:
         t_mm, t_rule = threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
                                     t_sigma=t_sigma)
         if t_mode == "scaled":  # (t_mm auto has already refused a rig without Z_w)
-            t_ref = convergence_depth_mm(cal)
-            if t_ref is None:  # a t in mm for cameras that do not converge: as it is
+            tri = rig.processing.triangulate
+            try:
+                t_ref = working_distance_mm(cal, (tri.depth_min_mm, tri.depth_max_mm))
+            except ValueError as exc:  # a t in mm with no working distance: as it is
                 t_mode = "fixed"
-                t_rule += ("; not scaled (t_mode fixed): the cameras' optical axes do not "
-                           "meet, so there is no working distance to scale it from")
+                t_rule += f"; not scaled (t_mode fixed): {exc} to scale it from"
             else:
-                t_rule += f"; scaled: t_mm x z / {t_ref:.0f} mm, z the pair's mean depth"
+                t_rule += f"; scaled: x z / {t_ref:.0f} mm, z the pair's mean depth"
     else:  # t(Z) per pair: no single t
         t_mm, t_rule = None, "unused (t_mode depth: t(Z) per candidate pair)"
     radius = cc.neighbourhood_px if options.radius_px is None else options.radius_px
@@ -228,13 +230,14 @@ def output_files(output) -> dict:
 
 
 def threshold_mm(rig, cal, calibration_path, *, t_mm=None, t_sigma=None):
-    """(t in mm, how it was chosen) for t_mode fixed: `t_mm`, else the rig's t_mm; a
+    """(t in mm, how it was chosen) for t_mode fixed and scaled (where it is the t at the
+    working distance): `t_mm`, else the rig's t_mm; a
     number as it is, ``auto`` derived from the calibration
     (`core.crosscheck.auto_threshold_mm`). InputError, in one line, if auto cannot be."""
     cc = rig.processing.crosscheck
     t_mm = cc.t_mm if t_mm is None else t_mm
     if t_mm != "auto":
-        return float(t_mm), "fixed (rig config or --t-mm)"
+        return float(t_mm), "given in mm (rig config or --t-mm)"
     t_sigma = cc.t_sigma if t_sigma is None else t_sigma
     try:
         t = auto_threshold(rig, cal, t_sigma=t_sigma)

@@ -671,7 +671,9 @@ def _label_figures(title, run, truth, base_rep, base_pts, methods):
     imgs = {}
     imgs["classes"] = figures.class_map_image(run["cam1"]["trust"], run["cam2"]["trust"])
     z_base = np.where(base_rep, base_pts[..., 2], np.nan)
-    cc_rep, cc_pts = next(v for k, v in methods.items() if k.startswith("cross-check"))
+    name = next((n for n in METHOD_OF_T_MODE.values() if n in methods),
+                next(k for k in methods if k.startswith("cross-check")))
+    cc_rep, cc_pts = methods[name]
     z_cc = np.where(cc_rep, cc_pts[..., 2], np.nan)
     ref = truth["point_cam1"][..., 2] if truth is not None else z_cc
     fin = np.isfinite(ref)

@@ -22,6 +22,9 @@ is shared that a killed worker could leave locked:
   hook (which would SIGTERM them, in vain, and wait) never waits for them;
 - a worker holds only its own end of its own pipe, so it sees the parent's death as the
   end of its pipe and exits;
+- `fn` must not run numba's parallel kernels once the parent has (its GNU OpenMP layer
+  SIGTERMs a forked child that does, which the workers ignore); `simulate`'s renderer
+  runs none;
 - an exception in a worker is raised in the parent, with the worker's traceback as its
   cause (`WorkerError` if it does not survive pickling); a worker that dies (the kernel's
   OOM killer) ends the map with `WorkerError`, where a Pool would wait for it for ever.
@@ -33,6 +36,7 @@ import collections
 import os
 import pickle
 import signal
+import sys
 import threading
 import traceback
 import weakref
@@ -89,8 +93,9 @@ def _passable(exc):
     return exc
 
 
-def _start(fn, ours, theirs, others):
-    """Fork one worker; in the child, serve and exit, whatever happens."""
+def _start(fn, ours, theirs, others, mask):
+    """Fork one worker; in the child, serve and exit, whatever happens. The stop signals
+    are blocked in the forking thread: the child ignores them before it takes any."""
     pid = os.fork()
     if pid:
         return pid
@@ -98,11 +103,17 @@ def _start(fn, ours, theirs, others):
     try:
         for sig in STOP_SIGNALS:
             signal.signal(sig, signal.SIG_IGN)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # one held meanwhile: dropped
         for c in (ours, *others):  # only its own end of its own pipe stays open
             c.close()
         _serve(fn, theirs)
         code = 0
     finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # noqa: BLE001 - exiting anyway
+                pass
         os._exit(code)
 
 
@@ -144,30 +155,56 @@ class ForkWorkers:
         self._conns: list = []
         self._out = collections.deque()  # the worker of each task sent, not yet answered
         self._ended = False
+        self._busy = False  # a map is under way (from imap() on, not its first answer)
         # also when the pool is dropped unended, or at the interpreter's exit
         self._finalizer = weakref.finalize(self, _kill, self._pids, self._conns)
         noted = []
         swapped = {}
         if threading.current_thread() is threading.main_thread():
-            for sig in STOP_SIGNALS:
-                swapped[sig] = signal.signal(sig, lambda signum, frame: noted.append(signum))
+            for sig in STOP_SIGNALS:  # ignored ones (nohup's SIGHUP) and C handlers: kept
+                if signal.getsignal(sig) not in (signal.SIG_IGN, None):
+                    swapped[sig] = signal.signal(
+                        sig, lambda signum, frame: noted.append(signum))
+        for stream in (sys.stdout, sys.stderr):  # or a child may write it out again
+            stream.flush()
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, [])  # the current one, unchanged
         try:
+            signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
             for _ in range(jobs):
                 ours, theirs = Pipe(duplex=True)
                 self._conns.append(ours)
                 try:
-                    self._pids.append(_start(fn, ours, theirs, self._conns[:-1]))
+                    self._pids.append(_start(fn, ours, theirs, self._conns[:-1], mask))
                 finally:
                     theirs.close()
         except BaseException:
             self.kill()
             raise
         finally:
-            for sig, handler in swapped.items():
-                signal.signal(sig, handler)
+            self._restore(swapped, mask)
         if noted:  # a stop while forking: as if it came now
             self.kill()
             signal.raise_signal(noted[0])
+
+    def _restore(self, handlers, mask):
+        """The stop handlers back, then the signal mask (a stop held by it is raised by
+        its own handler then); a stop raised on the way is raised once all are back,
+        after the workers are killed."""
+        stop = None
+        for sig, handler in handlers.items():
+            while True:
+                try:
+                    signal.signal(sig, handler)
+                    break
+                except BaseException as exc:  # noqa: BLE001 - raised below
+                    stop = stop or exc
+        try:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        except BaseException as exc:  # noqa: BLE001 - raised below
+            stop = stop or exc
+        if stop is not None:
+            self.kill()
+            raise stop
 
     @property
     def pids(self) -> list[int]:
@@ -175,12 +212,19 @@ class ForkWorkers:
 
     def imap(self, tasks: Iterable) -> Iterator:
         """fn(task) for each task, in order, `depth` tasks ahead per worker."""
-        if self._ended or self._out:
+        if self._ended or self._busy or self._out:
             raise RuntimeError("this pool has ended, or a map left unfinished still has "
                                "answers due: start another")
+        self._busy = True
         return self._imap(iter(tasks))
 
     def _imap(self, tasks):
+        try:
+            yield from self._answers(tasks)
+        finally:
+            self._busy = False
+
+    def _answers(self, tasks):
         n = len(self._conns)
         out = self._out
 
