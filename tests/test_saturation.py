@@ -389,18 +389,22 @@ def test_12_bit_data_in_the_high_bits_of_16_clips_at_65520(tmp_path, kind):
 
 
 def test_a_constant_stack_says_nothing_about_a_step_in_its_samples(tmp_path):
-    """Open water in the dark: every sample at the black level 4 is a multiple of 4, which
-    is no sign of 6-bit data in the high bits of 8: the clip level stays 255."""
+    """Open water in the dark: every sample at the black level 4 (or at 4 and 8) is a
+    multiple of 4, which is no sign of 6-bit data in the high bits of 8: the clip level
+    stays 255. Samples over 8 levels of 4 are (6-bit data shifted up by 2)."""
     design, _, cube = _two_dim_rows(noise=2.0)
     n, h, w = cube.shape
-    flat = np.full((n, h, w), 4, np.uint8)
-    path = tmp_path / "flat.tif"
-    write_stack(path, iter(flat), count=n, height=h, width=w, dtype=np.uint8)
-    with StackReader(path, max_value=255) as reader:
-        pk, info = scan_camera(reader, design, nframes=n, peaks=2, threshold=10.0,
-                               threshold_sigma=6.0, interpolator="gaussian")
-    assert info["clip_level_dn"] == 255
-    assert not np.isfinite(pk.position).any()
+    rng = np.random.default_rng(3)
+    for name, data, level in (
+            ("flat", np.full((n, h, w), 4, np.uint8), 255),
+            ("two", rng.choice(np.array([4, 8], np.uint8), (n, h, w)), 255),
+            ("shifted", (rng.integers(1, 12, (n, h, w)) * 4).astype(np.uint8), 252)):
+        path = tmp_path / f"{name}.tif"
+        write_stack(path, iter(data), count=n, height=h, width=w, dtype=np.uint8)
+        with StackReader(path, max_value=255) as reader:
+            _, info = scan_camera(reader, design, nframes=n, peaks=2, threshold=200.0,
+                                  threshold_sigma=6.0, interpolator="gaussian")
+        assert info["clip_level_dn"] == level, name
 
 
 def test_a_declared_bit_depth_is_judged_against_the_rig_and_the_data():

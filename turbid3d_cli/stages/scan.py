@@ -113,6 +113,11 @@ def _noise_blocks(reader, design, nframes, cyclic=False):
             yield np.asarray(block[:, lo:lo + NOISE_ROWS])
 
 
+#: a common step s of the samples is believed only if they span this many steps: values 4
+#: and 8 alone (a dark 8-bit stack) are no sign of 6-bit data in the high bits
+STEP_EVIDENCE_LEVELS = 8
+
+
 def clip_level(max_value, low_bits):
     """The value at which a stack's samples clip: its bit depth's largest (`max_value`),
     or where every sampled value is a multiple of 2^s (`low_bits`, the OR of the samples,
@@ -140,8 +145,8 @@ def _noise(reader, design, nframes, cyclic, threshold):
                 low_bits |= int(np.bitwise_or.reduce(b, axis=None))
                 lo = min(int(b.min()), lo if lo is not None else int(b.min()))
                 hi = max(int(b.max()), hi if hi is not None else int(b.max()))
-        if lo == hi:  # a constant stack (open water in the dark) says nothing of its step
-            low_bits = 0
+        if low_bits and hi - lo < STEP_EVIDENCE_LEVELS * (low_bits & -low_bits):
+            low_bits = 0  # too few levels to tell a step (a dark, near-constant stack)
         return estimate_noise(blocks, design, exclude_lines=cyclic), low_bits
     if threshold == "auto":
         raise InputError(f"the sweep has {nframes} frames, too few to measure the noise "
