@@ -158,17 +158,18 @@ class ForkWorkers:
         self._busy = False  # a map is under way (from imap() on, not its first answer)
         # also when the pool is dropped unended, or at the interpreter's exit
         self._finalizer = weakref.finalize(self, _kill, self._pids, self._conns)
-        noted = []
-        swapped = {}
-        if threading.current_thread() is threading.main_thread():
-            for sig in STOP_SIGNALS:  # ignored ones (nohup's SIGHUP) and C handlers: kept
-                if signal.getsignal(sig) not in (signal.SIG_IGN, None):
-                    swapped[sig] = signal.signal(
-                        sig, lambda signum, frame: noted.append(signum))
         for stream in (sys.stdout, sys.stderr):  # or a child may write it out again
             stream.flush()
+        noted = []
+        swapped = {}
         mask = signal.pthread_sigmask(signal.SIG_BLOCK, [])  # the current one, unchanged
         try:
+            if threading.current_thread() is threading.main_thread():
+                for sig in STOP_SIGNALS:  # ignored ones (nohup's SIGHUP), C handlers: kept
+                    handler = signal.getsignal(sig)
+                    if handler not in (signal.SIG_IGN, None):
+                        swapped[sig] = handler  # first: restored even if cut off here
+                        signal.signal(sig, lambda signum, frame: noted.append(signum))
             signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
             for _ in range(jobs):
                 ours, theirs = Pipe(duplex=True)
