@@ -86,5 +86,6 @@ processing:
     t_mode: scaled                  # scaled: t_mm at the working distance, in proportion to
                                     # each pair's depth | fixed: t_mm at every depth (the paper)
                                     # | depth: t(Z) from each candidate's predicted uncertainty
+                                    # (a rig file without t_mode gets fixed)
     t_sigma: 6.0                    # multiples of the predicted uncertainty (depth; and auto t_mm)
     neighbourhood_px: 1             # search camera 2's pixel and its neighbours within this radius

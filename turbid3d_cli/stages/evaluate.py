@@ -67,9 +67,14 @@ _NUMBER = re.compile(r"(\d+(\.\d*)?|\.\d+)", re.ASCII)
 
 
 #: the method name of a cross-check by its t_mode: the rigs' default (scaled) is plain
-#: "cross-check"; the FPR gain is the first of these present
+#: "cross-check"; the FPR gain and the figures take the first of these present
 METHOD_OF_T_MODE = {"scaled": "cross-check", "fixed": "cross-check fixed t",
                     "depth": "cross-check t(Z)"}
+
+
+def _main_cross_check(methods):
+    """The name of the cross-check the FPR gain and the figures use, or None."""
+    return next((n for n in METHOD_OF_T_MODE.values() if n in methods), None)
 
 
 def _load(path):
@@ -494,9 +499,8 @@ def format_table(metrics):
                 cells.append(f" {_pct(r['FPR']):>7} {_pct(r['FNR']):>7} "
                              f"{_pct(r.get('wrong_depth_rate'), 3):>8} ")
             base = res["methods"].get("baseline", {}).get("FPR", math.nan)
-            cc = next((res["methods"][n] for n in METHOD_OF_T_MODE.values()
-                       if n in res["methods"]), {})
-            ccf = cc.get("FPR", math.nan) if cc else math.nan
+            cc = res["methods"].get(_main_cross_check(res["methods"]), {})
+            ccf = cc.get("FPR", math.nan)
             gain = fpr_gain(base, ccf)
             gain_s = "inf" if gain == math.inf else ("-" if not math.isfinite(gain) else
                                                       f"{gain:.0f}x")
@@ -671,9 +675,7 @@ def _label_figures(title, run, truth, base_rep, base_pts, methods):
     imgs = {}
     imgs["classes"] = figures.class_map_image(run["cam1"]["trust"], run["cam2"]["trust"])
     z_base = np.where(base_rep, base_pts[..., 2], np.nan)
-    name = next((n for n in METHOD_OF_T_MODE.values() if n in methods),
-                next(k for k in methods if k.startswith("cross-check")))
-    cc_rep, cc_pts = methods[name]
+    cc_rep, cc_pts = methods[_main_cross_check(methods)]
     z_cc = np.where(cc_rep, cc_pts[..., 2], np.nan)
     ref = truth["point_cam1"][..., 2] if truth is not None else z_cc
     fin = np.isfinite(ref)

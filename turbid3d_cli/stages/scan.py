@@ -143,8 +143,9 @@ def _noise(reader, design, nframes, cyclic, threshold):
         for b in blocks:
             if b.dtype.kind in "ui" and b.size:
                 low_bits |= int(np.bitwise_or.reduce(b, axis=None))
-                lo = min(int(b.min()), lo if lo is not None else int(b.min()))
-                hi = max(int(b.max()), hi if hi is not None else int(b.max()))
+                b_lo, b_hi = int(b.min()), int(b.max())
+                lo = b_lo if lo is None else min(lo, b_lo)
+                hi = b_hi if hi is None else max(hi, b_hi)
         if low_bits and hi - lo < STEP_EVIDENCE_LEVELS * (low_bits & -low_bits):
             low_bits = 0  # too few levels to tell a step (a dark, near-constant stack)
         return estimate_noise(blocks, design, exclude_lines=cyclic), low_bits

@@ -324,8 +324,8 @@ def _write_board_truth(r: _Rig, board, T_rig_board, folder):
         Xd = transform(invert_transform(r.T_rig[name]) @ T_rig_board, obj)
         u, v, _ = project(dev, Xd)
         data["corners_px"][name] = np.stack([u, v], axis=-1).round(6).tolist()
-        # a corner pose is seen whole by one camera only: the others' corners_px run past
-        # their image edges, where no detector can find them
+        # a corner pose need be seen whole by one camera only: another's corners_px can
+        # run past its image edges, where no detector can find them
         data["corners_in_image"][name] = [bool(b) for b in
                                           (in_image(dev, u, v) & (Xd[:, 2] > 0))]
     write_yaml(folder / "board_truth.yaml", data,
