@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from turbid3d_cli.core.highpass import HighPassDesign
-from turbid3d_cli.core.peaks import PeakScanner, block_plan, refine_subframe, scan_cube
+from turbid3d_cli.core.peaks import (PeakScanner, block_plan, position_sigma_frames,
+                                     refine_subframe, scan_cube)
 
 D = HighPassDesign(guard=2, half_window=10, cols_guard=3, cols_half=11)
 
@@ -107,6 +108,45 @@ def test_interpolators_on_exact_shapes():
     assert np.isnan(pos[0])
     with pytest.raises(ValueError, match="interpolator"):
         refine_subframe(f, a, b, c, interpolator="spline")
+
+
+@pytest.mark.parametrize("interpolator", ["gaussian", "parabolic", "centroid"])
+@pytest.mark.parametrize("width, amp, noise, gain", [(0.6, 100.0, 2.0, 0.4),
+                                                     (0.6, 400.0, 1.0, 0.39),
+                                                     (0.9, 30.0, 1.2, 0.39)])
+def test_position_sigma_predicts_the_interpolators_scatter(interpolator, width, amp, noise,
+                                                           gain):
+    """Monte Carlo: Gaussian pulses at random sub-frame phases, each sample with read
+    noise and the shot noise of its own light (var = noise^2 + gain y). The errors of
+    `refine_subframe` (less its deterministic bias, a smooth function of the phase),
+    divided by the predicted sigma of each peak, have a standard deviation of 1 within
+    12 %. Without the shot noise the prediction would be 2-7x low at these gains."""
+    rng = np.random.default_rng(3)
+    n = 60000
+    mu = rng.uniform(-0.5, 0.5, n)
+    y = amp * np.exp(-0.5 * ((np.arange(-1, 2)[None, :] - mu[:, None]) / width) ** 2)
+    y = y + rng.normal(size=y.shape) * np.sqrt(noise ** 2 + gain * y)
+    top = (y[:, 1] >= y[:, 0]) & (y[:, 1] >= y[:, 2])
+    pos, a, w = refine_subframe(np.zeros(n, int), y[:, 0], y[:, 1], y[:, 2],
+                                interpolator=interpolator)
+    err = (pos - mu)[top]
+    err = err - np.polyval(np.polyfit(mu[top], err, 9), mu[top])
+    sig = position_sigma_frames(pos, a, w, noise_dn=noise, gain_dn_per_e=gain,
+                                interpolator=interpolator)[top]
+    assert np.std(err / sig) == pytest.approx(1.0, abs=0.12)
+    dark = position_sigma_frames(pos, a, w, noise_dn=noise, gain_dn_per_e=0.0,
+                                 interpolator=interpolator)[top]
+    assert np.median(dark) < 0.6 * np.median(sig)  # the shot noise matters here
+
+
+def test_position_sigma_keeps_the_shape_and_nan():
+    pos = np.array([[10.2, np.nan], [3.0, 7.5]])
+    s = position_sigma_frames(pos, np.full((2, 2), 50.0), np.full((2, 2), 0.7),
+                              noise_dn=1.0, gain_dn_per_e=0.4)
+    assert s.shape == (2, 2) and s.dtype == np.float32
+    assert np.isnan(s[0, 1]) and np.isfinite(s[[0, 1, 1], [0, 0, 1]]).all()
+    with pytest.raises(ValueError, match="interpolator"):
+        position_sigma_frames(pos, 1.0, 1.0, noise_dn=1, gain_dn_per_e=0, interpolator="x")
 
 
 def test_gaussian_interpolator_is_the_most_accurate_on_a_blurred_line():

@@ -68,6 +68,36 @@ def test_scan_finds_the_true_column_in_clear_water(demo):
             assert np.isfinite(p[f"{cam}/position"][..., 0][void]).mean() < 0.001
 
 
+def test_predicted_position_sigma_matches_the_scatter_of_the_true_columns(demo):
+    """In clear water the scan's column errors against the simulator's true projector
+    column, over each peak's predicted sigma (`position_sigma_frames`: the capture's
+    noise and the peak's shot noise, with the rig's sensor gain), have a robust standard
+    deviation near 1; the capture's noise alone predicts them several times too small."""
+    from turbid3d_cli.config import load_rig
+    from turbid3d_cli.core.peaks import position_sigma_frames
+
+    f = demo["files"]["0"]
+    gain = load_rig(DEMO_RIG).sensor.gain_dn_per_e
+    with read_artifact(f["dir"] / "peaks.h5", "peaks") as p, \
+            read_artifact(f["truth"], "ground_truth") as t:
+        step = json.loads(p.attrs["sequence"])["step_px"] \
+            if isinstance(p.attrs["sequence"], str) else p.attrs["sequence"]["step_px"]
+        for cam in ("cam1", "cam2"):
+            noise = p.file[cam].attrs["noise_dn"]
+            err = p[f"{cam}/column"][..., 0] - t[f"{cam}/projector_u"]
+            ok = ((t[f"{cam}/sees_surface"] == 1) & (t[f"{cam}/lit"] == 1)
+                  & (p[f"{cam}/saturated"][..., 0] == 0) & (np.abs(err) < 1))
+            args = (p[f"{cam}/position"][..., 0][ok], p[f"{cam}/amplitude"][..., 0][ok],
+                    p[f"{cam}/width"][..., 0][ok])
+            z = err[ok] / (step * position_sigma_frames(*args, noise_dn=noise,
+                                                        gain_dn_per_e=gain))
+            z_dark = err[ok] / (step * position_sigma_frames(*args, noise_dn=noise,
+                                                             gain_dn_per_e=0.0))
+            robust = 1.4826 * np.median(np.abs(z - np.median(z)))
+            assert 0.8 < robust < 1.4, (cam, robust)
+            assert 1.4826 * np.median(np.abs(z_dark - np.median(z_dark))) > 2.5
+
+
 def test_triangulated_points_lie_on_the_true_surface(demo):
     f = demo["files"]["0"]
     with read_artifact(f["dir"] / "points.h5", "points") as p, \

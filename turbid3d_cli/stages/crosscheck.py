@@ -39,6 +39,7 @@ from ..core.crosscheck import (MATCH_NAMES, TRUST_COLOURS, TRUST_NAMES, TRUSTED1
                                crosscheck_camera, direction_agreement, fuse_points,
                                working_distance_mm)
 from ..core.figures import class_map_image
+from ..core.peaks import position_sigma_frames
 from ..core.triangulation import depth_sigma_mm
 from ..errors import InputError
 from ..io.calibration import read_calibration
@@ -65,17 +66,21 @@ class CrosscheckOptions:
     fuse: bool = False
 
 
-def candidate_sigma_mm(points, amplitude, width, *, cal, camera, noise_dn, step_px):
-    """Predicted depth uncertainty (mm) of every candidate of one camera (H, W, K)."""
+def candidate_sigma_mm(points, position, amplitude, width, *, cal, camera, noise_dn,
+                       gain_dn_per_e, interpolator, step_px):
+    """Predicted depth uncertainty (mm) of every candidate of one camera (H, W, K): the
+    position noise of its peak (`core.peaks.position_sigma_frames`: the capture's noise
+    and the peak's own shot noise) in projector columns, with COLUMN_SIGMA_FLOOR_PX in
+    quadrature, through the depth step of one column."""
     dev = cal[camera]
     proj = cal.projector
     T = dev.T_dev_cam1
     z = np.asarray(points, np.float32) @ T[2, :3].astype(np.float32) + np.float32(T[2, 3])
     baseline = float(np.linalg.norm(dev.centre_cam1 - proj.centre_cam1))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        frames = width * noise_dn / amplitude
-    sigma_u = step_px * np.sqrt(np.nan_to_num(frames, nan=0.0) ** 2
-                                + (COLUMN_SIGMA_FLOOR_PX / step_px) ** 2)
+    frames = position_sigma_frames(position, amplitude, width, noise_dn=noise_dn,
+                                   gain_dn_per_e=gain_dn_per_e, interpolator=interpolator)
+    sigma_u = np.sqrt((step_px * np.nan_to_num(frames, nan=0.0)) ** 2
+                      + COLUMN_SIGMA_FLOOR_PX ** 2)
     return depth_sigma_mm(z, focal_px=proj.K[0, 0], baseline_mm=baseline,
                           column_sigma_px=sigma_u).astype(np.float32)
 
@@ -101,11 +106,14 @@ def run(rig_path, points_path, calibration_path, output,
             raise InputError(f"{points_path}: the cross-check needs cam1 and cam2, it holds "
                              f"{', '.join(cams)}")
         seq = Sequence.from_dict(pattrs["sequence"])
+        # points made before the interpolator was recorded: the rig's
+        interpolator = pattrs.get("interpolator", rig.processing.scan.interpolator)
         data = {}
         for cam in ("cam1", "cam2"):
             if cam not in cal.devices:
                 raise InputError(f"{calibration_path}: has no camera {cam!r}")
-            data[cam] = {k: pts[f"{cam}/{k}"] for k in ("point", "amplitude", "width")}
+            data[cam] = {k: pts[f"{cam}/{k}"] for k in ("point", "position", "amplitude",
+                                                         "width")}
             check_image_size(points_path, cam, "points", data[cam]["point"].shape, cal,
                              calibration_path)
             # older artifacts have no indirect-light test: nothing is explained
@@ -125,9 +133,10 @@ def run(rig_path, points_path, calibration_path, output,
                 raise InputError(f"{points_path}: {cam} has no measured noise (scanned with "
                                  f"a fixed threshold on a sweep too short to measure it), "
                                  f"which t(Z) and --fuse need; use t_mode fixed, no --fuse")
-            d["sigma"] = candidate_sigma_mm(d["point"], d["amplitude"], d["width"], cal=cal,
-                                            camera=cam, noise_dn=d["noise_dn"],
-                                            step_px=seq.step_px)
+            d["sigma"] = candidate_sigma_mm(
+                d["point"], d["position"], d["amplitude"], d["width"], cal=cal, camera=cam,
+                noise_dn=d["noise_dn"], gain_dn_per_e=rig.sensor.gain_dn_per_e,
+                interpolator=interpolator, step_px=seq.step_px)
     res = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         kw = ({"t_mm": t_mm, "t_ref_mm": params["t_ref_mm"]} if t_mode != "depth" else

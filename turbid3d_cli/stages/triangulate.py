@@ -126,8 +126,8 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                   "rig": rig.name}
         prov = provenance("triangulate", params, [rig_path, peaks_path, calibration_path])
         cameras = pattrs["cameras"]
-        attrs = {k: pattrs[k] for k in ("capture", "ntu", "sequence", "peaks_per_pixel")
-                 if k in pattrs}
+        attrs = {k: pattrs[k] for k in ("capture", "ntu", "sequence", "peaks_per_pixel",
+                                        "interpolator") if k in pattrs}
         attrs.update(cameras=json.dumps(cameras), peaks=str(Path(peaks_path).resolve()),
                      calibration=str(Path(calibration_path).resolve()))
         attrs[CALIBRATION_ATTR] = cal_sum
