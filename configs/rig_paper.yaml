@@ -38,7 +38,8 @@ projector:
 
 sensor:                             # EMVA 1288 figures of a Sony IMX273 (research/optics.md §5.1)
   bit_depth: 12                     # 8, 10, 12, 14 or 16; stacks are stored as uint16 (uint8 for 8)
-  full_well_e: 10500                # saturation capacity (e-)
+  full_well_e: 10500                # saturation capacity (e-); with bit_depth the gain that
+                                    # the predicted depth uncertainty (shot noise) uses
   read_noise_e: 2.2                 # temporal dark noise (e- rms)
   prnu: 0.007                       # photo-response non-uniformity (fraction)
   dsnu_e: 1.0                       # dark-signal non-uniformity (e- rms)

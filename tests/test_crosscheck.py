@@ -304,6 +304,20 @@ def test_choose_and_fuse():
     fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 0.0,
                         sigma=np.ones((1, 1, 2)), other_sigma=np.ones((1, 1, 2)), t_sigma=0.5)
     assert fused[0, 0, 2] == pytest.approx(20.0)
+    # the fused point's predicted sigma: s1 s2 / sqrt(s1^2 + s2^2) = 2 / sqrt(5) where
+    # fused, camera 1's own where not, NaN without a chosen point
+    pts1 = np.array([[[0, 0, 20.0]], [[0, 0, 20.0]], [[0, 0, 20.0]]], np.float32)
+    chosen3 = np.array([[1], [1], [-1]], np.int8)
+    pix3 = np.zeros((3, 1, 2, 2), np.int16)
+    s1 = np.full((3, 1, 2), 1.0)
+    fused, sig = fuse_points(pts1, other, pix3, chosen3, 5.0, sigma=s1,
+                             other_sigma=np.array([[[2.0, 1.0]]]), with_sigma=True,
+                             trusted=np.array([[True], [False], [True]]))
+    assert sig.shape == (3, 1) and sig[0, 0] == pytest.approx(2 / np.sqrt(5))
+    assert sig[1, 0] == pytest.approx(1.0) and np.isnan(sig[2, 0])
+    assert fused[0, 0, 2] == pytest.approx(20.4) and fused[1, 0, 2] == pytest.approx(20.0)
+    with pytest.raises(ValueError, match="with_sigma"):
+        fuse_points(pts1, other, pix3, chosen3, 5.0, with_sigma=True)
 
 
 def test_fusion_averages_independent_noise():

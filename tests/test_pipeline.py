@@ -129,8 +129,17 @@ def test_crosscheck_outputs_and_both_directions_agree(demo):
     assert (d / "crosscheck_classes.png").stat().st_size > 1000
     with read_artifact(d / "crosscheck_tz.h5", "crosscheck") as c:
         assert "cam1/fused_point" in c and "cam1/sigma_mm" in c
-        fused = c["cam1/fused_point"][c["cam1/trust"] == 1]
+        trusted = c["cam1/trust"] == 1
+        fused = c["cam1/fused_point"][trusted]
+        fsig = c["cam1/fused_sigma_mm"][trusted]
+        own = np.take_along_axis(c["cam1/sigma_mm"], c["cam1/chosen"][..., None].astype(
+            np.intp), axis=2)[..., 0][trusted]
+    # fusing two measurements leaves less uncertainty than either: at most 1/sqrt(2) of
+    # camera 1's where the two are alike, never more than camera 1's own
+    assert np.isfinite(fsig).all() and (fsig <= own * (1 + 1e-6)).all()
+    assert np.median(fsig / own) < 0.8
     ply = read_ply(d / "crosscheck_tz_trusted.ply")  # --fuse: the trusted cloud is fused
+    np.testing.assert_allclose(ply["sigma_mm"], fsig, rtol=1e-6)
     np.testing.assert_allclose(np.stack([ply["x"], ply["y"], ply["z"]], axis=-1), fused,
                                atol=1e-4)
 

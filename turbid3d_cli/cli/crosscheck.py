@@ -24,7 +24,8 @@ def crosscheck_options(f):
         click.option("--fuse", is_flag=True,
                      help="Also store each verified point fused with its match in the "
                           "other camera, weighted by their predicted depth variances "
-                          "(fused_point; the trusted PLY then holds the fused points)."),
+                          "(fused_point, fused_sigma_mm; the trusted PLY then holds "
+                          "the fused points and their sigma_mm)."),
     ]):
         f = option(f)
     return f

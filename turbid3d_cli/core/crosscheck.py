@@ -399,7 +399,7 @@ def crosscheck_camera(points, other_points, other: Device, T_other_cam1, **kw):
 
 def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
                 other_sigma=None, t_sigma=None, trusted=None, other_indirect=None,
-                t_ref_mm=None):
+                t_ref_mm=None, with_sigma=False):
     """Trusted1 points fused with the other camera's measurement of the same spot.
 
     The partner is the other camera's candidate *at the pixel the chosen point projects
@@ -417,7 +417,10 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     Without `sigma` the mean of the two; with `sigma` (H, W, K) and `other_sigma`
     (H2, W2, K2), each candidate's predicted depth uncertainty, the inverse-variance
     weighted mean (the minimum-variance combination of two independent measurements).
-    Returns (H, W, 3) float32 (NaN where there is no chosen point).
+    Returns (H, W, 3) float32 (NaN where there is no chosen point); with `with_sigma`
+    (which needs `sigma`) also (H, W) float32, the predicted depth uncertainty of each
+    returned point: ``s1 s2 / sqrt(s1^2 + s2^2)`` where fused, the chosen candidate's
+    own s1 where not, NaN where there is no chosen point.
     """
     p1 = np.ascontiguousarray(chosen_point, np.float32)
     p2 = np.ascontiguousarray(other_points, np.float32)
@@ -425,22 +428,26 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     weighted = sigma is not None
     if t_sigma is not None and not weighted:
         raise ValueError("`t_sigma` needs `sigma` and `other_sigma`")
+    if with_sigma and not weighted:
+        raise ValueError("`with_sigma` needs `sigma` and `other_sigma`")
     s1 = np.ascontiguousarray(sigma if weighted else np.ones(pix.shape[:3]), np.float32)
     s2 = np.ascontiguousarray(other_sigma if weighted else np.ones(p2.shape[:3]), np.float32)
     h, w = p1.shape[:2]
     fuse = np.ascontiguousarray(np.ones((h, w), bool) if trusted is None else trusted, bool)
     skip = _mask(other_indirect, p2.shape[:3], "other_indirect")
     out = np.empty(p1.shape, np.float32)
+    out_sigma = np.empty((h, w), np.float32)
     _fuse(p1, p2, pix, np.ascontiguousarray(chosen, np.int8),
           float(t_mm) if t_sigma is None else 0.0,
           0.0 if t_sigma is None else float(t_sigma),
           0.0 if t_ref_mm is None or t_sigma is not None else float(t_ref_mm),
-          s1, s2, weighted, fuse, skip, out)
-    return out
+          s1, s2, weighted, fuse, skip, out, out_sigma)
+    return (out, out_sigma) if with_sigma else out
 
 
 @nb.njit(cache=True, parallel=True)
-def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, z_ref, s1, s2, weighted, fuse, skip, out):
+def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, z_ref, s1, s2, weighted, fuse, skip, out,
+          out_sigma):
     h, w = chosen.shape
     k2n = p2.shape[2]
     for m in nb.prange(h):
@@ -449,9 +456,11 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, z_ref, s1, s2, weighted, fuse, 
             if c < 0:
                 for i in range(3):
                     out[m, n, i] = np.nan
+                out_sigma[m, n] = np.nan
                 continue
             x, y, z = p1[m, n, 0], p1[m, n, 1], p1[m, n, 2]
             out[m, n, 0], out[m, n, 1], out[m, n, 2] = x, y, z
+            out_sigma[m, n] = s1[m, n, c]
             m2, n2 = pix[m, n, c, 0], pix[m, n, c, 1]
             if not fuse[m, n] or m2 < 0 or n2 < 0:
                 continue
@@ -482,6 +491,7 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, z_ref, s1, s2, weighted, fuse, 
             wgt = 0.5
             if weighted and a + b > 0 and a + b < np.inf:
                 wgt = b / (a + b)  # camera 1's weight: the other's variance share
+                out_sigma[m, n] = math.sqrt(a * b / (a + b))
             for i in range(3):
                 out[m, n, i] = wgt * p1[m, n, i] + (1.0 - wgt) * p2[m2, n2, bj, i]
 

@@ -147,13 +147,13 @@ def run(rig_path, points_path, calibration_path, output,
                                      indirect=data[cam]["indirect"],
                                      other_indirect=data[other]["indirect"], **kw)
         if options.fuse:
-            res[cam]["fused_point"] = fuse_points(
+            res[cam]["fused_point"], res[cam]["fused_sigma"] = fuse_points(
                 res[cam]["chosen_point"], data[other]["point"], res[cam]["pixel"],
                 res[cam]["chosen"], t_mm, sigma=data[cam]["sigma"],
                 other_sigma=data[other]["sigma"],
                 t_sigma=t_sigma if t_mode == "depth" else None,
                 trusted=res[cam]["trust"] == TRUSTED1, other_indirect=data[other]["indirect"],
-                t_ref_mm=params["t_ref_mm"])
+                t_ref_mm=params["t_ref_mm"], with_sigma=True)
     agreement = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         r = res[cam]
@@ -289,6 +289,9 @@ def _write_camera(w, cam, r, d):
               doc="Trusted1: the chosen point fused with the other camera's candidate at "
                   "the pixel it projects to (if Close), weighted by the inverse of their "
                   "predicted depth variances; other pixels: the chosen point")
+        w.put(g + "fused_sigma_mm", r["fused_sigma"], units="mm",
+              doc="predicted depth uncertainty of fused_point (s1 s2 / sqrt(s1^2 + s2^2) "
+                  "where fused, the chosen candidate's own where not)")
     w.put(g + "point", d["point"], units="mm", doc="all candidates (camera 1's frame)")
     w.put(g + "amplitude", d["amplitude"], units="DN", doc="candidate peak amplitude")
     if "sigma" in d:
@@ -304,17 +307,26 @@ def _encode_beside(files, res, data) -> dict:
     return out
 
 
+def _chosen(per_candidate, chosen):
+    """(H, W) the chosen candidate's value of a (H, W, K) array (candidate 0's where none)."""
+    return np.take_along_axis(per_candidate, np.maximum(chosen, 0)[..., None]
+                              .astype(np.intp), axis=2)[..., 0]
+
+
 def _encode_plys(files, r, d) -> dict:
     """{path: contents} of the trusted cloud and of every candidate by class."""
     trusted = r["trust"] == TRUSTED1
     fused = "fused_point" in r  # --fuse: the trusted cloud is the fused one
     xyz = (r["fused_point"] if fused else r["chosen_point"])[trusted]
-    amp = np.take_along_axis(d["amplitude"], np.maximum(r["chosen"], 0)[..., None]
-                             .astype(np.intp), axis=2)[..., 0][trusted]
+    amp = _chosen(d["amplitude"], r["chosen"])[trusted]
+    scalars = {"amplitude": amp.astype(np.float32), "distance": r["chosen_distance"][trusted]}
+    if fused:  # each point's predicted depth uncertainty, where it is known
+        scalars["sigma_mm"] = r["fused_sigma"][trusted]
+    elif "sigma" in d:
+        scalars["sigma_mm"] = _chosen(d["sigma"], r["chosen"])[trusted]
     out = {files["trusted_ply"]: encode_ply(
         xyz, rgb=np.broadcast_to(TRUST_COLOURS[TRUSTED1], xyz.shape).astype(np.uint8),
-        scalars={"amplitude": amp.astype(np.float32),
-                 "distance": r["chosen_distance"][trusted]},
+        scalars=scalars,
         comments=["turbid3d crosscheck: camera 1 Trusted1 points"
                   + (", fused with camera 2's" if fused else "") + ", camera 1 frame (mm)"])}
     valid = np.isfinite(d["point"][..., 0])
