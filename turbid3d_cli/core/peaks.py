@@ -239,50 +239,50 @@ def position_sigma_frames(position, amplitude, width, *, noise_dn, gain_dn_per_e
     * centroid: at d = 0, flanks r = 1 - 1 / (2 w^2) of the peak (the parabola's width),
       ``sqrt(2) sigma_flank / (A (1 + 2 r))``.
 
-    Checked by Monte Carlo against `refine_subframe` (tests/test_scan.py): the errors
-    over the predictions have a standard deviation within 10 % of 1 for widths 0.6-0.9
-    frames. Without the shot noise the prediction was 3-15x low on the demo rig's
-    bright peaks (a 12-bit camera with a 10,500 e- well: 0.39 DN per electron, so a
+    Checked by Monte Carlo against `refine_subframe` (tests/test_peaks.py): the errors
+    over the predictions have a standard deviation within 12 % of 1 for widths 0.6-0.9
+    frames. Without the shot noise the prediction was 3-10x low on the demo rig's
+    peaks (a 12-bit camera with a 10,500 e- well: 0.39 DN per electron, so a
     100 DN peak has a shot noise of 6 DN against 1.2 DN of read noise).
     """
     if interpolator not in INTERPOLATORS:
         raise ValueError(f"`interpolator` must be one of {', '.join(INTERPOLATORS)}, "
                          f"got {interpolator!r}")
-    pos = np.asarray(position, np.float32)
-    a = np.broadcast_to(np.asarray(amplitude, np.float32), pos.shape).ravel()
-    w = np.broadcast_to(np.asarray(width, np.float32), pos.shape).ravel()
-    n2, g = float(noise_dn) ** 2, max(float(gain_dn_per_e), 0.0)
-    out = np.empty(pos.size, np.float32)
-    flat = pos.ravel()
-    for i in range(0, flat.size, SIGMA_CHUNK):  # bounded temporaries on a full image
-        s = slice(i, i + SIGMA_CHUNK)
-        out[s] = _position_sigma(flat[s].astype(np.float64), a[s].astype(np.float64),
-                                 w[s].astype(np.float64), n2, g, interpolator)
-    return out.reshape(pos.shape)
+    pos = np.ascontiguousarray(position, np.float32)
+    a = np.ascontiguousarray(np.broadcast_to(np.asarray(amplitude, np.float32), pos.shape))
+    w = np.ascontiguousarray(np.broadcast_to(np.asarray(width, np.float32), pos.shape))
+    out = np.empty(pos.shape, np.float32)
+    _position_sigma(pos.reshape(-1), a.reshape(-1), w.reshape(-1),
+                    float(noise_dn) ** 2, max(float(gain_dn_per_e), 0.0),
+                    INTERPOLATORS.index(interpolator), out.reshape(-1))
+    return out
 
 
-SIGMA_CHUNK = 1 << 18
-
-
-def _position_sigma(pos, a, w, n2, g, interpolator):
-    d = np.clip(pos - np.rint(pos), -0.5, 0.5)  # the phase within the sample frame
-    t = np.array([-1.0, 0.0, 1.0])[:, None]
-    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-        if interpolator == "centroid":
-            r = np.clip(1.0 - 0.5 / (w * w), 0.0, 1.0)
-            flank = np.sqrt(n2 + g * r * np.maximum(a, 0.0))
-            return math.sqrt(2.0) * flank / (a * (1.0 + 2.0 * r))
-        slope = np.stack([0.5 - d, 2.0 * d, -0.5 - d])
-        if interpolator == "gaussian":
-            y = a * np.exp(-(t - d) ** 2 / (2.0 * w * w))
-            grad = slope * -(w * w) / y  # dd/dl_t x dl_t/dy_t
-        else:
-            b = a / (1.0 + d * d / (2.0 * w * w))
-            k = b / (2.0 * w * w)
-            y = a - k * (t - d) ** 2
-            grad = slope / (-2.0 * k)
-        var = n2 + g * np.maximum(y, 0.0)
-        return np.sqrt((grad * grad * var).sum(axis=0))
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _position_sigma(pos, amp, width, n2, g, mode, out):
+    """Elementwise `position_sigma_frames`; mode: the index in INTERPOLATORS."""
+    for i in nb.prange(pos.shape[0]):
+        a, w = np.float64(amp[i]), np.float64(width[i])
+        d = np.float64(pos[i]) - np.rint(np.float64(pos[i]))
+        d = min(max(d, -0.5), 0.5)  # the phase within the sample frame (NaN stays NaN)
+        if mode == 2:  # centroid, at d = 0
+            r = min(max(1.0 - 0.5 / (w * w), 0.0), 1.0)
+            flank = math.sqrt(n2 + g * r * max(a, 0.0))
+            out[i] = math.sqrt(2.0) * flank / (a * (1.0 + 2.0 * r))
+            continue
+        var = 0.0
+        for j in range(3):
+            t = j - 1.0
+            slope = (0.5 - d, 2.0 * d, -0.5 - d)[j]
+            if mode == 0:  # gaussian: dd/dl_t x dl_t/dy_t
+                y = a * math.exp(-(t - d) ** 2 / (2.0 * w * w))
+                grad = slope * -(w * w) / y
+            else:  # parabolic
+                k = a / (1.0 + d * d / (2.0 * w * w)) / (2.0 * w * w)
+                y = a - k * (t - d) ** 2
+                grad = slope / (-2.0 * k)
+            var += grad * grad * (n2 + g * max(y, 0.0))
+        out[i] = math.sqrt(var)
 
 
 # --------------------------------------------------------------------------- noise
