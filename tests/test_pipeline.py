@@ -924,17 +924,23 @@ def test_triangulate_writes_its_hdf5_and_ply_together(demo, tmp_path, monkeypatc
     assert sorted(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("stop", ["ctrl-c", "sigterm", "no hard links"])
+@pytest.mark.parametrize("stop", ["ctrl-c", "sigterm", "no hard links", "swallowed"])
 def test_a_stopped_process_puts_the_earlier_set_back(demo, tmp_path, monkeypatch, stop):
     """Stopped after scan and triangulate replaced peaks.h5 and points.h5 (Ctrl-C, or
     the SIGTERM the command turns into `Terminated`): the earlier run's complete set is
     back, byte for byte (it used to be deleted); the command says so in one line with
-    exit status 128 + the signal."""
+    exit status 128 + the signal. "swallowed": a Ctrl-C that a library caught inside a
+    callback and turned into an error of its own (as h5py can: "TypeError: Operation not
+    defined for data type class") is still the stop, not a bug that deletes the set."""
     import os
     import shutil
+    import signal
 
+    from turbid3d_cli import errors
     from turbid3d_cli.errors import Terminated
     from turbid3d_cli.stages import crosscheck, process
+
+    monkeypatch.setitem(errors._stop, "signum", None)  # and put back after the test
 
     cap = demo["files"]["1.4"]["capture"]
     out = tmp_path / "out"
@@ -946,6 +952,9 @@ def test_a_stopped_process_puts_the_earlier_set_back(demo, tmp_path, monkeypatch
 
     def stopped(*a, **k):
         assert (out / "points.h5").stat().st_ino != inode  # replaced by now
+        if stop == "swallowed":
+            errors.note_stop(signal.SIGINT)  # what the command's SIGINT handler does
+            raise TypeError("Operation not defined for data type class")
         raise exc
 
     monkeypatch.setattr(crosscheck, "run", stopped)
@@ -957,9 +966,41 @@ def test_a_stopped_process_puts_the_earlier_set_back(demo, tmp_path, monkeypatch
                                    "-o", str(out)], prog_name="turbid3d")
     assert res.exit_code == (143 if stop == "sigterm" else 130), res.output
     (line,) = res.stderr.splitlines()
-    assert "stopped by SIG" in line
+    assert "stopped by SIG" in line and "internal error" not in line
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # nothing else there
     shutil.rmtree(out)
+
+
+def test_a_ctrl_c_swallowed_inside_a_library_is_reported_as_the_stop(demo, tmp_path):
+    """The console command's own SIGINT handler notes the stop before it raises
+    KeyboardInterrupt: a library that catches it in a callback and fails with an error of
+    its own (a stand-in for h5py's) leaves the command reporting the Ctrl-C, exit 130,
+    in one line, not an internal error."""
+    import subprocess
+    import sys
+
+    d = demo["files"]["0"]["dir"]
+    script = (
+        "import signal, sys\n"
+        "from turbid3d_cli.stages import crosscheck\n"
+        "def swallowing(*a, **k):\n"
+        "    try:\n"
+        "        signal.raise_signal(signal.SIGINT)\n"
+        "    except KeyboardInterrupt:\n"
+        "        pass\n"
+        "    raise TypeError('Operation not defined for data type class')\n"
+        "crosscheck.run = swallowing\n"
+        "from turbid3d_cli.cli.main import main\n"
+        "sys.argv = ['turbid3d'] + sys.argv[1:]\n"
+        "main()\n")
+    res = subprocess.run([sys.executable, "-c", script, "-q", "crosscheck", str(DEMO_RIG),
+                          str(d / "points.h5"), str(demo["cal"]), "-o",
+                          str(tmp_path / "cc.h5")], capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 130, res.stderr
+    (line,) = res.stderr.splitlines()
+    assert "stopped by SIGINT (Ctrl-C)" in line and "TypeError" not in line
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_crosscheck_warns_when_the_points_were_triangulated_with_another_calibration(

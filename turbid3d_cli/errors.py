@@ -43,3 +43,31 @@ class Terminated(BaseException):
     def __init__(self, signum):
         super().__init__(signum)
         self.signum = signum
+
+
+# A stop signal raises KeyboardInterrupt or Terminated between bytecodes, wherever the
+# main thread is. Inside a library's callback (h5py converting a type, say) the library
+# can swallow it and fail with an error of its own ("TypeError: Operation not defined
+# for data type class"): the command's handlers note each stop here first, so that such
+# an error is still taken for the stop it was (`stop_noted`), not for a bug.
+_stop = {"signum": None}
+
+
+def note_stop(signum: int) -> None:
+    """Record that stop signal `signum` arrived (the command's signal handlers)."""
+    _stop["signum"] = int(signum)
+
+
+def clear_stop() -> None:
+    _stop["signum"] = None
+
+
+def stop_noted() -> BaseException | None:
+    """The exception of the stop signal noted since `clear_stop` (KeyboardInterrupt for
+    SIGINT, Terminated otherwise), or None."""
+    import signal
+
+    signum = _stop["signum"]
+    if signum is None:
+        return None
+    return KeyboardInterrupt() if signum == signal.SIGINT else Terminated(signum)

@@ -15,7 +15,7 @@ import threading
 import click
 
 from .. import __version__
-from ..errors import Terminated, Turbid3dError
+from ..errors import Terminated, Turbid3dError, clear_stop, note_stop, stop_noted
 from .options import echo_error
 
 #: subcommand name -> module in this package (imported lazily, so --help stays fast)
@@ -72,6 +72,7 @@ class _Group(click.Group):
         try:
             return super().invoke(ctx)
         except Turbid3dError as exc:
+            _raise_if_stopped(exc, ctx)
             if ctx.obj and ctx.obj.get("verbose"):
                 raise
             raise _Failure(str(exc), exc.exit_code) from None
@@ -84,15 +85,12 @@ class _Group(click.Group):
         except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
         except (KeyboardInterrupt, Terminated) as exc:  # outputs cleaned up on the way here
-            signum = getattr(exc, "signum", signal.SIGINT)
-            name = signal.Signals(signum).name + (" (Ctrl-C)" if signum == signal.SIGINT else "")
-            raise _Failure(f"stopped by {name}: nothing it had not finished writing is left "
-                           f"(outputs finished before stay; rerun it, or `process --resume` "
-                           f"for a batch)", 128 + signum) from None
+            raise _stopped(exc) from None
         except BrokenPipeError:  # `turbid3d ... | head`: the reader left; not an error of ours
             sys.stdout = open(os.devnull, "w")
             raise click.exceptions.Exit(141) from None
         except OSError as exc:  # the disk or the file system said no: not a bug of ours
+            _raise_if_stopped(exc, ctx)
             if ctx.obj and ctx.obj.get("verbose"):
                 raise
             hint = _SYSTEM_ERRORS.get(exc.errno, "check the path and the free space, or write "
@@ -100,10 +98,32 @@ class _Group(click.Group):
             where = f"{exc.filename}: " if exc.filename else ""
             raise _Failure(f"{where}{exc.strerror or exc}; {hint}", 2) from None
         except Exception as exc:  # a bug: say so in one line unless -v asks for more
+            _raise_if_stopped(exc, ctx)
             if ctx.obj and ctx.obj.get("verbose"):
                 raise
             raise _Failure(f"internal error: {type(exc).__name__}: {exc} (rerun with -v for "
                            f"the traceback, and please report it)", 1) from None
+
+
+def _stopped(exc, surfaced=None):
+    """The one line of a command stopped by a signal (`exc`: KeyboardInterrupt or
+    Terminated); `surfaced`: the error the stop came out as, said under -v."""
+    signum = getattr(exc, "signum", signal.SIGINT)
+    name = signal.Signals(signum).name + (" (Ctrl-C)" if signum == signal.SIGINT else "")
+    how = (f" (it surfaced as {type(surfaced).__name__}: {surfaced})"
+           if surfaced is not None else "")
+    return _Failure(f"stopped by {name}: nothing it had not finished writing is left "
+                    f"(outputs finished before stay; rerun it, or `process --resume` for a "
+                    f"batch){how}", 128 + signum)
+
+
+def _raise_if_stopped(exc, ctx):
+    """A stop signal that a library swallowed and turned into an error of its own is still
+    the stop (`errors.stop_noted`): one line, exit status 128 + the signal."""
+    stop = stop_noted()
+    if stop is not None:
+        verbose = bool(ctx.obj and ctx.obj.get("verbose"))
+        raise _stopped(stop, exc if verbose else None) from None
 
 
 def _verbose(args) -> bool:
@@ -186,13 +206,23 @@ def _stop_cleanly_on_termination():
     folders it made, as Ctrl-C does, and exits with 128 + the signal's number. A signal
     the caller set to be ignored (`nohup`) stays ignored. (Python runs the handler
     between bytecodes: after the compiled kernel that is running, a second at most.)"""
+    clear_stop()
     for sig in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)):
         if sig is not None and signal.getsignal(sig) is signal.SIG_DFL:
             signal.signal(sig, _raise_terminated)
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _raise_interrupt)
 
 
 def _raise_terminated(signum, frame):
+    note_stop(signum)
     raise Terminated(signum)
+
+
+def _raise_interrupt(signum, frame):
+    """Ctrl-C: Python's KeyboardInterrupt, noted first (`errors.note_stop`)."""
+    note_stop(signum)
+    raise KeyboardInterrupt
 
 
 def _keep_freed_memory():

@@ -25,7 +25,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..config import load_rig
-from ..errors import InputError, Terminated, Turbid3dError
+from ..errors import InputError, Terminated, Turbid3dError, stop_noted
 from ..io.calibration import read_calibration
 from ..io.atomic import exclusive, signals_held, write_text
 from ..io.capture import read_capture
@@ -91,10 +91,16 @@ def _run_stages(rig_path, capture_path, calibration_path, out, options, reporter
         with signals_held():  # (a full disk): nothing against the capture, so the folder
             _discard(out, earlier)  # as it was found; a second Ctrl-C waits for it
         raise
-    except BaseException:  # bad input or a bug: leave no set that looks current
+    except BaseException as exc:  # bad input or a bug: leave no set that looks current
+        stop = stop_noted()  # unless it is a stop that a library turned into its error
         with signals_held():
-            _discard(out)
-            _drop(earlier)
+            if stop is not None:
+                _discard(out, earlier)
+            else:
+                _discard(out)
+                _drop(earlier)
+        if stop is not None:
+            raise stop from exc
         raise
     _drop(earlier)
     seconds.update(scan=t1 - t0, triangulate=t2 - t1, crosscheck=t3 - t2, total=t3 - t0)
@@ -298,6 +304,9 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
             summary = run(rig_path, cap, calibration_path, out, options, reporter=reporter,
                           check=False, memo=memo)
         except Turbid3dError as exc:
+            if stop_noted() is not None:  # a stop that surfaced as an input error
+                _stopped_summary(outdir, rows, capture_paths, outs, i, None)
+                raise stop_noted() from exc
             failed.append((cap, exc))
             rows.append(_summary_row(cap, out, None, exc))
             _write_summary(Path(outdir) / SUMMARY, rows)
@@ -310,6 +319,9 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
                              exc if isinstance(exc, OSError) else None)
             raise
         except Exception as exc:  # a bug: stop, and say where the batch got to
+            if stop_noted() is not None:  # a stop that surfaced as another error
+                _stopped_summary(outdir, rows, capture_paths, outs, i, None)
+                raise stop_noted() from exc
             raise RuntimeError(
                 f"while processing {cap} (capture {i + 1} of {len(outs)}; "
                 f"{i - len(failed)} done, {len(outs) - i - 1} not started): "
