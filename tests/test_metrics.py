@@ -6,7 +6,8 @@ import pytest
 from turbid3d_cli.core.metrics import (EXCLUDED, NEGATIVE, POSITIVE, fit_plane,
                                        labels_from_reference, labels_from_truth,
                                        plane_precision, planar_surfaces, rates, roc_curve,
-                                       statistical_outlier_filter, strongest_peak)
+                                       sigma_calibration, statistical_outlier_filter,
+                                       strongest_peak)
 
 
 def test_labels_from_truth():
@@ -156,3 +157,27 @@ def test_statistical_outlier_filter_matches_a_plain_loop():
     assert (got != want).sum() <= 1  # float32 against float64 at the limit, at most
     assert not got[spikes & rep].any() or got[spikes & rep].mean() < 0.2
     assert not got[~rep].any()
+
+
+def test_sigma_calibration_is_the_scatter_of_errors_over_their_predicted_sigma():
+    """Depth errors drawn with each pixel's own sigma (0.5-3 mm) give a ratio of 1; drawn
+    at twice it, 2; points at a wrong depth (beyond the tolerance), NaN sigmas and pixels
+    not reported take no part; too few points give NaN."""
+    rng = np.random.default_rng(5)
+    h, w = 60, 80
+    true = np.zeros((h, w, 3))
+    true[..., 2] = 1000.0
+    sigma = rng.uniform(0.5, 3.0, (h, w))
+    rep = np.ones((h, w), bool)
+    for scale in (1.0, 2.0):
+        pts = true.copy()
+        pts[..., 2] += scale * sigma * rng.normal(size=(h, w))
+        pts[:5, :, 2] += 500.0  # wrong peaks: left out, or the ratio would explode
+        sig = sigma.copy()
+        sig[5:8] = np.nan
+        rep[8:10] = False
+        out = sigma_calibration(pts, true, sig, rep, tol_mm=50.0)
+        assert out["points"] == (h - 10) * w
+        assert out["ratio"] == pytest.approx(scale, rel=0.06)
+    few = sigma_calibration(pts, true, sigma, np.zeros((h, w), bool), tol_mm=50.0)
+    assert few["points"] == 0 and np.isnan(few["ratio"])

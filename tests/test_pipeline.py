@@ -195,6 +195,19 @@ def test_evaluate_writes_table_metrics_and_figures(demo):
     assert grey["precision_mm"] < 0.5
 
 
+def test_evaluate_checks_the_predicted_sigma_against_truth(demo):
+    """The predicted depth sigma (the trusted PLY's sigma_mm) against the simulator's
+    truth at NTU 1.4: the depth errors scatter as predicted within a factor 2 (robust,
+    the wrong depths left out; the fused points' come out at ~0.6, as the 0.05-column
+    floor in each camera's sigma is larger than the errors of bright peaks with the true
+    calibration); the table says so in one line."""
+    cal = _entry(demo, "1.4")["sigma_calibration"]
+    for m in ("cross-check t(Z)", "cross-check t(Z) fused"):
+        assert cal[m]["points"] > 1000 and 0.5 < cal[m]["ratio"] < 2.0, (m, cal[m])
+    assert "cross-check" not in cal  # the default run has no sigma (no --fuse, not t(Z))
+    assert "NTU 1.4 depth error over predicted sigma against truth" in demo["table"]
+
+
 def test_wrong_artifact_kind_is_one_line_exit_2(demo):
     d = demo["files"]["0"]["dir"]
     res = CliRunner().invoke(cli, ["triangulate", str(DEMO_RIG), str(d / "points.h5"),

@@ -263,6 +263,30 @@ def planar_surfaces(true_points, surface_id, *, max_rms_mm=0.01, min_points=50):
     return out
 
 
+SIGMA_MIN_POINTS = 30  # no calibration ratio from fewer points
+
+
+def sigma_calibration(points, true_points, sigma, reported, *, tol_mm):
+    """How well a method's predicted depth uncertainty (`sigma` (H, W), mm) matches its
+    depth errors against truth: the robust standard deviation (1.4826 MAD) of
+    (z - z_true) / sigma over the `reported` pixels with a finite sigma that are not at a
+    wrong depth (|point - truth| <= `tol_mm`, scalar or (H, W): a wrong peak is no sample
+    of the noise). 1: as predicted; 2: the errors are twice the prediction. Returns
+    {"points": n, "ratio": float} (NaN from fewer than SIGMA_MIN_POINTS)."""
+    P = np.asarray(points, np.float64)
+    T = np.asarray(true_points, np.float64)
+    s = np.asarray(sigma, np.float64)
+    tol = np.broadcast_to(np.asarray(tol_mm, np.float64), s.shape)
+    with np.errstate(invalid="ignore"):
+        sel = (np.asarray(reported, bool) & np.isfinite(s) & (s > 0)
+               & (np.linalg.norm(P - T, axis=-1) <= tol))
+    n = int(sel.sum())
+    if n < SIGMA_MIN_POINTS:
+        return {"points": n, "ratio": float("nan")}
+    z = (P[..., 2][sel] - T[..., 2][sel]) / s[sel]
+    return {"points": n, "ratio": float(1.4826 * np.median(np.abs(z - np.median(z))))}
+
+
 def plane_precision(points, reported, surface_id, sid, *, true_points=None, min_points=30):
     """Precision on a planar surface: std of the reported points about their own fitted
     plane (the paper's Fig. 12 measure); with `true_points`, also the mean offset from the

@@ -50,7 +50,8 @@ from ..core.crosscheck import TRUSTED1
 from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             labels_from_reference, labels_from_truth,
                             plane_precision, planar_surfaces, rates, roc_curve,
-                            statistical_outlier_filter, strongest_peak)
+                            sigma_calibration, statistical_outlier_filter,
+                            strongest_peak)
 from ..core.snow import PATCH as SNOW_RADIUS_PX
 from ..errors import InputError, Turbid3dError
 from ..io.atomic import atomic_files
@@ -87,6 +88,12 @@ def _load(path):
                                                     "amplitude")}
             if f"{cam}/fused_point" in a:  # crosscheck --fuse
                 d[cam]["fused_point"] = a[f"{cam}/fused_point"]
+            if f"{cam}/sigma_mm" in a:  # --fuse or t(Z): the chosen candidate's sigma
+                chosen = np.maximum(a[f"{cam}/chosen"], 0)[..., None].astype(np.intp)
+                d[cam]["sigma"] = np.take_along_axis(a[f"{cam}/sigma_mm"], chosen,
+                                                     axis=2)[..., 0]
+            if f"{cam}/fused_sigma_mm" in a:
+                d[cam]["fused_sigma"] = a[f"{cam}/fused_sigma_mm"]
     d["threshold_dn"], d["noise_dn"] = _scan_levels(at)
     return d
 
@@ -374,11 +381,16 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                                             threshold=thr)
         sor_rep = statistical_outlier_filter(base_pts, base_rep)
         methods = {"baseline": (base_rep, base_pts), "baseline+SOR": (sor_rep, base_pts)}
+        sigmas = {}  # a method's predicted depth sigma per pixel, where it has one
         for r in group:
             name = METHOD_OF_T_MODE.get(r["t_mode"], "cross-check t(Z)")
             methods[name] = (r["cam1"]["trust"] == TRUSTED1, r["cam1"]["chosen_point"])
+            if "sigma" in r["cam1"]:
+                sigmas[name] = r["cam1"]["sigma"]
             if "fused_point" in r["cam1"]:  # the same points, fused with camera 2's
                 methods[name + " fused"] = (methods[name][0], r["cam1"]["fused_point"])
+                if "fused_sigma" in r["cam1"]:
+                    sigmas[name + " fused"] = r["cam1"]["fused_sigma"]
         for name in [m for m in methods if m.startswith("cross-check")
                      and not m.endswith(" fused")]:
             rep, pts = methods[name]  # both filters in sequence
@@ -429,6 +441,13 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                                                       "range_scale_points",
                                                       "particle_points")},
                              "label": label})
+        if truth is not None and sigmas:
+            true_tol = _tolerance(truth["point_cam1"], tol, cal)
+            entry["sigma_calibration"] = {
+                m: sigma_calibration(methods[m][1], truth["point_cam1"], sig,
+                                     methods[m][0] & (label_sets["truth"] == POSITIVE)
+                                     & ~snow_at[m], tol_mm=true_tol)
+                for m, sig in sigmas.items()}
         if truth is not None:
             entry["planes"] = {}
             for sid in planar_surfaces(truth["point_cam1"], truth["surface_id"]):
@@ -523,6 +542,13 @@ def format_table(metrics):
         if s:
             buf.write(f"{_title(e['label'], e['ntu'])} range scale error against truth "
                       f"(median |point| / |true point| - 1; points): {s}\n")
+    for e in metrics["ntu"]:  # is the predicted sigma (sigma_mm in the PLY) to be believed?
+        s = ", ".join(f"{m} {v['ratio']:.2f} ({v['points']})"
+                      for m, v in e.get("sigma_calibration", {}).items()
+                      if math.isfinite(v["ratio"]))
+        if s:
+            buf.write(f"{_title(e['label'], e['ntu'])} depth error over predicted sigma "
+                      f"against truth (robust std; 1: as predicted; points): {s}\n")
     for e in metrics["ntu"]:  # marine snow: real returns, left out of the rates above
         per = next(iter(e["labels"].values()), {}).get("methods", {})
         s = ", ".join(f"{m} {v['particle_points']}" for m, v in per.items()
