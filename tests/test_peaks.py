@@ -113,38 +113,60 @@ def test_interpolators_on_exact_shapes():
 @pytest.mark.parametrize("interpolator", ["gaussian", "parabolic", "centroid"])
 @pytest.mark.parametrize("width, amp, noise, gain", [(0.6, 100.0, 2.0, 0.4),
                                                      (0.6, 400.0, 1.0, 0.39),
-                                                     (0.9, 30.0, 1.2, 0.39)])
+                                                     (0.9, 200.0, 1.2, 0.39)])
 def test_position_sigma_predicts_the_interpolators_scatter(interpolator, width, amp, noise,
                                                            gain):
-    """Monte Carlo: Gaussian pulses at random sub-frame phases, each sample with read
-    noise and the shot noise of its own light (var = noise^2 + gain y). The errors of
-    `refine_subframe` (less its deterministic bias, a smooth function of the phase),
-    divided by the predicted sigma of each peak, have a standard deviation of 1 within
-    12 %. Without the shot noise the prediction would be 2-7x low at these gains."""
+    """Monte Carlo, as `scan` sees peaks: Gaussian pulses at random sub-frame positions,
+    five samples each with read noise and the shot noise of its own light (var = noise^2
+    + gain y), the three around the largest of the middle three. Each error of
+    `refine_subframe` is taken against its reading of the same frame's noise-free
+    samples (so the interpolator's bias, a function of the phase, is not counted), over
+    the predicted sigma of that peak: a standard deviation within 15 % of 1 in each half
+    of the phase (|d| < 1/4 and >= 1/4). Without the shot noise the prediction would be
+    2-7x low at these gains."""
     rng = np.random.default_rng(3)
     n = 60000
     mu = rng.uniform(-0.5, 0.5, n)
-    y = amp * np.exp(-0.5 * ((np.arange(-1, 2)[None, :] - mu[:, None]) / width) ** 2)
-    y = y + rng.normal(size=y.shape) * np.sqrt(noise ** 2 + gain * y)
-    top = (y[:, 1] >= y[:, 0]) & (y[:, 1] >= y[:, 2])
-    pos, a, w = refine_subframe(np.zeros(n, int), y[:, 0], y[:, 1], y[:, 2],
+    clean = amp * np.exp(-0.5 * ((np.arange(-2, 3)[None, :] - mu[:, None]) / width) ** 2)
+    y = clean + rng.normal(size=clean.shape) * np.sqrt(noise ** 2 + gain * clean)
+    rows = np.arange(n)
+    m = 1 + np.argmax(y[:, 1:4], axis=1)
+    top = (y[rows, m] >= y[rows, m - 1]) & (y[rows, m] >= y[rows, m + 1])
+    frame = m + 8  # sample m of 0..4 is frame m + 8 (-1 would be no peak)
+    pos, a, w = refine_subframe(frame, y[rows, m - 1], y[rows, m], y[rows, m + 1],
                                 interpolator=interpolator)
-    err = (pos - mu)[top]
-    err = err - np.polyval(np.polyfit(mu[top], err, 9), mu[top])
+    exact, _, _ = refine_subframe(frame, clean[rows, m - 1], clean[rows, m],
+                                  clean[rows, m + 1], interpolator=interpolator)
     sig = position_sigma_frames(pos, a, w, noise_dn=noise, gain_dn_per_e=gain,
-                                interpolator=interpolator)[top]
-    assert np.std(err / sig) == pytest.approx(1.0, abs=0.12)
+                                interpolator=interpolator)
+    z = ((pos - exact) / sig)[top]
+    phase = np.abs(pos - np.rint(pos))[top]
+    for half in (phase < 0.25, phase >= 0.25):
+        assert half.sum() > 5000
+        assert np.std(z[half]) == pytest.approx(1.0, abs=0.15)
     dark = position_sigma_frames(pos, a, w, noise_dn=noise, gain_dn_per_e=0.0,
                                  interpolator=interpolator)[top]
-    assert np.median(dark) < 0.6 * np.median(sig)  # the shot noise matters here
+    assert np.median(dark) < 0.6 * np.median(sig[top])  # the shot noise matters here
 
 
-def test_position_sigma_keeps_the_shape_and_nan():
+def test_position_sigma_keeps_the_shape_nan_and_its_bound():
     pos = np.array([[10.2, np.nan], [3.0, 7.5]])
     s = position_sigma_frames(pos, np.full((2, 2), 50.0), np.full((2, 2), 0.7),
                               noise_dn=1.0, gain_dn_per_e=0.4)
     assert s.shape == (2, 2) and s.dtype == np.float32
     assert np.isnan(s[0, 1]) and np.isfinite(s[[0, 1, 1], [0, 0, 1]]).all()
+    assert position_sigma_frames(4.3, 50.0, 0.7, noise_dn=1, gain_dn_per_e=0).shape == ()
+    # a peak the model cannot describe (no amplitude, no width; for the Gaussian and the
+    # centroid, flanks far below the noise) is known to its sample frame: a uniform
+    # error of +-1/2, 1 / sqrt(12)
+    bound = 1 / np.sqrt(12)
+    for it in ("gaussian", "parabolic", "centroid"):
+        odd = position_sigma_frames([4.3, 4.3, 4.3, 4.0], [8.0, -5.0, 50.0, 0.0],
+                                    [0.3, 0.7, np.nan, 0.7], noise_dn=1.0,
+                                    gain_dn_per_e=0.4, interpolator=it)
+        np.testing.assert_allclose(odd[1:], bound, rtol=1e-6)
+        assert odd[0] == pytest.approx(bound) or it == "parabolic"
+        assert odd[0] <= bound * (1 + 1e-6)
     with pytest.raises(ValueError, match="interpolator"):
         position_sigma_frames(pos, 1.0, 1.0, noise_dn=1, gain_dn_per_e=0, interpolator="x")
 

@@ -1016,6 +1016,76 @@ def test_a_ctrl_c_swallowed_inside_a_library_is_reported_as_the_stop(demo, tmp_p
     assert list(tmp_path.iterdir()) == []
 
 
+def test_swallowed_stops_in_resume_and_batches_stop_the_batch(demo, tmp_path, monkeypatch):
+    """A stop noted (the command's handler) but swallowed by a library: in --resume's
+    check of an earlier set it is the stop, not "not up to date, make it again"; after a
+    capture that finished despite it, the batch stops before the next capture, whose row
+    says "not started"."""
+    import csv
+    import signal
+
+    from turbid3d_cli import errors
+    from turbid3d_cli.stages import process
+
+    monkeypatch.setitem(errors._stop, "signum", None)
+    cap = demo["files"]["1.4"]["capture"]
+    out = tmp_path / "out"
+    process.run(DEMO_RIG, cap, demo["cal"], out)
+    assert process.up_to_date(DEMO_RIG, cap, demo["cal"], out) is not None
+    real = process.read_artifact
+
+    def swallowing(*a, **k):
+        errors.note_stop(signal.SIGINT)
+        raise TypeError("Operation not defined for data type class")
+
+    monkeypatch.setattr(process, "read_artifact", swallowing)
+    with pytest.raises(KeyboardInterrupt):
+        process.up_to_date(DEMO_RIG, cap, demo["cal"], out)
+    monkeypatch.setattr(process, "read_artifact", real)
+    errors.clear_stop()
+    done = []
+
+    def finishing(rig, capture, cal, o, *a, **k):  # finishes, a stop noted on the way
+        done.append(capture)
+        errors.note_stop(signal.SIGTERM)
+        return {"seconds": {}}
+
+    monkeypatch.setattr(process, "run", finishing)
+    monkeypatch.setattr(process, "_summary_row", lambda c, o, s, e, status=None: {
+        "capture": str(c), "status": status or "ok"})
+    caps = [demo["files"][n]["capture"] for n in ("0", "1.4")]
+    with pytest.raises(errors.Terminated):
+        process.run_batch(DEMO_RIG, caps, demo["cal"], tmp_path / "dive")
+    assert done == [caps[0]]
+    with open(tmp_path / "dive" / process.SUMMARY, newline="") as f:
+        assert [r["status"] for r in csv.DictReader(f)] == ["ok", "not started"]
+
+
+def test_a_stop_held_while_the_earlier_set_is_put_aside_puts_it_back(demo, tmp_path,
+                                                                   monkeypatch):
+    """A Ctrl-C that arrives while an earlier run's outputs are being put aside is held
+    until they all are, then raised: the outputs stay as they were and no hidden
+    `.<name>.earlier-<pid>` link is left behind (they were, before)."""
+    import signal
+
+    from turbid3d_cli.stages import process
+
+    cap = demo["files"]["1.4"]["capture"]
+    out = tmp_path / "out"
+    process.run(DEMO_RIG, cap, demo["cal"], out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    real = process._set_aside
+
+    def interrupted(o):
+        signal.raise_signal(signal.SIGINT)  # held by signals_held
+        return real(o)
+
+    monkeypatch.setattr(process, "_set_aside", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        process.run(DEMO_RIG, cap, demo["cal"], out)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
 def test_crosscheck_warns_when_the_points_were_triangulated_with_another_calibration(
         demo, tmp_path):
     """The cross-check's calibration must be the one the points were made with: one with

@@ -48,15 +48,10 @@ def metrics(turbid_run):
 def test_trusted_points_are_at_the_right_depth(metrics, ntu):
     """Issue 4's < 0.1 % for the cross-check. t(Z) (t_mode depth, the alternative) meets
     it in clear water; at NTU 3.3 it widens t by each weak peak's own (shot-noise)
-    uncertainty, so it lets through at least as many wrong depths as the default
-    (docs/pipeline.md §3: 0.14 % on the demo)."""
+    uncertainty and is held to 0.2 % (docs/pipeline.md §3: 0.14 % on the demo)."""
     m = metrics[ntu]["truth"]["methods"]
     assert m["cross-check"]["wrong_depth_rate"] < 0.001
-    if ntu < 1:
-        assert m["cross-check t(Z)"]["wrong_depth_rate"] < 0.001
-    else:
-        assert m["cross-check t(Z)"]["wrong_depth_rate"] >= m["cross-check"][
-            "wrong_depth_rate"]
+    assert m["cross-check t(Z)"]["wrong_depth_rate"] < (0.001 if ntu < 1 else 0.002)
     assert m["baseline"]["wrong_depth_rate"] >= m["cross-check"]["wrong_depth_rate"]
 
 

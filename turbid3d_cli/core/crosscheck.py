@@ -420,7 +420,9 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     Returns (H, W, 3) float32 (NaN where there is no chosen point); with `with_sigma`
     (which needs `sigma`) also (H, W) float32, the predicted depth uncertainty of each
     returned point: ``s1 s2 / sqrt(s1^2 + s2^2)`` where fused, the chosen candidate's
-    own s1 where not, NaN where there is no chosen point.
+    own s1 where not, NaN where there is no chosen point. A partner's infinite or NaN
+    sigma gives it no weight (the point and sigma are the other's), both: the plain mean
+    with a NaN sigma.
     """
     p1 = np.ascontiguousarray(chosen_point, np.float32)
     p2 = np.ascontiguousarray(other_points, np.float32)
@@ -489,9 +491,18 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, z_ref, s1, s2, weighted, fuse, 
             if not best < t:
                 continue
             wgt = 0.5
-            if weighted and a + b > 0 and a + b < np.inf:
-                wgt = b / (a + b)  # camera 1's weight: the other's variance share
-                out_sigma[m, n] = math.sqrt(a * b / (a + b))
+            if weighted:  # inverse-variance weights; an unknown variance weighs nothing
+                known_a, known_b = a < np.inf, b < np.inf  # (NaN is not)
+                if known_a and known_b and a + b > 0:
+                    wgt = b / (a + b)  # camera 1's weight: the other's variance share
+                    out_sigma[m, n] = math.sqrt(a * b / (a + b))
+                elif known_a and known_b:
+                    out_sigma[m, n] = 0.0
+                elif known_a or known_b:
+                    wgt = 1.0 if known_a else 0.0
+                    out_sigma[m, n] = math.sqrt(a if known_a else b)
+                else:
+                    out_sigma[m, n] = np.nan
             for i in range(3):
                 out[m, n, i] = wgt * p1[m, n, i] + (1.0 - wgt) * p2[m2, n2, bj, i]
 

@@ -220,69 +220,97 @@ def refine_subframe(frame, y_left, y_peak, y_right, *, interpolator="gaussian"):
             np.where(have, width, nan).astype(np.float32))
 
 
+#: the position's sigma when the sample frame alone is known (uniform over +-1/2 frame):
+#: the most any peak is given, as its three-sample interpolation cannot do worse
+POSITION_SIGMA_MAX = 1.0 / math.sqrt(12.0)
+
+
 def position_sigma_frames(position, amplitude, width, *, noise_dn, gain_dn_per_e,
                           interpolator="gaussian"):
     """Predicted standard deviation (frames) of the sub-frame positions `refine_subframe`
-    gave, from each peak's position, amplitude and width (any shape, NaN: no peak).
+    gave, from each peak's position, amplitude and width (broadcast together; NaN
+    position: no peak, NaN out).
 
     Each of the three samples has the noise of the capture (`noise_dn`, filtered DN,
     measured where no line is) plus the shot noise of its own light above the
     background, ``var = noise_dn^2 + gain_dn_per_e * y`` (DN^2; the gain is the sensor's
-    DN per electron). Linear error propagation through the interpolator at the peak's own
-    sub-frame phase, with the samples its model implies:
+    DN per electron). Linear error propagation through the interpolator at the peak's
+    sub-frame phase d (its position less the nearest frame), with the samples its model
+    implies, over t = -1, 0, 1:
 
     * gaussian: ``y_t = A exp(-(t - d)^2 / (2 w^2))``; d = (l_-1 - l_1) / (2 D) on log
-      samples, D = -1 / w^2, so dd/dl_t = (1/2 - d, 2 d, -1/2 - d) / D over t = -1, 0, 1;
+      samples, D = -1 / w^2, so dd/dl_t = (1/2 - d, 2 d, -1/2 - d) / D;
     * parabolic: the parabola of vertex (d, A) and curvature -2k, with
       ``k = b / (2 w^2)``, ``b = A / (1 + d^2 / (2 w^2))``; dd/dy_t = (1/2 - d, 2 d,
       -1/2 - d) / (-2 k);
-    * centroid: at d = 0, flanks r = 1 - 1 / (2 w^2) of the peak (the parabola's width),
-      ``sqrt(2) sigma_flank / (A (1 + 2 r))``.
+    * centroid: d = (y_1 - y_-1) / S, S the sum of the three, on the Gaussian samples
+      whose flanks are the parabola's (`width` is the parabola's for this one); dd/dy_t
+      = (-1 - d, -d, 1 - d) / S.
 
-    Checked by Monte Carlo against `refine_subframe` (tests/test_peaks.py): the errors
-    over the predictions have a standard deviation within 12 % of 1 for widths 0.6-0.9
-    frames. Without the shot noise the prediction was 3-10x low on the demo rig's
-    peaks (a 12-bit camera with a 10,500 e- well: 0.39 DN per electron, so a
-    100 DN peak has a shot noise of 6 DN against 1.2 DN of read noise).
+    A sigma above POSITION_SIGMA_MAX (the sample frame alone), or none (a width or an
+    amplitude the model cannot use), is POSITION_SIGMA_MAX: where a model flank is far
+    below the noise the linearisation breaks down and gave several frames.
+
+    Checked by Monte Carlo against `refine_subframe` on the three samples around the
+    largest of five, as `scan` takes them (tests/test_peaks.py): errors over predictions
+    have a standard deviation within 15 % of 1 at widths 0.6-0.9 frames and a peak 25-400x
+    the noise, in each half of the phase. Outside that (a Gaussian width under 0.5, where
+    the flanks vanish; weak and wide peaks; the centroid off-centre, which is biased) the
+    prediction is rougher. Without the shot noise it was 3-10x low on the demo rig's
+    peaks (a 12-bit camera with a 10,500 e- well: 0.39 DN per electron, so a 100 DN peak
+    has a shot noise of 6 DN against 1.2 DN of read noise).
     """
     if interpolator not in INTERPOLATORS:
         raise ValueError(f"`interpolator` must be one of {', '.join(INTERPOLATORS)}, "
                          f"got {interpolator!r}")
-    pos = np.ascontiguousarray(position, np.float32)
-    a = np.ascontiguousarray(np.broadcast_to(np.asarray(amplitude, np.float32), pos.shape))
-    w = np.ascontiguousarray(np.broadcast_to(np.asarray(width, np.float32), pos.shape))
-    out = np.empty(pos.shape, np.float32)
-    _position_sigma(pos.reshape(-1), a.reshape(-1), w.reshape(-1),
-                    float(noise_dn) ** 2, max(float(gain_dn_per_e), 0.0),
-                    INTERPOLATORS.index(interpolator), out.reshape(-1))
-    return out
+    pos, a, w = np.broadcast_arrays(np.asarray(position, np.float32),
+                                    np.asarray(amplitude, np.float32),
+                                    np.asarray(width, np.float32))
+    shape = pos.shape
+    out = np.empty(pos.size, np.float32)
+    _position_sigma(np.ascontiguousarray(pos).reshape(-1), np.ascontiguousarray(a).reshape(-1),
+                    np.ascontiguousarray(w).reshape(-1), float(noise_dn) ** 2,
+                    max(float(gain_dn_per_e), 0.0), INTERPOLATORS.index(interpolator), out)
+    return out.reshape(shape)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def _position_sigma(pos, amp, width, n2, g, mode, out):
     """Elementwise `position_sigma_frames`; mode: the index in INTERPOLATORS."""
     for i in nb.prange(pos.shape[0]):
-        a, w = np.float64(amp[i]), np.float64(width[i])
-        d = np.float64(pos[i]) - np.rint(np.float64(pos[i]))
-        d = min(max(d, -0.5), 0.5)  # the phase within the sample frame (NaN stays NaN)
-        if mode == 2:  # centroid, at d = 0
-            r = min(max(1.0 - 0.5 / (w * w), 0.0), 1.0)
-            flank = math.sqrt(n2 + g * r * max(a, 0.0))
-            out[i] = math.sqrt(2.0) * flank / (a * (1.0 + 2.0 * r))
+        p = np.float64(pos[i])
+        if not (p == p):
+            out[i] = np.nan
             continue
-        var = 0.0
+        a, w = np.float64(amp[i]), np.float64(width[i])
+        d = min(max(p - np.rint(p), -0.5), 0.5)  # the phase within the sample frame
+        s2 = w * w  # the Gaussian's variance (frames^2) the samples follow
+        if mode == 2:  # centroid: `width` is the parabola's, r = 1 - 1 / (2 w^2)
+            r = 1.0 - 0.5 / (w * w)
+            s2 = -0.5 / math.log(r) if 0.0 < r < 1.0 else np.nan
+        y = np.empty(3)
         for j in range(3):
-            t = j - 1.0
-            slope = (0.5 - d, 2.0 * d, -0.5 - d)[j]
-            if mode == 0:  # gaussian: dd/dl_t x dl_t/dy_t
-                y = a * math.exp(-(t - d) ** 2 / (2.0 * w * w))
-                grad = slope * -(w * w) / y
-            else:  # parabolic
-                k = a / (1.0 + d * d / (2.0 * w * w)) / (2.0 * w * w)
-                y = a - k * (t - d) ** 2
-                grad = slope / (-2.0 * k)
-            var += grad * grad * (n2 + g * max(y, 0.0))
-        out[i] = math.sqrt(var)
+            if mode == 1:  # parabolic
+                k = a / (1.0 + d * d / (2.0 * s2)) / (2.0 * s2)
+                y[j] = a - k * (j - 1.0 - d) ** 2
+            else:
+                y[j] = a * math.exp(-(j - 1.0 - d) ** 2 / (2.0 * s2))
+        var = 0.0
+        total = y[0] + y[1] + y[2]
+        dc = (y[2] - y[0]) / total  # the centroid's own reading of the phase
+        for j in range(3):
+            if mode == 0:  # gaussian: dd/dl_t x dl_t/dy_t, D = -1 / w^2
+                grad = (0.5 - d, 2.0 * d, -0.5 - d)[j] * -s2 / y[j]
+            elif mode == 1:
+                k = a / (1.0 + d * d / (2.0 * s2)) / (2.0 * s2)
+                grad = (0.5 - d, 2.0 * d, -0.5 - d)[j] / (-2.0 * k)
+            else:
+                grad = (-1.0 - dc, -dc, 1.0 - dc)[j] / total
+            var += grad * grad * (n2 + g * max(y[j], 0.0))
+        sd = math.sqrt(var)
+        if not (a > 0.0 and sd <= POSITION_SIGMA_MAX):  # NaN included
+            sd = POSITION_SIGMA_MAX
+        out[i] = sd
 
 
 # --------------------------------------------------------------------------- noise

@@ -74,8 +74,14 @@ def run(rig_path, capture_path, calibration_path, outdir,
 def _run_stages(rig_path, capture_path, calibration_path, out, options, reporter, memo):
     seconds = {}
     keep = Kept()  # each stage's arrays pass to the next in memory, not re-read
-    with signals_held():  # a Ctrl-C half-way would hide part of the earlier set
-        earlier = _set_aside(out)
+    earlier = {}
+    try:
+        with signals_held():  # a Ctrl-C half-way would hide part of the earlier set
+            earlier = _set_aside(out)
+    except (KeyboardInterrupt, Terminated):  # held, and raised once it was all aside
+        with signals_held():
+            _discard(out, earlier)  # nothing replaced yet: every output stays as it was
+        raise
     try:
         t0 = time.perf_counter()
         s_scan = scan.run(rig_path, capture_path, out / "peaks.h5", reporter=reporter,
@@ -158,6 +164,8 @@ def up_to_date(rig_path, capture_path, calibration_path, outdir,
                     summary["crosscheck"] = {"counts": a.attrs["class_counts"],
                                              "agreement": a.attrs["agreement"]}
     except (Turbid3dError, OSError, KeyError, TypeError, ValueError):
+        if stop_noted() is not None:  # a stop that a library turned into its own error
+            raise stop_noted() from None
         return None  # unreadable or of another layout: made again
     return summary
 
@@ -288,6 +296,9 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
     failed, rows = [], []
     memo = Memo()  # the cameras' rays and gate windows: one calibration for the whole batch
     for i, (cap, out) in enumerate(zip(capture_paths, outs)):
+        if stop_noted() is not None:  # a stop a library swallowed in the capture before,
+            _stopped_summary(outdir, rows, capture_paths, outs, i, None, started=False)
+            raise stop_noted()  # which finished: the batch stops before the next one
         try:  # (hashing a capture for --resume takes a second or more: it can be stopped)
             done = (up_to_date(rig_path, cap, calibration_path, out, options) if resume
                     else None)
@@ -333,13 +344,13 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
     return failed
 
 
-def _stopped_summary(outdir, rows, capture_paths, outs, i, error):
+def _stopped_summary(outdir, rows, capture_paths, outs, i, error, *, started=True):
     """The summary of a batch stopped at capture i: it failed (`error`, the machine's) or
-    was stopped, and the rest did not start."""
-    rows = rows + [_summary_row(capture_paths[i], outs[i], None, error or "",
-                                status="failed" if error else "stopped")]
+    was stopped, and the rest did not start (`started=False`: nor did capture i)."""
+    rows = rows + ([_summary_row(capture_paths[i], outs[i], None, error or "",
+                                 status="failed" if error else "stopped")] if started else [])
     rows += [_summary_row(c, o, None, None, status="not started")
-             for c, o in zip(capture_paths[i + 1:], outs[i + 1:])]
+             for c, o in zip(capture_paths[i + int(started):], outs[i + int(started):])]
     with contextlib.suppress(OSError):  # (it may not fit on a full disk either)
         _write_summary(Path(outdir) / SUMMARY, rows)
 
