@@ -320,12 +320,18 @@ def test_choose_and_fuse():
         fuse_points(pts1, other, pix3, chosen3, 5.0, with_sigma=True)
     # an unknown (inf / NaN) variance weighs nothing: the other camera's point and sigma
     for s_a, s_b, z, s_f in ((1.0, np.inf, 20.0, 1.0), (np.inf, 2.0, 22.0, 2.0),
-                             (1.0, np.nan, 20.0, 1.0), (np.nan, np.nan, 21.0, np.nan)):
+                             (1.0, np.nan, 20.0, 1.0), (np.nan, np.nan, 21.0, np.nan),
+                             (np.inf, np.inf, 21.0, np.nan), (0.0, 0.0, 21.0, 0.0)):
         fused, sig = fuse_points(pts1[:1], other, pix3[:1], chosen3[:1], 5.0,
                                  sigma=np.full((1, 1, 2), s_a),
                                  other_sigma=np.array([[[s_b, 1.0]]]), with_sigma=True)
         assert fused[0, 0, 2] == pytest.approx(z)
         np.testing.assert_allclose(sig[0, 0], s_f)
+    # t(Z) cannot test a pair whose variance is unknown: camera 1's point stays
+    fused, sig = fuse_points(pts1[:1], other, pix3[:1], chosen3[:1], 0.0,
+                             sigma=np.full((1, 1, 2), np.inf), other_sigma=np.ones((1, 1, 2)),
+                             t_sigma=3.0, with_sigma=True)
+    assert fused[0, 0, 2] == pytest.approx(20.0) and sig[0, 0] == np.inf
 
 
 def test_fusion_averages_independent_noise():

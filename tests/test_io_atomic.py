@@ -2,7 +2,7 @@
 
 import pytest
 
-from turbid3d_cli.io.atomic import atomic_files, atomic_path
+from turbid3d_cli.io.atomic import atomic_files, atomic_path, signals_held
 
 
 def test_a_failed_file_leaves_no_trace_and_no_folder_made_for_it(tmp_path):
@@ -200,3 +200,18 @@ def test_a_full_disk_while_writing_names_the_output(tmp_path, monkeypatch):
         assert err.value.errno == errno.ENOSPC and err.value.filename == str(final)
     files.discard()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_signal_held_in_a_block_that_fails_is_still_delivered():
+    """A Ctrl-C held by `signals_held` while its block fails: the stop comes out (it used
+    to be dropped with the block's error), the error as its context."""
+    import signal
+
+    with pytest.raises(KeyboardInterrupt) as got:
+        with signals_held():
+            signal.raise_signal(signal.SIGINT)
+            raise PermissionError("the disk said no")
+    assert isinstance(got.value.__context__, PermissionError)
+    with pytest.raises(PermissionError):  # no signal: the block's own error
+        with signals_held():
+            raise PermissionError("the disk said no")

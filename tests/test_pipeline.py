@@ -1061,11 +1061,16 @@ def test_swallowed_stops_in_resume_and_batches_stop_the_batch(demo, tmp_path, mo
         assert [r["status"] for r in csv.DictReader(f)] == ["ok", "not started"]
 
 
+@pytest.mark.parametrize("links", ["hard links", "no hard links", "fails part-way"])
 def test_a_stop_held_while_the_earlier_set_is_put_aside_puts_it_back(demo, tmp_path,
-                                                                   monkeypatch):
+                                                                   monkeypatch, links):
     """A Ctrl-C that arrives while an earlier run's outputs are being put aside is held
     until they all are, then raised: the outputs stay as they were and no hidden
-    `.<name>.earlier-<pid>` link is left behind (they were, before)."""
+    `.<name>.earlier-<pid>` file is left behind (they were, before). Where the file
+    system has no hard links the outputs were moved aside, and are moved back. If putting
+    aside fails part-way (the disk says no after the first file), what was put aside goes
+    back, and the held Ctrl-C still comes out."""
+    import os
     import signal
 
     from turbid3d_cli.stages import process
@@ -1081,6 +1086,20 @@ def test_a_stop_held_while_the_earlier_set_is_put_aside_puts_it_back(demo, tmp_p
         return real(o)
 
     monkeypatch.setattr(process, "_set_aside", interrupted)
+    if links != "hard links":
+        def no_links(src, dst):
+            raise OSError(1, "Operation not permitted")
+        monkeypatch.setattr(os, "link", no_links)
+    if links == "fails part-way":
+        moves, replace = [], os.replace
+
+        def second_move_fails(src, dst):
+            if ".earlier-" in str(dst):
+                moves.append(dst)
+                if len(moves) == 2:
+                    raise PermissionError(13, "Permission denied")
+            replace(src, dst)
+        monkeypatch.setattr(os, "replace", second_move_fails)
     with pytest.raises(KeyboardInterrupt):
         process.run(DEMO_RIG, cap, demo["cal"], out)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before

@@ -483,6 +483,8 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, z_ref, s1, s2, weighted, fuse, 
             a = s1[m, n, c] * s1[m, n, c]
             b = s2[m2, n2, bj] * s2[m2, n2, bj]
             if t_sigma != 0.0:
+                if not a + b < np.inf:  # t(Z) of an unknown variance: no test, no fusion
+                    continue
                 t = t_sigma * math.sqrt(a + b)
             elif z_ref > 0.0:
                 t = t_fixed * 0.5 * (z + p2[m2, n2, bj, 2]) / z_ref

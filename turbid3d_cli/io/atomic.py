@@ -123,7 +123,8 @@ HELD_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SI
 def signals_held():
     """Hold a SIGINT, SIGTERM or SIGHUP that comes during the block until it is done, then
     deliver it as it would have been (its Python handler is called; with none, the
-    signal's default action ends the process, after the block). In the main thread,
+    signal's default action ends the process, after the block), also when the block
+    failed: the stop is raised, with the block's error as its context. In the main thread,
     where Python handles signals; elsewhere the block just runs. An ignored signal stays
     ignored."""
     if threading.current_thread() is not threading.main_thread():
@@ -138,15 +139,15 @@ def signals_held():
         signal.signal(sig, lambda signum, frame: held.append((signum, frame)))
     try:
         yield
-    finally:
+    finally:  # the held signal is delivered even if the block failed: a stop wins
         for sig, before in previous.items():
             signal.signal(sig, before)
-    if held:
-        signum, frame = held[0]
-        if callable(previous[signum]):
-            previous[signum](signum, frame)
-        else:  # SIG_DFL
-            signal.raise_signal(signum)
+        if held:
+            signum, frame = held[0]
+            if callable(previous[signum]):
+                previous[signum](signum, frame)
+            else:  # SIG_DFL
+                signal.raise_signal(signum)
 
 
 @contextlib.contextmanager

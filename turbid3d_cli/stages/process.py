@@ -74,13 +74,14 @@ def run(rig_path, capture_path, calibration_path, outdir,
 def _run_stages(rig_path, capture_path, calibration_path, out, options, reporter, memo):
     seconds = {}
     keep = Kept()  # each stage's arrays pass to the next in memory, not re-read
-    earlier = {}
+    earlier = None
     try:
         with signals_held():  # a Ctrl-C half-way would hide part of the earlier set
-            earlier = _set_aside(out)
+            earlier = _set_aside(out)  # (which puts back what it had, if it fails)
     except (KeyboardInterrupt, Terminated):  # held, and raised once it was all aside
-        with signals_held():
-            _discard(out, earlier)  # nothing replaced yet: every output stays as it was
+        if earlier is not None:
+            with signals_held():
+                _put_back(earlier)  # nothing replaced yet: every output as it was
         raise
     try:
         t0 = time.perf_counter()
@@ -181,23 +182,37 @@ def _set_aside(out) -> dict:
     itself moved there where the file system has no hard links) so that a stopped run can
     put them back: {path: kept copy}."""
     kept = {}
-    for name in OUTPUTS:
-        path = out / name
-        for stale in sorted(out.glob(f".{name}.earlier-*")):  # of a run killed outright
-            if path.exists():  # (SIGKILL, power): no one else writes here (`exclusive`)
-                stale.unlink()
-            else:  # moved aside where hard links are not to be had: put back
-                os.replace(stale, path)
-        if not path.is_file():
-            continue
-        aside = out / f".{name}.earlier-{os.getpid()}"
-        aside.unlink(missing_ok=True)
-        try:
-            os.link(path, aside)
-        except OSError:  # no hard links here (exFAT, some network shares)
-            os.replace(path, aside)
-        kept[path] = aside
+    try:
+        for name in OUTPUTS:
+            path = out / name
+            for stale in sorted(out.glob(f".{name}.earlier-*")):  # of a run killed
+                if path.exists():  # outright (SIGKILL, power): no one else writes here
+                    stale.unlink()
+                else:  # moved aside where hard links are not to be had: put back
+                    os.replace(stale, path)
+            if not path.is_file():
+                continue
+            aside = out / f".{name}.earlier-{os.getpid()}"
+            aside.unlink(missing_ok=True)
+            try:
+                os.link(path, aside)
+            except OSError:  # no hard links here (exFAT, some network shares)
+                os.replace(path, aside)
+            kept[path] = aside
+    except BaseException:  # part-way (the disk said no): what is aside goes back
+        _put_back(kept)
+        raise
     return kept
+
+
+def _put_back(kept):
+    """The outputs `_set_aside` kept, back at their paths (where a run replaced one, the
+    earlier file replaces it again)."""
+    for path, aside in kept.items():
+        if path.exists() and os.path.samefile(path, aside):  # not replaced yet (rename
+            aside.unlink()  # between two links of one file would leave both)
+        else:
+            os.replace(aside, path)
 
 
 def _drop(kept):
@@ -210,15 +225,9 @@ def _discard(out, earlier=None):
     back instead."""
     earlier = earlier or {}
     for name in OUTPUTS:
-        path = out / name
-        if path in earlier:
-            aside = earlier[path]
-            if path.exists() and os.path.samefile(path, aside):  # not replaced yet (rename
-                aside.unlink()  # between two links of one file would leave both)
-            else:
-                os.replace(aside, path)
-        else:
-            path.unlink(missing_ok=True)
+        if out / name not in earlier:
+            (out / name).unlink(missing_ok=True)
+    _put_back(earlier)
 
 
 def _remove_created(created):
@@ -302,6 +311,8 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
         try:  # (hashing a capture for --resume takes a second or more: it can be stopped)
             done = (up_to_date(rig_path, cap, calibration_path, out, options) if resume
                     else None)
+            if stop_noted() is not None:  # swallowed without an error (in a __del__)
+                raise stop_noted()
         except (KeyboardInterrupt, Terminated):
             _stopped_summary(outdir, rows, capture_paths, outs, i, None)
             raise
