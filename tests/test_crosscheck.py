@@ -7,7 +7,8 @@ import pytest
 
 from turbid3d_cli.core.crosscheck import (ABSENT, CLOSE, FAR, INDIRECT, NONE, TRUSTED0,
                                           TRUSTED1, UNTRUSTED1, UNTRUSTED2, UNTRUSTED3,
-                                          auto_threshold_mm, choose, convergence_depth_mm,
+                                          auto_threshold_mm, choose, chosen_values,
+                                          convergence_depth_mm,
                                           crosscheck_camera, fuse_points, match_candidates,
                                           trust_from_matches)
 from turbid3d_cli.core.geometry import project, transform
@@ -424,3 +425,11 @@ def test_mirrored_column_errors_agree_and_common_ones_do_not(e):
         res = match_candidates(a, b, cal["cam2"], cal.T("cam2", "cam1"), t_mm=off / 2,
                                radius_px=0)
         assert res["match"][10, 20, 0] == cls
+
+
+def test_chosen_values_picks_each_pixels_chosen_candidate():
+    amp = np.array([[[1.0, 2.0], [3.0, 4.0]]])  # (1, 2, K=2)
+    pix = np.array([[[[10, 11], [12, 13]], [[20, 21], [22, 23]]]])  # (1, 2, 2, 2)
+    chosen = np.array([[1, -1]], np.int8)  # the second pixel has none: candidate 0's
+    np.testing.assert_array_equal(chosen_values(amp, chosen), [[2.0, 3.0]])
+    np.testing.assert_array_equal(chosen_values(pix, chosen), [[[12, 13], [20, 21]]])

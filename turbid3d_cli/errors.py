@@ -1,5 +1,7 @@
 """Error types that the command line maps to one clear line and a non-zero exit."""
 
+import signal
+
 
 class Turbid3dError(Exception):
     """Base of every expected failure: bad input, bad config, unreadable artifact.
@@ -65,8 +67,6 @@ def clear_stop() -> None:
 def stop_noted() -> BaseException | None:
     """The exception of the stop signal noted since `clear_stop` (KeyboardInterrupt for
     SIGINT, Terminated otherwise), or None."""
-    import signal
-
     signum = _stop["signum"]
     if signum is None:
         return None

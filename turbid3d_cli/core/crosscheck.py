@@ -388,6 +388,15 @@ def choose(points, match, distance, t_mm):
     return idx, pt, dd
 
 
+def chosen_values(per_candidate, chosen):
+    """(H, W, ...) the chosen candidate's entry of a per-candidate (H, W, K, ...) array
+    (`chosen` (H, W) from `choose`; candidate 0's where there is none, -1)."""
+    a = np.asarray(per_candidate)
+    idx = np.maximum(np.asarray(chosen), 0).astype(np.intp)
+    idx = idx.reshape(idx.shape + (1,) * (a.ndim - idx.ndim))
+    return np.take_along_axis(a, idx, axis=2)[:, :, 0]
+
+
 def crosscheck_camera(points, other_points, other: Device, T_other_cam1, **kw):
     """Match, trust class and choice for one camera; see `match_candidates` for `kw`."""
     res = match_candidates(points, other_points, other, T_other_cam1, **kw)

@@ -288,10 +288,10 @@ def _position_sigma(pos, amp, width, n2, g, mode, out):
         if mode == 2:  # centroid: `width` is the parabola's, r = 1 - 1 / (2 w^2)
             r = 1.0 - 0.5 / (w * w)
             s2 = -0.5 / math.log(r) if 0.0 < r < 1.0 else np.nan
+        k = a / (1.0 + d * d / (2.0 * s2)) / (2.0 * s2)  # the parabola's curvature / -2
         y = np.empty(3)
         for j in range(3):
             if mode == 1:  # parabolic
-                k = a / (1.0 + d * d / (2.0 * s2)) / (2.0 * s2)
                 y[j] = a - k * (j - 1.0 - d) ** 2
             else:
                 y[j] = a * math.exp(-(j - 1.0 - d) ** 2 / (2.0 * s2))
@@ -302,7 +302,6 @@ def _position_sigma(pos, amp, width, n2, g, mode, out):
             if mode == 0:  # gaussian: dd/dl_t x dl_t/dy_t, D = -1 / w^2
                 grad = (0.5 - d, 2.0 * d, -0.5 - d)[j] * -s2 / y[j]
             elif mode == 1:
-                k = a / (1.0 + d * d / (2.0 * s2)) / (2.0 * s2)
                 grad = (0.5 - d, 2.0 * d, -0.5 - d)[j] / (-2.0 * k)
             else:
                 grad = (-1.0 - dc, -dc, 1.0 - dc)[j] / total

@@ -19,8 +19,10 @@ a column error), so one t in mm is loose near the rig and tight far from it; ``d
 ``t = t_sigma x sqrt(s1^2 + s2^2)`` with each candidate's predicted depth uncertainty
 ``s = Z^2 / (f_p B) x sigma_u``: Z its depth in its camera, f_p the projector's focal
 length (columns), B the camera-projector baseline, and sigma_u its column uncertainty,
-``step_px x sqrt((width x noise / amplitude)^2 + FLOOR^2)`` (position noise of a peak of
-that width and SNR, plus a floor for interpolation bias and calibration).
+``sqrt((step_px x sigma_d)^2 + FLOOR^2)``: sigma_d the position noise of its peak
+(`core.peaks.position_sigma_frames`: the capture's noise and the peak's own shot noise),
+plus a floor for interpolation bias and calibration. ``--fuse`` keeps the fused point's
+sigma too (`fused_sigma_mm`, and `sigma_mm` in the trusted PLY).
 """
 
 from __future__ import annotations
@@ -35,9 +37,9 @@ import numpy as np
 
 from ..config import load_rig
 from ..core.crosscheck import (MATCH_NAMES, TRUST_COLOURS, TRUST_NAMES, TRUSTED1,
-                               auto_threshold_mm, class_colours, convergence_depth_mm,
-                               crosscheck_camera, direction_agreement, fuse_points,
-                               working_distance_mm)
+                               auto_threshold_mm, chosen_values, class_colours,
+                               convergence_depth_mm, crosscheck_camera,
+                               direction_agreement, fuse_points, working_distance_mm)
 from ..core.figures import class_map_image
 from ..core.peaks import position_sigma_frames
 from ..core.triangulation import depth_sigma_mm
@@ -157,8 +159,7 @@ def run(rig_path, points_path, calibration_path, output,
     agreement = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         r = res[cam]
-        pix = np.take_along_axis(r["pixel"], np.maximum(r["chosen"], 0)[..., None, None]
-                                 .astype(np.intp), axis=2)[..., 0, :]
+        pix = chosen_values(r["pixel"], r["chosen"])
         agreement[f"{cam}_trusted1_seen_by_{other}_as"] = direction_agreement(
             r["trust"], pix, res[other]["trust"])
     counts = {cam: {TRUST_NAMES[i]: int(c) for i, c in
@@ -307,23 +308,17 @@ def _encode_beside(files, res, data) -> dict:
     return out
 
 
-def _chosen(per_candidate, chosen):
-    """(H, W) the chosen candidate's value of a (H, W, K) array (candidate 0's where none)."""
-    return np.take_along_axis(per_candidate, np.maximum(chosen, 0)[..., None]
-                              .astype(np.intp), axis=2)[..., 0]
-
-
 def _encode_plys(files, r, d) -> dict:
     """{path: contents} of the trusted cloud and of every candidate by class."""
     trusted = r["trust"] == TRUSTED1
     fused = "fused_point" in r  # --fuse: the trusted cloud is the fused one
     xyz = (r["fused_point"] if fused else r["chosen_point"])[trusted]
-    amp = _chosen(d["amplitude"], r["chosen"])[trusted]
+    amp = chosen_values(d["amplitude"], r["chosen"])[trusted]
     scalars = {"amplitude": amp.astype(np.float32), "distance": r["chosen_distance"][trusted]}
     if fused:  # each point's predicted depth uncertainty, where it is known
         scalars["sigma_mm"] = r["fused_sigma"][trusted]
     elif "sigma" in d:
-        scalars["sigma_mm"] = _chosen(d["sigma"], r["chosen"])[trusted]
+        scalars["sigma_mm"] = chosen_values(d["sigma"], r["chosen"])[trusted]
     out = {files["trusted_ply"]: encode_ply(
         xyz, rgb=np.broadcast_to(TRUST_COLOURS[TRUSTED1], xyz.shape).astype(np.uint8),
         scalars=scalars,

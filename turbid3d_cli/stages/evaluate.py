@@ -46,7 +46,7 @@ import numpy as np
 
 from ..config import load_rig
 from ..core import figures
-from ..core.crosscheck import TRUSTED1
+from ..core.crosscheck import TRUSTED1, chosen_values
 from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             labels_from_reference, labels_from_truth,
                             plane_precision, planar_surfaces, rates, roc_curve,
@@ -89,9 +89,7 @@ def _load(path):
             if f"{cam}/fused_point" in a:  # crosscheck --fuse
                 d[cam]["fused_point"] = a[f"{cam}/fused_point"]
             if f"{cam}/sigma_mm" in a:  # --fuse or t(Z): the chosen candidate's sigma
-                chosen = np.maximum(a[f"{cam}/chosen"], 0)[..., None].astype(np.intp)
-                d[cam]["sigma"] = np.take_along_axis(a[f"{cam}/sigma_mm"], chosen,
-                                                     axis=2)[..., 0]
+                d[cam]["sigma"] = chosen_values(a[f"{cam}/sigma_mm"], a[f"{cam}/chosen"])
             if f"{cam}/fused_sigma_mm" in a:
                 d[cam]["fused_sigma"] = a[f"{cam}/fused_sigma_mm"]
     d["threshold_dn"], d["noise_dn"] = _scan_levels(at)
