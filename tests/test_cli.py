@@ -221,6 +221,40 @@ def test_the_console_command_ends_fast_but_flushes_and_runs_exit_handlers(tmp_pa
     assert "teardown ran" in traced.stderr
 
 
+_EARLY_STOP_SCRIPT = """
+import signal, sys
+stop = getattr(signal, sys.argv[1])
+class StopWhileLoading:  # a stop signal while the command line's modules load
+    def find_spec(self, name, path=None, target=None):
+        if name == "turbid3d_cli.cli.main":
+            signal.raise_signal(stop)
+        return None
+sys.meta_path.insert(0, StopWhileLoading())
+from turbid3d_cli.cli.console import run
+sys.argv = ["turbid3d"] + sys.argv[2:]
+run()
+"""
+
+
+@pytest.mark.parametrize("signame, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_stop_while_the_command_loads_is_one_line_and_runs_nothing(tmp_path, signame,
+                                                                     code):
+    """The installed console script is `console.run`, which notes a stop signal while
+    click and the command line load (Python's own handler gave a traceback of the module
+    being imported there); the command then does not start."""
+    (script,) = [e for e in importlib.metadata.entry_points(group="console_scripts")
+                 if e.name == "turbid3d"]
+    assert script.value == "turbid3d_cli.cli.console:run"
+    out = tmp_path / "patterns"
+    proc = subprocess.run([sys.executable, "-c", _EARLY_STOP_SCRIPT, signame, "patterns",
+                           str(DEMO_RIG), "-o", str(out)], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == code, proc.stderr
+    (line,) = proc.stderr.splitlines()
+    assert line.startswith(f"turbid3d: error: stopped by {signame}")
+    assert not out.exists() and proc.stdout == ""
+
+
 def test_real_process_reports_a_bad_config_without_traceback(tmp_path):
     """The console script, not CliRunner: what a user sees on a real terminal."""
     data = yaml.safe_load(DEMO_RIG.read_text(encoding="utf-8"))

@@ -1016,6 +1016,40 @@ def test_a_ctrl_c_swallowed_inside_a_library_is_reported_as_the_stop(demo, tmp_p
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_command_that_finishes_despite_a_swallowed_stop_says_it_arrived(demo, tmp_path):
+    """A library that swallows the Ctrl-C and lets the command finish: the outputs are
+    complete and stay, but the exit status is the stop's (130), with one line saying so,
+    so that a script or scheduler that sent it is not told "done" (it was 0)."""
+    import subprocess
+    import sys
+
+    d = demo["files"]["0"]["dir"]
+    script = (
+        "import signal, sys\n"
+        "from turbid3d_cli.stages import crosscheck\n"
+        "finish = crosscheck.run\n"
+        "def swallowing(*a, **k):\n"
+        "    try:\n"
+        "        signal.raise_signal(signal.SIGINT)\n"
+        "    except KeyboardInterrupt:\n"
+        "        pass\n"
+        "    return finish(*a, **k)\n"
+        "crosscheck.run = swallowing\n"
+        "from turbid3d_cli.cli.main import main\n"
+        "sys.argv = ['turbid3d'] + sys.argv[1:]\n"
+        "main()\n")
+    out = tmp_path / "cc.h5"
+    res = subprocess.run([sys.executable, "-c", script, "-q", "crosscheck", str(DEMO_RIG),
+                          str(d / "points.h5"), str(demo["cal"]), "-o", str(out)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 130, res.stderr
+    (line,) = res.stderr.splitlines()
+    assert "SIGINT (Ctrl-C) arrived, but the command had finished" in line
+    with read_artifact(out, "crosscheck") as f, \
+            read_artifact(d / "crosscheck.h5", "crosscheck") as plain:  # complete
+        assert np.array_equal(f["cam1/trust"], plain["cam1/trust"])
+
+
 def test_swallowed_stops_in_resume_and_batches_stop_the_batch(demo, tmp_path, monkeypatch):
     """A stop noted (the command's handler) but swallowed by a library: in --resume's
     check of an earlier set it is the stop, not "not up to date, make it again"; after a

@@ -70,7 +70,7 @@ class _Group(click.Group):
 
     def invoke(self, ctx):
         try:
-            return super().invoke(ctx)
+            done = super().invoke(ctx)
         except Turbid3dError as exc:
             _raise_if_stopped(exc, ctx)
             if ctx.obj and ctx.obj.get("verbose"):
@@ -103,13 +103,21 @@ class _Group(click.Group):
                 raise
             raise _Failure(f"internal error: {type(exc).__name__}: {exc} (rerun with -v for "
                            f"the traceback, and please report it)", 1) from None
+        # a stop that a library swallowed while the command still finished: its outputs
+        # are complete, but whoever sent the signal is told it arrived (128 + the signal)
+        _raise_if_stopped(None, ctx)
+        return done
 
 
-def _stopped(exc, surfaced=None):
+def _stopped(exc, surfaced=None, *, finished=False):
     """The one line of a command stopped by a signal (`exc`: KeyboardInterrupt or
-    Terminated); `surfaced`: the error the stop came out as, said under -v."""
+    Terminated); `surfaced`: the error the stop came out as, said under -v; `finished`:
+    the command finished all the same (a library swallowed the stop)."""
     signum = getattr(exc, "signum", signal.SIGINT)
     name = signal.Signals(signum).name + (" (Ctrl-C)" if signum == signal.SIGINT else "")
+    if finished:
+        return _Failure(f"{name} arrived, but the command had finished: its outputs are "
+                        f"complete", 128 + signum)
     how = (f" (it surfaced as {type(surfaced).__name__}: {surfaced})"
            if surfaced is not None else "")
     return _Failure(f"stopped by {name}: nothing it had not finished writing is left "
@@ -118,12 +126,13 @@ def _stopped(exc, surfaced=None):
 
 
 def _raise_if_stopped(exc, ctx):
-    """A stop signal that a library swallowed and turned into an error of its own is still
-    the stop (`errors.stop_noted`): one line, exit status 128 + the signal."""
+    """A stop signal that a library swallowed and turned into an error of its own (`exc`)
+    is still the stop (`errors.stop_noted`): one line, exit status 128 + the signal. With
+    `exc` None the command finished despite the stop, and says so."""
     stop = stop_noted()
     if stop is not None:
         verbose = bool(ctx.obj and ctx.obj.get("verbose"))
-        raise _stopped(stop, exc if verbose else None) from None
+        raise _stopped(stop, exc if verbose else None, finished=exc is None) from None
 
 
 def _verbose(args) -> bool:
@@ -174,18 +183,27 @@ def cli(ctx, verbose, quiet):
     logging.getLogger("tifffile").setLevel(logging.DEBUG if verbose else logging.CRITICAL)
 
 
-def main():
-    """The console command (`turbid3d`; from Python, call `cli`). Once the command is
+def main(early_handlers=None):
+    """The console command (`turbid3d`; from Python, call `cli`). `early_handlers`: the
+    handler `console.run` installed for the stop signals while this module loaded (it
+    notes them; a stop noted then ends the command here, before it starts). Once the command is
     done, the process ends with `os._exit` after the exit handlers ran and the output is
     flushed: the interpreter's teardown of numba's runtime and of every module costs
     ~0.17 s a command (5 % of a full-resolution `process`), and every file of ours is
     closed by then. Not under a profiler or tracer, nor while another thread of the
     program still runs: those end the ordinary way."""
     _keep_freed_memory()
-    _stop_cleanly_on_termination()
     try:
+        _stop_cleanly_on_termination(early_handlers)
+        stop = stop_noted()  # during the imports
+        if stop is not None:
+            raise stop
         cli(prog_name="turbid3d")  # standalone: always ends in SystemExit
         code = 0
+    except (KeyboardInterrupt, Terminated) as exc:  # before the command started
+        failure = _stopped(exc)
+        failure.show()
+        code = failure.exit_code
     except SystemExit as exc:
         code = exc.code
     if code is None:
@@ -200,17 +218,21 @@ def main():
     _exit_now(code)
 
 
-def _stop_cleanly_on_termination():
+def _stop_cleanly_on_termination(early_handlers=None):
     """SIGTERM and SIGHUP raise `Terminated` in the main thread, so that a stage stopped
     by a job scheduler, `kill` or a closed terminal removes its temporary files and the
     folders it made, as Ctrl-C does, and exits with 128 + the signal's number. A signal
     the caller set to be ignored (`nohup`) stays ignored. (Python runs the handler
-    between bytecodes: after the compiled kernel that is running, a second at most.)"""
-    clear_stop()
+    between bytecodes: after the compiled kernel that is running, a second at most.)
+    `early_handlers` (`console.run`'s) are replaced too, and the stop they noted is kept;
+    without them any stop noted before is cleared (an earlier call in this process)."""
+    if early_handlers is None:
+        clear_stop()
+    ours = (early_handlers,) if early_handlers is not None else ()
     for sig in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)):
-        if sig is not None and signal.getsignal(sig) is signal.SIG_DFL:
+        if sig is not None and signal.getsignal(sig) in (signal.SIG_DFL, *ours):
             signal.signal(sig, _raise_terminated)
-    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+    if signal.getsignal(signal.SIGINT) in (signal.default_int_handler, *ours):
         signal.signal(signal.SIGINT, _raise_interrupt)
 
 
