@@ -80,10 +80,13 @@ processing:
     indirect_glow_mrad: 15.0        # glow around a bright object: a 20x stronger candidate of the
                                     # same projector column this near (any row) explains it; 0 off
   crosscheck:
-    t_mm: auto                      # Close/Far threshold (mm), or auto: t_sigma x the column floor
-                                    # of both cameras at the working distance (11.0 mm here)
-    t_mode: scaled                  # scaled: t_mm at the working distance, in proportion to
-                                    # each pair's depth | fixed: t_mm at every depth (the paper)
+    t_mm: auto                      # Close/Far threshold (mm), or auto: from the calibration
+                                    # (scaled: 11.9 mm at the working distance here; fixed: t_sigma
+                                    # x the column floor of both cameras there, 11.1 mm)
+    t_mode: scaled                  # scaled: t(z) = t_sigma x the column floor of both cameras
+                                    # (as z^2) with a pixel's footprint (as z) at each pair's
+                                    # depth z; a t_mm in mm scales it to hold at the working
+                                    # distance | fixed: t_mm at every depth (the paper)
                                     # | depth: t(Z) from each candidate's predicted uncertainty
                                     # (a rig file without t_mode gets fixed)
     t_sigma: 6.0                    # multiples of the predicted uncertainty (depth; and auto t_mm)

@@ -9,7 +9,8 @@ from turbid3d_cli.core.crosscheck import (ABSENT, CLOSE, FAR, INDIRECT, NONE, TR
                                           TRUSTED1, UNTRUSTED1, UNTRUSTED2, UNTRUSTED3,
                                           auto_threshold_mm, choose, chosen_values,
                                           convergence_depth_mm,
-                                          crosscheck_camera, fuse_points, match_candidates,
+                                          crosscheck_camera, fuse_points, law_threshold_mm,
+                                          match_candidates, scaled_threshold_law,
                                           trust_from_matches)
 from turbid3d_cli.core.geometry import project, transform
 from turbid3d_cli.core.triangulation import triangulate_columns
@@ -207,10 +208,35 @@ def test_depth_dependent_threshold_uses_both_sigmas():
     assert r["match"][10, 20, 0] == CLOSE
 
 
-def test_scaled_threshold_grows_in_proportion_to_the_pairs_depth():
-    """t_mm holds at t_ref_mm; a pair at mean depth z has t = t_mm z / t_ref_mm: 4 mm apart
-    is Far at 500 mm (t 2.5) and Close at 1000 (t 5) and 1600 mm (t 8), where a fixed
-    5 mm would call it Close, Close and Close."""
+def test_scaled_threshold_law_is_the_column_floor_and_the_footprint_at_each_depth():
+    """(a, b) by hand for _rig with its projector (f_p 300 px at x = 75 mm: baselines 75 mm
+    each; cameras f 400 px): a = t_sigma x 0.05 x sqrt(2) / (300 x 75), b = t_sigma /
+    sqrt(6) / 400, so t(z) = sqrt((a z^2)^2 + (b z)^2). Where the cameras are aimed does
+    not enter (the same cameras toed in to meet at 0.5 m give the same law)."""
+    cal = _with_projector(_rig())
+    a, b = scaled_threshold_law(cal, "cam2", t_sigma=6.0, column_sigma_px=0.05)
+    assert a == pytest.approx(6.0 * 0.05 * np.sqrt(2.0) / (300.0 * 75.0), rel=1e-12)
+    assert b == pytest.approx(6.0 / np.sqrt(6.0) / 400.0, rel=1e-12)
+    z = np.array([500.0, 1000.0, 2000.0])
+    np.testing.assert_allclose(law_threshold_mm((a, b), z),
+                               np.sqrt((a * z ** 2) ** 2 + (b * z) ** 2), rtol=1e-12)
+    toe = -np.degrees(np.arctan2(150, 500))
+    aimed = Calibration({"cam1": cal["cam1"], "projector": cal.projector,
+                         "cam2": Device("cam2", 64, 48, cal["cam2"].K, cal["cam2"].dist,
+                                        make_transform(rotation_xyz_deg(0, toe, 0),
+                                                       [150.0, 0, 0]))})
+    assert convergence_depth_mm(aimed) == pytest.approx(500.0, abs=1e-6)
+    assert scaled_threshold_law(aimed, "cam2", t_sigma=6.0, column_sigma_px=0.05) == \
+        pytest.approx((a, b), rel=1e-12)
+    with pytest.raises(ValueError, match="no projector"):
+        scaled_threshold_law(_rig(), "cam2", t_sigma=6.0, column_sigma_px=0.05)
+
+
+def test_scaled_threshold_grows_with_the_pairs_depth_by_its_law():
+    """A pair at mean depth z has t = sqrt((a z^2)^2 + (b z)^2): with a = 5e-6 / mm and
+    b = 0 (t 5 mm at 1 m), 4 mm apart is Far at 500 mm (t 1.25) and Close at 1000 (t 5) and
+    1600 mm (t 12.8), where a fixed 5 mm would call it Close, Close and Close; with the
+    footprint term alone (b = 0.005) t is 2.5 mm at 500 mm."""
     cal = _rig()
     T21 = cal.T("cam2", "cam1")
     for z, close in ((500.0, False), (1000.0, True), (1600.0, True)):
@@ -220,13 +246,21 @@ def test_scaled_threshold_grows_in_proportion_to_the_pairs_depth():
         u, v, _ = project(cal["cam2"], transform(T21, X))
         p2 = _empty()
         p2[int(round(float(v))), int(round(float(u))), 0] = X + (0, 0, 4.0)
-        r = match_candidates(p1, p2, cal["cam2"], T21, t_mm=5.0, t_ref_mm=1000.0)
-        assert r["t_mm"][10, 20, 0] == pytest.approx(5.0 * (z + 2.0) / 1000.0, rel=1e-5)
+        r = match_candidates(p1, p2, cal["cam2"], T21, t_law=(5e-6, 0.0))
+        assert r["t_mm"][10, 20, 0] == pytest.approx(5e-6 * (z + 2.0) ** 2, rel=1e-5)
         assert (r["match"][10, 20, 0] == CLOSE) == close, z
         fixed = match_candidates(p1, p2, cal["cam2"], T21, t_mm=5.0)
         assert fixed["match"][10, 20, 0] == CLOSE
-    with pytest.raises(ValueError, match="t_ref_mm"):
-        match_candidates(p1, p2, cal["cam2"], T21, t_mm=5.0, t_ref_mm=0.0)
+        both = match_candidates(p1, p2, cal["cam2"], T21, t_law=(5e-6, 0.005))
+        assert both["t_mm"][10, 20, 0] == pytest.approx(
+            np.hypot(5e-6 * (z + 2.0) ** 2, 0.005 * (z + 2.0)), rel=1e-5)
+    r = match_candidates(p1, p2, cal["cam2"], T21, t_law=(0.0, 0.005))
+    assert r["t_mm"][10, 20, 0] == pytest.approx(0.005 * (1600.0 + 2.0), rel=1e-5)
+    for bad in ((0.0, 0.0), (-1e-6, 0.001)):
+        with pytest.raises(ValueError, match="t_law"):
+            match_candidates(p1, p2, cal["cam2"], T21, t_law=bad)
+    with pytest.raises(ValueError, match="one of"):
+        match_candidates(p1, p2, cal["cam2"], T21, t_mm=5.0, t_law=(1e-6, 0.0))
 
 
 def _plane_candidates(cal, *, noise_mm=0.0, rng=None):
@@ -287,10 +321,13 @@ def test_choose_and_fuse():
     assert fused[0, 0, 2] == pytest.approx(20.0 + 2.0 * 1 / (1 + 4))  # inverse variances
     fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 1.0)
     assert fused[0, 0, 2] == pytest.approx(20.0)  # nothing within t there: camera 1 alone
-    # scaled: t = 1 mm at 10 mm depth is 2.1 mm for this pair (mean depth 21): fused
+    # scaled: t(z) = 0.1 z, 2.1 mm for this pair (mean depth 21): fused; 0.04 z: not
     fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 1.0,
-                        t_ref_mm=10.0)
+                        t_law=(0.0, 0.1))
     assert fused[0, 0, 2] == pytest.approx(21.0)
+    fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 5.0,
+                        t_law=(0.0, 0.04))
+    assert fused[0, 0, 2] == pytest.approx(20.0)
     glow = np.array([[[True, False]]])
     fused = fuse_points(np.array([[[0, 0, 20.0]]], np.float32), other, pixel, one, 30.0,
                         other_indirect=glow)

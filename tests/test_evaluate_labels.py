@@ -262,21 +262,30 @@ def test_one_input_labelled_twice_differently_is_one_line_exit_2(tmp_path, ref):
 
 
 def test_an_auto_t_the_calibration_cannot_give_falls_back_to_the_recorded_t(tmp_path):
-    """A far gate (1.5-3.5 m) on the demo rig, whose cameras converge at 0.89 m: no auto t,
-    so the cross-check ran with --t-mm; evaluate uses the t the input recorded (and says,
-    if there is none, what to set: evaluate has no --t-mm)."""
+    """A far gate (1.5-3.5 m) on the demo rig, whose cameras converge at 0.89 m, with t_mode
+    fixed: no auto t (the t at Z_w), so the cross-check ran with --t-mm; evaluate uses the
+    t the input recorded (and says, if there is none, what to set: evaluate has no
+    --t-mm). Scaled, the same rig has an auto t (its law, at the gate's middle)."""
     from conftest import write_rig
 
     from turbid3d_cli.config import load_rig
+    from turbid3d_cli.core.crosscheck import law_threshold_mm, scaled_threshold_law
     from turbid3d_cli.core.rig import nominal_calibration
     from turbid3d_cli.errors import InputError
     from turbid3d_cli.io.calibration import write_calibration
     from turbid3d_cli.stages import evaluate
 
-    far = load_rig(write_rig(tmp_path / "far.yaml", **{
-        "processing.triangulate.depth_min_mm": 1500.0,
-        "processing.triangulate.depth_max_mm": 3500.0}))
-    write_calibration(tmp_path / "cal.yaml", nominal_calibration(far))
+    gate = {"processing.triangulate.depth_min_mm": 1500.0,
+            "processing.triangulate.depth_max_mm": 3500.0}
+    far = load_rig(write_rig(tmp_path / "far.yaml", **gate,
+                             **{"processing.crosscheck.t_mode": "fixed"}))
+    cal = nominal_calibration(far)
+    write_calibration(tmp_path / "cal.yaml", cal)
+    scaled = load_rig(write_rig(tmp_path / "far_scaled.yaml", **gate))
+    law = scaled_threshold_law(cal, "cam2", t_sigma=6.0, column_sigma_px=0.05)
+    assert evaluate._rig_tolerance(scaled, {"path": "x", "attrs": {
+        "calibration": str(tmp_path / "cal.yaml"), "t_mm": 86.0}}) == pytest.approx(
+        float(law_threshold_mm(law, 2500.0)))
     run = {"path": str(tmp_path / "crosscheck.h5"),
            "attrs": {"calibration": str(tmp_path / "cal.yaml"), "t_mm": 86.0}}
     assert evaluate._rig_tolerance(far, run) == 86.0

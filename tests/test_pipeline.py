@@ -115,11 +115,12 @@ def test_crosscheck_outputs_and_both_directions_agree(demo):
         agree = c.attrs["agreement"]
         trust = c["cam1/trust"]
         t_mm = c.attrs["t_mm"]
-    # the demo rig's t_mm is auto: 6 x sqrt(2) x 0.05 columns of depth at the distance its
-    # cameras (75 mm from the projector, toed in 4.8 deg) are aimed at, with f_p = 410 px
+    # the demo rig's t_mm is auto, scaled, reported at the distance its cameras (75 mm from
+    # the projector, toed in 4.8 deg) are aimed at: 6 x the hypotenuse of sqrt(2) x 0.05
+    # columns of depth there (f_p = 410 px) and the footprint of 1/sqrt(6) px (f 515 px)
     z_w = 75.0 / np.tan(np.radians(4.8))
-    assert t_mm == pytest.approx(6.0 * np.sqrt(2.0) * 0.05 * z_w ** 2 / (410.0 * 75.0),
-                                 rel=0.02)
+    assert t_mm == pytest.approx(6.0 * np.hypot(np.sqrt(2.0) * 0.05 * z_w ** 2 / (410.0 * 75.0),
+                                                z_w / np.sqrt(6.0) / 515.0), rel=0.02)
     for key, counts in agree.items():
         assert counts["Trusted1"] / max(sum(counts.values()), 1) > 0.8, key
     trusted = read_ply(d / "crosscheck_trusted.ply")
@@ -355,10 +356,12 @@ def test_process_needs_both_cameras_and_says_so_first(demo, tmp_path):
     assert not out.exists()
 
 
-def test_auto_t_needs_converging_cameras_and_says_so(demo, tmp_path):
-    """t_mm auto with a calibration whose cameras look parallel: crosscheck and process
-    refuse in one line before writing anything; depth mode and --t-mm still run (the rig's
-    t_mode scaled then keeps that t at every depth, and says so)."""
+def test_auto_t_without_converging_cameras(demo, tmp_path):
+    """A calibration whose cameras look parallel has no working distance: t_mode fixed with
+    t_mm auto (which is the t at Z_w) is refused by crosscheck and process in one line
+    before writing anything; the rig's scaled auto needs no Z_w (its law depends on the
+    optics and baselines only) and reports t at the middle of the depth gate; depth mode
+    runs, and so does --t-mm (which scaled mode then keeps at every depth, and says so)."""
     import yaml
 
     cal = yaml.safe_load(demo["cal"].read_text())
@@ -370,15 +373,17 @@ def test_auto_t_needs_converging_cameras_and_says_so(demo, tmp_path):
     bad.write_text(yaml.safe_dump(cal))
     f = demo["files"]["1.4"]
     for args in (["crosscheck", str(DEMO_RIG), str(f["dir"] / "points.h5"), str(bad),
-                  "-o", str(tmp_path / "cc.h5")],
+                  "-o", str(tmp_path / "cc.h5"), "--t-mode", "fixed"],
                  ["process", str(DEMO_RIG), str(f["capture"]), str(bad),
-                  "-o", str(tmp_path / "proc")]):
+                  "-o", str(tmp_path / "proc"), "--t-mode", "fixed"]):
         res = CliRunner().invoke(cli, ["-q"] + args, prog_name="turbid3d")
         assert res.exit_code == 2, res.output
         lines = res.output.strip().splitlines()
         assert len(lines) == 1 and "t_mm is auto" in lines[0] and "do not meet" in lines[0]
         assert "give t_mm in mm" in lines[0] and _no_exception(res)
     assert not (tmp_path / "cc.h5").exists() and not (tmp_path / "proc").exists()
+    text = run("crosscheck", DEMO_RIG, f["dir"] / "points.h5", bad, "-o", tmp_path / "a.h5")
+    assert "auto, scaled" in text and "the middle of the depth gate 1150 mm" in text
     for extra in (["--t-mode", "depth"], ["--t-mm", "7.5"]):
         text = run("crosscheck", DEMO_RIG, f["dir"] / "points.h5", bad, "-o",
                    tmp_path / "ok.h5", *extra)
@@ -386,15 +391,20 @@ def test_auto_t_needs_converging_cameras_and_says_so(demo, tmp_path):
     assert "t = 7.50 mm (given in mm" in text and "not scaled (t_mode fixed)" in text
 
 
-def test_scaled_t_grows_with_each_pairs_depth_from_the_working_distance(demo, tmp_path):
-    """The stage's t_mode scaled (the demo rig's): t_mm holds at Z_w, where the cameras'
-    axes meet, and a Close candidate's t is t_mm z / Z_w (z its pair's mean depth, within
-    t of its own); with Z_w outside the depth gate a t in mm stays fixed, and says so."""
+def test_scaled_t_follows_its_law_of_each_pairs_depth(demo, tmp_path):
+    """The stage's t_mode scaled (the demo rig's): a Close candidate's t is the law
+    sqrt((a z^2)^2 + (b z)^2) of `scaled_threshold_law` for this calibration (z its pair's
+    mean depth, within t of its own), the reported t_mm is the law at Z_w, where the
+    cameras' axes meet; a t in mm scales the same law to hold at Z_w; with Z_w outside the
+    depth gate a t in mm stays fixed, and says so, while auto needs no Z_w."""
     import h5py
 
-    from turbid3d_cli.core.crosscheck import CLOSE, convergence_depth_mm
+    from turbid3d_cli.core.crosscheck import (CLOSE, convergence_depth_mm, law_threshold_mm,
+                                              scaled_threshold_law)
     from turbid3d_cli.io.calibration import read_calibration
 
+    cal = read_calibration(demo["cal"])
+    law = scaled_threshold_law(cal, "cam2", t_sigma=6.0, column_sigma_px=0.05)
     d = demo["files"]["1.4"]["dir"]
     with h5py.File(d / "crosscheck.h5") as f:
         t, z_w = f.attrs["t_mm"], f.attrs["t_ref_mm"]
@@ -402,11 +412,20 @@ def test_scaled_t_grows_with_each_pairs_depth_from_the_working_distance(demo, tm
         tz = f["cam1/t_mm"][:]
         close = f["cam1/match"][:] == CLOSE
         z = f["cam1/point"][..., 2]
-    assert z_w == pytest.approx(convergence_depth_mm(read_calibration(demo["cal"])))
+    assert z_w == pytest.approx(convergence_depth_mm(cal))
+    assert t == pytest.approx(float(law_threshold_mm(law, z_w)), rel=1e-6)
     assert close.sum() > 10_000
-    ratio = tz[close] / (t * z[close] / z_w)
-    assert np.abs(ratio - 1).max() < 0.01  # |z_pair - z| < t / 2 = 0.6 % of the depth
+    ratio = tz[close] / law_threshold_mm(law, z[close])
+    assert np.abs(ratio - 1).max() < 0.02  # |z_pair - z| < t / 2: ~0.7 % of the depth
     assert np.ptp(tz[close]) > 0.3 * t  # the rods at 0.7 m and the backdrop at 1.1 m
+    run("crosscheck", DEMO_RIG, d / "points.h5", demo["cal"], "-o", tmp_path / "mm.h5",
+        "--t-mm", "7.5")
+    with h5py.File(tmp_path / "mm.h5") as f:
+        assert f.attrs["t_mode"] == "scaled" and f.attrs["t_mm"] == pytest.approx(7.5)
+        tz = f["cam1/t_mm"][:]
+        close = f["cam1/match"][:] == CLOSE
+    ratio = tz[close] / (law_threshold_mm(law, z[close]) * 7.5 / t)
+    assert np.abs(ratio - 1).max() < 0.02
     rig = tmp_path / "rig.yaml"  # the axes meet at 0.9 m, beyond this gate
     rig.write_text(Path(DEMO_RIG).read_text().replace("depth_max_mm: 2000.0",
                                                       "depth_max_mm: 850.0"))
@@ -418,6 +437,11 @@ def test_scaled_t_grows_with_each_pairs_depth_from_the_working_distance(demo, tm
         assert f.attrs["t_mode"] == "fixed" and np.isnan(f.attrs["t_ref_mm"])
         tz = f["cam1/t_mm"][:]
     assert np.all(tz[np.isfinite(tz)] == np.float32(7.5))
+    text = run("crosscheck", rig, d / "points.h5", demo["cal"], "-o", tmp_path / "auto.h5")
+    assert "the middle of the depth gate 575 mm" in text
+    with h5py.File(tmp_path / "auto.h5") as f:
+        assert f.attrs["t_mode"] == "scaled"
+        assert f.attrs["t_mm"] == pytest.approx(float(law_threshold_mm(law, 575.0)), rel=1e-6)
 
 
 def _cam1_only(demo, folder):

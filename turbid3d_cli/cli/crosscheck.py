@@ -10,10 +10,11 @@ def crosscheck_options(f):
     for option in reversed([
         click.option("--t-mode", type=click.Choice(["fixed", "scaled", "depth"]),
                      default=None,
-                     help="Close/Far threshold: fixed t_mm; scaled: t_mm at the rig's working "
-                          "distance, in proportion to each pair's depth; or depth: t(Z) per "
-                          "candidate pair from its predicted depth uncertainty (default: "
-                          "the rig's)."),
+                     help="Close/Far threshold: fixed t_mm; scaled: t of each pair's depth "
+                          "from the calibration (the column floor of both cameras and a "
+                          "pixel's footprint; a --t-mm holds at the working distance); or "
+                          "depth: t(Z) per candidate pair from its predicted depth "
+                          "uncertainty (default: the rig's)."),
         click.option("--t-mm", type=FiniteRange(0, 1000, min_open=True), default=None,
                      help="Threshold t (mm; with t-mode scaled, at the working distance; "
                           "default: the rig's t_mm, which 'auto' derives from the "

@@ -17,11 +17,12 @@ they get the match class **Indirect**, count as absent in the trust table and ar
 the partner of the other camera's candidates. A pixel whose only candidates are indirect
 is Trusted0: it reports nothing, exactly as if the glow had stayed below the threshold.
 
-`t` is fixed (the paper); or scaled, ``t_mm * z / t_ref_mm`` with z the pair's mean depth
-(t_ref_mm the working distance, `working_distance_mm`); or per candidate pair,
-``t = t_sigma * sqrt(s1^2 + s2^2)`` from each candidate's predicted depth uncertainty
-(`core.triangulation.depth_sigma_mm`). The closest Z2 is the one with the smallest
-``|Z2 - Z1| / t``.
+`t` is fixed (the paper); or scaled with z, the pair's mean depth, as
+``t(z) = sqrt((a z^2)^2 + (b z)^2)`` (`scaled_threshold_law`: the projector-column floor of
+both cameras, which grows as z^2, and the footprint of the pixel matched in the other
+camera, as z); or per candidate pair, ``t = t_sigma * sqrt(s1^2 + s2^2)`` from each
+candidate's predicted depth uncertainty (`core.triangulation.depth_sigma_mm`). The closest
+Z2 is the one with the smallest ``|Z2 - Z1| / t``.
 
 Trust classes (DESIGN §1 table, generalised to K <= 4 candidates)
 -----------------------------------------------------------------
@@ -145,7 +146,7 @@ def _choose(points, match, distance, tpair, idx, pt, dd):
 
 @nb.njit(cache=True, parallel=True, fastmath={"contract", "arcp"})
 def _match(p1, sig1, p2, sig2, skip1, skip2, R, tv, K2, dist2, w2, h2, radius, t_fixed,
-           t_sigma, use_sigma, z_ref, distance, tpair, match, pix, k2_of):
+           t_sigma, use_sigma, law_a, law_b, distance, tpair, match, pix, k2_of):
     h1, w1, k1n, _ = p1.shape
     k2n = p2.shape[2]
     fx, skew, cx, fy, cy = K2[0, 0], K2[0, 1], K2[0, 2], K2[1, 1], K2[1, 2]
@@ -202,9 +203,8 @@ def _match(p1, sig1, p2, sig2, skip1, skip2, R, tv, K2, dist2, w2, h2, radius, t
                                 s1 = sig1[m, n, i]
                                 s2 = sig2[mm, nn, j]
                                 t2 = t_sigma * t_sigma * (s1 * s1 + s2 * s2)
-                            elif z_ref > 0.0:  # t in proportion to the pair's depth
-                                zs = 0.5 * (Z + p2[mm, nn, j, 2]) / z_ref
-                                t2 = t_fixed * t_fixed * zs * zs
+                            elif law_a > 0.0 or law_b > 0.0:  # t(z) of the pair's depth
+                                t2 = _law_t2(0.5 * (Z + p2[mm, nn, j, 2]), law_a, law_b)
                             else:
                                 t2 = t_fixed * t_fixed
                             score = d2 / t2  # (d / t)^2: no square root in the loop
@@ -222,7 +222,7 @@ def _match(p1, sig1, p2, sig2, skip1, skip2, R, tv, K2, dist2, w2, h2, radius, t
 
 def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=None,
                      sigma=None, other_sigma=None, t_sigma=None, radius_px=1,
-                     indirect=None, other_indirect=None, t_ref_mm=None):
+                     indirect=None, other_indirect=None, t_law=None):
     """Close / Far / None for every candidate of one camera against the other camera.
 
     Parameters
@@ -233,9 +233,9 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
     T_other_cam1 : 4x4, camera 1's frame -> the other camera's frame
     t_mm : fixed threshold (mm); or give `sigma`, `other_sigma` (per candidate, mm) and
         `t_sigma` for ``t = t_sigma * sqrt(sigma1^2 + sigma2^2)``
-    t_ref_mm : with `t_mm`, the depth at which t is `t_mm`: a pair's t is then
-        ``t_mm * z / t_ref_mm``, z the mean of the two candidates' z in camera 1's frame
-        (t_mode scaled); None: t is `t_mm` at every depth
+    t_law : (a, b) of `scaled_threshold_law`, instead of `t_mm`: a pair's t is
+        ``sqrt((a z^2)^2 + (b z)^2)``, z the mean of the two candidates' z in camera 1's
+        frame (t_mode scaled)
     radius_px : search the projected pixel and its neighbours within this radius
     indirect, other_indirect : optional (H, W, K) bool, candidates explained as indirect
         light (`core.indirect`) in this camera and in the other; they take no part
@@ -256,7 +256,14 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
                          f"{(other.height, other.width)}")
     if radius_px < 0:
         raise ValueError("`radius_px` must be >= 0")
-    use_sigma = t_mm is None
+    law_a, law_b = (0.0, 0.0) if t_law is None else (float(t_law[0]), float(t_law[1]))
+    if t_law is not None:
+        if t_mm is not None or t_sigma is not None:
+            raise ValueError("give one of `t_mm`, `t_law` or `t_sigma`")
+        if not (law_a >= 0.0 and law_b >= 0.0 and law_a + law_b > 0.0):
+            raise ValueError(f"`t_law` must be two non-negative numbers, not both 0, got "
+                             f"{t_law}")
+    use_sigma = t_mm is None and t_law is None
     if use_sigma:
         if sigma is None or other_sigma is None or t_sigma is None:
             raise ValueError("give `t_mm`, or `sigma`, `other_sigma` and `t_sigma`")
@@ -266,14 +273,11 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
             raise ValueError("`sigma` arrays must match the candidates' (H, W, K)")
         tf, ts = 1.0, float(t_sigma)
     else:
-        if not t_mm > 0:
+        if t_law is None and not t_mm > 0:
             raise ValueError(f"`t_mm` must be positive, got {t_mm}")
         s1 = np.zeros((1, 1, 1), np.float32)
         s2 = s1
-        tf, ts = float(t_mm), 0.0
-    if t_ref_mm is not None and not t_ref_mm > 0:
-        raise ValueError(f"`t_ref_mm` must be positive, got {t_ref_mm}")
-    z_ref = 0.0 if t_ref_mm is None or use_sigma else float(t_ref_mm)
+        tf, ts = (1.0 if t_law is not None else float(t_mm)), 0.0
     skip1 = _mask(indirect, p1.shape[:3], "indirect")
     skip2 = _mask(other_indirect, p2.shape[:3], "other_indirect")
     T = np.asarray(T_other_cam1, dtype=np.float64)
@@ -286,13 +290,60 @@ def match_candidates(points, other_points, other: Device, T_other_cam1, *, t_mm=
     _match(p1, s1, p2, s2, skip1, skip2, np.ascontiguousarray(T[:3, :3]),
            np.ascontiguousarray(T[:3, 3]),
            other.K, np.ascontiguousarray(other.dist), other.width, other.height,
-           int(radius_px), tf, ts, use_sigma, z_ref, distance, tpair, match, pix, k2_of)
+           int(radius_px), tf, ts, use_sigma, law_a, law_b, distance, tpair, match, pix, k2_of)
     return {"match": match, "distance": distance, "t_mm": tpair, "pixel": pix,
             "other_index": k2_of}
 
 
 #: the two cameras' axes "meet" if they pass closer than this fraction of the depth
 AXES_GAP_FRACTION = 0.05
+#: the projection into the other camera is rounded to the nearest pixel centre: an offset
+#: uniform within +-0.5 px in each axis, 1/sqrt(6) px in all (the footprint of `t(z)`)
+FOOTPRINT_SIGMA_PX = 1.0 / math.sqrt(6.0)
+
+
+@nb.njit(cache=True, inline="always")
+def _law_t2(z, a, b):
+    """t(z)^2 of the scaled law: (a z^2)^2 + (b z)^2."""
+    u = a * z * z
+    v = b * z
+    return u * u + v * v
+
+
+def scaled_threshold_law(cal, other, *, t_sigma, column_sigma_px):
+    """(a, b) of the scaled Close/Far threshold ``t(z) = sqrt((a z^2)^2 + (b z)^2)`` (mm, z
+    the pair's mean depth in mm) for matching into camera `other`: `t_sigma` times the
+    two disagreements a true point has at depth z,
+
+    * each camera's projector-column floor (`column_sigma_px`: interpolation bias,
+      calibration) as depth, ``z^2 / (f_p B_i) x column_sigma_px``, B_i the
+      camera-projector baseline and f_p the projector's focal length (columns), both
+      cameras together: ``a = t_sigma x column_sigma_px x sqrt(sum 1 / (f_p B_i)^2)``;
+    * the footprint of the nearest pixel centre of `other` (FOOTPRINT_SIGMA_PX) at depth
+      z: ``b = t_sigma x FOOTPRINT_SIGMA_PX / f_other`` (f_other its focal length, px).
+
+    Nothing here depends on where the cameras are aimed, only on the optics and the
+    baselines. ValueError (saying why) when there is no projector or no baseline.
+    """
+    proj = cal.projector
+    if proj is None:
+        raise ValueError("the calibration has no projector")
+    f_p = float(proj.K[0, 0])
+    inv = 0.0
+    for cam in ("cam1", "cam2"):
+        base = float(np.linalg.norm(cal[cam].centre_cam1 - proj.centre_cam1))
+        if not base > 0.0:
+            raise ValueError(f"{cam} sits where the projector is: no baseline")
+        inv += (1.0 / (f_p * base)) ** 2
+    f_o = math.sqrt(float(cal[other].K[0, 0]) * float(cal[other].K[1, 1]))
+    return (float(t_sigma) * float(column_sigma_px) * math.sqrt(inv),
+            float(t_sigma) * FOOTPRINT_SIGMA_PX / f_o)
+
+
+def law_threshold_mm(law, z):
+    """t(z) in mm of a scaled law's (a, b) at depth `z` (mm; scalar or array)."""
+    z = np.asarray(z, np.float64)
+    return np.hypot(float(law[0]) * z * z, float(law[1]) * z)
 
 
 def convergence_depth_mm(cal) -> float | None:
@@ -408,14 +459,14 @@ def crosscheck_camera(points, other_points, other: Device, T_other_cam1, **kw):
 
 def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
                 other_sigma=None, t_sigma=None, trusted=None, other_indirect=None,
-                t_ref_mm=None, with_sigma=False):
+                t_law=None, with_sigma=False):
     """Trusted1 points fused with the other camera's measurement of the same spot.
 
     The partner is the other camera's candidate *at the pixel the chosen point projects
     to* (`pixel` (H, W, K, 2) from `match_candidates`) that is closest to it, if it is
-    Close: within `t_mm` (a scalar; with `t_ref_mm`, scaled by the pair's depth as in
-    `match_candidates`), or with `t_sigma` within ``t_sigma * sqrt(s1^2 + s2^2)`` of that
-    pair (t(Z)). Else the point stays camera 1's
+    Close: within `t_mm` (a scalar; or, with `t_law`, the scaled law's t of the pair's
+    depth, as in `match_candidates`), or with `t_sigma` within
+    ``t_sigma * sqrt(s1^2 + s2^2)`` of that pair (t(Z)). Else the point stays camera 1's
     alone. Not the closest in the whole search window: picking the nearest of nine
     pixels would pick the one whose error best matches this one's, and the average would
     gain little (on the paper rig's grey plane at NTU 1.6: 0.32 mm instead of 0.26 mm).
@@ -448,17 +499,17 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     skip = _mask(other_indirect, p2.shape[:3], "other_indirect")
     out = np.empty(p1.shape, np.float32)
     out_sigma = np.empty((h, w), np.float32)
+    law = (0.0, 0.0) if t_law is None or t_sigma is not None else t_law
     _fuse(p1, p2, pix, np.ascontiguousarray(chosen, np.int8),
-          float(t_mm) if t_sigma is None else 0.0,
-          0.0 if t_sigma is None else float(t_sigma),
-          0.0 if t_ref_mm is None or t_sigma is not None else float(t_ref_mm),
+          float(t_mm) if t_sigma is None and t_law is None else 0.0,
+          0.0 if t_sigma is None else float(t_sigma), float(law[0]), float(law[1]),
           s1, s2, weighted, fuse, skip, out, out_sigma)
     return (out, out_sigma) if with_sigma else out
 
 
 @nb.njit(cache=True, parallel=True)
-def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, z_ref, s1, s2, weighted, fuse, skip, out,
-          out_sigma):
+def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted, fuse, skip,
+          out, out_sigma):
     h, w = chosen.shape
     k2n = p2.shape[2]
     for m in nb.prange(h):
@@ -495,8 +546,8 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, z_ref, s1, s2, weighted, fuse, 
                 if not a + b < np.inf:  # t(Z) of an unknown variance: no test, no fusion
                     continue
                 t = t_sigma * math.sqrt(a + b)
-            elif z_ref > 0.0:
-                t = t_fixed * 0.5 * (z + p2[m2, n2, bj, 2]) / z_ref
+            elif law_a > 0.0 or law_b > 0.0:
+                t = math.sqrt(_law_t2(0.5 * (z + p2[m2, n2, bj, 2]), law_a, law_b))
             else:
                 t = t_fixed
             if not best < t:

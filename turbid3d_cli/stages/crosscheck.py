@@ -12,10 +12,14 @@ reports whether the two directions agree. Writes, next to the HDF5 output:
 Threshold t: processing.crosscheck.t_mode ``fixed`` uses t_mm, in mm or ``auto``: the t
 the calibration implies for noise-free peaks at the rig's working distance Z_w
 (`core.crosscheck.auto_threshold_mm`: ``t_sigma x sqrt(s1^2 + s2^2)`` with each camera's
-column floor only); ``scaled`` (the bundled rigs') takes that t_mm at Z_w and scales it
-in proportion to each pair's mean depth z, ``t_mm x z / Z_w``: the cameras' disagreement
-on a true point grows with depth (as z for the footprint of the matched pixel, as z^2 for
-a column error), so one t in mm is loose near the rig and tight far from it; ``depth`` uses
+column floor only); ``scaled`` (the bundled rigs') gives each pair the t of its mean
+depth z, ``t(z) = t_sigma x sqrt((column floor as depth at z)^2 + (footprint at z)^2)``
+(`core.crosscheck.scaled_threshold_law`): the cameras' disagreement on a true point grows
+with depth, as z^2 for a column error and as z for the footprint of the matched pixel,
+so one t in mm is loose near the rig and tight far from it. The law depends on the
+optics and baselines only, not on where the cameras are aimed (until session 13 it was
+``t_mm x z / Z_w``, which tied t to the toe-in); a t_mm in mm scales it to hold at Z_w.
+``depth`` uses
 ``t = t_sigma x sqrt(s1^2 + s2^2)`` with each candidate's predicted depth uncertainty
 ``s = Z^2 / (f_p B) x sigma_u``: Z its depth in its camera, f_p the projector's focal
 length (columns), B the camera-projector baseline, and sigma_u its column uncertainty,
@@ -36,10 +40,11 @@ from pathlib import Path
 import numpy as np
 
 from ..config import load_rig
-from ..core.crosscheck import (MATCH_NAMES, TRUST_COLOURS, TRUST_NAMES, TRUSTED1,
-                               auto_threshold_mm, chosen_values, class_colours,
+from ..core.crosscheck import (FOOTPRINT_SIGMA_PX, MATCH_NAMES, TRUST_COLOURS, TRUST_NAMES,
+                               TRUSTED1, auto_threshold_mm, chosen_values, class_colours,
                                convergence_depth_mm, crosscheck_camera,
-                               direction_agreement, fuse_points, working_distance_mm)
+                               direction_agreement, fuse_points, law_threshold_mm,
+                               scaled_threshold_law, working_distance_mm)
 from ..core.figures import class_map_image
 from ..core.peaks import position_sigma_frames
 from ..core.triangulation import depth_sigma_mm
@@ -141,7 +146,8 @@ def run(rig_path, points_path, calibration_path, output,
                 interpolator=interpolator, step_px=seq.step_px)
     res = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
-        kw = ({"t_mm": t_mm, "t_ref_mm": params["t_ref_mm"]} if t_mode != "depth" else
+        law = params["t_law"][other] if params["t_law"] else None
+        kw = ({"t_law": law} if law else {"t_mm": t_mm} if t_mode != "depth" else
               {"sigma": data[cam]["sigma"], "other_sigma": data[other]["sigma"],
                "t_sigma": t_sigma})
         res[cam] = crosscheck_camera(data[cam]["point"], data[other]["point"], cal[other],
@@ -155,7 +161,7 @@ def run(rig_path, points_path, calibration_path, output,
                 other_sigma=data[other]["sigma"],
                 t_sigma=t_sigma if t_mode == "depth" else None,
                 trusted=res[cam]["trust"] == TRUSTED1, other_indirect=data[other]["indirect"],
-                t_ref_mm=params["t_ref_mm"], with_sigma=True)
+                t_law=params["t_law"][other] if params["t_law"] else None, with_sigma=True)
     agreement = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         r = res[cam]
@@ -206,27 +212,77 @@ def parameters(rig, cal, calibration_path, options: CrosscheckOptions) -> dict:
     cc = rig.processing.crosscheck
     t_mode = options.t_mode or cc.t_mode
     t_sigma = options.t_sigma or cc.t_sigma
-    t_ref = None
-    if t_mode in ("fixed", "scaled"):
+    t_ref, laws = None, None
+    if t_mode == "scaled":
+        t_mm, t_rule, t_ref, laws = _scaled(rig, cal, calibration_path, options.t_mm, t_sigma)
+        if laws is None:  # a t in mm with no working distance to hold it at: as it is
+            t_mode = "fixed"
+    elif t_mode == "fixed":
         t_mm, t_rule = threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
                                     t_sigma=t_sigma)
-        if t_mode == "scaled":  # (t_mm auto has already refused a rig without Z_w)
-            tri = rig.processing.triangulate
-            try:
-                t_ref = working_distance_mm(cal, (tri.depth_min_mm, tri.depth_max_mm))
-            except ValueError as exc:  # a t in mm with no working distance: as it is
-                t_mode = "fixed"
-                t_rule += f"; not scaled (t_mode fixed): {exc} to scale it from"
-            else:
-                t_rule += f"; scaled: x z / {t_ref:.0f} mm, z the pair's mean depth"
     else:  # t(Z) per pair: no single t
         t_mm, t_rule = None, "unused (t_mode depth: t(Z) per candidate pair)"
     radius = cc.neighbourhood_px if options.radius_px is None else options.radius_px
     return {"t_mode": t_mode, "t_mm": t_mm, "t_rule": t_rule, "t_ref_mm": t_ref,
-            "t_sigma": t_sigma,
+            "t_law": laws, "t_sigma": t_sigma,
             "neighbourhood_px": radius, "fuse": options.fuse,
             "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
             "calibration": os.path.abspath(calibration_path), "rig": rig.name}
+
+
+def scaled_laws(rig, cal, *, t_sigma=None):
+    """({camera matched into: (a, b)} of `core.crosscheck.scaled_threshold_law`, the depth
+    an auto t is reported at, where that is, the reason there is no working distance or
+    None) for the rig's t_sigma (unless given). The law depends on the optics and the
+    baselines only; it is reported at the working distance Z_w, or at the middle of the
+    depth gate for cameras that do not converge. ValueError (saying why) if no law."""
+    cc, tri = rig.processing.crosscheck, rig.processing.triangulate
+    t_sigma = cc.t_sigma if t_sigma is None else t_sigma
+    laws = {cam: scaled_threshold_law(cal, cam, t_sigma=t_sigma,
+                                      column_sigma_px=COLUMN_SIGMA_FLOOR_PX)
+            for cam in ("cam1", "cam2")}
+    gate = (tri.depth_min_mm, tri.depth_max_mm)
+    try:
+        return laws, working_distance_mm(cal, gate), "the working distance", None
+    except ValueError as exc:
+        return laws, 0.5 * (gate[0] + gate[1]), "the middle of the depth gate", str(exc)
+
+
+def scaled_auto_threshold(rig, cal, *, t_sigma=None) -> float:
+    """The rig's auto t (mm) in t_mode scaled: its law for matching camera 1's candidates
+    into camera 2 at the depth `scaled_laws` reports it at. ValueError saying why not."""
+    laws, z, _, _ = scaled_laws(rig, cal, t_sigma=t_sigma)
+    return float(law_threshold_mm(laws["cam2"], z))
+
+
+def _scaled(rig, cal, calibration_path, t_mm, t_sigma):
+    """(t at the working distance, its rule, that distance, `scaled_laws`' laws) for
+    t_mode scaled: `auto` takes the laws as they are, a t in mm scales them to hold at the
+    working distance Z_w (and with no Z_w stays fixed: laws None)."""
+    cc = rig.processing.crosscheck
+    t_mm = cc.t_mm if t_mm is None else t_mm
+    try:
+        laws, z, where, no_z_w = scaled_laws(rig, cal, t_sigma=t_sigma)
+    except ValueError as exc:
+        if t_mm == "auto":
+            raise InputError(f"{calibration_path}: the rig's processing.crosscheck.t_mm is "
+                             f"auto, but {exc}; give t_mm in mm in {rig.source} (or "
+                             f"--t-mm)") from None
+        return float(t_mm), f"given in mm (rig config or --t-mm); not scaled: {exc}", \
+            None, None
+    if t_mm != "auto" and no_z_w is not None:
+        return (float(t_mm), f"given in mm (rig config or --t-mm); not scaled (t_mode "
+                             f"fixed): {no_z_w} to scale it from", None, None)
+    at = float(law_threshold_mm(laws["cam2"], z))  # camera 1's candidates, into camera 2
+    shape = (f"t(z) = {t_sigma:g} x sqrt((the column floor ({COLUMN_SIGMA_FLOOR_PX} px) of "
+             f"both cameras as depth at z)^2 + (the footprint of a pixel of the other camera "
+             f"({FOOTPRINT_SIGMA_PX:.2f} px) at z)^2), z the pair's mean depth")
+    if t_mm == "auto":
+        return at, f"auto, scaled: {shape}; {at:.1f} mm at {where} {z:.0f} mm", z, laws
+    k = float(t_mm) / at
+    laws = {cam: (k * a, k * b) for cam, (a, b) in laws.items()}
+    return (float(t_mm), f"given in mm (rig config or --t-mm) at the working distance "
+                         f"{z:.0f} mm, scaled with depth as {shape}", z, laws)
 
 
 def output_files(output) -> dict:

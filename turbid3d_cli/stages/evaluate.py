@@ -186,8 +186,10 @@ def _rig_tolerance(rig, run):
     path = run["attrs"].get("calibration")
     cal = _calibration_of(run)
     why = f"the calibration it was made with ({path}) cannot be read"
-    if cal is not None:
+    if cal is not None:  # the t the rig's settings give (scaled: its law at Z_w)
         try:
+            if rig.processing.crosscheck.t_mode == "scaled":
+                return crosscheck.scaled_auto_threshold(rig, cal)
             return crosscheck.auto_threshold(rig, cal)
         except ValueError as exc:
             why = str(exc)
