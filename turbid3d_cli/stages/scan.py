@@ -216,6 +216,7 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
 
 
 SATURATION_WARN = 0.01  # warn when more than this fraction of a camera's peaks is clipped
+FEW_PEAKS_WARN = 1e-3  # warn when fewer than this fraction of a camera's pixels hold a peak
 REFINE_PEAKS = 1 << 18  # clipped peaks refined at a time
 
 
@@ -410,6 +411,15 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                               f"positions come from the unclipped shoulders, coarser, and "
                               f"their glow reaches farther: lower the exposure or the "
                               f"projector's power")
+            pixels = int(found.size)
+            if info["pixels_with_peaks"] < FEW_PEAKS_WARN * pixels:
+                share = 100 * info["pixels_with_peaks"] / max(pixels, 1)
+                reporter.warn(f"{capture.folder}: {cam}: only {info['pixels_with_peaks']} of "
+                              f"{pixels} pixels ({share:.2f} %) hold a peak above the "
+                              f"threshold ({info['threshold_dn']:.1f} DN); if the scene "
+                              f"fills more of the view, its light did not come back above "
+                              f"the noise: the water too turbid, the scene too far or too "
+                              f"dark, or the exposure too low")
             summary[cam] = info
             reporter.info(f"{cam}: noise {info['noise_dn']:.2f} DN, threshold "
                           f"{info['threshold_dn']:.1f} DN, {info['peaks_found']} peaks, "

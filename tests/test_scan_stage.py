@@ -1,0 +1,48 @@
+"""`scan` as a stage on small synthetic captures: what it tells the user."""
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from turbid3d_cli.core.patterns import line_sweep_sequence
+from turbid3d_cli.io.capture import write_capture
+from turbid3d_cli.io.stacks import write_stack
+from turbid3d_cli.stages import scan
+from turbid3d_cli.stages.common import Reporter
+
+DEMO_RIG = Path(__file__).resolve().parents[1] / "configs" / "rig_demo.yaml"
+
+
+def _capture(folder, lit_pixels, n=80, h=40, w=100, seed=0):
+    """12-bit noise (sigma 2 DN on 100 DN); a 400 DN line sweeping the first `lit_pixels`
+    pixels (row-major), each at its own frame."""
+    rng = np.random.default_rng(seed)
+    cube = 100.0 + rng.normal(0.0, 2.0, (n, h, w))
+    t = np.arange(n)[:, None]
+    mu = 20.0 + 40.0 * np.arange(lit_pixels) / max(lit_pixels, 1)
+    flat = cube.reshape(n, h * w)
+    flat[:, :lit_pixels] += 400.0 * np.exp(-0.5 * ((t - mu[None]) / 0.7) ** 2)
+    write_stack(folder / "cam1.tif", iter(np.rint(cube).astype(np.uint16)), count=n, height=h,
+                width=w, bit_depth=12)
+    write_capture(folder, line_sweep_sequence(n, 16), {"cam1": "cam1.tif"}, {"cam1": 12})
+    return h * w
+
+
+@pytest.mark.parametrize("lit, warned", [(0, True), (3, True), (8, False), (800, False)])
+def test_a_capture_with_almost_no_peaks_is_warned_about(tmp_path, lit, warned):
+    """Fewer than 1 in 1,000 pixels with a peak (nothing came back above the noise: too
+    turbid, too far, too dark): one warning saying how many; 8 of 4,000 pixels is a small
+    object in view, and is not."""
+    pixels = _capture(tmp_path, lit)
+    rep = Reporter(quiet=True, stream=io.StringIO())  # warnings only
+    summary = scan.run(DEMO_RIG, tmp_path, tmp_path / "peaks.h5", reporter=rep)
+    found = summary["cam1"]["pixels_with_peaks"]
+    assert lit * 0.95 <= found <= lit
+    lines = [x for x in rep.stream.getvalue().splitlines() if "hold a peak" in x]
+    if warned:
+        (line,) = lines
+        assert f"cam1: only {found} of {pixels} pixels" in line and "too turbid" in line
+    else:
+        assert lines == []
