@@ -36,7 +36,7 @@ from ..io.capture import CAPTURE_FILE
 from ..io.images import write_png
 from ..io.yamlio import write_yaml
 from ..models import Calibration, Device
-from .common import CHECKSUM, QUIET, Reporter, describe_inputs
+from .common import BASELINE_REL_TOLERANCE, CHECKSUM, QUIET, Reporter, describe_inputs
 from .decode_graycode import decode_capture, open_capture, read_decoded
 
 PROJECTOR = "projector"
@@ -74,10 +74,6 @@ def nominal_centres(rig) -> dict | None:
     return {d: [float(v) for v in dev.centre_cam1] for d, dev in cal.devices.items()}
 
 
-#: how far an estimated baseline may be from the rig's nominal one (a share of it) before
-#: the board's scale is suspected: a wrong square size scales every length (and depth) by
-#: the same factor without raising any reprojection error
-BASELINE_REL_TOLERANCE = 0.1
 
 
 def board_from_options(rig=None, *, kind=None, inner=None, square_mm=None,

@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import __version__
 from ..config import to_plain
+from ..core.rig import nominal_calibration
 from ..errors import InputError
 from ..io.stacks import StackReader, folder_frames
 
@@ -173,18 +174,64 @@ def check_outputs(outputs, inputs):
         seen[where] = out
 
 
-def warn_calibration_verdict(cal, calibration_path, reporter):
-    """Warn (once per reporter) when `calibrate` judged this calibration POOR: every depth
+#: how far an estimated baseline may be from the rig's nominal one (a share of it) before
+#: the board's scale is suspected: a wrong square size scales every length (and depth) by
+#: the same factor without raising any reprojection error
+BASELINE_REL_TOLERANCE = 0.1
+#: how far a calibrated focal length may be from the rig's nominal one (a share of it)
+#: before the calibration is taken for another rig's (or another lens's, or one made in
+#: air for a rig in water: refraction at a flat port scales it by ~1.33)
+FOCAL_REL_TOLERANCE = 0.15
+
+
+def calibration_rig_mismatch(rig, cal) -> list:
+    """Where a calibration is far from the rig config's nominal devices: a baseline (its
+    distance from camera 1) off by more than BASELINE_REL_TOLERANCE, or a focal length off
+    by more than FOCAL_REL_TOLERANCE. Nominal placements are design values, so small
+    differences are expected; these are another rig's."""
+    nominal = nominal_calibration(rig)
+    out = []
+    for name, dev in cal.devices.items():
+        if name not in nominal.devices:
+            continue
+        nom = nominal[name]
+        f, f0 = float(dev.K[0, 0]), float(nom.K[0, 0])
+        if abs(f - f0) > FOCAL_REL_TOLERANCE * f0:
+            out.append(f"{name}'s focal length is {f:.0f} px, the rig's {f0:.0f} px "
+                       f"({100 * (f / f0 - 1):+.0f} %)")
+        if name == "cam1" or "cam1" not in cal.devices:
+            continue
+        b = float(np.linalg.norm(dev.centre_cam1 - cal["cam1"].centre_cam1))
+        b0 = float(np.linalg.norm(nom.centre_cam1 - nominal["cam1"].centre_cam1))
+        if b0 > 0 and abs(b - b0) > BASELINE_REL_TOLERANCE * b0:
+            out.append(f"{name} is {b:.1f} mm from cam1, the rig places it {b0:.1f} mm away "
+                       f"({100 * (b / b0 - 1):+.0f} %)")
+    return out
+
+
+def warn_about_calibration(cal, calibration_path, reporter, rig=None):
+    """Warn (once per reporter and calibration) when `calibrate` judged this calibration
+    POOR, or when it does not fit the rig config (`calibration_rig_mismatch`): every depth
     made with it may be off by what its problems say."""
-    verdict = (cal.quality or {}).get("verdict")
-    if verdict is None or verdict == "good":
+    quality = cal.quality or {}
+    verdict = quality.get("verdict")
+    if verdict is not None and verdict != "good":
+        problems = (quality.get("problems") or ["see its summary"])
+        reporter.warn_once(("calibration verdict", str(calibration_path)),
+                           f"{calibration_path}: calibrate judged this calibration "
+                           f"{verdict.upper()} ({problems[0]}"
+                           f"{'; ...' if len(problems) > 1 else ''}): depths made with it "
+                           f"may be wrong; see its summary.txt, or calibrate again")
+    if rig is None:
         return
-    problems = (cal.quality.get("problems") or ["see its summary"])
-    reporter.warn_once(("calibration verdict", str(calibration_path)),
-                       f"{calibration_path}: calibrate judged this calibration "
-                       f"{verdict.upper()} ({problems[0]}{'; ...' if len(problems) > 1 else ''})"
-                       f": depths made with it may be wrong; see its summary.txt, or "
-                       f"calibrate again")
+    far = calibration_rig_mismatch(rig, cal)
+    if far:
+        reporter.warn_once(("calibration of another rig", str(calibration_path)),
+                           f"{calibration_path}: does not fit the rig {rig.name!r} "
+                           f"({'; '.join(far)}): is it this rig's calibration? The scan's "
+                           f"filter, depth gate and t follow the rig config; give the "
+                           f"calibration and the rig config of the rig that captured the "
+                           f"data")
 
 
 def check_image_size(path, camera, what, shape, cal, calibration_path):

@@ -57,7 +57,7 @@ from ..io.ply import encode_ply
 from ..models import Sequence
 from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Reporter,
                      check_image_size, check_outputs, checksum_file, geometry_digest,
-                     provenance, warn_calibration_verdict)
+                     provenance, warn_about_calibration)
 
 COLUMN_SIGMA_FLOOR_PX = 0.05  # projector px: interpolation bias + calibration floor
 
@@ -100,7 +100,7 @@ def run(rig_path, points_path, calibration_path, output,
     check_outputs(output_files(output).values(), [rig_path, points_path, calibration_path])
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
-    warn_calibration_verdict(cal, calibration_path, reporter)
+    warn_about_calibration(cal, calibration_path, reporter, rig)
     params = parameters(rig, cal, calibration_path, options)
     t_mode, t_sigma, t_rule = params["t_mode"], params["t_sigma"], params["t_rule"]
     t_mm = float("nan") if params["t_mm"] is None else params["t_mm"]

@@ -50,7 +50,7 @@ from ..io.hdf5 import ArtifactWriter, Kept
 from ..io.stacks import BIT_DEPTH_HINT
 from .common import (CALIBRATION_ATTR, QUIET, Memo, Reporter, bit_depth_warning,
                      check_image_size, checksum_file, memo_get, provenance, resolve_bit_depth,
-                     warn_calibration_verdict, warn_numbering)
+                     warn_about_calibration, warn_numbering)
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -442,7 +442,7 @@ def _gate_windows(rig, capture, cameras, calibration_path, reporter, memo=None):
                       f"gate applies to single-line sweeps, so every frame is scanned")
         return {}
     cal = read_calibration(calibration_path)
-    warn_calibration_verdict(cal, calibration_path, reporter)
+    warn_about_calibration(cal, calibration_path, reporter, rig)
     if cal.projector is None:
         raise InputError(f"{calibration_path}: the calibration has no projector; the depth "
                          f"gate of scan needs it (or scan without --calibration)")

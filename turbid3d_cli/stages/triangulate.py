@@ -32,7 +32,7 @@ from ..io.ply import encode_ply
 from ..models import Sequence
 from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Memo, Reporter,
                      check_image_size, check_outputs, checksum_file, geometry_digest,
-                     memo_get, provenance, warn_calibration_verdict)
+                     memo_get, provenance, warn_about_calibration)
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
@@ -104,7 +104,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
     check_outputs([output, ply], [rig_path, peaks_path, calibration_path])
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
-    warn_calibration_verdict(cal, calibration_path, reporter)
+    warn_about_calibration(cal, calibration_path, reporter, rig)
     tri = rig.processing.triangulate
     cal_sum = checksum_file(calibration_path)  # the gate's and the rays' key
     if cal.projector is None:
