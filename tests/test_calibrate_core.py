@@ -93,7 +93,7 @@ def test_uncertainties_describe_the_errors_under_noise():
         assert err < 4 * std[name]["fx"], (name, err, std[name]["fx"])
         assert 0.0 < std[name]["fx"] < 2.0
     assert 0.07 < sol.report["joint"]["sigma_px"] < 0.13
-    loo, overall = calib.leave_one_pose_out(sol, obs, objp, calib.CalibOptions())
+    loo, overall, _ = calib.leave_one_pose_out(sol, obs, objp, calib.CalibOptions())
     assert set(overall) == set(devs)
     # a held-out pose is predicted about as well as the fit's noise allows
     assert all(0.05 < e < 0.3 for e in overall.values()), overall
@@ -244,3 +244,32 @@ def test_a_determined_k2_is_kept_though_the_error_barely_sees_it():
     for seed in range(6):
         obs, objp, cam = _corner_views([0.39, 0, 0, 0, 0], 20, 0.1, seed)
         assert calib.select_model(obs, objp, cam.size, calib.CalibOptions())[0] == "k1"
+
+
+def test_the_pose_jackknife_of_a_focal_length_is_the_standard_error_of_a_mean():
+    """For an estimate that is a mean, the delete-one jackknife's standard deviation is the
+    textbook standard error std(x, ddof=1) / sqrt(n) (an independent truth): the refits'
+    focal lengths here are the means of n samples with one left out each."""
+    rng = np.random.default_rng(7)
+    x = 500.0 + rng.normal(0.0, 2.0, size=(15, 2))
+    n = len(x)
+    folds = [(x.sum(axis=0) - x[i]) / (n - 1) for i in range(n)]
+    want = np.max(np.std(x, axis=0, ddof=1) / np.sqrt(n)) / 500.0
+    assert calib.jackknife_focal_rel_std(folds, 500.0) == pytest.approx(want, rel=1e-9)
+    assert calib.jackknife_focal_rel_std(folds[:2], 500.0) is None
+
+
+def test_the_verdict_takes_the_larger_of_the_fits_and_the_jackknifes_focal_uncertainty():
+    """A wide-lens review case: the fit said +-0.21 % (GOOD) where the poses' own scatter
+    said +-0.39 % and the true focal lengths were up to 0.64 % off: POOR, naming both."""
+    from turbid3d_cli.stages.calibrate import _verdict
+
+    def dev(fit, jack):
+        return {"rms_px": 0.1, "poses": 12, "std": {}, "focal_rel_std_fit": fit,
+                "focal_rel_std_jackknife": jack, "focal_rel_std": max(fit, jack or 0.0),
+                "leave_one_out_px": 0.12}
+
+    assert _verdict({"cam1": dev(0.0007, 0.0017)}, None, {}, None) == ("good", [])
+    verdict, problems = _verdict({"cam1": dev(0.0021, 0.0039)}, None, {}, None)
+    assert verdict == "poor" and len(problems) == 1
+    assert "+-0.39 %" in problems[0] and "jackknife" in problems[0] and "+-0.21 %" in problems[0]

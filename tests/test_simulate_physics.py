@@ -10,7 +10,8 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import DEMO_RIG, stack, write_rig, write_scene
+import yaml
+from conftest import DEFAULT_SCENE, DEMO_RIG, stack, write_rig, write_scene
 from turbid3d_cli.io.calibration import read_calibration
 from turbid3d_cli.stages import simulate
 
@@ -131,8 +132,6 @@ def plane_captures(tmp_path_factory):
 def default_scene_turbid(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rods")
     out = tmp / "out"
-    from conftest import DEFAULT_SCENE
-
     simulate.run(DEMO_RIG, DEFAULT_SCENE, out,
                  simulate.SimulateOptions(ntu=(1.6,), poses=0, components=True, jobs=2))
     return out, read_calibration(out / "calibration_true.yaml")
@@ -413,3 +412,59 @@ def test_png_folder_captures_read_like_tiff(tmp_path):
     with a.open("cam1") as ra, b.open("cam1") as rb:
         for i in (0, len(ra) // 2, len(ra) - 1):
             assert np.array_equal(ra.frame(i), rb.frame(i))
+
+
+def _wide_camera_rig(path):
+    """The demo rig with wide-angle cameras (focal 260 px for 515, barrel k1 -0.32) and
+    its projector unchanged: the cameras see ~32 deg off axis, the projector ~17 deg."""
+    rig = yaml.safe_load(DEMO_RIG.read_text())
+    for cam in rig["cameras"].values():
+        cam["focal_px"] = [260.0, 260.0]
+        cam["distortion"] = [-0.32, 0.0, 0.0, 0.0, 0.0]
+    path.write_text(yaml.safe_dump(rig))
+    return path
+
+
+def test_corner_poses_of_cameras_wider_than_the_projector_are_lit_and_found(tmp_path):
+    """A review's wide-lens rig: every corner pose was chosen in a camera's image corner
+    the projector does not light, so its board was dark in every frame and calibrate
+    found it nowhere. Now each corner pose's inner corners lie on the projector's pixels
+    (the true calibration's projection), and in most of them the camera that sees it whole
+    finds the board in the white frame, within 0.5 px of the true corners; fewer poses
+    come back than were asked for, as no lit board reaches farther."""
+    from turbid3d_cli.config import load_rig
+    from turbid3d_cli.core.board import object_points
+    from turbid3d_cli.core.board_detect import detect_board
+    from turbid3d_cli.core.geometry import in_image, project, transform
+    from turbid3d_cli.io.capture import read_capture
+
+    rig_path = _wide_camera_rig(tmp_path / "wide.yaml")
+    out = tmp_path / "sim"
+    made = simulate.run(rig_path, DEFAULT_SCENE, out, simulate.SimulateOptions(
+        poses=2, corner_poses=8, scans=False, jobs=1))
+    assert 1 <= len(made["corner_poses"]) < 8
+    truth = read_calibration(out / "calibration_true.yaml")
+    board = load_rig(rig_path).board
+    proj = truth["projector"]
+    seen = []
+    for rel in made["corner_poses"]:
+        folder = out / rel
+        bt = yaml.safe_load((folder / "board_truth.yaml").read_text())
+        T_cam1_board = np.asarray(bt["T_cam1_board"])
+        X = transform(np.linalg.inv(proj.T_cam1_dev) @ T_cam1_board, object_points(board))
+        u, v, _ = project(proj, X)
+        assert (X[:, 2] > 0).all() and in_image(proj, u, v, margin=0.0).all(), rel
+        cap = read_capture(folder)
+        whole = [c for c in ("cam1", "cam2") if all(bt["corners_in_image"][c])]
+        assert whole, rel
+        for cam in whole:
+            with cap.open(cam) as rd:
+                white = rd.frame(len(cap.sequence) - 2)
+            det = detect_board(white, board)
+            seen.append(det is not None)
+            if det is not None:
+                err = np.linalg.norm(det.corners - np.asarray(bt["corners_px"][cam]), axis=1)
+                assert err[det.usable].max() < 0.5, (rel, cam)
+    # (before: none of 8; a board tilted away at 1 m has 3-6 px squares here, below what
+    # the saddle detector finds, ~5 px: the poses' distances do not follow the lens yet)
+    assert np.mean(seen) >= 0.5, seen

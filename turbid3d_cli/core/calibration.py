@@ -754,12 +754,14 @@ def solve_rig(devices: dict, obs: list, objp, options: CalibOptions):
 def leave_one_pose_out(sol: RigSolution, obs: list, objp, options: CalibOptions):
     """For each pose: refit without it, estimate its board pose from the cameras' corners
     (jointly, devices fixed) and predict every device's corners. Returns
-    {view: {device: rms px}} and {device: overall rms}."""
+    {view: {device: rms px}}, {device: overall rms} and each refit's focal lengths
+    {device: [(fx, fy), ...]} (for `jackknife_focal_rel_std`)."""
     views = sorted({o.view for o in obs})
     if len(views) < 3:
-        return {}, {}
+        return {}, {}, {}
     out = {}
     sq = {}
+    focal = {}
     for v in views:
         rest = [o for o in obs if o.view != v]
         held = [o for o in obs if o.view == v]
@@ -774,6 +776,8 @@ def leave_one_pose_out(sol: RigSolution, obs: list, objp, options: CalibOptions)
             continue
         p, _, _, _ = levenberg_marquardt(prob, p0, 15)
         devs, T_d, _ = prob.unpack(p)
+        for d, m in devs.items():
+            focal.setdefault(d, []).append((float(m.K[0, 0]), float(m.K[1, 1])))
         cams = [o for o in held if devs[o.device].kind == "camera"] or held[:1]
         T = _pose_from(cams, devs, T_d, objp)
         if T is None:
@@ -787,7 +791,22 @@ def leave_one_pose_out(sol: RigSolution, obs: list, objp, options: CalibOptions)
             out[v][o.device] = float(np.sqrt(np.mean(e ** 2)))
             sq.setdefault(o.device, []).append(e ** 2)
     overall = {d: float(np.sqrt(np.mean(np.concatenate(s)))) for d, s in sq.items()}
-    return out, overall
+    return out, overall, focal
+
+
+def jackknife_focal_rel_std(folds, focal) -> float | None:
+    """The delete-one jackknife's standard deviation of a focal length, over its value:
+    sqrt((n - 1) / n * sum((f_i - mean)^2)) over the n refits without one pose each
+    (`folds`: [(fx, fy), ...]; the larger of fx and fy). Unlike sigma^2 (J^T J)^-1, which
+    takes every corner's error as independent, it sees errors shared by a pose's corners
+    (a whole board's worth of the same rendering or detection bias), as a pose is what it
+    leaves out. None for fewer than 3 refits."""
+    f = np.asarray(folds, np.float64).reshape(-1, 2)
+    n = len(f)
+    if n < 3:
+        return None
+    sd = np.sqrt((n - 1) / n * np.sum((f - f.mean(axis=0)) ** 2, axis=0))
+    return float(np.max(sd) / focal)
 
 
 def _pose_from(obs, devs, T_d, objp):

@@ -374,10 +374,10 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         loop = calib.loop_closure(pairs, "cam1", PROJECTOR, "cam2")
 
     # 6. Leave one pose out.
-    loo, loo_overall = ({}, {})
+    loo, loo_overall, loo_focal = ({}, {}, {})
     if options.leave_one_out:
         reporter.info("leave-one-pose-out validation")
-        loo, loo_overall = calib.leave_one_pose_out(sol, all_obs, objp, copts)
+        loo, loo_overall, loo_focal = calib.leave_one_pose_out(sol, all_obs, objp, copts)
 
     # Assemble the calibration (cam1 frame).
     T_ref_dev = {d: calib.inv_T(sol.T_dev_ref[d]) for d in names}
@@ -390,7 +390,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         devices["cam1"] = devices.pop(reference)
         devices["cam1"] = Device("cam1", *devices["cam1"].size, devices["cam1"].K,
                                  devices["cam1"].dist, np.eye(4))
-    quality = _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall,
+    quality = _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, loo_focal,
                        zhang_fit, pose_names, extras, warnings, all_obs, board, copts, options)
     if "cam1" in sol.devices and "cam2" in sol.devices:
         quality["rectification"] = {"cam1_cam2": {
@@ -417,7 +417,7 @@ def _device_order(name):
     return (0 if name == "cam1" else 1 if name == "cam2" else 3 if name == PROJECTOR else 2, name)
 
 
-def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhang_fit,
+def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, loo_focal, zhang_fit,
              pose_names, extras, warnings, all_obs, board, copts, options) -> dict:
     per_dev = {}
     for d in sol.devices:
@@ -430,13 +430,17 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhan
             "per_view_rms_px": {pose_names[p["view"]]: p["rms"] for p in rows},
             "distortion_model": sol.devices[d].model,
             "std": joint["std"][d],
-            "focal_rel_std": max(joint["std"][d].get("fx", 0.0) / sol.devices[d].K[0, 0],
-                                 joint["std"][d].get("fy", 0.0) / sol.devices[d].K[1, 1]),
+            "focal_rel_std_fit": max(joint["std"][d].get("fx", 0.0) / sol.devices[d].K[0, 0],
+                                     joint["std"][d].get("fy", 0.0) / sol.devices[d].K[1, 1]),
+            "focal_rel_std_jackknife": calib.jackknife_focal_rel_std(
+                loo_focal.get(d, []), sol.devices[d].K[0, 0]),
             "leave_one_out_px": loo_overall.get(d),
             "coverage": board_coverage(np.concatenate(
                 [o.pts for o in all_obs if o.device == d] or [np.zeros((0, 2))]),
                 sol.devices[d].size),
         }
+    for s in per_dev.values():  # the larger: the fit's, or the poses' own scatter
+        s["focal_rel_std"] = max(s["focal_rel_std_fit"], s["focal_rel_std_jackknife"] or 0.0)
     T = sol.T_dev_ref
     pair_out = {}
     for (a, b), r in pairs.items():
@@ -498,7 +502,11 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, zhan
 #: the largest relative uncertainty of a focal length a GOOD calibration may have: depths
 #: scale with it (0.3 % is 3 mm at 1 m; a calibration from 10-20 tilted poses reaches
 #: ~0.1 %, one from fronto-parallel poses only ~1 %, which cannot tell focal length from
-#: distance)
+#: distance). It is judged on the larger of the fit's sigma^2 (J^T J)^-1 and the pose
+#: jackknife (core.calibration.jackknife_focal_rel_std): the fit takes every corner's error
+#: as independent, and a wide-lens rig whose boards spanned a third of the image (a
+#: projector narrower than the cameras) had +-0.21-0.27 % from the fit, 0.27-0.40 % from
+#: the jackknife and true errors up to +0.64 % (GOOD before)
 FOCAL_REL_STD_GOOD = 0.003
 
 
@@ -533,10 +541,15 @@ def _verdict(per_dev, loop, loo, options):
             problems.append(f"{d} reprojection RMS {s['rms_px']:.2f} px is above {limit} px")
         rel = s.get("focal_rel_std", 0.0)
         if rel > FOCAL_REL_STD_GOOD:
+            how = ("the refits without one pose each scatter that much (jackknife; the fit "
+                   f"alone says +-{100 * s['focal_rel_std_fit']:.2f} %)"
+                   if rel > s.get("focal_rel_std_fit", rel) else "")
             problems.append(f"{d} focal length uncertain by +-{100 * rel:.2f} % (a depth scale "
-                            f"error of that size; above {100 * FOCAL_REL_STD_GOOD:.1f} %): the "
+                            f"error of that size; above {100 * FOCAL_REL_STD_GOOD:.1f} %"
+                            f"{'; ' + how if how else ''}): the "
                             f"poses do not separate focal length from distance; tilt the "
-                            f"board 20-40 deg in varied directions")
+                            f"board 20-40 deg in varied directions, and bring it closer so "
+                            f"that it spans more of the image")
         if loo.get(d) is not None and s["rms_px"] and loo[d] > 3 * max(s["rms_px"], 0.1):
             problems.append(f"{d} leave-one-out error {loo[d]:.2f} px is far above its fit "
                             f"({s['rms_px']:.2f} px): the poses do not constrain the model")
@@ -593,6 +606,9 @@ def format_summary(cal: Calibration, q: dict) -> str:
         L.append(f"  fx {dev.K[0, 0]:.3f} +- {std['fx']:.3f}   fy {dev.K[1, 1]:.3f} +- "
                  f"{std['fy']:.3f}   cx {dev.K[0, 2]:.3f} +- {std['cx']:.3f}   cy "
                  f"{dev.K[1, 2]:.3f} +- {std['cy']:.3f}  (px)")
+        if s.get("focal_rel_std_jackknife") is not None:
+            L.append(f"  focal length +- {100 * s['focal_rel_std_fit']:.3f} % (fit), +- "
+                     f"{100 * s['focal_rel_std_jackknife']:.3f} % (jackknife over the poses)")
         terms = []
         for i, t in enumerate(("k1", "k2", "p1", "p2", "k3")):
             if t in std:

@@ -281,6 +281,20 @@ def _seen_whole(r: _Rig, board, T_rig_board, name, max_fraction, margin=0.05):
     return abs(view_dir @ T_rig_board[:3, 2]) >= 0.35  # else too oblique for its corners
 
 
+def _lit(r: _Rig, board, T_rig_board):
+    """The projector lights the board's inner corners: each projects onto the projector's
+    pixels. A board outside the projector's frustum is dark in every Gray code frame,
+    white included, so no camera finds it and no corner gets a projector pixel (a camera
+    wider than the projector has image corners that no lit board reaches)."""
+    dev = r.calibration.devices["projector"]
+    X = transform(invert_transform(r.T_rig["projector"]) @ T_rig_board,
+                  board_geom.object_points(board))
+    if np.any(X[:, 2] <= 0):
+        return False
+    u, v, _ = project(dev, X)
+    return bool(np.all(in_image(dev, u, v, margin=0.0)))
+
+
 CORNER_MARGIN = 0.01  # corner poses: the board's outer squares this close to the edge
 
 
@@ -289,7 +303,9 @@ def _corner_poses(r: _Rig, board, cc, chosen, count, rng):
     see part of the board, or none), chosen in turn to cover the most cells of the
     cameras' images (`core.board.image_cells`) that the poses `chosen` left empty: the
     image corners, which poses every device sees whole do not reach (the views differ),
-    and where the distortion terms are decided. Real calibrations take such poses too."""
+    and where the distortion terms are decided. Real calibrations take such poses too.
+    Each must be lit by the projector (`_lit`): a camera wider than the projector has
+    image corners no lit board reaches, and fewer poses come back, which the caller says."""
     obj = board_geom.object_points(board)
     cams = [c.name for c in r.cfg.cameras]
 
@@ -307,6 +323,8 @@ def _corner_poses(r: _Rig, board, cc, chosen, count, rng):
     for T in board_geom.board_pose_candidates(board, rng, distance_mm=cc.distance_mm,
                                               max_tilt_deg=cc.max_tilt_deg, count=2000,
                                               square_on=True):
+        if not _lit(r, board, T):  # the projector must light it (the others see it whole)
+            continue
         seen = [n for n in cams if _seen_whole(r, board, T, n, cc.max_board_fraction,
                                                margin=CORNER_MARGIN)]
         if seen:
