@@ -5,7 +5,6 @@ import pytest
 
 from turbid3d_cli.core.metrics import (EXCLUDED, NEGATIVE, POSITIVE, fit_plane,
                                        labels_from_reference, labels_from_truth,
-                                       mixed_footprint_pixels,
                                        plane_precision, planar_surfaces, rates, roc_curve,
                                        sigma_calibration, statistical_outlier_filter,
                                        strongest_peak)
@@ -22,24 +21,6 @@ def test_labels_from_truth():
                                   [POSITIVE, EXCLUDED, EXCLUDED, NEGATIVE, EXCLUDED])
     np.testing.assert_array_equal(labels_from_reference([1, 0, 0], [1, 1, 0]),
                                   [POSITIVE, EXCLUDED, NEGATIVE])
-
-
-def test_mixed_footprint_marks_both_sides_of_a_shadow_edge_on_the_surface_only():
-    sees = np.ones((5, 8), bool)
-    sees[:, 7] = False  # open water on the right: not a surface, never marked
-    lit = np.zeros((5, 8), bool)
-    lit[:, :3] = True  # shadow from column 3 on
-    m = mixed_footprint_pixels(sees, lit)
-    expect = np.zeros((5, 8), bool)
-    expect[:, 2:4] = True  # the last lit column and the first shadowed one
-    np.testing.assert_array_equal(m, expect)
-    # the other camera's edge is a second condition; open water next to a lit surface is
-    # a silhouette (boundary_pixels' business), not a shadow edge
-    other = np.ones((5, 8), bool)
-    other[0, :] = False
-    m2 = mixed_footprint_pixels(sees, lit, other)
-    assert m2[:2, :7].all() and not m2[2:, 5:].any()
-    assert not mixed_footprint_pixels(sees, np.ones((5, 8), bool)).any()
 
 
 def test_rates_counts_and_wrong_depth():

@@ -181,10 +181,6 @@ def test_fnr_on_what_the_water_lets_through(demo):
     clear = _entry(demo, "0")["labels"]["truth"]["methods"]
     assert clear["baseline"]["FNR"] < 0.01  # every truth positive is measured in clear water
     assert clear["cross-check"]["FNR"] <= 0.02
-    # a truth positive's whole footprint is lit and seen by camera 2: the density filter
-    # dropped the thin strips beside shadows and occlusions (1.2 % of the demo's clear-water
-    # positives) while their pixels counted, which measured where truth was mixed
-    assert clear["baseline+SOR"]["FNR"] < 0.002
 
 
 def test_evaluate_writes_table_metrics_and_figures(demo):

@@ -20,19 +20,6 @@ POSITIVE, NEGATIVE, EXCLUDED = 1, 0, 2
 # --------------------------------------------------------------------------- labels
 
 
-def _neighbourhood_any_all(mask):
-    """(any, all) of `mask` over each pixel's 3 x 3 neighbourhood (edges replicated)."""
-    h, w = mask.shape
-    pm = np.pad(mask, 1, mode="edge")
-    any_m = np.zeros((h, w), bool)
-    all_m = np.ones((h, w), bool)
-    for dm in range(3):
-        for dn in range(3):
-            any_m |= pm[dm:dm + h, dn:dn + w]
-            all_m &= pm[dm:dm + h, dn:dn + w]
-    return any_m, all_m
-
-
 def boundary_pixels(sees_surface, depth_mm, *, jump_mm):
     """Pixels on a silhouette: their 3 x 3 neighbourhood holds both a surface and open
     water, or depths more than `jump_mm` apart. Their truth is that of the centre ray,
@@ -40,34 +27,23 @@ def boundary_pixels(sees_surface, depth_mm, *, jump_mm):
     sees = np.asarray(sees_surface).astype(bool)
     z = np.where(sees, np.asarray(depth_mm, np.float64), np.nan)
     h, w = sees.shape
+    ps = np.pad(sees, 1, mode="edge")
     pz = np.pad(z, 1, mode="edge")
+    any_s = np.zeros((h, w), bool)
+    all_s = np.ones((h, w), bool)
     zmax = np.full((h, w), -np.inf)
     zmin = np.full((h, w), np.inf)
     for dm in range(3):
         for dn in range(3):
-            zmax = np.fmax(zmax, pz[dm:dm + h, dn:dn + w])
-            zmin = np.fmin(zmin, pz[dm:dm + h, dn:dn + w])
+            s_ = ps[dm:dm + h, dn:dn + w]
+            z_ = pz[dm:dm + h, dn:dn + w]
+            any_s |= s_
+            all_s &= s_
+            zmax = np.fmax(zmax, z_)
+            zmin = np.fmin(zmin, z_)
     with np.errstate(invalid="ignore"):
         jump = (zmax - zmin) > jump_mm
-    any_s, all_s = _neighbourhood_any_all(sees)
     return (any_s & ~all_s) | jump
-
-
-def mixed_footprint_pixels(sees_surface, *conditions):
-    """Surface pixels on the edge of a condition on the surface: their 3 x 3 neighbourhood
-    holds surface pixels that meet it and surface pixels that don't (the edge of a
-    projector shadow, with `lit`, or of what the other camera sees). The centre ray's
-    truth decides their label, but only part of their footprint is lit (or seen): their
-    peak is weaker than the centre ray's truth predicts, and it may come from the other
-    part. `boundary_pixels` does the same for silhouettes."""
-    sees = np.asarray(sees_surface).astype(bool)
-    out = np.zeros(sees.shape, bool)
-    for cond in conditions:
-        c = np.asarray(cond).astype(bool)
-        any_in, _ = _neighbourhood_any_all(sees & c)
-        any_out, _ = _neighbourhood_any_all(sees & ~c)
-        out |= any_in & any_out
-    return out & sees
 
 
 def labels_from_truth(sees_surface, lit, seen_by_other, *, detectable=None, boundary=None):

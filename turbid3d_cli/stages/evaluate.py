@@ -11,9 +11,7 @@ label only as t modes of one capture (evaluated side by side). Label sets come f
   excluded = a surface in the projector's shadow (forward scatter lights it, and a point
   there can be right) or hidden from the other camera, or a silhouette pixel (its 3 x 3
   neighbourhood mixes surface and water, or depths more than t apart: its signal is
-  mixed, its truth is the centre ray's) or on the edge of a shadow or of what the other
-  camera sees (part of its footprint is lit, or seen, and part not)
-  (`core.metrics.labels_from_truth`, `boundary_pixels`, `mixed_footprint_pixels`). Points
+  mixed, its truth is the centre ray's) (`core.metrics.labels_from_truth`). Points
   reported on excluded surfaces are still checked for depth ("excluded_wrong_depth" in
   the JSON). The simulator has no radiometric "measurable" flag; the clear-water run
   checks that every such pixel is indeed measured in clear water (baseline FNR ~0);
@@ -51,7 +49,6 @@ from ..core import figures
 from ..core.crosscheck import TRUSTED1, chosen_values
 from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             labels_from_reference, labels_from_truth,
-                            mixed_footprint_pixels,
                             plane_precision, planar_surfaces, rates, roc_curve,
                             sigma_calibration, statistical_outlier_filter,
                             strongest_peak)
@@ -352,8 +349,6 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
         if truth is not None:
             edge = boundary_pixels(truth["sees_surface"], truth["point_cam1"][..., 2],
                                    jump_mm=tol)
-            edge |= mixed_footprint_pixels(truth["sees_surface"], truth["lit"],
-                                           truth["seen_by_other"])
             label_sets["truth"] = labels_from_truth(truth["sees_surface"], truth["lit"],
                                                     truth["seen_by_other"], boundary=edge)
         if ref is not None:
