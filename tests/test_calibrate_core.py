@@ -151,7 +151,7 @@ def test_the_verdict_counts_the_poses_used_and_judges_the_focal_lengths_uncertai
     from turbid3d_cli.stages.calibrate import FOCAL_REL_STD_GOOD, _verdict
 
     def dev(poses, rel):
-        return {"rms_px": 0.1, "poses": poses, "std": {}, "focal_rel_std": rel,
+        return {"rms_px": 0.1, "poses": poses, "std": {}, "focal_rel_std_fit": rel,
                 "leave_one_out_px": 0.12}
 
     good = {"cam1": dev(12, 0.0008), "cam2": dev(12, 0.0009), "projector": dev(12, 0.0008)}
@@ -251,12 +251,22 @@ def test_the_pose_jackknife_of_a_focal_length_is_the_standard_error_of_a_mean():
     textbook standard error std(x, ddof=1) / sqrt(n) (an independent truth): the refits'
     focal lengths here are the means of n samples with one left out each."""
     rng = np.random.default_rng(7)
-    x = 500.0 + rng.normal(0.0, 2.0, size=(15, 2))
+    # a projector of diamond pixels: fy = 2 fx; fy scatters more in px, less relative to
+    # itself (the larger in px over fx would be 1.5x too high)
+    f = np.array([500.0, 1000.0])
+    x = f + rng.normal(0.0, 1.0, size=(15, 2)) * np.array([1.0, 1.5])
     n = len(x)
     folds = [(x.sum(axis=0) - x[i]) / (n - 1) for i in range(n)]
-    want = np.max(np.std(x, axis=0, ddof=1) / np.sqrt(n)) / 500.0
-    assert calib.jackknife_focal_rel_std(folds, 500.0) == pytest.approx(want, rel=1e-9)
-    assert calib.jackknife_focal_rel_std(folds[:2], 500.0) is None
+    per_axis = np.std(x, axis=0, ddof=1) / np.sqrt(n) / f
+    sd_px = np.std(x, axis=0, ddof=1) / np.sqrt(n)
+    assert per_axis[0] > per_axis[1] and sd_px[1] > sd_px[0]
+    got = calib.jackknife_focal_rel_std(folds, *f)
+    assert got == pytest.approx(per_axis[0], rel=1e-9)
+    # fy's scatter over its own value: the larger when it is larger
+    folds_y = [(b, a * 2.0) for a, b in folds]  # fx <- old fy's samples, fy <- 2 x old fx's
+    assert calib.jackknife_focal_rel_std(folds_y, 1000.0, 1000.0) == pytest.approx(
+        per_axis[0], rel=1e-9)
+    assert calib.jackknife_focal_rel_std(folds[:2], *f) is None
 
 
 def test_the_verdict_takes_the_larger_of_the_fits_and_the_jackknifes_focal_uncertainty():
@@ -266,10 +276,12 @@ def test_the_verdict_takes_the_larger_of_the_fits_and_the_jackknifes_focal_uncer
 
     def dev(fit, jack):
         return {"rms_px": 0.1, "poses": 12, "std": {}, "focal_rel_std_fit": fit,
-                "focal_rel_std_jackknife": jack, "focal_rel_std": max(fit, jack or 0.0),
-                "leave_one_out_px": 0.12}
+                "focal_rel_std_jackknife": jack, "leave_one_out_px": 0.12}
 
     assert _verdict({"cam1": dev(0.0007, 0.0017)}, None, {}, None) == ("good", [])
+    assert _verdict({"cam1": dev(0.0007, None)}, None, {}, None) == ("good", [])  # no LOO
+    verdict, (fit_only,) = _verdict({"cam1": dev(0.0035, 0.0010)}, None, {}, None)
+    assert verdict == "poor" and "+-0.35 %" in fit_only and "jackknife" not in fit_only
     verdict, problems = _verdict({"cam1": dev(0.0021, 0.0039)}, None, {}, None)
     assert verdict == "poor" and len(problems) == 1
     assert "+-0.39 %" in problems[0] and "jackknife" in problems[0] and "+-0.21 %" in problems[0]

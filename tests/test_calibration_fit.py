@@ -34,7 +34,7 @@ def test_the_rig_s_own_geometry_fits_and_another_rig_s_does_not():
     assert calibration_rig_mismatch(demo, nominal_calibration(demo)) == []
     far = calibration_rig_mismatch(demo, nominal_calibration(paper))
     # the paper rig's cameras have 4.5x the demo's focal length (and its own baselines)
-    assert any(m.startswith("cam1's focal length is 2318 px, the rig's 515 px") for m in far)
+    assert any(m.startswith("cam1's focal length fx is 2318 px, the rig's 515 px") for m in far)
     assert any(m.startswith("cam2's focal length") for m in far)
 
 
@@ -49,7 +49,16 @@ def test_a_baseline_or_focal_length_off_by_more_than_its_tolerance_is_named():
     assert msg == (f"cam2 is {1.2 * b0:.1f} mm from cam1, the rig places it {b0:.1f} mm "
                    f"away (+20 %)")
     (msg,) = calibration_rig_mismatch(rig, _moved(cal, "projector", focal_scale=1.33))
-    assert msg.startswith("projector's focal length is 545 px, the rig's 410 px (+33 %)")
+    assert msg.startswith("projector's focal length fx is 545 px, the rig's 410 px (+33 %)")
+    # a projector calibrated with square pixels where the rig's DMD has diamond ones (fy
+    # twice fx, as the paper rig's): fx fits, fy does not
+    cal_fy = _moved(cal, "projector")
+    K = cal_fy["projector"].K.copy()
+    K[1, 1] *= 2.0
+    cal_fy = Calibration(devices={**cal_fy.devices, "projector": replace(cal_fy["projector"],
+                                                                         K=K)})
+    (msg,) = calibration_rig_mismatch(rig, cal_fy)
+    assert msg == "projector's focal length fy is 820 px, the rig's 410 px (+100 %)"
 
 
 def test_the_warning_is_one_line_once_per_calibration():
@@ -61,7 +70,7 @@ def test_the_warning_is_one_line_once_per_calibration():
     lines = rep.stream.getvalue().splitlines()
     assert len(lines) == 1
     assert lines[0].startswith("turbid3d: warning: cal/paper.yaml: does not fit the rig ")
-    assert "cam1's focal length is 2318 px" in lines[0]
+    assert "cam1's focal length fx is 2318 px" in lines[0]
     rep2 = Reporter(quiet=True, stream=io.StringIO())
     warn_about_calibration(nominal_calibration(rig), "cal/demo.yaml", rep2, rig)
     assert rep2.stream.getvalue() == ""

@@ -1298,6 +1298,15 @@ def test_evaluate_says_when_an_input_was_cross_checked_with_another_t(demo, tmp_
     assert sum("needs --reference" in line for line in res.stderr.splitlines()) == 1
 
 
+def _process_warnings(demo, calibration, out, marker):
+    """The lines of stderr holding `marker` of `process` on the NTU 1.4 capture."""
+    cap = demo["files"]["1.4"]["capture"]
+    res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(cap), str(calibration),
+                                   "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    return [w for w in res.stderr.splitlines() if marker in w]
+
+
 def test_a_poor_calibration_is_warned_about_once_by_the_pipeline(demo, tmp_path):
     """A calibration `calibrate` judged POOR (a review: used by process without a word):
     process warns once, naming its first problem; a GOOD one is used silently."""
@@ -1309,15 +1318,33 @@ def test_a_poor_calibration_is_warned_about_once_by_the_pipeline(demo, tmp_path)
         "only 3 poses used: 10-20 varied poses constrain distortion and extrinsics much "
         "better"]}))
     write_calibration(good, cal.with_quality({"verdict": "good", "problems": []}))
-    cap = demo["files"]["1.4"]["capture"]
     for path, warned in ((poor, 1), (good, 0)):
-        res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(cap), str(path),
-                                       "-o", str(tmp_path / path.stem)])
-        assert res.exit_code == 0, res.output
-        lines = [w for w in res.stderr.splitlines() if "judged this calibration" in w]
-        assert len(lines) == warned, res.stderr
+        lines = _process_warnings(demo, path, tmp_path / path.stem, "judged this calibration")
+        assert len(lines) == warned, lines
         if warned:
             assert "POOR (only 3 poses used" in lines[0] and str(poor) in lines[0]
+
+
+def test_a_calibration_that_does_not_fit_the_rig_is_warned_about_once(demo, tmp_path):
+    """The demo's own calibration is used in silence; one whose cam2 sits 20 % farther
+    from cam1 than the rig places it (another rig's file) is named once by process, whose
+    scan, triangulate and crosscheck all take it."""
+    from turbid3d_cli.io.calibration import read_calibration, write_calibration
+    from turbid3d_cli.models import Calibration
+
+    cal = read_calibration(demo["cal"])
+    cam2 = cal["cam2"]
+    T = cam2.T_cam1_dev.copy()
+    T[:3, 3] *= 1.2
+    other = tmp_path / "other.yaml"
+    write_calibration(other, Calibration(devices={**cal.devices, "cam2": type(cam2)(
+        cam2.name, cam2.width, cam2.height, cam2.K, cam2.dist, T, kind=cam2.kind)},
+        water=cal.water))
+    for path, warned in ((demo["cal"], 0), (other, 1)):
+        lines = _process_warnings(demo, path, tmp_path / path.stem, "does not fit the rig")
+        assert len(lines) == warned, lines
+        if warned:
+            assert str(other) in lines[0] and "cam2 is" in lines[0] and "(+20 %)" in lines[0]
 
 
 def test_a_run_killed_outright_leaves_its_earlier_set_to_the_next(tmp_path):

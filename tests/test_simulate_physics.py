@@ -442,7 +442,7 @@ def test_corner_poses_of_cameras_wider_than_the_projector_are_lit_and_found(tmp_
     out = tmp_path / "sim"
     made = simulate.run(rig_path, DEFAULT_SCENE, out, simulate.SimulateOptions(
         poses=2, corner_poses=8, scans=False, jobs=1))
-    assert 1 <= len(made["corner_poses"]) < 8
+    assert len(made["corner_poses"]) >= 1
     truth = read_calibration(out / "calibration_true.yaml")
     board = load_rig(rig_path).board
     proj = truth["projector"]

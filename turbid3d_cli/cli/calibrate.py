@@ -50,7 +50,9 @@ def _pair(kind):
               help="A pose is dropped for a device when its RMS exceeds this x the median ...")
 @click.option("--outlier-floor-px", type=FiniteRange(min=0), default=0.5,
               show_default=True, help="... and this many px.")
-@click.option("--no-loo", is_flag=True, help="Skip the leave-one-pose-out validation.")
+@click.option("--no-loo", is_flag=True,
+              help="Skip the leave-one-pose-out validation (and with it the jackknife of "
+                   "the focal lengths: the verdict judges the fit's alone).")
 @click.option("--shadow-dn", type=FiniteRange(min=0),
               help="Decoding: shadow threshold (DN), as decode-graycode.")
 @click.option("--contrast-dn", type=FiniteRange(min=0),

@@ -794,10 +794,11 @@ def leave_one_pose_out(sol: RigSolution, obs: list, objp, options: CalibOptions)
     return out, overall, focal
 
 
-def jackknife_focal_rel_std(folds, focal) -> float | None:
-    """The delete-one jackknife's standard deviation of a focal length, over its value:
+def jackknife_focal_rel_std(folds, fx, fy) -> float | None:
+    """The delete-one jackknife's standard deviation of the focal lengths, each over its
+    own value (`fx`, `fy`; a projector's differ when its pixels are not square):
     sqrt((n - 1) / n * sum((f_i - mean)^2)) over the n refits without one pose each
-    (`folds`: [(fx, fy), ...]; the larger of fx and fy). Unlike sigma^2 (J^T J)^-1, which
+    (`folds`: [(fx, fy), ...]), the larger of the two. Unlike sigma^2 (J^T J)^-1, which
     takes every corner's error as independent, it sees errors shared by a pose's corners
     (a whole board's worth of the same rendering or detection bias), as a pose is what it
     leaves out. None for fewer than 3 refits."""
@@ -806,7 +807,7 @@ def jackknife_focal_rel_std(folds, focal) -> float | None:
     if n < 3:
         return None
     sd = np.sqrt((n - 1) / n * np.sum((f - f.mean(axis=0)) ** 2, axis=0))
-    return float(np.max(sd) / focal)
+    return float(max(sd[0] / fx, sd[1] / fy))
 
 
 def _pose_from(obs, devs, T_d, objp):

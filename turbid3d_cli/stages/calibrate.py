@@ -433,14 +433,14 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, loo_
             "focal_rel_std_fit": max(joint["std"][d].get("fx", 0.0) / sol.devices[d].K[0, 0],
                                      joint["std"][d].get("fy", 0.0) / sol.devices[d].K[1, 1]),
             "focal_rel_std_jackknife": calib.jackknife_focal_rel_std(
-                loo_focal.get(d, []), sol.devices[d].K[0, 0]),
+                loo_focal.get(d, []), sol.devices[d].K[0, 0], sol.devices[d].K[1, 1]),
             "leave_one_out_px": loo_overall.get(d),
             "coverage": board_coverage(np.concatenate(
                 [o.pts for o in all_obs if o.device == d] or [np.zeros((0, 2))]),
                 sol.devices[d].size),
         }
-    for s in per_dev.values():  # the larger: the fit's, or the poses' own scatter
-        s["focal_rel_std"] = max(s["focal_rel_std_fit"], s["focal_rel_std_jackknife"] or 0.0)
+    for s in per_dev.values():
+        s["focal_rel_std"] = judged_focal_rel_std(s)
     T = sol.T_dev_ref
     pair_out = {}
     for (a, b), r in pairs.items():
@@ -500,14 +500,20 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, loo_
 
 
 #: the largest relative uncertainty of a focal length a GOOD calibration may have: depths
-#: scale with it (0.3 % is 3 mm at 1 m; a calibration from 10-20 tilted poses reaches
-#: ~0.1 %, one from fronto-parallel poses only ~1 %, which cannot tell focal length from
-#: distance). It is judged on the larger of the fit's sigma^2 (J^T J)^-1 and the pose
+#: scale with it (0.3 % is 3 mm at 1 m; the demo's 20 poses give 0.07 % from the fit and
+#: 0.17-0.19 % from the jackknife; fronto-parallel poses only ~1 %, which cannot tell
+#: focal length from distance). It is judged on the larger of the fit's sigma^2 (J^T J)^-1 and the pose
 #: jackknife (core.calibration.jackknife_focal_rel_std): the fit takes every corner's error
-#: as independent, and a wide-lens rig whose boards spanned a third of the image (a
+#: as independent, and a wide-lens rig whose boards spanned a quarter of the image (a
 #: projector narrower than the cameras) had +-0.21-0.27 % from the fit, 0.27-0.40 % from
 #: the jackknife and true errors up to +0.64 % (GOOD before)
 FOCAL_REL_STD_GOOD = 0.003
+
+
+def judged_focal_rel_std(s) -> float:
+    """The focal-length uncertainty a device's verdict is judged on: the larger of the
+    fit's and the pose jackknife's (absent without leave-one-out)."""
+    return max(s.get("focal_rel_std_fit", 0.0), s.get("focal_rel_std_jackknife") or 0.0)
 
 
 COVERAGE_REACH = 0.8  # the share of the half-diagonal the corners should reach
@@ -539,7 +545,7 @@ def _verdict(per_dev, loop, loo, options):
         limit = 1.0 if d == PROJECTOR else 0.5
         if s["rms_px"] is not None and s["rms_px"] > limit:
             problems.append(f"{d} reprojection RMS {s['rms_px']:.2f} px is above {limit} px")
-        rel = s.get("focal_rel_std", 0.0)
+        rel = judged_focal_rel_std(s)
         if rel > FOCAL_REL_STD_GOOD:
             how = ("the refits without one pose each scatter that much (jackknife; the fit "
                    f"alone says +-{100 * s['focal_rel_std_fit']:.2f} %)"

@@ -186,8 +186,8 @@ FOCAL_REL_TOLERANCE = 0.15
 
 def calibration_rig_mismatch(rig, cal) -> list:
     """Where a calibration is far from the rig config's nominal devices: a baseline (its
-    distance from camera 1) off by more than BASELINE_REL_TOLERANCE, or a focal length off
-    by more than FOCAL_REL_TOLERANCE. Nominal placements are design values, so small
+    distance from camera 1) off by more than BASELINE_REL_TOLERANCE, or a focal length (fx
+    or fy) off by more than FOCAL_REL_TOLERANCE. Nominal placements are design values, so small
     differences are expected; these are another rig's."""
     nominal = nominal_calibration(rig)
     out = []
@@ -195,10 +195,12 @@ def calibration_rig_mismatch(rig, cal) -> list:
         if name not in nominal.devices:
             continue
         nom = nominal[name]
-        f, f0 = float(dev.K[0, 0]), float(nom.K[0, 0])
-        if abs(f - f0) > FOCAL_REL_TOLERANCE * f0:
-            out.append(f"{name}'s focal length is {f:.0f} px, the rig's {f0:.0f} px "
-                       f"({100 * (f / f0 - 1):+.0f} %)")
+        for axis, i in (("fx", 0), ("fy", 1)):
+            f, f0 = float(dev.K[i, i]), float(nom.K[i, i])
+            if abs(f - f0) > FOCAL_REL_TOLERANCE * f0:
+                out.append(f"{name}'s focal length {axis} is {f:.0f} px, the rig's {f0:.0f} "
+                           f"px ({100 * (f / f0 - 1):+.0f} %)")
+                break  # one line a device: fy follows fx in most such mistakes
         if name == "cam1" or "cam1" not in cal.devices:
             continue
         b = float(np.linalg.norm(dev.centre_cam1 - cal["cam1"].centre_cam1))
