@@ -7,7 +7,8 @@
    searched only in the frames that can triangulate inside 300-2000 mm);
 2. end to end from an uncompressed multi-page TIFF (written first, so it is in the page
    cache), through the stage's own reader loop (noise estimate, refinement and the
-   clipped-peak check of the 12-bit stack included, as `scan` runs it).
+   clipped-peak check of the 12-bit stack included, as `scan` runs it); and with the
+   depth gate, as `scan --calibration` and `process` run it.
 
 Other processes may share the machine: each figure is the best and the median of
 repeated runs, plus a CPU-time figure (2 x frames / CPU seconds of this process) that
@@ -219,6 +220,20 @@ def main():
         print(f"  from TIFF (total): {best:8.0f} frames/s best, {med:.0f} median "
               f"(CPU-time figure {cpu:.0f}; {min(walls):.2f} s incl. noise estimate and "
               f"refinement)")
+        if (h, w) == (1080, 1440):  # as `scan --calibration` and `process` run it
+            gwin = gate_windows((h, w), n)
+            gwalls, gcpus = [], []
+            for rep in range(a.reps + 1):  # the first: warm-up of the gated path
+                with StackReader(path, max_value=4095) as reader:
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    scan_camera(reader, design, nframes=n, peaks=a.peaks, threshold="auto",
+                                threshold_sigma=6.0, interpolator="gaussian", windows=gwin)
+                    if rep:
+                        gwalls.append(time.perf_counter() - t0)
+                        gcpus.append(time.process_time() - c0)
+            best, med, cpu = _fps(n, gwalls, gcpus)
+            print(f"  ... depth gate   : {best:8.0f} frames/s best, {med:.0f} median "
+                  f"(CPU-time figure {cpu:.0f}; {min(gwalls):.2f} s)")
         print(f"  memory           : tracemalloc peak {max(peaks_t) / 2**20:.0f} MB; RssAnon "
               f"peak {max(anon) / 2**20:.0f} MB = {base / 2**20:.0f} MB before the scan "
               f"(runtime) + {(max(anon) - base) / 2**20:.0f} MB; page cache of the mapped "
