@@ -438,10 +438,17 @@ def test_corner_poses_of_cameras_wider_than_the_projector_are_lit_and_found(tmp_
     from turbid3d_cli.core.geometry import in_image, project, transform
     from turbid3d_cli.io.capture import read_capture
 
+    import io
+
+    from turbid3d_cli.stages.common import Reporter
+
     rig_path = _wide_camera_rig(tmp_path / "wide.yaml")
     out = tmp_path / "sim"
+    rep = Reporter(quiet=True, stream=io.StringIO())
     made = simulate.run(rig_path, DEFAULT_SCENE, out, simulate.SimulateOptions(
-        poses=2, corner_poses=8, scans=False, jobs=1))
+        poses=2, corner_poses=8, scans=False, jobs=1), reporter=rep)
+    # the poses at 1 m, tilted away, are under the detector's reach: simulate says so
+    assert "calibration poses show cam" in rep.stream.getvalue()
     assert len(made["corner_poses"]) >= 1
     truth = read_calibration(out / "calibration_true.yaml")
     board = load_rig(rig_path).board
@@ -468,3 +475,42 @@ def test_corner_poses_of_cameras_wider_than_the_projector_are_lit_and_found(tmp_
     # (before: none of 8; a board tilted away at 1 m has 3-6 px squares here, below what
     # the saddle detector finds, ~5 px: the poses' distances do not follow the lens yet)
     assert np.mean(seen) >= 0.5, seen
+
+
+def test_the_smallest_square_is_the_pinhole_s_f_s_over_d_on_a_board_square_on():
+    """A board square on to camera 1 at 1 m on its axis: each square is f s / d px wide
+    (the demo's mild distortion shrinks the outer ones a little); tilted 60 deg about its
+    vertical axis its columns shrink by cos 60 deg, and simulate warns of such poses."""
+    import io
+
+    from turbid3d_cli.config import load_rig
+    from turbid3d_cli.core.board import object_points
+    from turbid3d_cli.models import make_transform, rotation_xyz_deg
+    from turbid3d_cli.stages.common import Reporter
+
+    rig = load_rig(DEMO_RIG)
+    r = simulate._Rig(rig)
+    board = rig.board
+    centre = object_points(board).mean(axis=0)
+    T_cam1_board = make_transform(np.eye(3), [0.0, 0.0, 1000.0] - centre)
+    T = r.T_rig["cam1"] @ T_cam1_board
+    want = rig.cameras[0].fx * board.square_mm / 1000.0
+    assert simulate.smallest_square_px(r, board, T, "cam1") == pytest.approx(want, rel=0.03)
+    R = rotation_xyz_deg(0.0, 60.0, 0.0)
+    T_tilted = r.T_rig["cam1"] @ make_transform(R, [0.0, 0.0, 1000.0] - R @ centre)
+    got = simulate.smallest_square_px(r, board, T_tilted, "cam1")
+    # a pinhole's image of the tilted board (no distortion): its cells' shortest side
+    P = (R @ (object_points(board) - centre).T).T + [0.0, 0.0, 1000.0]
+    uv = (rig.cameras[0].fx * P[:, :2] / P[:, 2:]).reshape(board.inner_rows,
+                                                             board.inner_cols, 2)
+    pinhole = min(np.linalg.norm(np.diff(uv, axis=1), axis=-1).min(),
+                  np.linalg.norm(np.diff(uv, axis=0), axis=-1).min())
+    assert pinhole < 0.55 * want  # foreshortened by cos 60 deg, and farther
+    assert got == pytest.approx(pinhole, rel=0.03)
+    rep = Reporter(quiet=True, stream=io.StringIO())
+    cc = type("CC", (), {"distance_mm": (600.0, 1000.0)})()
+    far = r.T_rig["cam1"] @ make_transform(np.eye(3), [0.0, 0.0, 3000.0] - centre)
+    simulate._warn_small_squares(r, board, [T, far], cc, rep)
+    lines = rep.stream.getvalue().splitlines()
+    assert any("1 of 2 calibration poses show cam1 the board's squares under 6 px" in x
+               for x in lines), lines

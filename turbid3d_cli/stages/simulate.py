@@ -228,6 +228,7 @@ def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, corner_poses,
         if len(found) - whole < corner_poses:
             reporter.info(f"{len(found) - whole} of the {corner_poses} corner poses asked "
                           f"for: no other candidate adds an image cell")
+    _warn_small_squares(r, board, found, cc, reporter)
     made = []
     for k, T_rig_board in enumerate(found):
         folder = out / "calibration" / f"pose_{k:02d}"
@@ -296,6 +297,37 @@ def _lit(r: _Rig, board, T_rig_board):
 
 
 CORNER_MARGIN = 0.01  # corner poses: the board's outer squares this close to the edge
+#: a board whose squares are narrower than this in a camera's image is found there in few
+#: poses, if any (the saddle detector: 3 of 12 found at ~4 px on a wide-lens rig, all at
+#: 6.7 px and above, each without a bias in its corners)
+MIN_SQUARE_PX = 6.0
+
+
+def smallest_square_px(r: _Rig, board, T_rig_board, name) -> float:
+    """The shortest side (px) of the board's inner-corner grid cells in device `name`'s
+    image: a square as the camera sees it, foreshortened where the board is tilted."""
+    dev = r.calibration.devices[name]
+    X = transform(invert_transform(r.T_rig[name]) @ T_rig_board,
+                  board_geom.object_points(board))
+    u, v, _ = project(dev, X)
+    uv = np.stack([u, v], axis=-1).reshape(board.inner_rows, board.inner_cols, 2)
+    along = np.linalg.norm(np.diff(uv, axis=1), axis=-1)
+    across = np.linalg.norm(np.diff(uv, axis=0), axis=-1)
+    return float(min(along.min(), across.min()))
+
+
+def _warn_small_squares(r: _Rig, board, poses, cc, reporter):
+    """One warning per camera where some poses' squares are under MIN_SQUARE_PX."""
+    for cam in (c.name for c in r.cfg.cameras):
+        sizes = [smallest_square_px(r, board, T, cam) for T in poses]
+        small = [s for s in sizes if s < MIN_SQUARE_PX]
+        if small:
+            reporter.warn(f"{len(small)} of {len(sizes)} calibration poses show {cam} the "
+                          f"board's squares under {MIN_SQUARE_PX:g} px (the smallest "
+                          f"{min(small):.1f} px): few of those boards will be found; bring "
+                          f"the board closer (the scene's acquisition.calibration."
+                          f"distance_mm, now {cc.distance_mm[0]:g}-{cc.distance_mm[1]:g}) "
+                          f"or use larger squares")
 
 
 def _corner_poses(r: _Rig, board, cc, chosen, count, rng):
