@@ -52,6 +52,7 @@ import numba as nb
 import numpy as np
 
 from ..models import Device
+from .triangulation import column_baseline_mm
 
 # match classes of one candidate (uint8)
 ABSENT, CLOSE, FAR, NONE, INDIRECT = 0, 1, 2, 3, 4
@@ -317,7 +318,8 @@ def scaled_threshold_law(cal, other, *, t_sigma, column_sigma_px):
 
     * each camera's projector-column floor (`column_sigma_px`: interpolation bias,
       calibration) as depth, ``z^2 / (f_p B_i) x column_sigma_px``, B_i the
-      camera-projector baseline and f_p the projector's focal length (columns), both
+      camera-projector baseline across the columns (`column_baseline_mm`) and f_p the
+      projector's focal length (columns), both
       cameras together: ``a = t_sigma x column_sigma_px x sqrt(sum 1 / (f_p B_i)^2)``;
     * the footprint of the nearest pixel centre of `other` (FOOTPRINT_SIGMA_PX) at depth
       z: ``b = t_sigma x FOOTPRINT_SIGMA_PX / f_other`` (f_other its focal length, px).
@@ -331,9 +333,9 @@ def scaled_threshold_law(cal, other, *, t_sigma, column_sigma_px):
     f_p = float(proj.K[0, 0])
     inv = 0.0
     for cam in ("cam1", "cam2"):
-        base = float(np.linalg.norm(cal[cam].centre_cam1 - proj.centre_cam1))
+        base = column_baseline_mm(cal, cam)  # across the columns: what measures depth
         if not base > 0.0:
-            raise ValueError(f"{cam} sits where the projector is: no baseline")
+            raise ValueError(f"{cam} has no baseline across the projector's columns")
         inv += (1.0 / (f_p * base)) ** 2
     f_o = math.sqrt(float(cal[other].K[0, 0]) * float(cal[other].K[1, 1]))
     return (float(t_sigma) * float(column_sigma_px) * math.sqrt(inv),
@@ -406,7 +408,7 @@ def auto_threshold_mm(cal, *, t_sigma, column_sigma_px, depth_range_mm):
     f_p = float(proj.K[0, 0])
     var = 0.0
     for cam in ("cam1", "cam2"):
-        base = float(np.linalg.norm(cal[cam].centre_cam1 - proj.centre_cam1))
+        base = column_baseline_mm(cal, cam)  # across the columns: what measures depth
         var += (z * z / (f_p * base) * column_sigma_px) ** 2
     return float(t_sigma) * math.sqrt(var)
 

@@ -422,6 +422,42 @@ def triangulate_columns(origin, rays, columns, projector: Device, T_projector_ca
             "status": status}
 
 
+def column_baseline_mm(cal, camera) -> float:
+    """The part of `camera`'s baseline that a column sweep measures depth with (mm): its
+    centre's offset from the projector's centre along the projector's x axis, across
+    the columns. A projector column is a plane through the projector's centre that holds
+    its y axis; an offset along y (a camera above or below the projector) moves the
+    camera within every such plane, where the plane and the camera's rays meet at no
+    definite depth. For cameras beside the projector it is the baseline itself."""
+    c = cal.projector.T_dev_cam1 @ np.append(cal[camera].centre_cam1, 1.0)
+    return float(abs(c[0]))
+
+
+def sweep_geometry_problem(cal, depth_range_mm, cameras=("cam1", "cam2")) -> str | None:
+    """Why a column sweep cannot measure depth with this calibration's cameras, or None:
+    a camera whose `column_baseline_mm` makes one projector column more depth at the far
+    end of the gate than the whole gate spans (Z^2 / (f_p B_x)) resolves no depth in it,
+    whatever the peaks (its points are the noise of a near-degenerate intersection)."""
+    zmin, zmax = (float(v) for v in depth_range_mm)
+    f_p = float(cal.projector.K[0, 0])
+    for cam in cameras:
+        if cam not in cal.devices:
+            continue
+        bx = column_baseline_mm(cal, cam)
+        full = float(np.linalg.norm(cal[cam].centre_cam1 - cal.projector.centre_cam1))
+        step = math.inf if bx <= 0.0 else zmax * zmax / (f_p * bx)
+        if step > zmax - zmin:
+            return (f"{cam} is {full:.1f} mm from the projector but only {bx:.1f} mm across "
+                    f"its columns (along the projector's x axis), and a column sweep "
+                    f"measures depth with that part alone: "
+                    + (f"one projector column is {step:.0f} mm of depth at {zmax:g} mm, "
+                       if math.isfinite(step) else "a column meets its rays at no depth, ")
+                    + f"more than the depth gate [{zmin:g}, {zmax:g}] mm spans; place the "
+                    f"cameras beside the projector (along its rows), or turn the projector "
+                    f"90 deg so that its columns run across the baseline")
+    return None
+
+
 def depth_sigma_mm(z_mm, *, focal_px, baseline_mm, column_sigma_px):
     """Predicted depth uncertainty of a camera-projector pair: Z^2 / (f B) x sigma_u.
 

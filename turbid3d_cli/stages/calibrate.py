@@ -502,11 +502,11 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, loo_
 #: the largest relative uncertainty of a focal length a GOOD calibration may have: depths
 #: scale with it (0.3 % is 3 mm at 1 m; the demo's 20 poses give 0.07 % from the fit and
 #: 0.17-0.19 % from the jackknife; fronto-parallel poses only ~1 %, which cannot tell
-#: focal length from distance). It is judged on the larger of the fit's sigma^2 (J^T J)^-1 and the pose
-#: jackknife (core.calibration.jackknife_focal_rel_std): the fit takes every corner's error
-#: as independent, and a wide-lens rig whose boards spanned a quarter of the image (a
-#: projector narrower than the cameras) had +-0.21-0.27 % from the fit, 0.27-0.40 % from
-#: the jackknife and true errors up to +0.64 % (GOOD before)
+#: focal length from distance). It is judged on the larger of the fit's sigma^2
+#: (J^T J)^-1 and the pose jackknife (core.calibration.jackknife_focal_rel_std): the fit
+#: takes every corner's error as independent, and a wide-lens rig whose boards spanned
+#: a quarter of the image (a projector narrower than the cameras) had +-0.21-0.27 % from
+#: the fit, 0.27-0.40 % from the jackknife and true errors up to +0.64 % (GOOD before)
 FOCAL_REL_STD_GOOD = 0.003
 
 

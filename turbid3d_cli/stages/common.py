@@ -18,6 +18,7 @@ import numpy as np
 from .. import __version__
 from ..config import to_plain
 from ..core.rig import nominal_calibration
+from ..core.triangulation import sweep_geometry_problem
 from ..errors import InputError
 from ..io.stacks import StackReader, folder_frames
 
@@ -234,6 +235,18 @@ def warn_about_calibration(cal, calibration_path, reporter, rig=None):
                            f"filter, depth gate and t follow the rig config; give the "
                            f"calibration and the rig config of the rig that captured the "
                            f"data")
+
+
+def check_sweep_geometry(rig, cal, calibration_path):
+    """InputError when the calibration's cameras cannot measure depth from the projector's
+    column sweep inside the rig's depth gate (`core.triangulation.sweep_geometry_problem`:
+    a camera above or below the projector, not beside it). Every point would be noise."""
+    if cal.projector is None:
+        return
+    tri = rig.processing.triangulate
+    problem = sweep_geometry_problem(cal, (tri.depth_min_mm, tri.depth_max_mm))
+    if problem:
+        raise InputError(f"{calibration_path}: {problem}")
 
 
 def check_image_size(path, camera, what, shape, cal, calibration_path):

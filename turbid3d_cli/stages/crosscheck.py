@@ -47,7 +47,7 @@ from ..core.crosscheck import (FOOTPRINT_SIGMA_PX, MATCH_NAMES, TRUST_COLOURS, T
                                scaled_threshold_law, working_distance_mm)
 from ..core.figures import class_map_image
 from ..core.peaks import position_sigma_frames
-from ..core.triangulation import depth_sigma_mm
+from ..core.triangulation import column_baseline_mm, depth_sigma_mm
 from ..errors import InputError
 from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
@@ -56,8 +56,8 @@ from ..io.images import encode_png
 from ..io.ply import encode_ply
 from ..models import Sequence
 from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Reporter,
-                     check_image_size, check_outputs, checksum_file, geometry_digest,
-                     provenance, warn_about_calibration)
+                     check_image_size, check_outputs, check_sweep_geometry, checksum_file,
+                     geometry_digest, provenance, warn_about_calibration)
 
 COLUMN_SIGMA_FLOOR_PX = 0.05  # projector px: interpolation bias + calibration floor
 
@@ -83,7 +83,7 @@ def candidate_sigma_mm(points, position, amplitude, width, *, cal, camera, noise
     proj = cal.projector
     T = dev.T_dev_cam1
     z = np.asarray(points, np.float32) @ T[2, :3].astype(np.float32) + np.float32(T[2, 3])
-    baseline = float(np.linalg.norm(dev.centre_cam1 - proj.centre_cam1))
+    baseline = column_baseline_mm(cal, camera)
     frames = position_sigma_frames(position, amplitude, width, noise_dn=noise_dn,
                                    gain_dn_per_e=gain_dn_per_e, interpolator=interpolator)
     sigma_u = np.sqrt((step_px * np.nan_to_num(frames, nan=0.0)) ** 2
@@ -101,6 +101,7 @@ def run(rig_path, points_path, calibration_path, output,
     rig = load_rig(rig_path)
     cal = read_calibration(calibration_path)
     warn_about_calibration(cal, calibration_path, reporter, rig)
+    check_sweep_geometry(rig, cal, calibration_path)
     params = parameters(rig, cal, calibration_path, options)
     t_mode, t_sigma, t_rule = params["t_mode"], params["t_sigma"], params["t_rule"]
     t_mm = float("nan") if params["t_mm"] is None else params["t_mm"]

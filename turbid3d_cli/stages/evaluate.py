@@ -53,6 +53,7 @@ from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             sigma_calibration, statistical_outlier_filter,
                             strongest_peak)
 from ..core.snow import PATCH as SNOW_RADIUS_PX
+from ..core.triangulation import column_baseline_mm
 from ..errors import InputError, Turbid3dError
 from ..io.atomic import atomic_files
 from ..io.calibration import read_calibration
@@ -208,7 +209,7 @@ def _tolerance(true_points, t_mm, cal):
     if true_points is None or cal is None or cal.projector is None:
         return t_mm
     proj = cal.projector
-    base = float(np.linalg.norm(cal["cam1"].centre_cam1 - proj.centre_cam1))
+    base = column_baseline_mm(cal, "cam1")
     z = true_points[..., 2]
     with np.errstate(invalid="ignore"):
         return np.fmax(t_mm, z * z / (proj.K[0, 0] * base))

@@ -31,8 +31,9 @@ from ..io.atomic import exclusive, signals_held, write_text
 from ..io.capture import read_capture
 from ..io.hdf5 import Kept, read_artifact
 from . import crosscheck, scan, triangulate
-from .common import (CHECKSUM, CALIBRATION_ATTR, QUIET, Memo, Reporter, checksum_file,
-                     describe_inputs, recorded_parameters)
+from .common import (CHECKSUM, CALIBRATION_ATTR, QUIET, Memo, Reporter,
+                     check_sweep_geometry, checksum_file, describe_inputs,
+                     recorded_parameters)
 
 #: what `run` writes into a capture's output folder
 OUTPUTS = ("peaks.h5", "points.h5") + tuple(
@@ -247,6 +248,7 @@ def check_calibration(rig_path, calibration_path, options):
         raise InputError(f"{calibration_path}: needs cam1, cam2 and the projector; it has "
                          f"{', '.join(sorted(cal.devices))}")
     rig = load_rig(rig_path)
+    check_sweep_geometry(rig, cal, calibration_path)
     if (options.t_mode or rig.processing.crosscheck.t_mode) != "depth":  # t_mm auto: now
         crosscheck.parameters(rig, cal, calibration_path, options)
 

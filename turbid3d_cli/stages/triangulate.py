@@ -31,8 +31,8 @@ from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
 from ..io.ply import encode_ply
 from ..models import Sequence
 from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Memo, Reporter,
-                     check_image_size, check_outputs, checksum_file, geometry_digest,
-                     memo_get, provenance, warn_about_calibration)
+                     check_image_size, check_outputs, check_sweep_geometry, checksum_file,
+                     geometry_digest, memo_get, provenance, warn_about_calibration)
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
@@ -110,6 +110,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
     if cal.projector is None:
         raise InputError(f"{calibration_path}: the calibration has no projector; "
                          f"triangulation needs the projector as an inverse camera")
+    check_sweep_geometry(rig, cal, calibration_path)
     summary = {}
     with contextlib.ExitStack() as stack:
         pk = stack.enter_context(read_artifact(peaks_path, "peaks", keep))
