@@ -92,3 +92,15 @@ def test_the_stages_refuse_a_rig_with_its_cameras_above_and_below(tmp_path):
         check_sweep_geometry(rig, nominal_calibration(rig), "cal.yaml")
     demo = load_rig(DEMO_RIG)
     check_sweep_geometry(demo, nominal_calibration(demo), "cal.yaml")  # beside: fine
+    # simulate refuses its scans before rendering anything, in one line, exit 2
+    from click.testing import CliRunner
+
+    from turbid3d_cli.cli.main import cli
+
+    scene = Path(__file__).resolve().parents[1] / "configs" / "scene_default.yaml"
+    res = CliRunner().invoke(cli, ["-q", "simulate", str(path), str(scene), "-o",
+                                   str(tmp_path / "sim"), "--poses", "0", "--ntu", "1"])
+    assert res.exit_code == 2, res.output
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith(f"turbid3d: error: {path}: cam1 is 75.0 mm from the projector")
+    assert not list((tmp_path / "sim").glob("scan_*"))

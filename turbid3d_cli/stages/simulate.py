@@ -45,7 +45,7 @@ from ..io.hdf5 import ArtifactWriter
 from ..io.stacks import write_folder, write_stack
 from ..io.yamlio import write_yaml
 from ..models import invert_transform
-from .common import QUIET, Reporter, provenance
+from .common import QUIET, Reporter, check_sweep_geometry, provenance
 from .sequences import graycode_for, line_sweep_for
 from .workers import ForkWorkers
 
@@ -180,6 +180,8 @@ def run(rig_path, scene_path, output, options: SimulateOptions = SimulateOptions
     if options.corner_poses and not poses:
         raise InputError(f"--corner-poses {options.corner_poses} needs the poses every "
                          f"device sees whole, which they add to: give --poses N > 0")
+    if options.scans:  # before anything is rendered: no stage could measure such scans
+        check_sweep_geometry(rig, r.calibration, rig_path)
     if poses:
         made["calibration"], made["corner_poses"] = _calibration_captures(
             r, scene, out, poses, corner, seed, jobs, options, prov, reporter)
