@@ -183,6 +183,21 @@ def test_fnr_on_what_the_water_lets_through(demo):
     assert clear["cross-check"]["FNR"] <= 0.02
 
 
+def test_fnr_on_what_the_baseline_measures_right(demo):
+    """'measured': the truth positives the amplitude baseline reports at the right depth.
+    In clear water the cross-check keeps them all; at NTU 1.4 it loses those at the
+    detection limit whose camera-2 peak fell under the threshold (the black backdrop's)."""
+    for ntu in NTUS:
+        e = _entry(demo, ntu)["labels"]
+        m = e["measured"]["methods"]
+        assert 0 < e["measured"]["positives"] <= e["truth"]["positives"]
+        assert m["baseline"]["FN"] == 0 and m["baseline"]["wrong_depth"] == 0
+        assert m["baseline"]["FP"] == e["truth"]["methods"]["baseline"]["FP"]  # same negatives
+    assert _entry(demo, "0")["labels"]["measured"]["methods"]["cross-check"]["FNR"] < 0.005
+    lost = _entry(demo, "1.4")["labels"]["measured"]["methods"]["cross-check"]["FNR"]
+    assert 0.0 < lost < 0.10
+
+
 def test_evaluate_writes_table_metrics_and_figures(demo):
     print(demo["table"])
     assert "FPR / FNR in % against truth" in demo["table"]

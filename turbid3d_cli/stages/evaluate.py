@@ -202,6 +202,20 @@ def _rig_tolerance(rig, run):
                      f"t_mm in mm in {rig.source}")
 
 
+def _measured_labels(truth_labels, reported, points, true_points, tol_mm):
+    """The truth labels with every positive the baseline does not measure at the right
+    depth (within `tol_mm`) excluded: what a method loses of the amplitude baseline's
+    correct points ("almost no lost true points", the paper's claim), wherever the
+    detectable model (Beer-Lambert on the ballistic signal) does not reach: at long
+    range or high turbidity forward-scattered light still gives right peaks."""
+    with np.errstate(invalid="ignore"):
+        right = np.asarray(reported, bool) & (
+            np.linalg.norm(np.asarray(points, np.float64) - true_points, axis=-1) <= tol_mm)
+    lab = truth_labels.copy()
+    lab[(lab == POSITIVE) & ~right] = EXCLUDED
+    return lab
+
+
 def _tolerance(true_points, t_mm, cal):
     """Wrong-depth tolerance per pixel: the rig's t, or the depth step of one projector
     column at that depth (Z^2 / (f_p B)), whichever is larger. Finer errors are precision
@@ -396,6 +410,11 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                      and not m.endswith(" fused")]:
             rep, pts = methods[name]  # both filters in sequence
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
+        if "truth" in label_sets:  # what the amplitude baseline measures right
+            label_sets["measured"] = _measured_labels(label_sets["truth"], base_rep,
+                                                      base_pts, truth["point_cam1"],
+                                                      _tolerance(truth["point_cam1"], tol,
+                                                                 cal))
         entry = {"label": label, "ntu": ntu, "threshold_dn": thr, "labels": {},
                  "files": [r["path"] for r in group]}
         # a method's points at this capture's marine snow are real particles: neither a
