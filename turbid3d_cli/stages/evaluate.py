@@ -22,6 +22,9 @@ label only as t modes of one capture (evaluated side by side). Label sets come f
   still above this capture's threshold: the reference's amplitude times the extra
   Beer-Lambert loss exp(-(c - c_ref)(r_camera + r_projector)). Pixels that no method
   could measure at this turbidity are excluded, so its FNR is the method's own.
+* **measured** (with truth): truth positives the baseline reports at the right depth
+  (`_measured_labels`): its FNR is what a method loses of the baseline's correct points,
+  where forward-scattered light still gives right peaks the detectable model ignores.
 
 A reported positive is at the **wrong depth** when it is farther from the true point than
 the rig's t or one projector column's depth step at that depth, whichever is larger.
