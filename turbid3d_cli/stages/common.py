@@ -187,9 +187,9 @@ FOCAL_REL_TOLERANCE = 0.15
 
 def calibration_rig_mismatch(rig, cal) -> list:
     """Where a calibration is far from the rig config's nominal devices: a baseline (its
-    distance from camera 1) off by more than BASELINE_REL_TOLERANCE, or a focal length (fx
-    or fy) off by more than FOCAL_REL_TOLERANCE. Nominal placements are design values, so small
-    differences are expected; these are another rig's."""
+    distance from camera 1) off by more than BASELINE_REL_TOLERANCE, or a focal length
+    (fx or fy) off by more than FOCAL_REL_TOLERANCE. Nominal placements are design values,
+    so small differences are expected; these are another rig's."""
     nominal = nominal_calibration(rig)
     out = []
     for name, dev in cal.devices.items():
