@@ -23,6 +23,26 @@ def test_labels_from_truth():
                                   [POSITIVE, EXCLUDED, NEGATIVE])
 
 
+def test_measured_labels_keep_only_the_positives_the_baseline_gets_right():
+    """'measured': a positive stays one where the baseline reports a point within the
+    tolerance (inclusive); reported too far, not reported, or NaN: excluded; negatives
+    and excluded pixels as they were."""
+    from turbid3d_cli.stages.evaluate import _measured_labels
+
+    lab = np.array([[POSITIVE, POSITIVE, POSITIVE, POSITIVE, POSITIVE, NEGATIVE, EXCLUDED]])
+    rep = np.array([[1, 1, 1, 0, 1, 1, 1]], bool)
+    truth = np.zeros((1, 7, 3))
+    pts = np.zeros((1, 7, 3))
+    pts[0, 1, 2] = 5.0  # exactly at the tolerance: right
+    pts[0, 2, 2] = 5.5  # beyond it
+    pts[0, 4] = np.nan  # reported, but no point
+    pts[0, 5, 2] = 40.0  # a false point on open water stays a negative
+    got = _measured_labels(lab, rep, pts, truth, np.full((1, 7), 5.0))
+    np.testing.assert_array_equal(got, [[POSITIVE, POSITIVE, EXCLUDED, EXCLUDED, EXCLUDED,
+                                         NEGATIVE, EXCLUDED]])
+    assert lab[0, 2] == POSITIVE  # the truth labels are not changed in place
+
+
 def test_rates_counts_and_wrong_depth():
     lab = np.array([[POSITIVE, POSITIVE, POSITIVE, NEGATIVE, NEGATIVE, NEGATIVE, EXCLUDED]])
     rep = np.array([[1, 1, 0, 1, 0, 0, 1]], bool)

@@ -507,10 +507,15 @@ def test_the_smallest_square_is_the_pinhole_s_f_s_over_d_on_a_board_square_on():
                   np.linalg.norm(np.diff(uv, axis=0), axis=-1).min())
     assert pinhole < 0.55 * want  # foreshortened by cos 60 deg, and farther
     assert got == pytest.approx(pinhole, rel=0.03)
+    # a board the camera does not see (behind it, or beside its view) has no square in it
+    behind = r.T_rig["cam1"] @ make_transform(np.eye(3), [0.0, 0.0, -1000.0] - centre)
+    aside = r.T_rig["cam1"] @ make_transform(np.eye(3), [5000.0, 0.0, 1000.0] - centre)
+    assert np.isnan(simulate.smallest_square_px(r, board, behind, "cam1"))
+    assert np.isnan(simulate.smallest_square_px(r, board, aside, "cam1"))
     rep = Reporter(quiet=True, stream=io.StringIO())
     cc = type("CC", (), {"distance_mm": (600.0, 1000.0)})()
     far = r.T_rig["cam1"] @ make_transform(np.eye(3), [0.0, 0.0, 3000.0] - centre)
-    simulate._warn_small_squares(r, board, [T, far], cc, rep)
+    simulate._warn_small_squares(r, board, [T, far, behind], cc, rep)
     lines = rep.stream.getvalue().splitlines()
     assert any("1 of 2 calibration poses show cam1 the board's squares under 6 px" in x
                for x in lines), lines

@@ -67,20 +67,31 @@ def test_depth_per_column_follows_the_baseline_across_the_columns():
 
 
 def test_a_camera_above_the_projector_is_refused_one_beside_it_is_not():
-    gate = (300.0, 2000.0)
-    assert sweep_geometry_problem(_cal([60.0, 0.0, 0.0]), gate) is None
-    assert sweep_geometry_problem(_cal([60.0, 80.0, 0.0]), gate) is None
-    problem = sweep_geometry_problem(_cal([0.0, 75.0, 0.0]), gate)
+    assert sweep_geometry_problem(_cal([60.0, 0.0, 0.0])) is None
+    assert sweep_geometry_problem(_cal([60.0, 80.0, 0.0])) is None  # diagonal: 60 of 100
+    problem = sweep_geometry_problem(_cal([0.0, 75.0, 0.0]))
     assert problem is not None and problem.startswith("cam2 is 75.0 mm from the projector "
                                                       "but only 0.0 mm across its columns")
-    # 1 mm across: one column is 2000^2 / (300 x 1) = 13,333 mm of depth, beyond the gate
-    assert "13333 mm of depth at 2000 mm" in sweep_geometry_problem(_cal([1.0, 75.0, 0.0]),
-                                                                     gate)
+    # a vertical rig 6 mm out of line (8 % across) is still one; 10 % is the line
+    assert "above or below" in sweep_geometry_problem(_cal([6.0, 75.0, 0.0]))
+    assert sweep_geometry_problem(_cal([8.0, 75.0, 0.0])) is None
+
+
+def test_a_narrow_depth_gate_is_no_reason_to_refuse():
+    """A review: the demo rig with a gate of 1900-2000 mm, where one column is 130 mm of
+    depth, was refused before (sub-column peaks resolve ~6 mm there)."""
+    from dataclasses import replace
+
+    demo = load_rig(DEMO_RIG)
+    narrow = replace(demo, processing=replace(demo.processing, triangulate=replace(
+        demo.processing.triangulate, depth_min_mm=1900.0, depth_max_mm=2000.0)))
+    check_sweep_geometry(narrow, nominal_calibration(narrow), "cal.yaml")
 
 
 def test_the_stages_refuse_a_rig_with_its_cameras_above_and_below(tmp_path):
     """The demo rig with its cameras stacked vertically about the projector (which still
-    sweeps columns): every stage that triangulates refuses it in one line."""
+    sweeps columns): simulate, triangulate, crosscheck and process refuse it in one line
+    (exit 2) before reading their other inputs; evaluate warns of old artifacts."""
     cfg = yaml.safe_load(DEMO_RIG.read_text())
     cfg["cameras"]["cam1"].update(position_mm=[0.0, -75.0, 0.0], rotation_deg=[-4.8, 0.0, 0.0])
     cfg["cameras"]["cam2"].update(position_mm=[0.0, 75.0, 0.0], rotation_deg=[4.8, 0.0, 0.0])
@@ -104,3 +115,32 @@ def test_the_stages_refuse_a_rig_with_its_cameras_above_and_below(tmp_path):
     (line,) = res.stderr.strip().splitlines()
     assert line.startswith(f"turbid3d: error: {path}: cam1 is 75.0 mm from the projector")
     assert not list((tmp_path / "sim").glob("scan_*"))
+    from turbid3d_cli.io.calibration import write_calibration
+
+    cal_path = tmp_path / "vertical.yaml"
+    write_calibration(cal_path, nominal_calibration(rig))
+    dummy = tmp_path / "dummy.h5"
+    dummy.write_bytes(b"")
+    from turbid3d_cli.core.patterns import line_sweep_sequence
+    from turbid3d_cli.io.capture import write_capture
+    from turbid3d_cli.io.stacks import write_stack
+
+    capture = tmp_path / "capture"
+    capture.mkdir()
+    for cam in ("cam1", "cam2"):
+        write_stack(capture / f"{cam}.tif", iter(np.full((40, 240, 320), 100, np.uint16)),
+                    count=40, height=240, width=320, bit_depth=12)
+    write_capture(capture, line_sweep_sequence(40, 256), {"cam1": "cam1.tif",
+                                                          "cam2": "cam2.tif"},
+                  {"cam1": 12, "cam2": 12})
+    for args in (["triangulate", str(path), str(dummy), str(cal_path), "-o",
+                  str(tmp_path / "points.h5")],
+                 ["crosscheck", str(path), str(dummy), str(cal_path), "-o",
+                  str(tmp_path / "cc.h5")],
+                 ["process", str(path), str(capture), str(cal_path), "-o",
+                  str(tmp_path / "proc")]):
+        res = CliRunner().invoke(cli, ["-q", *args])
+        assert res.exit_code == 2, (args[0], res.output)
+        (line,) = res.stderr.strip().splitlines()
+        assert line.startswith(f"turbid3d: error: {cal_path}: cam1 is 75.0 mm"), args[0]
+        assert "above or below the projector" in line

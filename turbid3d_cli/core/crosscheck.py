@@ -394,7 +394,8 @@ def auto_threshold_mm(cal, *, t_sigma, column_sigma_px, depth_range_mm):
     t is what ``t(Z)`` (``t_sigma x sqrt(s1^2 + s2^2)``) gives a pair of noise-free peaks
     at the rig's working distance Z_w: each camera's depth uncertainty is then only its
     column floor, ``s_i = Z_w^2 / (f_p B_i) x column_sigma_px``, with f_p the projector's
-    focal length (columns) and B_i the camera-projector baseline. Z_w is where the two
+    focal length (columns) and B_i the camera-projector baseline across the columns
+    (`column_baseline_mm`). Z_w is where the two
     cameras' optical axes converge (`convergence_depth_mm`); it must lie in
     `depth_range_mm`, the depths the rig measures. Unlike t(Z), t does not grow for weak
     peaks, whose large predicted noise would let weak glow pass.
@@ -409,6 +410,8 @@ def auto_threshold_mm(cal, *, t_sigma, column_sigma_px, depth_range_mm):
     var = 0.0
     for cam in ("cam1", "cam2"):
         base = column_baseline_mm(cal, cam)  # across the columns: what measures depth
+        if not base > 0.0:
+            raise ValueError(f"{cam} has no baseline across the projector's columns")
         var += (z * z / (f_p * base) * column_sigma_px) ** 2
     return float(t_sigma) * math.sqrt(var)
 

@@ -428,33 +428,39 @@ def column_baseline_mm(cal, camera) -> float:
     the columns. A projector column is a plane through the projector's centre that holds
     its y axis; an offset along y (a camera above or below the projector) moves the
     camera within every such plane, where the plane and the camera's rays meet at no
-    definite depth. For cameras beside the projector it is the baseline itself."""
+    definite depth. For cameras on the projector's x axis it is the baseline itself (a
+    projector toed in or rolled against the baseline, or cameras set ahead of or behind
+    it, make it a first-order figure: within 1.5 % at 10 deg of toe-in)."""
     c = cal.projector.T_dev_cam1 @ np.append(cal[camera].centre_cam1, 1.0)
     return float(abs(c[0]))
 
 
-def sweep_geometry_problem(cal, depth_range_mm, cameras=("cam1", "cam2")) -> str | None:
+#: a camera whose offset across the projector's columns is less than this share of its
+#: distance from the projector sits above or below it (within ~6 deg of every column's
+#: plane): depth comes from the small part of the baseline across the columns alone
+COLUMN_BASELINE_MIN_SHARE = 0.1
+
+
+def sweep_geometry_problem(cal, cameras=("cam1", "cam2")) -> str | None:
     """Why a column sweep cannot measure depth with this calibration's cameras, or None:
-    a camera whose `column_baseline_mm` makes one projector column more depth at the far
-    end of the gate than the whole gate spans (Z^2 / (f_p B_x)) resolves no depth in it,
-    whatever the peaks (its points are the noise of a near-degenerate intersection)."""
-    zmin, zmax = (float(v) for v in depth_range_mm)
-    f_p = float(cal.projector.K[0, 0])
+    a camera whose `column_baseline_mm` is less than COLUMN_BASELINE_MIN_SHARE of its
+    distance from the projector (or zero) is above or below the projector, where its rays
+    meet the columns' planes at grazing angles or not at all. Judged on the geometry
+    alone: a narrow depth gate, which makes one column more depth than the gate spans,
+    is no reason (sub-column peaks still resolve depth)."""
     for cam in cameras:
         if cam not in cal.devices:
             continue
         bx = column_baseline_mm(cal, cam)
         full = float(np.linalg.norm(cal[cam].centre_cam1 - cal.projector.centre_cam1))
-        step = math.inf if bx <= 0.0 else zmax * zmax / (f_p * bx)
-        if step > zmax - zmin:
+        if bx <= 0.0 or bx < COLUMN_BASELINE_MIN_SHARE * full:
             return (f"{cam} is {full:.1f} mm from the projector but only {bx:.1f} mm across "
                     f"its columns (along the projector's x axis), and a column sweep "
-                    f"measures depth with that part alone: "
-                    + (f"one projector column is {step:.0f} mm of depth at {zmax:g} mm, "
-                       if math.isfinite(step) else "a column meets its rays at no depth, ")
-                    + f"more than the depth gate [{zmin:g}, {zmax:g}] mm spans; place the "
-                    f"cameras beside the projector (along its rows), or turn the projector "
-                    f"90 deg so that its columns run across the baseline")
+                    f"measures depth with that part alone (less than "
+                    f"{100 * COLUMN_BASELINE_MIN_SHARE:.0f} % of it: the camera is above or "
+                    f"below the projector); place the cameras beside the projector (along "
+                    f"its rows), or turn the projector 90 deg so that its columns run "
+                    f"across the baseline")
     return None
 
 

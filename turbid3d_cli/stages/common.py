@@ -239,12 +239,12 @@ def warn_about_calibration(cal, calibration_path, reporter, rig=None):
 
 def check_sweep_geometry(rig, cal, calibration_path):
     """InputError when the calibration's cameras cannot measure depth from the projector's
-    column sweep inside the rig's depth gate (`core.triangulation.sweep_geometry_problem`:
-    a camera above or below the projector, not beside it). Every point would be noise."""
+    column sweep (`core.triangulation.sweep_geometry_problem`: a camera above or below the
+    projector, not beside it). Every point would be noise. (`rig`: for the stages' common
+    call; the judgement is the calibration's geometry alone.)"""
     if cal.projector is None:
         return
-    tri = rig.processing.triangulate
-    problem = sweep_geometry_problem(cal, (tri.depth_min_mm, tri.depth_max_mm))
+    problem = sweep_geometry_problem(cal)
     if problem:
         raise InputError(f"{calibration_path}: {problem}")
 

@@ -56,7 +56,7 @@ from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             sigma_calibration, statistical_outlier_filter,
                             strongest_peak)
 from ..core.snow import PATCH as SNOW_RADIUS_PX
-from ..core.triangulation import column_baseline_mm
+from ..core.triangulation import column_baseline_mm, sweep_geometry_problem
 from ..errors import InputError, Turbid3dError
 from ..io.atomic import atomic_files
 from ..io.calibration import read_calibration
@@ -227,6 +227,8 @@ def _tolerance(true_points, t_mm, cal):
         return t_mm
     proj = cal.projector
     base = column_baseline_mm(cal, "cam1")
+    if not base > 0.0:  # no depth from the sweep (check_sweep_geometry): t alone
+        return t_mm
     z = true_points[..., 2]
     with np.errstate(invalid="ignore"):
         return np.fmax(t_mm, z * z / (proj.K[0, 0] * base))
@@ -357,6 +359,11 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
         truth, water = _truth(first)
         if cal is None:
             cal = _calibration_of(first)
+            problem = sweep_geometry_problem(cal) if cal is not None and cal.projector \
+                is not None else None
+            if problem:  # artifacts made before the stages refused such a rig
+                reporter.warn(f"{first['path']}: its calibration: {problem}; its points "
+                              f"measure no depth, whatever the rates below say")
         label_sets = {}
         edge = None
         if truth is not None and ref is None and not detectable_noted:

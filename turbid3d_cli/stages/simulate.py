@@ -159,6 +159,8 @@ def run(rig_path, scene_path, output, options: SimulateOptions = SimulateOptions
         reporter: Reporter = QUIET) -> dict:
     rig = load_rig(rig_path)
     scene = load_scene(scene_path)
+    if options.scans:  # before anything is made: no stage could measure such scans
+        check_sweep_geometry(rig, nominal_calibration(rig), rig_path)
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
     seed = scene.acquisition.seed if options.seed is None else options.seed
@@ -180,8 +182,6 @@ def run(rig_path, scene_path, output, options: SimulateOptions = SimulateOptions
     if options.corner_poses and not poses:
         raise InputError(f"--corner-poses {options.corner_poses} needs the poses every "
                          f"device sees whole, which they add to: give --poses N > 0")
-    if options.scans:  # before anything is rendered: no stage could measure such scans
-        check_sweep_geometry(rig, r.calibration, rig_path)
     if poses:
         made["calibration"], made["corner_poses"] = _calibration_captures(
             r, scene, out, poses, corner, seed, jobs, options, prov, reporter)
@@ -307,21 +307,29 @@ MIN_SQUARE_PX = 6.0
 
 def smallest_square_px(r: _Rig, board, T_rig_board, name) -> float:
     """The shortest side (px) of the board's inner-corner grid cells in device `name`'s
-    image: a square as the camera sees it, foreshortened where the board is tilted."""
+    image: a square as the camera sees it, foreshortened where the board is tilted. Only
+    sides whose corners are in front of the camera and in its image count (a corner pose
+    may show a camera part of the board, or none: NaN then)."""
     dev = r.calibration.devices[name]
     X = transform(invert_transform(r.T_rig[name]) @ T_rig_board,
                   board_geom.object_points(board))
     u, v, _ = project(dev, X)
+    seen = ((X[:, 2] > 0) & in_image(dev, u, v, margin=0.0)).reshape(board.inner_rows,
+                                                                     board.inner_cols)
     uv = np.stack([u, v], axis=-1).reshape(board.inner_rows, board.inner_cols, 2)
-    along = np.linalg.norm(np.diff(uv, axis=1), axis=-1)
-    across = np.linalg.norm(np.diff(uv, axis=0), axis=-1)
-    return float(min(along.min(), across.min()))
+    along = np.where(seen[:, 1:] & seen[:, :-1],
+                     np.linalg.norm(np.diff(uv, axis=1), axis=-1), np.nan)
+    across = np.where(seen[1:] & seen[:-1], np.linalg.norm(np.diff(uv, axis=0), axis=-1),
+                      np.nan)
+    sides = np.concatenate([along.ravel(), across.ravel()])
+    return float(np.nanmin(sides)) if np.isfinite(sides).any() else float("nan")
 
 
 def _warn_small_squares(r: _Rig, board, poses, cc, reporter):
     """One warning per camera where some poses' squares are under MIN_SQUARE_PX."""
     for cam in (c.name for c in r.cfg.cameras):
-        sizes = [smallest_square_px(r, board, T, cam) for T in poses]
+        sizes = [s for s in (smallest_square_px(r, board, T, cam) for T in poses)
+                 if np.isfinite(s)]  # the poses that show this camera the board
         small = [s for s in sizes if s < MIN_SQUARE_PX]
         if small:
             reporter.warn(f"{len(small)} of {len(sizes)} calibration poses show {cam} the "
