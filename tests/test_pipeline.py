@@ -209,6 +209,12 @@ def test_evaluate_writes_table_metrics_and_figures(demo):
     read_artifact(ev / "evaluation.h5", "evaluation").close()
     grey = _entry(demo, "0")["planes"]["grey_plane"]["cross-check"]
     assert grey["precision_mm"] < 0.5
+    # points on excluded surfaces (the halo in the rods' shadows, silhouettes) are left
+    # out of the rates but not out of sight: the baseline puts many at a wrong depth there
+    assert "NTU 1.4 points on excluded surfaces" in demo["table"]
+    per = _entry(demo, "1.4")["labels"]["truth"]["methods"]
+    assert per["baseline"]["excluded_wrong_depth"] > 10 * max(
+        per["cross-check"]["excluded_wrong_depth"], 1)
 
 
 def test_evaluate_checks_the_predicted_sigma_against_truth(demo):

@@ -572,6 +572,15 @@ def format_table(metrics):
         if s:
             buf.write(f"{_title(e['label'], e['ntu'])} range scale error against truth "
                       f"(median |point| / |true point| - 1; points): {s}\n")
+    for e in metrics["ntu"]:  # what the rates leave out: points on excluded surfaces
+        per = e["labels"].get("truth", {}).get("methods", {})
+        s = ", ".join(f"{m} {v['excluded_wrong_depth']} of {v['excluded_reported']}"
+                      for m, v in per.items() if v.get("excluded_reported")
+                      and v.get("excluded_wrong_depth") is not None)
+        if s:
+            buf.write(f"{_title(e['label'], e['ntu'])} points on excluded surfaces (shadows, "
+                      f"silhouettes, hidden from camera 2) at a wrong depth, against truth: "
+                      f"{s}\n")
     for e in metrics["ntu"]:  # is the predicted sigma (sigma_mm in the PLY) to be believed?
         s = ", ".join(f"{m} {v['ratio']:.2f} ({v['points']})"
                       for m, v in e.get("sigma_calibration", {}).items()
