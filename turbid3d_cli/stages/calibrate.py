@@ -74,8 +74,6 @@ def nominal_centres(rig) -> dict | None:
     return {d: [float(v) for v in dev.centre_cam1] for d, dev in cal.devices.items()}
 
 
-
-
 def board_from_options(rig=None, *, kind=None, inner=None, square_mm=None,
                        marker_square=None, marker_fill=None) -> BoardConfig:
     """The board: a rig config's `board` section, with any explicit option on top."""
