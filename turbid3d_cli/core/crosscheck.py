@@ -327,6 +327,15 @@ def scaled_threshold_law(cal, other, *, t_sigma, column_sigma_px):
     Nothing here depends on where the cameras are aimed, only on the optics and the
     baselines. ValueError (saying why) when there is no projector or no baseline.
     """
+    f_o = math.sqrt(float(cal[other].K[0, 0]) * float(cal[other].K[1, 1]))
+    return (float(t_sigma) * float(column_sigma_px) * _column_depth_per_z2(cal),
+            float(t_sigma) * FOOTPRINT_SIGMA_PX / f_o)
+
+
+def _column_depth_per_z2(cal):
+    """sqrt(sum over both cameras of (1 / (f_p B_i))^2), B_i across the projector's
+    columns (`column_baseline_mm`): one column of both cameras as depth, over z^2.
+    ValueError (saying why) without a projector or a baseline across its columns."""
     proj = cal.projector
     if proj is None:
         raise ValueError("the calibration has no projector")
@@ -337,9 +346,7 @@ def scaled_threshold_law(cal, other, *, t_sigma, column_sigma_px):
         if not base > 0.0:
             raise ValueError(f"{cam} has no baseline across the projector's columns")
         inv += (1.0 / (f_p * base)) ** 2
-    f_o = math.sqrt(float(cal[other].K[0, 0]) * float(cal[other].K[1, 1]))
-    return (float(t_sigma) * float(column_sigma_px) * math.sqrt(inv),
-            float(t_sigma) * FOOTPRINT_SIGMA_PX / f_o)
+    return math.sqrt(inv)
 
 
 def law_threshold_mm(law, z):
@@ -402,18 +409,10 @@ def auto_threshold_mm(cal, *, t_sigma, column_sigma_px, depth_range_mm):
 
     Raises ValueError (saying why) when there is no projector or no such Z_w.
     """
-    proj = cal.projector
-    if proj is None:
+    if cal.projector is None:
         raise ValueError("the calibration has no projector")
     z = working_distance_mm(cal, depth_range_mm)
-    f_p = float(proj.K[0, 0])
-    var = 0.0
-    for cam in ("cam1", "cam2"):
-        base = column_baseline_mm(cal, cam)  # across the columns: what measures depth
-        if not base > 0.0:
-            raise ValueError(f"{cam} has no baseline across the projector's columns")
-        var += (z * z / (f_p * base) * column_sigma_px) ** 2
-    return float(t_sigma) * math.sqrt(var)
+    return float(t_sigma) * z * z * float(column_sigma_px) * _column_depth_per_z2(cal)
 
 
 def _mask(mask, shape, name):
