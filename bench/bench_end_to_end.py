@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -69,19 +70,24 @@ def main():
                 pass
     with tempfile.TemporaryDirectory(dir="/tmp") as tmp:
         d = Path(tmp)
-        best = {}
+        runs = {}
         for _ in range(a.reps):
             s = _timed(["scan", a.rig, cap, "-o", d / "peaks.h5", "--calibration", cal])
             t = _timed(["triangulate", a.rig, d / "peaks.h5", cal, "-o", d / "points.h5"])
             c = _timed(["crosscheck", a.rig, d / "points.h5", cal, "-o", d / "cc.h5"])
             p = _timed(["process", a.rig, cap, cal, "-o", d / "proc"])
             for k, v in (("scan", s), ("triangulate", t), ("crosscheck", c), ("process", p)):
-                best[k] = min(best.get(k, float("inf")), v)
+                runs.setdefault(k, []).append(v)
+    best = {k: min(v) for k, v in runs.items()}
     three = best["scan"] + best["triangulate"] + best["crosscheck"]
     print(f"TIFF -> verified PLY ({cap}): scan {best['scan']:.2f} s + triangulate "
           f"{best['triangulate']:.2f} s + crosscheck {best['crosscheck']:.2f} s = "
           f"{three:.2f} s as three commands; process {best['process']:.2f} s "
           f"(best of {a.reps})")
+    # a batch takes the typical run, not the best: stalls of the machine show here
+    proc = runs["process"]
+    print(f"process over the {a.reps} runs: median {statistics.median(proc):.2f} s, "
+          f"worst {max(proc):.2f} s, mean {statistics.fmean(proc):.2f} s")
 
 
 if __name__ == "__main__":

@@ -221,6 +221,37 @@ def test_the_console_command_ends_fast_but_flushes_and_runs_exit_handlers(tmp_pa
     assert "teardown ran" in traced.stderr
 
 
+_HUGEPAGE_SCRIPT = """
+import atexit, sys
+def report():
+    import numpy
+    print("huge pages", numpy._core.multiarray._get_madvise_hugepage())
+atexit.register(report)
+from turbid3d_cli.cli.console import run
+sys.argv = ["turbid3d"] + sys.argv[1:]
+run()
+"""
+
+
+@pytest.mark.parametrize("env, expected", [(None, False), ("1", True)])
+def test_the_command_has_numpy_use_small_pages_unless_the_user_says(tmp_path, env, expected):
+    """Huge pages for numpy's arrays stall the stages under a full page cache (see
+    `_small_pages_for_numpy`): the command turns numpy's advice off before numpy loads,
+    and keeps a NUMPY_MADVISE_HUGEPAGE the user set."""
+    import numpy
+    if not hasattr(getattr(numpy, "_core", None), "multiarray") or not hasattr(
+            numpy._core.multiarray, "_get_madvise_hugepage"):
+        pytest.skip("this numpy does not say whether it advises huge pages")
+    environ = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    if env is not None:
+        environ["NUMPY_MADVISE_HUGEPAGE"] = env
+    res = subprocess.run([sys.executable, "-c", _HUGEPAGE_SCRIPT, "-q", "patterns",
+                          str(DEMO_RIG), "-o", str(tmp_path / "p")], capture_output=True,
+                         text=True, env=environ, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.splitlines()[-1] == f"huge pages {expected}"
+
+
 _EARLY_STOP_SCRIPT = """
 import signal, sys
 stop = getattr(signal, sys.argv[1])
