@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 import os
+import threading
 
 import h5py
 import numpy as np
@@ -224,6 +225,32 @@ def test_deflated_datasets_are_standard_hdf5_and_read_back_exactly(tmp_path, sha
     assert os.path.getsize(path) < data.nbytes  # it is compressed
     with read_artifact(path, "points") as a:
         np.testing.assert_array_equal(a["cam1/x"], data)
+
+
+def _deflate_threads():
+    return [t for t in threading.enumerate() if t.name.startswith("turbid3d-deflate")]
+
+
+def test_the_deflate_threads_serve_one_artifact_and_end_with_it(tmp_path):
+    """One pool for all of an artifact's datasets (started at the first that needs it),
+    and no thread left once it is closed, written whole or not: the simulator forks, and
+    a fork must not copy a live pool."""
+    big = np.arange(3 * CHUNK_BYTES // 4, dtype=np.float32).reshape(-1, 64)  # >1 chunk
+    before = set(_deflate_threads())
+    with ArtifactWriter(tmp_path / "a.h5", "points", PROVENANCE) as w:
+        w.put("cam1/x", big, units="mm", doc="test")
+        first = set(_deflate_threads()) - before
+        w.put("cam1/y", big + 1, units="mm", doc="test")
+        assert first and set(_deflate_threads()) - before == first  # the same threads
+    assert not set(_deflate_threads()) - before
+    with pytest.raises(RuntimeError, match="stop"):
+        with ArtifactWriter(tmp_path / "b.h5", "points", PROVENANCE) as w:
+            w.put("cam1/x", big, units="mm", doc="test")
+            raise RuntimeError("stop")
+    assert not set(_deflate_threads()) - before
+    assert not (tmp_path / "b.h5").exists()
+    with read_artifact(tmp_path / "a.h5", "points") as a:
+        np.testing.assert_array_equal(a["cam1/y"], big + 1)
 
 
 def test_reader_falls_back_for_other_layouts(tmp_path):

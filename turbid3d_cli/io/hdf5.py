@@ -93,6 +93,7 @@ class ArtifactWriter:
         self.files = files
         self._arrays = {}
         self._ctx = None
+        self._pool = None  # the deflate threads, started at the first put that needs them
         self.file = None
 
     def __enter__(self):
@@ -130,7 +131,9 @@ class ArtifactWriter:
             if not (compress and data.size > 4096):
                 ds = self.file.create_dataset(name, data=data)
             elif data.ndim >= 1 and data.dtype.isnative and data.dtype.kind in "biuf":
-                ds = _put_deflated(self.file, name, data, self.shuffle)
+                if self._pool is None:
+                    self._pool = _workers()
+                ds = _put_deflated(self.file, name, data, self.shuffle, self._pool)
             else:  # other dtypes: HDF5's own (single-core) filters
                 ds = self.file.create_dataset(name, data=data, compression="gzip",
                                               compression_opts=DEFLATE_LEVEL,
@@ -154,6 +157,9 @@ class ArtifactWriter:
         self.file[group].attrs[name] = _attr(value)
 
     def __exit__(self, exc_type, exc, tb):
+        if self._pool is not None:  # no thread outlives the artifact
+            self._pool.shutdown(cancel_futures=exc_type is not None)
+            self._pool = None
         try:
             with _named(self.path):
                 if exc_type is None:
@@ -225,8 +231,10 @@ _PLAIN = (h5py.h5z.FILTER_DEFLATE,)
 
 
 def _workers():
-    """A thread pool for one dataset, gone when it is done: no thread outlives the call
-    (the simulator forks worker processes, and a fork must not copy a live pool)."""
+    """A thread pool for one artifact being written (or one dataset read), shut down when
+    it is done: no thread outlives the call (the simulator forks worker processes, and a
+    fork must not copy a live pool). One per artifact, not per dataset: starting the
+    threads anew for each of a capture's 56 datasets cost ~0.1 s of `process`."""
     return ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)),
                               thread_name_prefix="turbid3d-deflate")
 
@@ -236,9 +244,9 @@ def _chunk_rows(shape, itemsize):
     return int(max(1, min(shape[0], CHUNK_BYTES // max(row, 1))))
 
 
-def _put_deflated(f, name, data, shuffle):
-    """`create_dataset(..., chunks, shuffle=shuffle, compression="gzip")`, filters run
-    here."""
+def _put_deflated(f, name, data, shuffle, pool):
+    """`create_dataset(..., chunks, shuffle=shuffle, compression="gzip")`, the filters run
+    on `pool`'s threads (a `_workers()` pool)."""
     rows = _chunk_rows(data.shape, data.itemsize)
     chunk = (rows,) + data.shape[1:]
     ds = f.create_dataset(name, shape=data.shape, dtype=data.dtype, chunks=chunk,
@@ -259,9 +267,8 @@ def _put_deflated(f, name, data, shuffle):
 
     starts = range(0, data.shape[0], rows)
     zero = (0,) * (data.ndim - 1)
-    with _workers() as ex:
-        for start, payload in zip(starts, ex.map(encode, starts)):
-            ds.id.write_direct_chunk((start,) + zero, payload)
+    for start, payload in zip(starts, pool.map(encode, starts)):
+        ds.id.write_direct_chunk((start,) + zero, payload)
     return ds
 
 
