@@ -470,3 +470,9 @@ def test_chosen_values_picks_each_pixels_chosen_candidate():
     chosen = np.array([[1, -1]], np.int8)  # the second pixel has none: candidate 0's
     np.testing.assert_array_equal(chosen_values(amp, chosen), [[2.0, 3.0]])
     np.testing.assert_array_equal(chosen_values(pix, chosen), [[[12, 13], [20, 21]]])
+    rng = np.random.default_rng(3)  # K = 4, every choice, against plain indexing
+    vals = rng.normal(size=(5, 6, 4, 3)).astype(np.float32)
+    pick = rng.integers(-1, 4, size=(5, 6)).astype(np.int8)
+    expected = np.array([[vals[m, n, max(pick[m, n], 0)] for n in range(6)] for m in range(5)])
+    np.testing.assert_array_equal(chosen_values(vals, pick), expected)
+    np.testing.assert_array_equal(chosen_values(vals[..., 0], pick), expected[..., 0])
