@@ -3,11 +3,9 @@ comparing with what a plain OpenCV pipeline reaches on them (data README)."""
 
 from __future__ import annotations
 
-import cv2
-
-
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -66,8 +64,6 @@ def test_says_how_well_four_poses_constrain_the_model(kamino):
 
 def test_report_files(kamino):
     out, _, _ = kamino
-    import cv2
-
     img = cv2.imread(str(out / "report.png"))
     assert img is not None and img.shape[1] >= 1000
     assert (out / "summary.txt").read_text().startswith("turbid3d calibration")

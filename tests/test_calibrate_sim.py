@@ -409,8 +409,6 @@ def test_calibrate_from_decoded_files(sim_clear, tmp_path):
 
 
 def test_rectification_puts_true_corners_on_the_same_row(sim_clear, cal_clear):
-    import cv2
-
     _, est = cal_clear
     rect = {k: np.asarray(v) for k, v in est.quality["rectification"]["cam1_cam2"].items()
             if k != "doc"}

@@ -6,7 +6,6 @@ frame (no neighbour in time on one side: no peak to refine), are not positives. 
 
 import json
 
-import numpy as np
 import pytest
 from conftest import DEFAULT_SCENE, run_cli, simulate_in_subprocess, write_rig
 

@@ -3,8 +3,6 @@ model, Beer-Lambert, and the geometry of the light sheet (issue 2, §4)."""
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import h5py
 import numpy as np

@@ -7,7 +7,7 @@ from turbid3d_cli.config import load_rig
 from turbid3d_cli.core.geometry import device_rays, project, rotate, transform
 from turbid3d_cli.core.rig import nominal_calibration
 from turbid3d_cli.core.triangulation import (AMBIGUOUS, NO_PEAK, OK, OUT_OF_FIELD,
-                                             OUT_OF_GATE, WINDOW_MARGIN, camera_rays,
+                                             OUT_OF_GATE, camera_rays,
                                              depth_sigma_mm, frame_windows,
                                              triangulate_columns)
 from turbid3d_cli.models import Calibration, Device

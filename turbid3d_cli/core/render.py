@@ -568,7 +568,7 @@ class FrameRenderer:
         return bal, sca
 
     def _illumination_area(self, axis, values):
-        v, wk = self.view, self.wk
+        v = self.view
         coord = v.u_s if axis == "u" else v.v_s
         grid = self._fine_u if axis == "u" else self._fine_v
         bal_prof, sca_prof = self._area_profiles(axis, values)
@@ -696,7 +696,7 @@ class FrameRenderer:
         return np.concatenate([np.zeros((t.shape[0], 1)), np.cumsum(t, axis=1)], axis=1)
 
     def _area_backscatter(self, axis, values):
-        bs, wk = self.bs, self.wk
+        bs = self.bs
         if bs is None:
             return 0.0
         if axis == "all":

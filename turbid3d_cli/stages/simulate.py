@@ -34,7 +34,7 @@ from ..core.geometry import in_image, project, transform
 from ..core.render import (FrameRenderer, backscatter_geometry, camera_view, projector_view,
                            reference_radiance, water_kernels)
 from ..core.rig import T_rig_device, nominal_calibration
-from ..core.scene import NO_SURFACE, Plane, build_primitive, occluded
+from ..core.scene import Plane, build_primitive, occluded
 from ..core.sensor import Sensor
 from ..core.snow import sample_particles, snow_view
 from ..core.water import iop_from_ntu
