@@ -215,3 +215,46 @@ def test_a_signal_held_in_a_block_that_fails_is_still_delivered():
     with pytest.raises(PermissionError):  # no signal: the block's own error
         with signals_held():
             raise PermissionError("the disk said no")
+
+
+def test_a_pipe_at_the_output_path_is_refused_and_left_as_it_was(tmp_path):
+    """The rename would replace a device, pipe or socket with a regular file (`-o
+    /dev/null` would take the machine's): refused in one line, the pipe still a pipe."""
+    import os
+    import stat
+
+    from turbid3d_cli.errors import InputError
+    from turbid3d_cli.stages.common import check_outputs
+
+    fifo = tmp_path / "out.h5"
+    os.mkfifo(fifo)
+    with pytest.raises(InputError, match="device, pipe or socket"):
+        with atomic_path(fifo) as tmp:
+            tmp.write_text("x")
+    with pytest.raises(InputError, match="device, pipe or socket"):
+        check_outputs([fifo], [])
+    link = tmp_path / "to_fifo.h5"
+    link.symlink_to(fifo)
+    with pytest.raises(InputError, match="device, pipe or socket"):
+        with atomic_path(link) as tmp:
+            tmp.write_text("x")
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and link.is_symlink()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.h5", "to_fifo.h5"]
+
+
+def test_an_output_path_that_is_a_link_is_written_through_it(tmp_path):
+    """As a shell's `>`: the file the link names is replaced and the link stays (a
+    dangling link makes its file)."""
+    target = tmp_path / "runs" / "peaks.h5"
+    target.parent.mkdir()
+    target.write_text("old")
+    link = tmp_path / "latest.h5"
+    link.symlink_to(target)
+    with atomic_path(link) as tmp:
+        tmp.write_text("new")
+    assert link.is_symlink() and target.read_text() == "new"
+    dangling = tmp_path / "next.h5"
+    dangling.symlink_to(tmp_path / "runs" / "next_peaks.h5")
+    with atomic_path(dangling) as tmp:
+        tmp.write_text("made")
+    assert dangling.is_symlink() and (tmp_path / "runs" / "next_peaks.h5").read_text() == "made"

@@ -6,6 +6,7 @@ import contextlib
 import errno
 import os
 import signal
+import stat
 import tempfile
 import threading
 from pathlib import Path
@@ -64,7 +65,11 @@ class FileSet:
         self._stale = []  # an earlier run's files the set does not hold: removed with it
 
     def path(self, final, suffix=None) -> Path:
-        final = Path(final)
+        """A temporary file to fill for `final`. A `final` that is a symbolic link is
+        written through it (the file it points to is replaced, the link stays, as a shell's
+        `>` does); one that is a device, pipe or socket is refused (`refuse_special`)."""
+        final = Path(os.path.realpath(final)) if os.path.islink(final) else Path(final)
+        refuse_special(final)
         d = final.parent
         while not d.exists():
             self._created.append(d)
@@ -94,6 +99,7 @@ class FileSet:
         """Rename every file onto its path and remove the stale ones. A path that is a
         folder would stop them half-way (a mixed set): every path is checked first."""
         for final in [f for _, f in self._pending] + self._stale:
+            refuse_special(final)  # made one since `path`, or a stale name that is one
             if final.is_dir():
                 raise IsADirectoryError(errno.EISDIR, "is a folder, not a file", str(final))
         with signals_held():  # a signal between two renames would leave a mixed set
@@ -111,6 +117,19 @@ class FileSet:
         for d in sorted(set(self._created), key=lambda p: len(p.parts), reverse=True):
             with contextlib.suppress(OSError):  # not empty (something else is in it now)
                 d.rmdir()
+
+
+def refuse_special(final):
+    """InputError if `final` (or what it links to) is there and is neither a regular file
+    nor a folder: a device (`-o /dev/null`), a pipe or a socket, which the rename of an
+    output onto it would replace with a regular file (for /dev/null, the machine's)."""
+    try:
+        mode = os.stat(final).st_mode
+    except OSError:  # not there, or a dangling link: an ordinary new file
+        return
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        raise InputError(f"{final}: is a device, pipe or socket, not a file, and the output "
+                         f"would replace it; give the output a file path")
 
 
 #: the signals a set's renames hold: Ctrl-C, a polite kill (job schedulers, `timeout`) and

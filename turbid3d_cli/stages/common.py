@@ -20,6 +20,7 @@ from ..config import to_plain
 from ..core.rig import nominal_calibration
 from ..core.triangulation import sweep_geometry_problem
 from ..errors import InputError
+from ..io.atomic import refuse_special
 from ..io.stacks import StackReader, folder_frames
 
 #: the checksum of every input in provenance, and its key there: BLAKE3 (hex), a
@@ -172,6 +173,7 @@ def check_outputs(outputs, inputs):
         if where in seen:
             raise InputError(f"{out}: is given for two outputs, and one would replace the "
                              f"other; give each its own path")
+        refuse_special(out)  # before the work, not only when the output is written
         seen[where] = out
 
 
