@@ -343,3 +343,4 @@ def test_scan_warns_about_a_dropped_frame_in_a_folder(tmp_path):
     seen = rep.stream.getvalue().splitlines()
     assert len(seen) == 1 and "cam1: the frame numbers do not step evenly: 16 is followed " \
                               "by 18" in seen[0]
+

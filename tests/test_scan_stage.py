@@ -46,3 +46,25 @@ def test_a_capture_with_almost_no_peaks_is_warned_about(tmp_path, lit, warned):
         assert f"cam1: only {found} of {pixels} pixels" in line and "too turbid" in line
     else:
         assert lines == []
+
+
+@pytest.mark.parametrize("dtype, says", [(np.float32, "float32 pixels (floating point)"),
+                                         (np.int16, "int16 pixels (signed)"),
+                                         (np.uint32, "uint32 pixels;")])
+def test_pixels_that_are_not_camera_counts_are_refused_in_one_line(tmp_path, dtype, says):
+    """A float stack scaled to 0-1 was cast to 16 bits (all 0: no peaks, and a warning
+    that blamed the water); signed or wider integers would wrap. Refused before any work,
+    and nothing is written."""
+    import tifffile
+
+    from turbid3d_cli.errors import InputError
+
+    _capture(tmp_path, 8)
+    cube = tifffile.imread(tmp_path / "cam1.tif")
+    scaled = cube / 4095.0 if np.dtype(dtype).kind == "f" else cube
+    tifffile.imwrite(tmp_path / "cam1.tif", scaled.astype(dtype))
+    with pytest.raises(InputError) as err:
+        scan.run(DEMO_RIG, tmp_path, tmp_path / "peaks.h5")
+    msg = str(err.value)
+    assert says in msg and "uint8 or uint16" in msg and "cam1.tif" in msg and "\n" not in msg
+    assert not (tmp_path / "peaks.h5").exists()

@@ -157,6 +157,19 @@ def provenance(stage: str, parameters, inputs) -> dict:
     }
 
 
+def require_camera_counts(path, dtype):
+    """InputError unless a line sweep's pixels are a camera's counts, unsigned 8- or
+    16-bit integers. Anything else would be cast to 16 bits by the scanner without a word:
+    floats scaled to 0-1 all become 0 (a stack with no peaks, blamed on the water), signed
+    or wider integers wrap."""
+    dtype = np.dtype(dtype)
+    if dtype not in (np.dtype(np.uint8), np.dtype(np.uint16)):
+        kind = {"f": " (floating point)", "i": " (signed)"}.get(dtype.kind, "")
+        raise InputError(f"{path}: {dtype} pixels{kind}; a line sweep is scanned as a "
+                         f"camera's counts, unsigned 8- or 16-bit integers: export the stack "
+                         f"as uint8 or uint16, unscaled")
+
+
 def check_outputs(outputs, inputs):
     """Refuse, before any work, an output path that is one of the stage's inputs (it would
     be replaced: `--ply peaks.h5`) or that two outputs share (one would replace the other:

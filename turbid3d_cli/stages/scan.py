@@ -50,7 +50,8 @@ from ..io.hdf5 import ArtifactWriter, Kept
 from ..io.stacks import BIT_DEPTH_HINT
 from .common import (CALIBRATION_ATTR, QUIET, Memo, Reporter, bit_depth_warning,
                      check_image_size, check_sweep_geometry, checksum_file, memo_get,
-                     provenance, resolve_bit_depth, warn_about_calibration, warn_numbering)
+                     provenance, require_camera_counts, resolve_bit_depth, warn_about_calibration,
+                     warn_numbering)
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -351,6 +352,9 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     cameras = options.cameras or tuple(c for c in ("cam1", "cam2") if c in capture.stacks)
     if not cameras:
         raise InputError(f"{capture.folder}: the capture has no cam1/cam2 stacks")
+    for cam in cameras:  # before the stacks are hashed for provenance (seconds)
+        with capture.open(cam) as reader:
+            require_camera_counts(capture.stacks[cam], reader.dtype)
     capture, bits, bits_from = resolve_bit_depth(capture, rig.sensor.bit_depth, cameras,
                                                  reporter)
     params = {"peaks": k, "threshold": threshold, "threshold_sigma": sc.threshold_sigma,
