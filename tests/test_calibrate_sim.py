@@ -448,3 +448,38 @@ def test_a_wrong_square_size_is_caught_by_the_rigs_baselines(sim_clear, tmp_path
     ok = calibrate.run([sim_clear], tmp_path / "right", board=calibrate.board_from_options(RIG),
                        options=opts)["quality"]
     assert not [p for p in ok["problems"] if "--square-mm" in p]
+
+
+def test_the_four_outputs_are_written_as_one_set(sim_clear, cal_clear, tmp_path, monkeypatch):
+    """A full disk at the last file (the report) leaves an earlier run's four files as
+    they were, and a first run's folder is not left behind: never a new calibration.yaml
+    beside an old report.png, which a Makefile would take for a finished run."""
+    import errno
+
+    from turbid3d_cli.io import atomic
+
+    out = tmp_path / "cal"
+    opts = calibrate.CalibrateOptions(leave_one_out=False)
+    board = calibrate.board_from_options(RIG)
+    calibrate.run([sim_clear], out, board=board, options=opts)
+    names = ("calibration.yaml", "summary.txt", "corners.yaml", "report.png")
+    def state():
+        return {n: ((out / n).read_bytes(), (out / n).stat().st_mtime_ns) for n in names}
+
+    before = state()
+    real = atomic._write_parts
+
+    def full_at_the_report(path, data, final=None):
+        if str(final).endswith("report.png"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(final))
+        return real(path, data, final)
+
+    monkeypatch.setattr(atomic, "_write_parts", full_at_the_report)
+    changed = calibrate.CalibrateOptions(leave_one_out=False, outlier_factor=2.5)
+    with pytest.raises(OSError, match="report.png"):
+        calibrate.run([sim_clear], out, board=board, options=changed)
+    assert state() == before
+    assert sorted(p.name for p in out.iterdir()) == sorted(names)
+    with pytest.raises(OSError):
+        calibrate.run([sim_clear], tmp_path / "new" / "cal", board=board, options=opts)
+    assert not (tmp_path / "new").exists()

@@ -15,7 +15,8 @@ import numpy as np
 from .. import __version__
 from ..config import _Reader, load_yaml, refuse_other_kind
 from ..models import Calibration, Device
-from .yamlio import write_yaml
+from .atomic import write_text
+from .yamlio import dump_yaml
 
 KIND = "turbid3d-calibration"
 SCHEMA_VERSION = 1
@@ -54,9 +55,15 @@ def calibration_to_dict(cal: Calibration) -> dict:
 
 
 def write_calibration(path, cal: Calibration):
+    write_text(path, encode_calibration(cal, path))
+
+
+def encode_calibration(cal: Calibration, path="calibration.yaml") -> str:
+    """The text of `cal`'s calibration.yaml (for a set of outputs written together),
+    checked to read back (`path` names it in the error if not)."""
     data = calibration_to_dict(cal)
     parse_calibration(data, path)  # never write what we could not read back
-    write_yaml(path, data, HEADER)
+    return dump_yaml(data, HEADER)
 
 
 def parse_calibration(data, path="calibration.yaml") -> Calibration:

@@ -30,11 +30,11 @@ from ..core.calib_report import report_image
 from ..core.procam import projector_corners
 from ..core.rig import nominal_calibration
 from ..errors import ArtifactError, InputError
-from ..io.atomic import write_text
-from ..io.calibration import write_calibration
+from ..io.atomic import atomic_files
+from ..io.calibration import encode_calibration
 from ..io.capture import CAPTURE_FILE
-from ..io.images import write_png
-from ..io.yamlio import write_yaml
+from ..io.images import encode_png
+from ..io.yamlio import dump_yaml
 from ..models import Calibration, Device
 from .common import BASELINE_REL_TOLERANCE, CHECKSUM, QUIET, Reporter, describe_inputs
 from .decode_graycode import decode_capture, open_capture, read_decoded
@@ -401,13 +401,18 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
                               for i in describe_inputs(sorted(set(map(str, input_files))))],
                       source="estimated")
     summary = format_summary(cal, quality)
-    out.mkdir(parents=True, exist_ok=True)
-    write_calibration(out / "calibration.yaml", cal)
-    write_text(out / "summary.txt", summary)
-    write_yaml(out / "corners.yaml", _corners_dump(all_obs, pose_names),
-               "# turbid3d calibrate: corners used (px), per pose and device; "
-               "ids index core.board.object_points (row-major)")
-    write_png(out / "report.png", report_image(cal, quality, all_obs, joint, pose_names))
+    texts = {"calibration.yaml": encode_calibration(cal, out / "calibration.yaml"),
+             "summary.txt": summary,
+             "corners.yaml": dump_yaml(_corners_dump(all_obs, pose_names),
+                                       "# turbid3d calibrate: corners used (px), per pose "
+                                       "and device; ids index core.board.object_points "
+                                       "(row-major)")}
+    report = encode_png(report_image(cal, quality, all_obs, joint, pose_names),
+                        where=out / "report.png")
+    with atomic_files() as files:  # all four or none: never a new calibration beside an
+        for name, text in texts.items():  # old run's report (a full disk, a Ctrl-C)
+            files.put(out / name, text.encode("utf-8"))
+        files.put(out / "report.png", report)
     return {"calibration": cal, "summary": summary, "quality": quality}
 
 
