@@ -1418,3 +1418,28 @@ def test_evaluate_reports_a_calibration_scale_error_under_the_tolerance(demo, tm
         off = long["planes"][plane]["cross-check"]["offset_mm"]
         assert 7 < off < 12, (plane, off)
     assert "range scale error against truth" in demo["table"]
+
+
+def test_surfaces_beyond_the_rigs_depth_gate_are_excluded_not_missed(demo, tmp_path):
+    """With a gate that ends before the backdrop (~0.9-1 m), no method can report the
+    backdrop: it is excluded from the positives, as a projector shadow is, and the
+    baseline's clear-water FNR stays ~0 instead of reading the backdrop's share as lost."""
+    import yaml as _yaml
+
+    from turbid3d_cli.stages import evaluate
+
+    cfg = _yaml.safe_load(DEMO_RIG.read_text())
+    cfg["processing"]["triangulate"]["depth_max_mm"] = 850.0
+    short = tmp_path / "rig_short_gate.yaml"
+    short.write_text(_yaml.safe_dump(cfg))
+    runs = [demo["files"]["0"]["dir"] / "crosscheck.h5"]
+    res = {}
+    for name, rig in (("full", DEMO_RIG), ("short", short)):
+        evaluate.run(rig, runs, tmp_path / name)
+        entry = json.loads((tmp_path / name / "metrics.json").read_text())["ntu"][0]
+        res[name] = entry["labels"]["truth"]
+    full, cut = res["full"], res["short"]
+    assert cut["positives"] < 0.8 * full["positives"]  # the backdrop left the positives
+    assert cut["excluded"] > full["excluded"]
+    assert full["methods"]["baseline"]["FNR"] < 0.01
+    assert cut["methods"]["baseline"]["FNR"] < 0.01

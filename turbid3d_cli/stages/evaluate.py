@@ -132,6 +132,18 @@ def _truth(d):
     return truth, capture.water
 
 
+def _in_gate(truth, rig):
+    """The truth's lit surface points that the rig's depth gate lets through (z in camera
+    1's frame): a surface beyond the gate is outside what the rig was set to measure, so
+    no method can report it, and it is excluded like one in the projector's shadow (else
+    every method, the baseline too, read 27.7 % FNR with a gate that cut the backdrop)."""
+    tri = rig.processing.triangulate
+    with np.errstate(invalid="ignore"):
+        z = np.asarray(truth["point_cam1"])[..., 2]
+        return np.asarray(truth["lit"], bool) & (z >= tri.depth_min_mm) & (
+            z <= tri.depth_max_mm)
+
+
 #: a pixel is detectable if its predicted amplitude is this many sigmas of its noise above
 #: the threshold: one whose expected peak is at the threshold is missed half the time by
 #: noise alone, whatever the method
@@ -374,7 +386,8 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
         if truth is not None:
             edge = boundary_pixels(truth["sees_surface"], truth["point_cam1"][..., 2],
                                    jump_mm=tol)
-            label_sets["truth"] = labels_from_truth(truth["sees_surface"], truth["lit"],
+            measurable = _in_gate(truth, rig)
+            label_sets["truth"] = labels_from_truth(truth["sees_surface"], measurable,
                                                     truth["seen_by_other"], boundary=edge)
         if ref is not None:
             rrep, _ = strongest_peak(ref["cam1"]["point"], ref["cam1"]["amplitude"],
@@ -393,7 +406,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                                   gain_dn_per_e=rig.sensor.gain_dn_per_e)
                 if det is not None:
                     label_sets["detectable"] = labels_from_truth(
-                        truth["sees_surface"], truth["lit"], truth["seen_by_other"],
+                        truth["sees_surface"], measurable, truth["seen_by_other"],
                         detectable=det, boundary=edge)
         if not label_sets:
             raise InputError(f"{first['path']}: no ground truth found through its capture "
