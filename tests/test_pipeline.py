@@ -4,6 +4,7 @@ evaluate, through the command line, checked against the simulator's ground truth
 NTU 0 (the clear-water reference) and 1.4 on the demo rig: ~40 s in all.
 """
 
+import io
 import json
 import math
 from pathlib import Path
@@ -1424,14 +1425,12 @@ def test_surfaces_beyond_the_rigs_depth_gate_are_excluded_not_missed(demo, tmp_p
     """With a gate that ends before the backdrop (~0.9-1 m), no method can report the
     backdrop: it is excluded from the positives, as a projector shadow is, and the
     baseline's clear-water FNR stays ~0 instead of reading the backdrop's share as lost."""
-    import yaml as _yaml
-
     from turbid3d_cli.stages import evaluate
 
-    cfg = _yaml.safe_load(DEMO_RIG.read_text())
+    cfg = yaml.safe_load(DEMO_RIG.read_text())
     cfg["processing"]["triangulate"]["depth_max_mm"] = 850.0
     short = tmp_path / "rig_short_gate.yaml"
-    short.write_text(_yaml.safe_dump(cfg))
+    short.write_text(yaml.safe_dump(cfg))
     runs = [demo["files"]["0"]["dir"] / "crosscheck.h5"]
     res = {}
     for name, rig in (("full", DEMO_RIG), ("short", short)):
@@ -1443,3 +1442,28 @@ def test_surfaces_beyond_the_rigs_depth_gate_are_excluded_not_missed(demo, tmp_p
     assert cut["excluded"] > full["excluded"]
     assert full["methods"]["baseline"]["FNR"] < 0.01
     assert cut["methods"]["baseline"]["FNR"] < 0.01
+
+
+def test_peaks_nearly_all_outside_the_depth_gate_are_warned_about(demo, tmp_path):
+    """A gate that misses the scene (1.4-2.5 m for a scene at 0.6-1 m) leaves every pixel
+    Trusted0 with exit 0; the one warning names the gate, per camera. The rig's own gate
+    gives none."""
+    from turbid3d_cli.stages import triangulate
+    from turbid3d_cli.stages.common import Reporter
+
+    cfg = yaml.safe_load(DEMO_RIG.read_text())
+    cfg["processing"]["triangulate"].update(depth_min_mm=1400.0, depth_max_mm=2500.0)
+    far = tmp_path / "rig_far_gate.yaml"
+    far.write_text(yaml.safe_dump(cfg))
+    peaks = demo["files"]["1.4"]["dir"] / "peaks.h5"
+    peaks_ungated = tmp_path / "peaks.h5"  # the demo's were scanned inside the rig's gate
+    run("scan", DEMO_RIG, demo["files"]["1.4"]["capture"], "-o", peaks_ungated)
+    for rig, source, warned in ((far, peaks_ungated, True), (DEMO_RIG, peaks, False)):
+        rep = Reporter(quiet=True, stream=io.StringIO())
+        triangulate.run(rig, source, demo["cal"], tmp_path / "points.h5", reporter=rep)
+        lines = [x for x in rep.stream.getvalue().splitlines() if "outside the depth gate" in x]
+        if warned:
+            assert len(lines) == 2 and all("1400-2500 mm" in x and "depth_max_mm" in x
+                                           for x in lines)
+        else:
+            assert lines == []

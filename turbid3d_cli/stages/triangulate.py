@@ -22,8 +22,8 @@ import numpy as np
 
 from ..config import load_rig
 from ..core.indirect import column_tolerance, explained_by, row_tolerance
-from ..core.triangulation import (AMBIGUOUS, OK, STATUS_NAMES, camera_rays,
-                                  triangulate_columns)
+from ..core.triangulation import (AMBIGUOUS, NO_PEAK, OK, OUT_OF_GATE, STATUS_NAMES,
+                                  camera_rays, triangulate_columns)
 from ..errors import InputError
 from ..io.atomic import atomic_files
 from ..io.calibration import read_calibration
@@ -88,6 +88,27 @@ def _check_ambiguity(peaks_path, cam, counts, seq, tri, reporter):
         f"'ambiguous'): the line spacing ({seq.spacing_px:g} columns) must exceed the "
         f"disparity range of the gate; widen sequences.line_sweep.spacing_px or narrow "
         f"processing.triangulate's depth gate (docs/sequences.md)")
+
+
+#: warn when more than this share of a camera's peaks triangulate outside the depth gate
+#: (on the demo captures it is under 0.1 %, gated scan or not) ...
+OUT_OF_GATE_WARN = 0.5
+#: ... and they are at least this share of its pixels (not 1 stray peak of 2)
+OUT_OF_GATE_MIN_SHARE = 1e-3
+
+
+def _check_out_of_gate(peaks_path, cam, counts, n_pixels, tri, reporter):
+    """Most peaks outside the depth gate: the gate does not hold the scene (or the
+    calibration does not fit the capture). Every pixel then ends Trusted0, as in open
+    water, and the only other warning (few peaks) would blame the water: say it."""
+    out, peaks = int(counts[OUT_OF_GATE]), int(counts.sum() - counts[NO_PEAK])
+    if out <= OUT_OF_GATE_WARN * max(peaks, 1) or out < OUT_OF_GATE_MIN_SHARE * n_pixels:
+        return
+    reporter.warn(
+        f"{peaks_path}: {cam}: {out} of its {peaks} peaks ({100 * out / peaks:.0f} %) "
+        f"triangulate outside the depth gate {tri.depth_min_mm:g}-{tri.depth_max_mm:g} mm "
+        f"and are left out: widen processing.triangulate.depth_min_mm / depth_max_mm to "
+        f"hold the scene, or check that the calibration is this rig's")
 
 
 def glow_px(device, glow_mrad):
@@ -173,6 +194,8 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                 _write_camera(w, cam, out, pk, carried)
                 counts = np.bincount(out["status"].ravel(), minlength=len(STATUS_NAMES))
                 _check_ambiguity(peaks_path, cam, counts, seq, tri, reporter)
+                _check_out_of_gate(peaks_path, cam, counts,
+                                   columns.shape[0] * columns.shape[1], tri, reporter)
                 n_ind = int((out["explained_by"] >= 0).sum()) if "explained_by" in out else 0
                 summary[cam] = {"valid": int(counts[0]),
                                 "status": {STATUS_NAMES[i]: int(c) for i, c in
