@@ -130,6 +130,11 @@ def test_folder_without_capture_yaml_is_an_input_error(tmp_path):
     (lambda d: d["cameras"]["cam1"].update(bit_depth=24), "cameras.cam1.bit_depth"),
     (lambda d: d["cameras"]["cam1"].update(exposure=3), "cameras.cam1.exposure"),
     (lambda d: d.update(notes="x"), "notes"),
+    (lambda d: d["sequence"].update(framez=16), "sequence.framez"),  # a typo'd key
+    (lambda d: d["sequence"].update(column_bits=4), "sequence.column_bits"),  # another kind's
+    # step 2 over 16 frames reaches column 30 of a 16-column projector: not this capture
+    (lambda d: d["sequence"].update(step_px=2.0), "sequence"),
+    (lambda d: d["sequence"].update(start_px=-4.0), "sequence"),
 ])
 def test_bad_capture_yaml_is_a_config_error(tmp_path, edit, path):
     seq = line_sweep_sequence(16, 8)

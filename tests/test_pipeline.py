@@ -1467,3 +1467,25 @@ def test_peaks_nearly_all_outside_the_depth_gate_are_warned_about(demo, tmp_path
                                            for x in lines)
         else:
             assert lines == []
+
+
+def test_a_sweep_made_for_another_projector_size_is_refused(demo, tmp_path):
+    """The sweep's columns are the calibrated projector's pixels: a capture whose sequence
+    is for another projector (another rig, another projector mode) would triangulate to
+    wrong depths. scan -c and triangulate refuse it in one line, naming both sizes."""
+    import shutil
+
+    from turbid3d_cli.errors import InputError
+    from turbid3d_cli.stages import scan, triangulate
+
+    cap = tmp_path / "capture"
+    shutil.copytree(demo["files"]["1.4"]["capture"], cap)
+    data = yaml.safe_load((cap / "capture.yaml").read_text())
+    data["sequence"]["projector"] = [912, 1140]
+    (cap / "capture.yaml").write_text(yaml.safe_dump(data))
+    with pytest.raises(InputError, match=r"912 x 1140 projector.* is 256 x 200"):
+        scan.run(DEMO_RIG, cap, tmp_path / "gated.h5", calibration=demo["cal"])
+    scan.run(DEMO_RIG, cap, tmp_path / "peaks.h5")  # no calibration: nothing to compare
+    with pytest.raises(InputError, match=r"912 x 1140 projector.* is 256 x 200"):
+        triangulate.run(DEMO_RIG, tmp_path / "peaks.h5", demo["cal"], tmp_path / "points.h5")
+    assert not (tmp_path / "gated.h5").exists() and not (tmp_path / "points.h5").exists()

@@ -91,6 +91,17 @@ def write_capture(folder, sequence: Sequence, stacks: dict, bit_depth: dict, *, 
     write_yaml(folder / CAPTURE_FILE, data, "# turbid3d capture description")
 
 
+_COMMON_KEYS = {"kind", "projector", "frames"}
+#: the keys of `capture.yaml`'s sequence by kind (`models.Sequence.to_dict`); a typo in one
+#: would silently take a default
+SEQUENCE_KEYS = {
+    "graycode": _COMMON_KEYS | {"column_bits", "row_bits", "order"},
+    "line_sweep": _COMMON_KEYS | {"width_px", "step_px", "start_px", "count",
+                                  "lines_per_frame", "spacing_px"},
+}
+SEQUENCE_KEYS[None] = set().union(*SEQUENCE_KEYS.values())
+
+
 def read_capture(folder) -> Capture:
     folder = Path(folder)
     path = folder / CAPTURE_FILE if folder.is_dir() else folder
@@ -106,10 +117,20 @@ def read_capture(folder) -> Capture:
     if top.get("kind") != KIND:
         r.fail("kind", f"expected {KIND!r}, got {top.get('kind')!r}")
     seq = None
+    kind = (top.get("sequence") or {}).get("kind") if isinstance(top.get("sequence"),
+                                                                 dict) else None
+    r.section(top.get("sequence"), "sequence", SEQUENCE_KEYS.get(kind, SEQUENCE_KEYS[None]))
     try:
         seq = Sequence.from_dict(top.get("sequence") or {})
     except (KeyError, TypeError, ValueError) as exc:
         r.fail("sequence", f"not a valid sequence description ({exc})")
+    if seq is not None and seq.kind == "line_sweep" and seq.count > 0:
+        first, last = seq.start_px, seq.start_px + (seq.count - 1) * seq.step_px
+        if first < -1.0 or last > seq.projector_width:  # the first line's own path
+            r.fail("sequence", f"the sweep's line runs over columns {first:g}-{last:g}, "
+                               f"beyond the projector's {seq.projector_width} (0-"
+                               f"{seq.projector_width - 1}): its start_px, step_px or count "
+                               f"does not describe this capture")
     cams = r.section(top.get("cameras"), "cameras", {"cam1", "cam2", "cam"})
     stacks, bits = {}, {}
     for name, block in cams.items():

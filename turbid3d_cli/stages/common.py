@@ -264,6 +264,19 @@ def check_sweep_geometry(rig, cal, calibration_path):
         raise InputError(f"{calibration_path}: {problem}")
 
 
+def check_projector_size(seq, where, cal, calibration_path):
+    """InputError unless the sweep `seq` (of the capture or artifact `where`) was made for
+    the calibrated projector's size: its columns are that projector's pixels, and another
+    size (another rig, or the projector run at another resolution) gives wrong depths."""
+    p = cal.projector
+    if p is None or (seq.projector_width, seq.projector_height) == (p.width, p.height):
+        return
+    raise InputError(f"{where}: its sweep is for a {seq.projector_width} x "
+                     f"{seq.projector_height} projector, but the projector of "
+                     f"{calibration_path} is {p.width} x {p.height}; use the calibration of "
+                     f"the rig and projector mode the capture was made with")
+
+
 def check_image_size(path, camera, what, shape, cal, calibration_path):
     """InputError unless per-pixel arrays of `shape` (H, W, ...) fit the calibrated camera:
     an artifact made with another rig or calibration."""

@@ -49,9 +49,9 @@ from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, Kept
 from ..io.stacks import BIT_DEPTH_HINT
 from .common import (CALIBRATION_ATTR, QUIET, Memo, Reporter, bit_depth_warning,
-                     check_image_size, check_sweep_geometry, checksum_file, memo_get,
-                     provenance, require_camera_counts, resolve_bit_depth, warn_about_calibration,
-                     warn_numbering)
+                     check_image_size, check_projector_size, check_sweep_geometry,
+                     checksum_file, memo_get, provenance, require_camera_counts,
+                     resolve_bit_depth, warn_about_calibration, warn_numbering)
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -451,6 +451,7 @@ def _gate_windows(rig, capture, cameras, calibration_path, reporter, memo=None):
         raise InputError(f"{calibration_path}: the calibration has no projector; the depth "
                          f"gate of scan needs it (or scan without --calibration)")
     check_sweep_geometry(rig, cal, calibration_path)
+    check_projector_size(seq, capture.folder / "capture.yaml", cal, calibration_path)
     tri = rig.processing.triangulate
     cal_sum = checksum_file(calibration_path)
     out = {}

@@ -31,8 +31,9 @@ from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
 from ..io.ply import encode_ply
 from ..models import Sequence
 from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Memo, Reporter,
-                     check_image_size, check_outputs, check_sweep_geometry, checksum_file,
-                     geometry_digest, memo_get, provenance, warn_about_calibration)
+                     check_image_size, check_outputs, check_projector_size,
+                     check_sweep_geometry, checksum_file, geometry_digest, memo_get,
+                     provenance, warn_about_calibration)
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
@@ -139,6 +140,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
         seq = Sequence.from_dict(json.loads(pattrs["sequence"]) if isinstance(
             pattrs["sequence"], str) else pattrs["sequence"])
         _check_gate(peaks_path, pattrs, tri)
+        check_projector_size(seq, peaks_path, cal, calibration_path)
         tol_u = column_tolerance(seq.width_px, rig.projector.line_blur_px)
         params = {"depth_min_mm": tri.depth_min_mm, "depth_max_mm": tri.depth_max_mm,
                   "indirect_ratio": tri.indirect_ratio, "indirect_min_px": tri.indirect_min_px,
