@@ -1489,3 +1489,19 @@ def test_a_sweep_made_for_another_projector_size_is_refused(demo, tmp_path):
     with pytest.raises(InputError, match=r"912 x 1140 projector.* is 256 x 200"):
         triangulate.run(DEMO_RIG, tmp_path / "peaks.h5", demo["cal"], tmp_path / "points.h5")
     assert not (tmp_path / "gated.h5").exists() and not (tmp_path / "points.h5").exists()
+
+
+def test_evaluate_warns_when_the_rig_is_not_the_inputs(demo, tmp_path):
+    """Another rig's config (1440 x 1080 for 320 x 240 artifacts) would judge wrong depths
+    and the gate by its own settings: one warning per input; the inputs' own rig none."""
+    from turbid3d_cli.stages import evaluate
+    from turbid3d_cli.stages.common import Reporter
+
+    paper = DEMO_RIG.parent / "rig_paper.yaml"
+    runs = [demo["files"][n]["dir"] / "crosscheck.h5" for n in ("0", "1.4")]
+    for rig, expected in ((paper, 2), (DEMO_RIG, 0)):
+        rep = Reporter(quiet=True, stream=io.StringIO())
+        evaluate.run(rig, runs, tmp_path / rig.stem, reporter=rep)
+        lines = [x for x in rep.stream.getvalue().splitlines() if "camera 1's image" in x]
+        assert len(lines) == expected
+        assert all("320 x 240" in x and "1440 x 1080" in x for x in lines)

@@ -100,6 +100,24 @@ def _load(path):
     return d
 
 
+def _check_rig_fits(rig, rig_path, runs, reporter):
+    """Warn, once per input, where camera 1's image is not the size the rig gives it:
+    evaluate takes its yardsticks from the rig (t, the depth gate, the sensor's gain), so
+    another rig's would judge the input silently by other rules."""
+    try:
+        dev = rig.camera("cam1")
+    except (KeyError, ValueError):
+        return
+    for r in runs:
+        h, w = r["cam1"]["trust"].shape
+        if (h, w) != (dev.height, dev.width):
+            reporter.warn(f"{r['path']}: camera 1's image is {w} x {h} px, but the rig "
+                          f"{rig_path} gives it {dev.width} x {dev.height} "
+                          f"(cameras.cam1.resolution); evaluate judges wrong depths and "
+                          f"the depth gate by the rig's settings: give the rig the capture "
+                          f"was processed with")
+
+
 def _scan_levels(attrs):
     """Camera 1's scan threshold and measured noise (DN), from the peaks artifact the chain
     started from (NaN where unknown)."""
@@ -340,13 +358,14 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
     runs = [_load(p) for p in crosscheck_paths]
     if not runs:
         raise InputError("evaluate needs at least one crosscheck artifact")
+    ref = _load(reference) if reference else None
+    _check_rig_fits(rig, rig_path, runs + ([ref] if ref is not None else []), reporter)
     tol = _rig_tolerance(rig, runs[0])
     for r in runs:  # one yardstick for every input: say so where an input used another t
         used = float(r["attrs"].get("t_mm", math.nan))
         if math.isfinite(used) and not math.isclose(used, tol, rel_tol=1e-6):
             reporter.info(f"{r['path']}: cross-checked with t = {used:.2f} mm; wrong depth "
                           f"is judged at the rig's t = {tol:.2f} mm for every input")
-    ref = _load(reference) if reference else None
     if ref is not None:
         for r in runs:
             a, b = r["cam1"]["trust"].shape, ref["cam1"]["trust"].shape
