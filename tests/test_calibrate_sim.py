@@ -483,3 +483,28 @@ def test_the_four_outputs_are_written_as_one_set(sim_clear, cal_clear, tmp_path,
     with pytest.raises(OSError):
         calibrate.run([sim_clear], tmp_path / "new" / "cal", board=board, options=opts)
     assert not (tmp_path / "new").exists()
+
+
+def test_no_usable_pose_is_said_as_such_not_as_a_missing_board(sim_clear, tmp_path):
+    """Inputs that are no calibration pose (an empty folder, a camera --camera names that
+    the poses do not hold) end in one line that says so, with each pose's reason in the
+    warnings: not 'the board was not found', which sent the user to the board options."""
+    import io
+
+    from turbid3d_cli.errors import InputError
+    from turbid3d_cli.stages.common import Reporter
+
+    board = calibrate.board_from_options(RIG)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    cases = [([empty], calibrate.CalibrateOptions(), "no capture.yaml"),
+             ([sim_clear], calibrate.CalibrateOptions(cameras=("cam3",)),
+              "holds cam1, cam2, not cam3 (--camera)")]
+    for inputs, opts, why in cases:
+        rep = Reporter(quiet=True, stream=io.StringIO())
+        with pytest.raises(InputError) as err:
+            calibrate.run(inputs, tmp_path / "out", board=board, options=opts, reporter=rep)
+        assert "is a calibration pose that could be read" in str(err.value)
+        assert "board options" not in str(err.value)
+        assert why in rep.stream.getvalue()
+    assert not (tmp_path / "out").exists()

@@ -125,6 +125,13 @@ def expand_inputs(paths) -> list:
 # --------------------------------------------------------------------------- gather
 
 
+def _holds_a_camera(path, held, opts: CalibrateOptions):
+    """InputError (the pose is skipped) if `--camera` names none of the cameras it holds."""
+    if opts.cameras and not any(c in held for c in opts.cameras):
+        raise InputError(f"{path}: holds {', '.join(held) or 'no camera'}, not "
+                         f"{', '.join(opts.cameras)} (--camera)")
+
+
 def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporter, label):
     """Detect the board and (optionally) the projector corners in one pose.
 
@@ -137,8 +144,10 @@ def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporte
         water = attrs.get("water") or {}
         inputs = [path]
         have_proj = attrs.get("column_bits", 0) > 0 and attrs.get("row_bits", 0) > 0
+        _holds_a_camera(path, list(maps), opts)
     else:
         cap = open_capture(path, projector=opts.projector)
+        _holds_a_camera(path, list(cap.cameras), opts)
         proj_size = (cap.sequence.projector_width, cap.sequence.projector_height)
         water = cap.water
         inputs = [cap.stacks[c] for c in cap.cameras]
@@ -283,6 +292,12 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
     devices_seen = sorted({o.device for o in all_obs}, key=_device_order)
     cameras = [d for d in devices_seen if d != PROJECTOR]
     if not cameras:
+        usable = len(pose_names) - sum(": skipped: " in w for w in warnings)
+        if not poses or usable <= 0:
+            raise InputError(f"none of the {len(poses)} input(s) is a calibration pose that "
+                             f"could be read (see the warnings above); give Gray code "
+                             f"captures of the board, such as simulate's calibration/pose_NN "
+                             f"folders, or their decode-graycode artifacts")
         raise InputError("the board was not found in any camera image of any pose; check "
                          "the board options (--rig or --inner-corners/--square-mm)")
     reference = "cam1" if "cam1" in cameras else cameras[0]
