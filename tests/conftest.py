@@ -66,6 +66,7 @@ def simulate_in_subprocess(*args):
     cmd = [sys.executable, "-m", "turbid3d_cli.cli.main", "-q", "simulate", *map(str, args)]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
+    return res
 
 
 def stack(path):

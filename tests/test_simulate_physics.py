@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import yaml
-from conftest import DEFAULT_SCENE, DEMO_RIG, stack, write_rig, write_scene
+from conftest import DEFAULT_SCENE, DEMO_RIG, simulate_in_subprocess, stack, write_rig, write_scene
 from turbid3d_cli.io.calibration import read_calibration
 from turbid3d_cli.stages import simulate
 
@@ -517,3 +517,17 @@ def test_the_smallest_square_is_the_pinhole_s_f_s_over_d_on_a_board_square_on():
     lines = rep.stream.getvalue().splitlines()
     assert any("1 of 2 calibration poses show cam1 the board's squares under 6 px" in x
                for x in lines), lines
+
+
+def test_simulating_another_rig_into_a_folder_is_warned_about(tmp_path):
+    """A folder that holds another rig's simulation would mix two rigs' captures beside
+    one calibration_true.yaml: one warning. Adding captures of the same rig (as the demo's
+    Makefile does, one NTU at a time) gives none."""
+    out = tmp_path / "sim"
+    args = (DEFAULT_SCENE, "-o", out, "--poses", 0, "--no-scans")
+    first = simulate_in_subprocess(DEMO_RIG, *args)
+    again = simulate_in_subprocess(DEMO_RIG, *args)
+    other = simulate_in_subprocess(DEMO_RIG.parent / "rig_paper.yaml", *args)
+    assert "another rig" not in first.stderr + again.stderr
+    (line,) = [x for x in other.stderr.splitlines() if "another rig" in x]
+    assert "rig_paper.yaml" in line and "empty folder" in line
