@@ -541,3 +541,12 @@ def test_a_rig_or_scene_config_in_the_wrong_place_is_one_problem(tmp_path, given
     what = "a rig config" if given.startswith("rig") else "a scene config"
     assert f"this is {what}, not {expected}" in ei.value.problems[0]
     (load_rig if given.startswith("rig") else load_scene)(src)
+
+
+def test_a_bit_depth_given_as_text_is_one_problem_not_two():
+    """'8' (quoted in YAML) is not a number: said once, not followed by 'expected one of
+    8, 10, 12, 14, 16, got 0' about a value the user never wrote."""
+    with pytest.raises(ConfigError) as ei:
+        parse_rig(set_key(demo_rig_data(), "sensor.bit_depth", "8"))
+    hits = problems_at(problems_of(ei), "sensor.bit_depth")
+    assert len(hits) == 1 and "number" in hits[0] and "got 0" not in hits[0]

@@ -368,8 +368,9 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
     s = r.section(top.get("sensor"), "sensor", {"bit_depth", "full_well_e", "read_noise_e",
                                                 "prnu", "dsnu_e", "black_level_dn",
                                                 "white_level_e"})
+    said = len(r.problems)
     bits = r.number(s, "bit_depth", "sensor", 12, integer=True)
-    if bits not in (8, 10, 12, 14, 16):
+    if len(r.problems) == said and bits not in (8, 10, 12, 14, 16):  # (not twice)
         r.fail("sensor.bit_depth", f"expected one of 8, 10, 12, 14, 16, got {bits}")
     full_well = r.number(s, "full_well_e", "sensor", 10500, lo=100, hi=1e7)
     sensor = SensorConfig(
