@@ -16,7 +16,7 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import DEMO_RIG
+from conftest import DEMO_RIG, write_rig
 
 from turbid3d_cli.cli.main import cli
 from turbid3d_cli.core.crosscheck import TRUSTED1, UNTRUSTED2
@@ -61,7 +61,11 @@ def ref(tmp_path):
 
 
 def evaluate(tmp_path, ref, *args, quiet=True):
-    argv = (["-q"] if quiet else []) + ["evaluate", str(DEMO_RIG), *map(str, args),
+    rig = tmp_path / "rig_small.yaml"  # the demo rig at the artifacts' size
+    if not rig.exists():
+        rig.parent.mkdir(parents=True, exist_ok=True)
+        write_rig(rig, **{f"cameras.{c}.resolution": [W, H] for c in ("cam1", "cam2")})
+    argv = (["-q"] if quiet else []) + ["evaluate", str(rig), *map(str, args),
                                         "--reference", str(ref), "-o", str(tmp_path / "eval")]
     return CliRunner().invoke(cli, argv, prog_name="turbid3d")
 

@@ -359,7 +359,6 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
     if not runs:
         raise InputError("evaluate needs at least one crosscheck artifact")
     ref = _load(reference) if reference else None
-    _check_rig_fits(rig, rig_path, runs + ([ref] if ref is not None else []), reporter)
     tol = _rig_tolerance(rig, runs[0])
     for r in runs:  # one yardstick for every input: say so where an input used another t
         used = float(r["attrs"].get("t_mm", math.nan))
@@ -373,6 +372,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                 raise InputError(f"{r['path']}: camera 1 is {a} pixels but the reference "
                                  f"{ref['path']} is {b}; a clear-water reference must be a "
                                  f"capture of the same rig and view")
+    _check_rig_fits(rig, rig_path, runs + ([ref] if ref is not None else []), reporter)
     ref_water, ref_truth = {}, None
     if ref is not None:
         ref_truth, ref_water = _truth(ref)
@@ -586,6 +586,10 @@ def format_table(metrics):
             gain_s = "inf" if gain == math.inf else ("-" if not math.isfinite(gain) else
                                                       f"{gain:.0f}x")
             buf.write(f"{e['label']:>{width}} |" + "|".join(cells) + f"| {gain_s}\n")
+        sizes = [f"{e['label']} {e['labels'][lname]['positives']:,} / "
+                 f"{e['labels'][lname]['negatives']:,}" for e in metrics["ntu"]
+                 if e["labels"].get(lname)]  # a rate over 3 pixels reads like one over 30,000
+        buf.write(f"{'':>{width}}   positives / negatives: {'; '.join(sizes)}\n")
     for e in metrics["ntu"]:
         if e.get("planes"):
             for nm, per in e["planes"].items():
