@@ -633,7 +633,8 @@ def test_a_truncated_stack_is_one_line(demo, tmp_path):
 
 def test_artifacts_of_another_rig_are_one_line(demo, tmp_path):
     """Peaks or points of the demo rig (320 x 240) with the paper rig's calibration
-    (1440 x 1080): triangulate and crosscheck each say so, write nothing."""
+    (1440 x 1080): triangulate and crosscheck each say so, write nothing (triangulate by
+    the projector first: the demo's sweep is for its 256 x 200 projector)."""
     from turbid3d_cli.config import load_rig
     from turbid3d_cli.core.rig import nominal_calibration
     from turbid3d_cli.io.calibration import write_calibration
@@ -648,7 +649,9 @@ def test_artifacts_of_another_rig_are_one_line(demo, tmp_path):
                                        str(out)], prog_name="turbid3d")
         assert res.exit_code == 2 and _no_exception(res), res.output
         lines = res.output.strip().splitlines()
-        assert len(lines) == 1 and "(240, 320) but the calibrated camera" in lines[0]
+        says = ("256 x 200 projector, but the projector of" if stage == "triangulate" else
+                "(240, 320) but the calibrated camera")
+        assert len(lines) == 1 and says in lines[0], lines
         assert str(d / src) in lines[0] and not out.exists()
 
 
