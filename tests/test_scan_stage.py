@@ -68,3 +68,14 @@ def test_pixels_that_are_not_camera_counts_are_refused_in_one_line(tmp_path, dty
     msg = str(err.value)
     assert says in msg and "uint8 or uint16" in msg and "cam1.tif" in msg and "\n" not in msg
     assert not (tmp_path / "peaks.h5").exists()
+
+
+def test_big_endian_16_bit_counts_are_counts(tmp_path):
+    """ImageJ and Fiji write big-endian stacks: unsigned 16-bit counts all the same."""
+    import tifffile
+
+    _capture(tmp_path, 8)
+    cube = tifffile.imread(tmp_path / "cam1.tif")
+    tifffile.imwrite(tmp_path / "cam1.tif", cube, byteorder=">")
+    summary = scan.run(DEMO_RIG, tmp_path, tmp_path / "peaks.h5")
+    assert 7 <= summary["cam1"]["pixels_with_peaks"] <= 8

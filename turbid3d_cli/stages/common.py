@@ -163,7 +163,7 @@ def require_camera_counts(path, dtype):
     floats scaled to 0-1 all become 0 (a stack with no peaks, blamed on the water), signed
     or wider integers wrap."""
     dtype = np.dtype(dtype)
-    if dtype not in (np.dtype(np.uint8), np.dtype(np.uint16)):
+    if not (dtype.kind == "u" and dtype.itemsize in (1, 2)):  # either byte order (ImageJ)
         kind = {"f": " (floating point)", "i": " (signed)"}.get(dtype.kind, "")
         raise InputError(f"{path}: {dtype} pixels{kind}; a line sweep is scanned as a "
                          f"camera's counts, unsigned 8- or 16-bit integers: export the stack "
