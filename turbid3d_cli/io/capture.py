@@ -125,7 +125,8 @@ def read_capture(folder) -> Capture:
     except (KeyError, TypeError, ValueError) as exc:
         r.fail("sequence", f"not a valid sequence description ({exc})")
     if seq is not None and seq.kind == "line_sweep" and seq.count > 0:
-        first, last = seq.start_px, seq.start_px + (seq.count - 1) * seq.step_px
+        ends = (seq.start_px, seq.start_px + (seq.count - 1) * seq.step_px)
+        first, last = min(ends), max(ends)
         if first < -1.0 or last > seq.projector_width:  # the first line's own path
             r.fail("sequence", f"the sweep's line runs over columns {first:g}-{last:g}, "
                                f"beyond the projector's {seq.projector_width} (0-"
