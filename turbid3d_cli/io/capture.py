@@ -117,9 +117,9 @@ def read_capture(folder) -> Capture:
     if top.get("kind") != KIND:
         r.fail("kind", f"expected {KIND!r}, got {top.get('kind')!r}")
     seq = None
-    kind = (top.get("sequence") or {}).get("kind") if isinstance(top.get("sequence"),
-                                                                 dict) else None
-    r.section(top.get("sequence"), "sequence", SEQUENCE_KEYS.get(kind, SEQUENCE_KEYS[None]))
+    described = top.get("sequence")
+    kind = described.get("kind") if isinstance(described, dict) else None
+    r.section(described, "sequence", SEQUENCE_KEYS.get(kind, SEQUENCE_KEYS[None]))
     try:
         seq = Sequence.from_dict(top.get("sequence") or {})
     except (KeyError, TypeError, ValueError) as exc:
