@@ -9,6 +9,10 @@ leave-one-pose-out) and prints the stages' share and the accuracy against the tr
 
 from __future__ import annotations
 
+from turbid3d_cli.runtime import small_pages_for_numpy
+
+small_pages_for_numpy()  # numpy's memory as the command has it: set before numpy loads
+
 import argparse
 import cProfile
 import pstats

@@ -9,6 +9,10 @@ with the trust table.
 
 from __future__ import annotations
 
+from turbid3d_cli.runtime import small_pages_for_numpy
+
+small_pages_for_numpy()  # numpy's memory as the command has it: set before numpy loads
+
 import argparse
 import time
 from pathlib import Path

@@ -8,6 +8,10 @@ read from disk (the way decode-graycode reads a capture).
 
 from __future__ import annotations
 
+from turbid3d_cli.runtime import small_pages_for_numpy
+
+small_pages_for_numpy()  # numpy's memory as the command has it: set before numpy loads
+
 import argparse
 import tempfile
 import time

@@ -18,9 +18,18 @@ The synthetic stack is a line sweeping across the image (every row has a peak in
 frame, as in a real scan) on a noisy backscatter-like hump. Memory: the scanner's state,
 the tracemalloc peak of the scan, and the peak anonymous RSS (file-backed pages of the
 memory-mapped TIFF are page cache, reported apart).
+
+Like every bench here it runs with the command's small memory pages
+(`turbid3d_cli.runtime`): the in-memory cube, 2.8 GB of numpy array, then reads ~5 %
+slower than in huge pages (1,687 against 1,769 frames/s, 2026-12-14); a TIFF's pages are
+the page cache's, which that setting does not touch.
 """
 
 from __future__ import annotations
+
+from turbid3d_cli.runtime import small_pages_for_numpy
+
+small_pages_for_numpy()  # numpy's memory as the command has it: set before numpy loads
 
 import argparse
 import tempfile

@@ -9,6 +9,10 @@ N processes.
 
 from __future__ import annotations
 
+from turbid3d_cli.runtime import small_pages_for_numpy
+
+small_pages_for_numpy()  # numpy's memory as the command has it: set before numpy loads
+
 import argparse
 import resource
 import time

@@ -10,6 +10,10 @@ every candidate is solved and every one is in the indirect test's buckets.
 
 from __future__ import annotations
 
+from turbid3d_cli.runtime import small_pages_for_numpy
+
+small_pages_for_numpy()  # numpy's memory as the command has it: set before numpy loads
+
 import argparse
 import time
 from pathlib import Path

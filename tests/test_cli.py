@@ -236,7 +236,7 @@ run()
 @pytest.mark.parametrize("env, expected", [(None, False), ("1", True)])
 def test_the_command_has_numpy_use_small_pages_unless_the_user_says(tmp_path, env, expected):
     """Huge pages for numpy's arrays stall the stages under a full page cache (see
-    `_small_pages_for_numpy`): the command turns numpy's advice off before numpy loads,
+    `runtime.small_pages_for_numpy`): the command turns numpy's advice off before numpy loads,
     and keeps a NUMPY_MADVISE_HUGEPAGE the user set."""
     import numpy
     if not hasattr(getattr(numpy, "_core", None), "multiarray") or not hasattr(

@@ -16,6 +16,7 @@ import click
 
 from .. import __version__
 from ..errors import Terminated, Turbid3dError, clear_stop, note_stop, stop_noted
+from ..runtime import small_pages_for_numpy
 from .options import echo_error
 
 #: subcommand name -> module in this package (imported lazily, so --help stays fast)
@@ -193,7 +194,7 @@ def main(early_handlers=None):
     closed by then. Not under a profiler or tracer, nor while another thread of the
     program still runs: those end the ordinary way."""
     _keep_freed_memory()
-    _small_pages_for_numpy()
+    small_pages_for_numpy()  # before a subcommand imports numpy
     try:
         _stop_cleanly_on_termination(early_handlers)
         stop = stop_noted()  # during the imports
@@ -265,21 +266,6 @@ def _keep_freed_memory():
 
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's <malloc.h>
-
-
-def _small_pages_for_numpy():
-    """Have numpy (imported after this, with the subcommand) not ask Linux for huge pages
-    (NUMPY_MADVISE_HUGEPAGE=0, numpy's documented switch; a value the user set is kept).
-
-    numpy advises MADV_HUGEPAGE on every array of 4 MB or more. Under the kernel's default
-    `defrag` setting (madvise), a fault in such an array that finds no free 2 MB page
-    compacts memory then and there, and once the page cache holds a night's TIFF stacks
-    free 2 MB pages are few: on this project's VM, writing a fresh 37 MB array took
-    up to 0.35-0.59 s instead of 0.007-0.017 s. `process` of a full-resolution capture ran in
-    4.9-7.0 s with numpy's default and 3.4-3.6 s without (triangulate 0.9-2.6 s against
-    0.6-0.7 s; interleaved, 4 runs each). What huge pages gain is within a few per cent:
-    the stacks are read from the page cache, whose pages numpy does not allocate."""
-    os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")
 
 
 def _exit_now(code):
