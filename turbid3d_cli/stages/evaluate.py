@@ -10,9 +10,9 @@ label only as t modes of one capture (evaluated side by side). Label sets come f
   projector lights and the other camera sees; negative = the pixel sees open water;
   excluded = a surface in the projector's shadow (forward scatter lights it, and a point
   there can be right), hidden from the other camera or beyond the rig's depth gate, or a
-  silhouette pixel (its 3 x 3
-  neighbourhood mixes surface and water, or depths more than t apart: its signal is
-  mixed, its truth is the centre ray's) (`core.metrics.labels_from_truth`). Points
+  silhouette pixel (its 3 x 3 neighbourhood mixes surface and water, or depths more than
+  t apart: its signal is mixed, its truth is the centre ray's)
+  (`core.metrics.labels_from_truth`). Points
   reported on excluded surfaces are still checked for depth ("excluded_wrong_depth" in
   the JSON). The simulator has no radiometric "measurable" flag; the clear-water run
   checks that every such pixel is indeed measured in clear water (baseline FNR ~0);
