@@ -1508,3 +1508,27 @@ def test_evaluate_warns_when_the_rig_is_not_the_inputs(demo, tmp_path):
         lines = [x for x in rep.stream.getvalue().splitlines() if "camera 1's image" in x]
         assert len(lines) == expected
         assert all("320 x 240" in x and "1440 x 1080" in x for x in lines)
+
+
+def test_a_reader_that_leaves_stops_the_batch_but_the_summary_lists_the_rest(demo, tmp_path,
+                                                                          monkeypatch):
+    """`process a b c | head -1`: telling of the first capture fails (a broken pipe) and
+    ends the batch, as it ends any producer; the summary still has a row for every capture,
+    the ones after it 'not started' (it used to hold the first only)."""
+    import csv
+
+    from turbid3d_cli.stages import process
+
+    monkeypatch.setattr(process, "run", lambda *a, **k: {"seconds": {}})
+    monkeypatch.setattr(process, "_summary_row", lambda c, o, s, e, status=None: {
+        "capture": str(c), "status": status or "ok"})
+
+    def reader_gone(*args):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    caps = [demo["files"][n]["capture"] for n in ("0", "1.4")]
+    with pytest.raises(BrokenPipeError):
+        process.run_batch(DEMO_RIG, caps, demo["cal"], tmp_path / "dive", on_done=reader_gone)
+    with open(tmp_path / "dive" / process.SUMMARY, newline="") as f:
+        assert [(r["capture"], r["status"]) for r in csv.DictReader(f)] == [
+            (str(caps[0]), "ok"), (str(caps[1]), "not started")]

@@ -321,8 +321,7 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
         if done is not None:
             rows.append(_summary_row(cap, out, done, None))
             _write_summary(Path(outdir) / SUMMARY, rows)
-            if on_done:
-                on_done(cap, out, done, None)
+            _tell(on_done, (cap, out, done, None), outdir, rows, capture_paths, outs, i)
             continue
         try:
             summary = run(rig_path, cap, calibration_path, out, options, reporter=reporter,
@@ -334,8 +333,7 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
             failed.append((cap, exc))
             rows.append(_summary_row(cap, out, None, exc))
             _write_summary(Path(outdir) / SUMMARY, rows)
-            if on_done:
-                on_done(cap, out, None, exc)
+            _tell(on_done, (cap, out, None, exc), outdir, rows, capture_paths, outs, i)
             continue
         except (OSError, KeyboardInterrupt, Terminated) as exc:  # the machine (a full
             # disk, permissions) or the user stops the batch, but the summary says where
@@ -352,9 +350,21 @@ def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, rep
                 f"{type(exc).__name__}: {exc}") from exc
         rows.append(_summary_row(cap, out, summary, None))
         _write_summary(Path(outdir) / SUMMARY, rows)
-        if on_done:
-            on_done(cap, out, summary, None)
+        _tell(on_done, (cap, out, summary, None), outdir, rows, capture_paths, outs, i)
     return failed
+
+
+def _tell(on_done, args, outdir, rows, capture_paths, outs, i):
+    """`on_done(*args)` for capture i, done and in the summary. If telling it stops the
+    batch (stdout's reader left, `process ... | head -1`; a stop), the summary still lists
+    the captures after it, as not started."""
+    if on_done is None:
+        return
+    try:
+        on_done(*args)
+    except (OSError, KeyboardInterrupt, Terminated):
+        _stopped_summary(outdir, rows, capture_paths, outs, i + 1, None, started=False)
+        raise
 
 
 def _stopped_summary(outdir, rows, capture_paths, outs, i, error, *, started=True):
