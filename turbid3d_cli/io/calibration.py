@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime as _dt
 
 import numpy as np
+import yaml
 
 from .. import __version__
 from ..config import _Reader, load_yaml, refuse_other_kind
@@ -64,6 +65,12 @@ def encode_calibration(cal: Calibration, path="calibration.yaml") -> str:
     data = calibration_to_dict(cal)
     parse_calibration(data, path)  # never write what we could not read back
     return dump_yaml(data, HEADER)
+
+
+def as_stored(cal: Calibration) -> Calibration:
+    """`cal` as its calibration.yaml reads back (the file's numbers are not all of the
+    model's bits: poses come back within ~1e-9 mm), to compare with one read from a file."""
+    return parse_calibration(yaml.safe_load(encode_calibration(cal)))
 
 
 def parse_calibration(data, path="calibration.yaml") -> Calibration:

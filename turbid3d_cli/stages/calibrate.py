@@ -256,6 +256,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
     pose_names = []
     extras = {}
     looked, missed = Counter(), Counter()  # per device: poses searched, board not found
+    skipped = 0  # inputs that are no readable pose
     for k, path in enumerate(reporter.progress(poses, length=len(poses), label="poses")):
         name = path.stem if path.suffix in (".h5", ".hdf5") else path.name
         pose_names.append(name)
@@ -264,10 +265,12 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
                                                      f"{name} ")
         except (InputError, ArtifactError) as exc:
             warnings.append(f"{name}: skipped: {exc}")
+            skipped += 1
             continue
         except (cv2.error, ValueError) as exc:  # an image OpenCV cannot work with
             warnings.append(f"{name}: skipped: {type(exc).__name__}: "
                             f"{str(exc).strip().splitlines()[-1]}")
+            skipped += 1
             continue
         waters.append(water)
         input_files += inp
@@ -292,8 +295,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
     devices_seen = sorted({o.device for o in all_obs}, key=_device_order)
     cameras = [d for d in devices_seen if d != PROJECTOR]
     if not cameras:
-        usable = len(pose_names) - sum(": skipped: " in w for w in warnings)
-        if not poses or usable <= 0:
+        if skipped == len(poses):
             raise InputError(f"none of the {len(poses)} input(s) is a calibration pose that "
                              f"could be read (see the warnings above); give Gray code "
                              f"captures of the board, such as simulate's calibration/pose_NN "

@@ -39,13 +39,13 @@ from ..core.sensor import Sensor
 from ..core.snow import sample_particles, snow_view
 from ..core.water import iop_from_ntu
 from ..errors import InputError, Turbid3dError
-from ..io.calibration import read_calibration, write_calibration
+from ..io.calibration import as_stored, read_calibration, write_calibration
 from ..io.capture import write_capture
 from ..io.hdf5 import ArtifactWriter
 from ..io.stacks import write_folder, write_stack
 from ..io.yamlio import write_yaml
 from ..models import invert_transform
-from .common import QUIET, Reporter, check_sweep_geometry, provenance
+from .common import QUIET, Reporter, check_sweep_geometry, geometry_digest, provenance
 from .sequences import graycode_for, line_sweep_for
 from .workers import ForkWorkers
 
@@ -155,22 +155,6 @@ class _Rig:
         self.T_rig["projector"] = T_rig_device(rig.projector)
 
 
-def _same_geometry(a, b) -> bool:
-    """The two calibrations have the same devices, sizes, intrinsics and poses (to what a
-    calibration.yaml keeps: its poses come back within 1e-9 mm)."""
-    names = ("cam1", "cam2", "projector")
-    if any((n in a.devices) != (n in b.devices) for n in names):
-        return False
-    for n in (n for n in names if n in a.devices):
-        da, db = a.devices[n], b.devices[n]
-        if (da.width, da.height) != (db.width, db.height) or not all(
-                np.allclose(x, y, rtol=1e-9, atol=1e-6) for x, y in
-                ((da.K, db.K), (np.asarray(da.dist), np.asarray(db.dist)),
-                 (da.T_cam1_dev, db.T_cam1_dev))):
-            return False
-    return True
-
-
 def _warn_if_another_rigs(out, cal, rig_path, reporter):
     """Warn when `out` holds a simulation of another rig (its calibration_true.yaml has
     another geometry): this run's captures would sit beside the old ones, and the old
@@ -182,7 +166,7 @@ def _warn_if_another_rigs(out, cal, rig_path, reporter):
         old = read_calibration(path)
     except Turbid3dError:  # not ours to judge: it is replaced like any output
         return
-    if not _same_geometry(old, cal):
+    if geometry_digest(old) != geometry_digest(as_stored(cal)):
         reporter.warn(f"{out}: holds the simulation of another rig (its "
                       f"calibration_true.yaml is not {rig_path}'s); this run's captures go "
                       f"beside the earlier ones, which will no longer match the "
