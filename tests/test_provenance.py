@@ -39,6 +39,32 @@ def test_checksum_does_not_depend_on_the_read_block(tmp_path, fresh_cache, monke
         assert common.checksum_file(f) == whole
 
 
+def test_a_large_file_is_hashed_mapped_or_read_alike(tmp_path, fresh_cache, monkeypatch):
+    # 3 MiB + 5: mapped and hashed on all cores (BLAKE3's tree: the same digest), and,
+    # where the file cannot be mapped, read in blocks
+    data = os.urandom(3 * (1 << 20) + 5)
+    f = tmp_path / "stack.bin"
+    f.write_bytes(data)
+    want = blake3.blake3(data).hexdigest()
+    assert common.checksum_file(f) == want
+
+    real = blake3.blake3
+
+    class Unmappable:
+        AUTO = real.AUTO
+
+        def __init__(self, *a, **k):
+            self._h = real(*a, **k)
+            self.update, self.hexdigest = self._h.update, self._h.hexdigest
+
+        def update_mmap(self, path):
+            raise OSError(19, "No such device", str(path))
+
+    monkeypatch.setattr(common, "_CACHE", {})
+    monkeypatch.setattr(common.blake3, "blake3", Unmappable)
+    assert common.checksum_file(f) == want
+
+
 def test_checksum_is_cached_until_the_file_changes(tmp_path, fresh_cache, monkeypatch):
     f = tmp_path / "stack.bin"
     data = os.urandom(1 << 16)
@@ -145,3 +171,14 @@ def test_inputs_given_by_relative_path_are_recorded_by_absolute_path(tmp_path, m
     got = describe_inputs(["st/peaks.h5", "link.h5"])
     assert [d["path"] for d in got] == [str(tmp_path / "st" / "peaks.h5"),
                                         str(tmp_path / "link.h5")]
+
+
+def test_inputs_described_ahead_are_those_described_now(tmp_path, fresh_cache):
+    for name, data in (("a", b"abc"), ("b", os.urandom(2 << 20))):
+        (tmp_path / name).write_bytes(data)
+    files = [tmp_path / "a", tmp_path / "b"]
+    assert common.describe_ahead(files).result(timeout=60) == common.describe_inputs(files)
+    assert common.describe_ahead(files).result(timeout=60)[0][common.CHECKSUM] == ABC
+    gone = common.describe_ahead([tmp_path / "a", tmp_path / "missing"])
+    with pytest.raises(FileNotFoundError):  # raised where the stage asks for the list
+        gone.result(timeout=60)

@@ -79,3 +79,22 @@ def test_big_endian_16_bit_counts_are_counts(tmp_path):
     tifffile.imwrite(tmp_path / "cam1.tif", cube, byteorder=">")
     summary = scan.run(DEMO_RIG, tmp_path, tmp_path / "peaks.h5")
     assert 7 <= summary["cam1"]["pixels_with_peaks"] <= 8
+
+
+def test_the_artifact_lists_each_input_with_the_blake3_of_its_bytes(tmp_path):
+    """The stacks are hashed on a thread while the scan measures the noise: the record
+    is still every input, in order, each with its size and the BLAKE3 of its bytes."""
+    import blake3
+
+    from turbid3d_cli.io.hdf5 import read_artifact
+
+    _capture(tmp_path, 8)
+    scan.run(DEMO_RIG, tmp_path, tmp_path / "peaks.h5")
+    with read_artifact(tmp_path / "peaks.h5", "peaks") as art:
+        listed = art.provenance["inputs"]
+    files = [DEMO_RIG, tmp_path / "capture.yaml", tmp_path / "cam1.tif"]
+    assert [Path(i["path"]).resolve() for i in listed] == [f.resolve() for f in files]
+    for item, f in zip(listed, files):
+        data = f.read_bytes()
+        assert item["bytes"] == len(data)
+        assert item["blake3"] == blake3.blake3(data).hexdigest()

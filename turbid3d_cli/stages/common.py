@@ -8,7 +8,7 @@ import json
 import os
 import sys
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,8 +24,9 @@ from ..io.atomic import refuse_special
 from ..io.stacks import StackReader, folder_frames
 
 #: the checksum of every input in provenance, and its key there: BLAKE3 (hex), a
-#: cryptographic hash that runs at ~3.3 GB/s on one core here against SHA-256's 1.3 GB/s,
-#: so a fresh full-resolution capture (two 2.8 GB stacks) is hashed in ~1 s, not ~4-6 s;
+#: cryptographic hash that runs at ~4.8 GB/s on one core here (a mapped file) against
+#: SHA-256's 1.3 GB/s, so a fresh full-resolution capture (two 2.8 GB stacks) is hashed in
+#: ~0.6 s on two cores, not ~4-6 s;
 #: `b3sum` (or Python's blake3 package) verifies a recorded value
 CHECKSUM = "blake3"
 #: the attribute with the checksum of the calibration an artifact was made with (peaks: the
@@ -35,6 +36,7 @@ CALIBRATION_ATTR = f"calibration_{CHECKSUM}"
 #: whatever its comments, layout or metadata
 CALIBRATION_GEOMETRY_ATTR = f"calibration_geometry_{CHECKSUM}"
 _CHUNK = 8 << 20
+_MAP_MIN_BYTES = 1 << 20
 
 
 def checksum_file(path) -> str:
@@ -48,18 +50,29 @@ def checksum_file(path) -> str:
     cache = _checksum_cache()
     if key in cache:
         return cache[key]
-    h = blake3.blake3()
-    buf = bytearray(min(_CHUNK, max(st.st_size, 1)))
-    view = memoryview(buf)
-    with open(path, "rb", buffering=0) as fh:  # into one buffer: no copy per block
-        while n := fh.readinto(buf):
-            h.update(view[:n])
-    digest = h.hexdigest()
+    digest = _blake3_of(path, st.st_size)
     if st.st_size >= _CACHE_MIN_BYTES:
         with _CACHE_LOCK:
             cache[key] = digest
             _remember(key, digest)
     return digest
+
+
+def _blake3_of(path, size) -> str:
+    if size >= _MAP_MIN_BYTES:
+        try:  # hashed where it lies in the page cache (no copy), on all cores
+            h = blake3.blake3(max_threads=blake3.blake3.AUTO)
+            h.update_mmap(path)
+            return h.hexdigest()
+        except OSError:  # a file system that cannot map it: read it
+            pass
+    h = blake3.blake3()
+    buf = bytearray(min(_CHUNK, max(size, 1)))
+    view = memoryview(buf)
+    with open(path, "rb", buffering=0) as fh:  # into one buffer: no copy per block
+        while n := fh.readinto(buf):
+            h.update(view[:n])
+    return h.hexdigest()
 
 
 def geometry_digest(cal) -> str:
@@ -144,8 +157,25 @@ def recorded_parameters(parameters) -> dict:
     return json.loads(json.dumps(to_plain(parameters), default=str))
 
 
-def provenance(stage: str, parameters, inputs) -> dict:
-    """The record every artifact carries: what made it, with what, from what."""
+def describe_ahead(paths) -> Future:
+    """`describe_inputs(paths)` on a thread of its own, for a stage to do its single-core
+    work (its depth gate, its noise estimate) while its inputs are hashed. A daemon
+    thread: a stage that fails before it waits does not wait for it either."""
+    done = Future()
+
+    def work():
+        try:
+            done.set_result(describe_inputs(paths))
+        except BaseException as exc:  # (the caller raises it when it asks)
+            done.set_exception(exc)
+
+    threading.Thread(target=work, name="turbid3d-hash-ahead", daemon=True).start()
+    return done
+
+
+def provenance(stage: str, parameters, inputs, *, described=None) -> dict:
+    """The record every artifact carries: what made it, with what, from what.
+    `described`: `inputs` already hashed (`describe_inputs`, `describe_ahead`)."""
     return {
         "stage": stage,
         "tool": "turbid3d",
@@ -153,7 +183,7 @@ def provenance(stage: str, parameters, inputs) -> dict:
         "command": " ".join(sys.argv),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "parameters": recorded_parameters(parameters),
-        "inputs": describe_inputs(inputs),
+        "inputs": describe_inputs(inputs) if described is None else described,
     }
 
 

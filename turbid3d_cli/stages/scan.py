@@ -50,8 +50,9 @@ from ..io.hdf5 import ArtifactWriter, Kept
 from ..io.stacks import BIT_DEPTH_HINT
 from .common import (CALIBRATION_ATTR, QUIET, Memo, Reporter, bit_depth_warning,
                      check_image_size, check_projector_size, check_sweep_geometry,
-                     checksum_file, memo_get, provenance, require_camera_counts,
-                     resolve_bit_depth, warn_about_calibration, warn_numbering)
+                     checksum_file, describe_ahead, describe_inputs, memo_get, provenance,
+                     require_camera_counts, resolve_bit_depth, warn_about_calibration,
+                     warn_numbering)
 
 BLOCK_BYTES = 64 << 20  # new frames per block (decoded stacks hold one block in memory)
 MAPPED_BATCH = 512  # frames per block of a memory-mapped stack (views cost nothing)
@@ -158,16 +159,19 @@ def _noise(reader, design, nframes, cyclic, threshold):
 
 
 def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, interpolator,
-                cyclic=False, windows=None, reporter: Reporter = QUIET, label=""):
+                cyclic=False, windows=None, reporter: Reporter = QUIET, label="",
+                noise=None):
     """Stream one camera's stack through the scanner. Returns (Peaks, info dict).
 
     `cyclic` (a multi-line sweep over exactly one spacing, `Sequence.cyclic`): the stack
     is scanned with its last frames before it and its first frames after it, peaks only
     in the real frames, so columns lit in the first or last frame are found too (their
     temporal neighbours are at the other end). Positions are then those of the real
-    frames: in [-0.5, nframes - 0.5)."""
+    frames: in [-0.5, nframes - 0.5). `noise`: `_noise`'s (noise, low bits) of this stack,
+    if it was measured already."""
     warn_numbering(reader, reporter)
-    noise, low_bits = _noise(reader, design, nframes, cyclic, threshold)
+    noise, low_bits = (_noise(reader, design, nframes, cyclic, threshold) if noise is None
+                       else noise)
     level = clip_level(getattr(reader, "max_value", None), low_bits)
     thr = float(threshold_sigma) * noise if threshold == "auto" else float(threshold)
     wrap = design.half_window + 2 if cyclic else 0  # the ring + one frame (may wrap twice)
@@ -366,6 +370,8 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
              "ntu": float(capture.water.get("ntu", float("nan"))),
              "sequence": json.dumps(seq.to_dict()), "cameras": json.dumps(list(cameras)),
              "peaks_per_pixel": k, "interpolator": interpolator}
+    ahead = list(inputs)
+    hashing = describe_ahead(ahead)  # on a thread, during the gate and the noise estimate
     windows = {}
     if calibration is not None:
         windows = _gate_windows(rig, capture, cameras, calibration, reporter, memo)
@@ -377,7 +383,13 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
             attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()))
             attrs[CALIBRATION_ATTR] = checksum_file(calibration)
             inputs.append(calibration)
-    prov = provenance("scan", params, inputs)
+    noises = {}  # (single-core work, while the stacks are hashed)
+    for cam in cameras:
+        with capture.open(cam) as reader:
+            noises[cam] = _noise(reader, camera_design(rig, cam, seq), len(seq), seq.cyclic,
+                                 threshold)
+    described = hashing.result() + describe_inputs(inputs[len(ahead):])  # (calibration)
+    prov = provenance("scan", params, inputs, described=described)
     summary = {}
     with ArtifactWriter(output, "peaks", prov, attrs=attrs, shuffle=False, keep=keep) as w:
         for cam in cameras:
@@ -391,7 +403,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                                        threshold_sigma=sc.threshold_sigma,
                                        interpolator=interpolator, cyclic=seq.cyclic,
                                        windows=windows.get(cam), reporter=reporter,
-                                       label=f"scan {cam}")
+                                       label=f"scan {cam}", noise=noises[cam])
             _write_camera(w, cam, pk, seq, info)
             if cam in windows:
                 w.put(f"{cam}/gate_windows", windows[cam], units="frame",
