@@ -9,7 +9,9 @@ would run them (fresh processes, page cache warm after a first read):
 
 1. `turbid3d scan --calibration` (the depth gate, as `process` scans), `triangulate`,
    `crosscheck` one after the other;
-2. `turbid3d process` (the same three in one process).
+2. `turbid3d process` (the same three in one process);
+3. `turbid3d process` as on a capture it has not seen (a field night: every capture is
+   new), its stacks hashed for provenance afresh (an empty checksum cache each run).
 
 Issue 4 asks for < 3 s in all; the rig captures the 912 frames in ~4 s (227 frames/s).
 """
@@ -47,9 +49,10 @@ def _capture():
     return cap, cal
 
 
-def _timed(args):
+def _timed(args, env=None):
     t0 = time.perf_counter()
-    subprocess.run(T3D + [str(a) for a in args], check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(T3D + [str(a) for a in args], check=True, stdout=subprocess.DEVNULL,
+                   env=env)
     return time.perf_counter() - t0
 
 
@@ -76,7 +79,11 @@ def main():
             t = _timed(["triangulate", a.rig, d / "peaks.h5", cal, "-o", d / "points.h5"])
             c = _timed(["crosscheck", a.rig, d / "points.h5", cal, "-o", d / "cc.h5"])
             p = _timed(["process", a.rig, cap, cal, "-o", d / "proc"])
-            for k, v in (("scan", s), ("triangulate", t), ("crosscheck", c), ("process", p)):
+            with tempfile.TemporaryDirectory(dir=d) as empty:  # no remembered checksum
+                n = _timed(["process", a.rig, cap, cal, "-o", d / "proc"],
+                           env=dict(os.environ, TURBID3D_CACHE=empty))
+            for k, v in (("scan", s), ("triangulate", t), ("crosscheck", c), ("process", p),
+                         ("unseen", n)):
                 runs.setdefault(k, []).append(v)
     best = {k: min(v) for k, v in runs.items()}
     three = best["scan"] + best["triangulate"] + best["crosscheck"]
@@ -85,9 +92,10 @@ def main():
           f"{three:.2f} s as three commands; process {best['process']:.2f} s "
           f"(best of {a.reps})")
     # a batch takes the typical run, not the best: stalls of the machine show here
-    proc = runs["process"]
-    print(f"process over the {a.reps} runs: median {statistics.median(proc):.2f} s, "
-          f"worst {max(proc):.2f} s, mean {statistics.fmean(proc):.2f} s")
+    for key, what in (("process", "process"), ("unseen", "process of an unseen capture")):
+        v = runs[key]
+        print(f"{what} over the {a.reps} runs: median {statistics.median(v):.2f} s, "
+              f"best {min(v):.2f} s, worst {max(v):.2f} s, mean {statistics.fmean(v):.2f} s")
 
 
 if __name__ == "__main__":
