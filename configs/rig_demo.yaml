@@ -64,6 +64,7 @@ sequences:
     stop_px: null                   # last line centre; null = the last column
     lines_per_frame: 1              # > 1: several lines per frame, spacing_px apart (docs/sequences.md)
     spacing_px: 0.0
+    reverse: false                  # true: the same columns lit from stop_px down to start_px
 
 processing:
   scan:

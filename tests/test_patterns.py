@@ -287,3 +287,45 @@ def test_localisable_columns_of_a_line_sweep():
     assert not cyc.localisable([-0.6, 255.6]).any()
     gray = Sequence("graycode", 256, 200, column_bits=8, row_bits=8)
     assert not gray.localisable([10.0]).any()
+
+
+@pytest.mark.parametrize("kw", [dict(), dict(step_px=0.37, start_px=10.2, stop_px=60.0),
+                                dict(lines_per_frame=3, spacing_px=16.0),
+                                dict(lines_per_frame=4, spacing_px=20.0, step_px=2.0)])
+def test_a_reversed_sweep_lights_the_same_frames_in_the_opposite_order(kw):
+    """`reverse`: frame i lights what frame count - 1 - i of the forward sweep lit, and
+    the columns it can localise (`localisable`, cyclic or not) and its wrap-around are
+    the same; peak position p maps to the column that count - 1 - p mapped to."""
+    fwd = line_sweep_sequence(80, 4, **kw)
+    rev = line_sweep_sequence(80, 4, reverse=True, **kw)
+    n = len(fwd)
+    assert len(rev) == n and rev.step_px < 0 and rev.cyclic == fwd.cyclic
+    for i in range(n):
+        assert rev.frame(i).lines == pytest.approx(fwd.frame(n - 1 - i).lines)
+        a, b = (pattern_image(s, j).astype(int) for s, j in ((rev, i), (fwd, n - 1 - i)))
+        assert np.abs(a - b).max() <= 1  # (a fractional centre one rounding apart)
+    p = np.linspace(-0.5, n - 0.5, 97)
+    np.testing.assert_allclose(rev.frame_to_column(p), fwd.frame_to_column(n - 1 - p))
+    u = np.linspace(-3.0, 83.0, 3441) + 1e-3 * np.pi  # (not on a half-frame boundary,
+    np.testing.assert_array_equal(rev.localisable(u), fwd.localisable(u))  # where the
+    assert fwd.localisable(u).mean() > 0.5  # nearest frame is a tie either way)
+    back = Sequence.from_dict(rev.to_dict())
+    assert back == rev
+
+
+def test_a_sweep_that_does_not_move_is_refused():
+    seq = line_sweep_sequence(80, 4).to_dict()
+    seq["step_px"] = 0.0
+    with pytest.raises(ValueError, match="step_px is 0"):
+        Sequence.from_dict(seq)
+
+
+def test_the_rig_config_can_ask_for_a_sweep_from_right_to_left(tmp_path):
+    from turbid3d_cli.config import load_rig
+    from turbid3d_cli.stages.sequences import line_sweep_for
+
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(DEMO_RIG.read_text().replace("reverse: false", "reverse: true"))
+    fwd, rev = line_sweep_for(load_rig(DEMO_RIG)), line_sweep_for(load_rig(rig))
+    assert fwd.step_px > 0 and rev.step_px == -fwd.step_px
+    assert rev.frame(0).lines == fwd.frame(len(fwd) - 1).lines

@@ -1532,3 +1532,44 @@ def test_a_reader_that_leaves_stops_the_batch_but_the_summary_lists_the_rest(dem
     with open(tmp_path / "dive" / process.SUMMARY, newline="") as f:
         assert [(r["capture"], r["status"]) for r in csv.DictReader(f)] == [
             (str(caps[0]), "ok"), (str(caps[1]), "not started")]
+
+
+def test_a_sweep_from_right_to_left_gives_the_same_verified_points(demo, tmp_path):
+    """A scanner may sweep its line from right to left (capture.yaml: a negative step_px,
+    starting at the last column). The NTU 1.4 capture with its frames in reverse order,
+    described so, is the same sweep: every stage gives the same trust classes and the
+    same points (it was refused with an internal error: "step_px must be positive")."""
+    import tifffile
+
+    src = demo["files"]["1.4"]["capture"]
+    cap = tmp_path / "reversed"
+    cap.mkdir()
+    for cam in ("cam1", "cam2"):
+        tifffile.imwrite(cap / f"{cam}.tif", tifffile.imread(src / f"{cam}.tif")[::-1])
+    desc = yaml.safe_load((src / "capture.yaml").read_text())
+    seq = desc["sequence"]
+    seq["start_px"] = seq["start_px"] + (seq["count"] - 1) * seq["step_px"]
+    seq["step_px"] = -seq["step_px"]
+    (cap / "capture.yaml").write_text(yaml.safe_dump(desc))
+    out = tmp_path / "out"
+    run("process", DEMO_RIG, cap, demo["cal"], "-o", out)
+    fwd = tmp_path / "fwd"
+    run("process", DEMO_RIG, src, demo["cal"], "-o", fwd)
+    with read_artifact(out / "crosscheck.h5", "crosscheck") as r, \
+            read_artifact(fwd / "crosscheck.h5", "crosscheck") as f:
+        for cam in ("cam1", "cam2"):
+            tr, tf = r[f"{cam}/trust"], f[f"{cam}/trust"]
+            assert (tf == 1).sum() > 10000
+            assert (tr != tf).mean() < 5e-4  # threshold-level peaks (the noise estimate's
+            both = (tr == 1) & (tf == 1)     # blocks are other frames) may differ
+            d = np.linalg.norm(r[f"{cam}/chosen_point"][both] - f[f"{cam}/chosen_point"][both],
+                               axis=-1)
+            assert d.max() < 0.01  # mm
+    with read_artifact(out / "peaks.h5", "peaks") as r, \
+            read_artifact(fwd / "peaks.h5", "peaks") as f:
+        n = seq["count"]
+        for cam in ("cam1", "cam2"):  # the depth gate's windows, mirrored in time
+            wr, wf = r[f"{cam}/gate_windows"], f[f"{cam}/gate_windows"]
+            seen = wf[..., 1] > wf[..., 0]
+            assert seen.mean() > 0.5 and (wr[~seen] == 0).all()
+            assert np.array_equal(wr[seen], n - wf[seen][:, ::-1])

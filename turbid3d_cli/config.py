@@ -270,6 +270,7 @@ class LineSweepConfig:
     stop_px: float | None  # None: to the last projector column
     lines_per_frame: int
     spacing_px: float
+    reverse: bool = False  # lit from stop_px down to start_px (right to left)
 
 
 @dataclass(frozen=True)
@@ -409,7 +410,7 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
     ls_where = "sequences.line_sweep"
     ls = r.section(seq.get("line_sweep"), ls_where, {"width_px", "step_px", "start_px",
                                                      "stop_px", "lines_per_frame",
-                                                     "spacing_px"})
+                                                     "spacing_px", "reverse"})
     line = LineSweepConfig(
         width_px=r.number(ls, "width_px", ls_where, 1.0, lo=0.5, hi=64),
         step_px=r.number(ls, "step_px", ls_where, 1.0, lo=0.05, hi=64),
@@ -418,6 +419,7 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
         lines_per_frame=r.number(ls, "lines_per_frame", ls_where, 1, lo=1, hi=64,
                                  integer=True),
         spacing_px=r.number(ls, "spacing_px", ls_where, 0.0, lo=0),
+        reverse=r.flag(ls, "reverse", ls_where, False),
     )
     if line.lines_per_frame > 1 and line.spacing_px < 4 * line.width_px:
         r.fail(f"{ls_where}.spacing_px", "with lines_per_frame > 1, spacing_px must be at "

@@ -130,7 +130,8 @@ class Sequence:
     graycode:   column bits (MSB first, each followed by its inverse), then row bits the same
                 way, then all-white and all-black (OpenCV's GrayCodePattern order).
     line_sweep: frame i lights the column(s) start + i*step + j*spacing, j < lines_per_frame,
-                each `width_px` wide (pixel-centre columns as OpenCV).
+                each `width_px` wide (pixel-centre columns as OpenCV); a negative step
+                sweeps from right to left.
     """
 
     kind: str  # "graycode" | "line_sweep"
@@ -178,7 +179,8 @@ class Sequence:
         lights what frame 0 lit, shifted by one line, so the sweep wraps around and a
         column lit in its first or last frame has neighbours on both sides in time."""
         return (self.kind == "line_sweep" and self.lines_per_frame > 1 and self.count > 2
-                and abs(self.count * self.step_px - self.spacing_px) <= 1e-6 * self.spacing_px)
+                and abs(self.count * abs(self.step_px) - self.spacing_px)
+                <= 1e-6 * self.spacing_px)
 
     def localisable(self, columns):
         """Bool array: a surface point of projector column u gives a peak this line sweep
@@ -191,8 +193,9 @@ class Sequence:
         if self.kind != "line_sweep" or self.count < 1:
             return np.zeros(u.shape, bool)
         with np.errstate(invalid="ignore"):
-            if self.cyclic:
-                f = (u - self.start_px) / self.step_px
+            if self.cyclic:  # the lines cover N spacings from the lowest column lit
+                low = self.start_px + min(0.0, (self.count - 1) * self.step_px)
+                f = (u - low) / abs(self.step_px)
                 return (f >= -0.5) & (f < self.lines_per_frame * self.count - 0.5)
             ok = np.zeros(u.shape, bool)
             for j in range(self.lines_per_frame):
@@ -232,6 +235,8 @@ class Sequence:
                       count=int(d["count"]), lines_per_frame=int(d.get("lines_per_frame", 1)),
                       spacing_px=float(d.get("spacing_px", 0.0)))
             implied = "its count gives"
+            if not seq.step_px:
+                raise ValueError("step_px is 0: every frame would light the same column")
         else:
             raise ValueError(f"unknown sequence kind {d['kind']!r}")
         if "frames" in d and int(d["frames"]) != len(seq):

@@ -35,7 +35,7 @@ Parameters follow from the line and the optics (no turbidity, no scene). With th
 width w, the projector's optical blur b (columns), the step s (columns per frame) and
 the footprint f = f_projector / f_camera (projector columns per camera pixel):
 
-    sigma_t^2 = (w^2 / 12 + b^2 + f^2 / 12) / s^2          [frames]
+    sigma_t^2 = (w^2 / 12 + b^2 + f^2 / 12) / s^2          [frames; s < 0 sweeps leftwards]
     sigma_x^2 = (w^2 / 12 + b^2) / f^2 + 1 / 12            [camera px]
 
 ``g = ceil(3 sigma)``, ``W = g + 8``: 16 ring samples give a baseline that adds ~3 % to
@@ -91,10 +91,10 @@ class HighPassDesign:
 
 def peak_sigma_frames(*, width_px, step_px, blur_px, footprint_px):
     """Predicted temporal sigma (frames) of a ballistic peak; see the module docstring."""
-    if step_px <= 0:
-        raise ValueError("`step_px` must be positive")
+    if not step_px:  # (negative: a sweep from right to left, the same peak in frames)
+        raise ValueError("`step_px` must not be 0")
     var = width_px ** 2 / 12.0 + blur_px ** 2 + footprint_px ** 2 / 12.0
-    return math.sqrt(var) / step_px
+    return math.sqrt(var) / abs(step_px)
 
 
 def line_sigma_cols(*, width_px, blur_px, footprint_px):

@@ -16,8 +16,9 @@ def graycode_sequence(projector_width, projector_height, *, columns=True, rows=T
 
 def line_sweep_sequence(projector_width, projector_height, *, width_px=1.0, step_px=1.0,
                         start_px=0.0, stop_px=None, lines_per_frame=1,
-                        spacing_px=0.0) -> Sequence:
-    """A line swept from `start_px` to `stop_px` (default: the last column).
+                        spacing_px=0.0, reverse=False) -> Sequence:
+    """A line swept from `start_px` to `stop_px` (default: the last column); `reverse`:
+    the same columns lit in the opposite order, from right to left (a negative step).
 
     With several lines per frame, frame i lights start + i*step + j*spacing; the sweep
     then only needs to cover one spacing, and the line a peak belongs to is resolved
@@ -28,6 +29,8 @@ def line_sweep_sequence(projector_width, projector_height, *, width_px=1.0, step
         count = int(np.floor((last - start_px) / step_px + 1e-9)) + 1
     else:  # sweep one spacing, half-open, so no column is lit twice
         count = int(np.ceil(min(spacing_px, last - start_px + step_px) / step_px - 1e-9))
+    if reverse:  # frame i lights what frame count - 1 - i of the forward sweep lit
+        start_px, step_px = start_px + (count - 1) * step_px, -step_px
     return Sequence("line_sweep", projector_width, projector_height, width_px=width_px,
                     step_px=step_px, start_px=start_px, count=count,
                     lines_per_frame=lines_per_frame, spacing_px=spacing_px)

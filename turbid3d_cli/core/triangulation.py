@@ -499,8 +499,8 @@ def frame_windows(camera: Device, projector: Device, *, start_px, step_px, nfram
     zmin, zmax = (float(v) for v in depth_range_mm)
     if not zmax > zmin:
         raise ValueError("`depth_range_mm` must be (min, max) with max > min")
-    if not step_px > 0:
-        raise ValueError(f"`step_px` must be positive, got {step_px}")
+    if not step_px:  # (negative: a sweep from right to left; the extremes are the same)
+        raise ValueError(f"`step_px` must not be 0, got {step_px}")
     th, tw = (int(v) for v in tile)
     h, w = camera.height, camera.width
     nb_, nc = -(-h // th), -(-w // tw)

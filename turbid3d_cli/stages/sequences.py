@@ -17,4 +17,5 @@ def line_sweep_for(rig: RigConfig) -> Sequence:
     p, ls = rig.projector, rig.line_sweep
     return line_sweep_sequence(p.width, p.height, width_px=ls.width_px, step_px=ls.step_px,
                                start_px=ls.start_px, stop_px=ls.stop_px,
-                               lines_per_frame=ls.lines_per_frame, spacing_px=ls.spacing_px)
+                               lines_per_frame=ls.lines_per_frame, spacing_px=ls.spacing_px,
+                               reverse=ls.reverse)
