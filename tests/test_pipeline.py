@@ -1573,3 +1573,62 @@ def test_a_sweep_from_right_to_left_gives_the_same_verified_points(demo, tmp_pat
             seen = wf[..., 1] > wf[..., 0]
             assert seen.mean() > 0.5 and (wr[~seen] == 0).all()
             assert np.array_equal(wr[seen], n - wf[seen][:, ::-1])
+
+
+def test_another_methods_depth_map_is_judged_by_the_same_labels(demo, tmp_path):
+    """`evaluate --method NAME LABEL DEPTH`: a researcher's own result, a depth map in
+    camera 1's image. The simulator's true depth scores FPR = FNR = 0 and no wrong depth;
+    the cross-check's own Trusted1 points written as a depth map score what the
+    cross-check does (each depth placed back on its pixel's ray)."""
+    import tifffile
+
+    f = demo["files"]["1.4"]
+    with read_artifact(f["truth"], "ground_truth") as t:
+        true_z = t["cam1/point_cam1"][..., 2]
+    tifffile.imwrite(tmp_path / "truth.tif", true_z.astype(np.float32))  # NaN: open water
+    with read_artifact(f["dir"] / "crosscheck.h5", "crosscheck") as c:
+        trusted = c["cam1/trust"] == 1
+        z = np.where(trusted, c["cam1/chosen_point"][..., 2], 0.0)  # 0: no point
+    np.save(tmp_path / "again.npy", z)
+    ev = tmp_path / "ev"
+    table = run("evaluate", DEMO_RIG, f["dir"] / "crosscheck.h5", "-o", ev,
+                "--method", "perfect", "1.40", tmp_path / "truth.tif",
+                "--method", "again", "1.4", tmp_path / "again.npy")
+    assert "perfect" in table and "again" in table
+    m = json.loads((ev / "metrics.json").read_text())["ntu"][0]["labels"]["truth"]["methods"]
+    assert m["perfect"]["FP"] == 0 and m["perfect"]["FN"] == 0 and m["perfect"]["TP"] > 10000
+    assert m["perfect"]["wrong_depth"] == 0
+    for k in ("TP", "FP", "FN", "TN", "wrong_depth"):
+        assert m["again"][k] == m["cross-check"][k], k
+    assert m["again"]["depth_error_median_mm"] == pytest.approx(
+        m["cross-check"]["depth_error_median_mm"], abs=1e-4)
+    with read_artifact(ev / "evaluation.h5", "evaluation") as art:
+        listed = [Path(i["path"]).name for i in art.provenance["inputs"]]
+    assert "truth.tif" in listed and "again.npy" in listed
+
+
+@pytest.mark.parametrize("args, says", [
+    (("mine", "3.3", "{good}"), "no input is labelled '3.3' (the labels: 1.4)"),
+    (("mine", "1.4", "{small}"), "a depth map of 10 x 12 pixels, but camera 1's image is"),
+    (("baseline", "1.4", "{good}"), "the name of a method evaluate computes itself"),
+    (("mine", "1.4", "{text}"), "not a readable depth map"),
+])
+def test_another_methods_depth_map_that_does_not_fit_is_refused_in_one_line(demo, tmp_path,
+                                                                           args, says):
+    f = demo["files"]["1.4"]
+    with read_artifact(f["dir"] / "crosscheck.h5", "crosscheck") as c:
+        shape = c["cam1/trust"].shape
+    files = {"good": tmp_path / "good.npy", "small": tmp_path / "small.npy",
+             "text": tmp_path / "text.tif"}
+    np.save(files["good"], np.full(shape, 900.0))
+    np.save(files["small"], np.full((10, 12), 900.0))
+    files["text"].write_text("not an image")
+    name, label, path = args
+    res = CliRunner().invoke(cli, ["-q", "evaluate", str(DEMO_RIG), str(f["dir"] / "crosscheck.h5"),
+                                   "-o", str(tmp_path / "ev"), "--method", name, label,
+                                   path.format(**{k: str(v) for k, v in files.items()})])
+    assert res.exit_code != 0
+    line = res.output.strip().splitlines()[-1]
+    assert says in line, res.output
+    assert "Traceback" not in res.output
+    assert not (tmp_path / "ev").exists()

@@ -1,4 +1,5 @@
-"""`turbid3d evaluate RIG CROSSCHECK.h5... -o DIR [--reference CLEAR.h5] [--label PATH=TEXT]`"""
+"""`turbid3d evaluate RIG CROSSCHECK.h5... -o DIR [--reference CLEAR.h5] [--label PATH=TEXT]
+[--method NAME LABEL DEPTH]`"""
 
 import click
 
@@ -34,8 +35,16 @@ def _label_pairs(ctx, param, values):
                    "uses it); other text (e.g. dive3-0412) is a name. Default: the NTU the "
                    "artifact records, else its file name. Inputs share a label only as t "
                    "modes of one capture.")
+@click.option("--method", "methods", multiple=True, nargs=3,
+              type=(str, str, click.Path(exists=True, dir_okay=False)),
+              metavar="NAME LABEL DEPTH",
+              help="Judge another method beside the built-in ones (repeatable): DEPTH is its "
+                   "result for the input labelled LABEL, a depth map in camera 1's image "
+                   "(rows x cols of a float TIFF, a .npy array or a 16-bit PNG): z in mm in "
+                   "camera 1's frame, no point where it is not a positive number. Each "
+                   "pixel's point is its ray at that z.")
 @click.pass_context
-def command(ctx, rig, crosschecks, output, reference, labels):
+def command(ctx, rig, crosschecks, output, reference, labels, methods):
     """Compare the cross-check with the amplitude baseline (swept: ROC) and a statistical
     outlier filter: FPR, FNR, wrong-depth rate, depth error and plane precision per label
     (NTU, or a name given with --label). Prints the Table 3 analogue; writes metrics.json,
@@ -43,7 +52,7 @@ def command(ctx, rig, crosschecks, output, reference, labels):
     from ..stages import evaluate
 
     table, _ = evaluate.run(rig, crosschecks, output, reference=reference, labels=labels,
-                            reporter=reporter(ctx))
+                            other_methods=methods, reporter=reporter(ctx))
     click.echo(table.rstrip())
     click.echo(f"metrics -> {output}/metrics.json, {output}/metrics.csv; figures -> "
                f"{output}/figures/")

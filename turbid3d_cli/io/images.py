@@ -1,9 +1,12 @@
-"""Single images (PNG previews, projector patterns)."""
+"""Single images (PNG previews, projector patterns, another method's depth maps)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
+import tifffile
 
 from ..errors import InputError
 from .atomic import write_bytes
@@ -20,6 +23,31 @@ def encode_png(image, *, where="image") -> bytes:
     if not ok:
         raise InputError(f"{where}: could not encode PNG")
     return buf.tobytes()
+
+
+def read_depth_map(path):
+    """A depth map as float64 (rows, cols): a .npy array, a TIFF (any numeric type, one
+    page) or another image OpenCV reads unchanged (a 16-bit PNG in mm, as depth cameras
+    write). The values as stored; what they mean is the caller's."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    try:
+        if suffix == ".npy":
+            a = np.load(p, allow_pickle=False)
+        elif suffix in (".tif", ".tiff"):
+            a = tifffile.imread(p)
+        else:
+            a = read_image(p)
+    except (OSError, ValueError, tifffile.TiffFileError) as exc:
+        raise InputError(f"{path}: not a readable depth map ({exc}); write it as a float "
+                         f"TIFF or a .npy array") from None
+    a = np.asarray(a)
+    if a.ndim == 3 and 1 in (a.shape[0], a.shape[-1]):  # (1, H, W) or (H, W, 1)
+        a = a.reshape(a.shape[1:] if a.shape[0] == 1 else a.shape[:-1])
+    if a.ndim != 2 or a.dtype.kind not in "fiu":
+        raise InputError(f"{path}: a depth map is one 2-D array of numbers (rows x cols), "
+                         f"this is {a.dtype} of shape {a.shape}")
+    return a.astype(np.float64)
 
 
 def read_image(path):

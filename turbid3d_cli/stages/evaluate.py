@@ -34,7 +34,11 @@ Methods (camera 1, the reference camera): the paper's **baseline** (strongest pe
 amplitude >= the scan threshold, depth gate), the baseline swept over its amplitude
 threshold (**ROC**), the baseline after a **statistical outlier filter** (Open3D's
 defaults: 20 neighbours, 2 sigma), the **cross-check** (Trusted1 only), and the
-cross-check followed by the same outlier filter.
+cross-check followed by the same outlier filter. **Other methods** (`other_methods`: a name, a
+label and a depth map each) are judged beside them by the same labels and yardsticks:
+a method's result is its depth map in camera 1's image, z in mm in camera 1's frame
+(not the range along the ray), no point where it is not a positive finite number; each
+pixel's point is its ray (the calibration's camera 1, distortion removed) at that z.
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ import numpy as np
 
 from ..config import load_rig
 from ..core import figures
+from ..core.geometry import device_rays
 from ..core.crosscheck import TRUSTED1, chosen_values
 from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             labels_from_reference, labels_from_truth,
@@ -63,7 +68,7 @@ from ..io.atomic import atomic_files
 from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, read_artifact
-from ..io.images import encode_png
+from ..io.images import encode_png, read_depth_map
 from . import crosscheck
 from .common import QUIET, Reporter, provenance
 
@@ -347,12 +352,13 @@ def _title(label, ntu):
     return f"NTU {label}" if ntu is not None else label
 
 
-def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
+def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_methods=(),
         reporter: Reporter = QUIET):
     """Evaluate; write OUTPUT/metrics.json, metrics.csv, table.txt, evaluation.h5, figures/.
 
     `labels`: (PATH, TEXT) pairs naming inputs (see the module doc); every output uses the
-    label. Returns (table text, metrics dict).
+    label. `other_methods`: (NAME, LABEL, DEPTH MAP PATH) triples, other methods' results for
+    the input labelled LABEL (module doc). Returns (table text, metrics dict).
     """
     rig = load_rig(rig_path)
     out = Path(output)
@@ -380,6 +386,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
     cal = None
     _assign_labels(runs, labels or (), reporter)
     groups = _group_by_label(runs)
+    others = _other_methods(other_methods, groups)
     metrics = {"tolerance_mm": tol, "ntu": []}
     rows = []
     roc_figs, fig_rows = [], {}
@@ -453,6 +460,11 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                      and not m.endswith(" fused")]:
             rep, pts = methods[name]  # both filters in sequence
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
+        for name, path in others.get(label, ()):
+            if name in methods:
+                raise InputError(f"--method {name}: the name of a method evaluate computes "
+                                 f"itself ({', '.join(methods)}); give yours another")
+            methods[name] = _depth_map_points(path, first, cal)
         if "truth" in label_sets:  # what the amplitude baseline measures right
             label_sets["measured"] = _measured_labels(label_sets["truth"], base_rep,
                                                       base_pts, truth["point_cam1"],
@@ -537,8 +549,47 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(),
                       f"{len(metrics['ntu'])} labels that are numbers (NTU)")
     rates_fig = _rates_figure(numeric) if numeric else None
     _write_outputs(out, metrics, rows, table, roc_figs, rates_fig, fig_rows, rig_path,
-                   crosscheck_paths, reference, {r["path"]: r["label"] for r in runs})
+                   crosscheck_paths, reference, {r["path"]: r["label"] for r in runs},
+                   other_methods)
     return table, metrics
+
+
+def _other_methods(methods, groups):
+    """label -> [(name, depth map path)] of the `methods` triples, each name once per
+    label and each label one of the inputs' (a number matches as a number: 1.40 is 1.4)."""
+    out = {}
+    for name, label, path in methods:
+        name, text = str(name).strip(), str(label).strip()
+        if not name or not name.isprintable():
+            raise InputError(f"--method {name!r}: a method's name must be printable text")
+        key = f"{float(text):g}" if _NUMBER.fullmatch(text) else text
+        if key not in groups:
+            raise InputError(f"--method {name} {label} {path}: no input is labelled {label!r} "
+                             f"(the labels: {', '.join(groups)}); give an input's label, or "
+                             f"name an input with --label PATH=TEXT")
+        if any(n == name for n, _ in out.get(key, ())):
+            raise InputError(f"--method {name} {label}: given twice for that label")
+        out.setdefault(key, []).append((name, path))
+    return out
+
+
+def _depth_map_points(path, run, cal):
+    """(reported, points in camera 1's frame) of another method's depth map (module doc)."""
+    z = read_depth_map(path)
+    shape = run["cam1"]["trust"].shape
+    if z.shape != shape:
+        raise InputError(f"{path}: a depth map of {z.shape[0]} x {z.shape[1]} pixels, but "
+                         f"camera 1's image is {shape[0]} x {shape[1]} (rows x cols); give "
+                         f"the method's depth in camera 1's pixels")
+    if cal is None or "cam1" not in cal.devices:
+        raise InputError(f"{path}: the calibration {run['path']} was cross-checked with "
+                         f"cannot be read, and camera 1's rays are needed to place the "
+                         f"depths; keep the calibration where it was")
+    rays = device_rays(cal["cam1"])
+    with np.errstate(invalid="ignore"):
+        reported = np.isfinite(z) & (z > 0)
+    points = np.where(reported[..., None], rays * (z / rays[..., 2])[..., None], np.nan)
+    return reported, points
 
 
 # --------------------------------------------------------------------------- output
@@ -652,12 +703,15 @@ def _pct(v, digits=2):
 
 
 def _write_outputs(out, metrics, rows, table, roc_figs, rates_fig, fig_rows, rig_path, paths,
-                   reference, labels):
+                   reference, labels, methods=()):
     """Every output of the run, or (a failure half-way, a full disk) none of them: all are
     renamed into place together once each is complete (`io.atomic.atomic_files`)."""
-    inputs = [rig_path] + list(paths) + ([reference] if reference else [])
+    inputs = ([rig_path] + list(paths) + ([reference] if reference else [])
+              + [path for _, _, path in methods])
     prov = provenance("evaluate", {"reference": str(reference) if reference else None,
-                                   "labels": labels}, inputs)
+                                   "labels": labels,
+                                   "methods": [{"name": n, "label": lab, "depth_map": str(p)}
+                                               for n, lab, p in methods]}, inputs)
     fig = out / "figures"
     with atomic_files() as outputs:
         with ArtifactWriter(out / "evaluation.h5", "evaluation", prov,
