@@ -125,7 +125,7 @@ def test_folder_without_capture_yaml_is_an_input_error(tmp_path):
 @pytest.mark.parametrize("edit, path", [
     (lambda d: d.update(kind="turbid3d-calibration"), "kind"),
     (lambda d: d["sequence"].update(kind="sinusoid"), "sequence"),
-    (lambda d: d["sequence"].pop("projector"), "sequence"),
+    (lambda d: d["sequence"].pop("projector"), "sequence.projector"),
     (lambda d: d.update(cameras={}), "cameras"),
     (lambda d: d["cameras"]["cam1"].update(bit_depth=24), "cameras.cam1.bit_depth"),
     (lambda d: d["cameras"]["cam1"].update(exposure=3), "cameras.cam1.exposure"),
@@ -135,6 +135,14 @@ def test_folder_without_capture_yaml_is_an_input_error(tmp_path):
     # step 2 over 16 frames reaches column 30 of a 16-column projector: not this capture
     (lambda d: d["sequence"].update(step_px=2.0), "sequence"),
     (lambda d: d["sequence"].update(start_px=-4.0), "sequence"),
+    (lambda d: d["sequence"].pop("count"), "sequence.count"),  # (was a bare KeyError name)
+    (lambda d: d.update(schema_version=2), "schema_version"),  # a newer turbid3d's file
+    (lambda d: d.update(water={"ntu": "1.4 NTU"}), "water.ntu"),  # (an internal error)
+    (lambda d: d.update(water=[1.4]), "water"),
+    (lambda d: d["cameras"]["cam1"].update(stack=""), "cameras.cam1.stack"),  # (the folder
+    (lambda d: d["cameras"]["cam1"].update(stack=None), "cameras.cam1.stack"),  # itself)
+    (lambda d: d["cameras"]["cam1"].update(stack="stacks\\cam1.tif"), "cameras.cam1.stack"),
+    (lambda d: d["cameras"].update(cam2={"stack": "cam1.tif"}), "cameras.cam2.stack"),
 ])
 def test_bad_capture_yaml_is_a_config_error(tmp_path, edit, path):
     seq = line_sweep_sequence(16, 8)
@@ -145,6 +153,13 @@ def test_bad_capture_yaml_is_a_config_error(tmp_path, edit, path):
     with pytest.raises(ConfigError) as ei:
         read_capture(tmp_path)
     assert any(p.startswith(f"{path}:") for p in ei.value.problems), ei.value.problems
+
+
+def test_an_unknown_ntu_is_no_ntu(tmp_path):
+    seq = line_sweep_sequence(16, 8)
+    write_cam(tmp_path / "cam1.tif", len(seq), 1)
+    write_capture(tmp_path, seq, {"cam1": "cam1.tif"}, {"cam1": 12}, water={"ntu": None})
+    assert "ntu" not in read_capture(tmp_path).water
 
 
 @pytest.mark.parametrize("seq", SEQUENCES)

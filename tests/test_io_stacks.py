@@ -193,8 +193,36 @@ def test_a_value_above_the_bit_depth_is_an_input_error(tmp_path):
 def test_folder_with_duplicate_numbers_is_an_input_error(tmp_path):
     folder = tmp_path / "cam1"
     write_numbered(folder, [1, 2])
-    write_numbered(folder, [2], prefix="frame_00")  # frame_002.png: number 2 again
-    with pytest.raises(InputError, match="same frame number"):
+    write_numbered(folder, [2], prefix="img_0")  # img_02.png: number 2 again, same name
+    with pytest.raises(InputError, match="img_02.png and img_2.png both carry frame number 2"):
+        StackReader(folder)
+
+
+def test_folder_frames_are_the_files_named_alike(tmp_path):
+    """Acquisition software's names: the frame number is the one number that changes
+    (Micro-Manager's time index, not its constant channel, position and z); numbered
+    files named otherwise (a Windows copy, a preview) and hidden ones (macOS's ._ files
+    on exFAT cards) are not frames, and `strays` names the numbered ones."""
+    folder = tmp_path / "cam1"
+    folder.mkdir()
+    for t in (2, 0, 1, 10):
+        cv2.imwrite(str(folder / f"img_channel000_position000_time{t:09d}_z000.tif"),
+                    np.full((H, W), t + 1, np.uint16))
+    cv2.imwrite(str(folder / "img_channel000_position000_time000000001_z000 - Copy.tif"),
+                np.full((H, W), 99, np.uint16))
+    cv2.imwrite(str(folder / "preview_1.png"), np.full((H, W), 98, np.uint16))
+    (folder / "._img_channel000_position000_time000000003_z000.tif").write_bytes(b"\0" * 4096)
+    with StackReader(folder) as r:
+        assert [int(f[0, 0]) for f in r] == [1, 2, 3, 11]
+        assert sorted(p.name for p in r.strays) == [
+            "img_channel000_position000_time000000001_z000 - Copy.tif", "preview_1.png"]
+
+
+def test_a_folder_with_two_cameras_frames_is_refused(tmp_path):
+    folder = tmp_path / "both"
+    write_numbered(folder, [1, 2, 3], prefix="left_")
+    write_numbered(folder, [1, 2, 3], prefix="right_")
+    with pytest.raises(InputError, match="two sets of numbered images of the same size"):
         StackReader(folder)
 
 
@@ -287,6 +315,77 @@ def test_a_big_endian_tiff_reads_as_native_frames(tmp_path):
         assert not reader.memory_mapped
         got = reader.batch(0, N)
     assert got.dtype.isnative and np.array_equal(got, frames)
+
+
+def _same_frames(path, want, *, mapped):
+    with StackReader(path) as r:
+        assert r.shape == want.shape and r.dtype == want.dtype
+        assert r.memory_mapped == mapped
+        np.testing.assert_array_equal(r.batch(0, len(r)), want)
+        np.testing.assert_array_equal(r.frame(len(r) - 1), want[-1])
+
+
+@pytest.mark.parametrize("bigtiff, compression", [(False, None), (True, None),
+                                                  (False, "zlib")])
+def test_a_tiff_written_frame_by_frame_is_one_stack(tmp_path, bigtiff, compression):
+    """tifffile's streaming pattern (`TiffWriter.write` per frame) stores one series per
+    frame; the frames are all of them, mapped where uncompressed (it was read as a stack
+    of 1 frame, "cut short")."""
+    frames = make_frames(np.uint16, bit_depth=12)
+    path = tmp_path / "cam1.tif"
+    with tifffile.TiffWriter(path, bigtiff=bigtiff) as tw:
+        for f in frames:
+            tw.write(f, compression=compression)
+    _same_frames(path, frames, mapped=compression is None)
+
+
+def test_a_thumbnail_before_the_frames_is_not_a_frame(tmp_path):
+    frames = make_frames(np.uint16, bit_depth=12)
+    path = tmp_path / "cam1.tif"
+    with tifffile.TiffWriter(path) as tw:
+        tw.write(np.zeros((H // 2, W // 2), np.uint8))  # a preview of another size and type
+        tw.write(frames)
+    _same_frames(path, frames, mapped=True)
+
+
+@pytest.mark.parametrize("shape", [(N, H, W, 1), (N, 1, H, W, 1)])
+def test_axes_of_size_one_are_left_out(tmp_path, shape):
+    frames = make_frames(np.uint16, bit_depth=12)
+    path = tmp_path / "cam1.tif"
+    tifffile.imwrite(path, frames.reshape(shape))
+    _same_frames(path, frames, mapped=True)
+
+
+@pytest.mark.parametrize("compression", ["lzw", "zstd"])
+def test_compressed_stacks_and_frames_decode(tmp_path, compression):
+    """LZW (OpenCV's default for a multi-page TIFF) and zstd need imagecodecs, which the
+    install includes: they were refused as a damaged file."""
+    frames = make_frames(np.uint16, bit_depth=12)
+    tifffile.imwrite(tmp_path / "cam1.tif", frames, compression=compression)
+    _same_frames(tmp_path / "cam1.tif", frames, mapped=False)
+    folder = tmp_path / "cam2"
+    folder.mkdir()
+    for i, f in enumerate(frames):
+        tifffile.imwrite(folder / f"frame_{i:04d}.tif", f, compression=compression)
+    _same_frames(folder, frames, mapped=False)
+
+
+def test_a_big_endian_imagej_stack_with_one_page_reads_whole(tmp_path):
+    """Fiji writes a stack over 4 GB as one page with the other frames' pixels after it
+    (no page of their own); big-endian, it cannot be handed out as mapped views, and its
+    frames are read from the mapping byte-swapped (page 1 was asked for, and missing)."""
+    frames = make_frames(np.uint16, bit_depth=12)
+    path = tmp_path / "cam1.tif"
+    tifffile.imwrite(path, frames, imagej=True, byteorder=">")
+    with tifffile.TiffFile(path) as tif:  # the first page's pointer to the next: 0
+        page = tif.pages[0]
+        at = page.offset + 2 + 12 * len(page.tags)
+    with open(path, "r+b") as fh:
+        fh.seek(at)
+        fh.write(b"\0\0\0\0")
+    with tifffile.TiffFile(path) as tif:
+        assert len(tif.pages) == 1 and tif.series[0].shape == frames.shape
+    _same_frames(path, frames, mapped=False)
 
 
 def test_a_damaged_compressed_page_is_an_input_error(tmp_path):

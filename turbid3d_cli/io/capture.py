@@ -14,6 +14,7 @@ of numbered PNG/TIFF images) in projection order, and capture.yaml:
 from __future__ import annotations
 
 import datetime as _dt
+import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -116,14 +117,21 @@ def read_capture(folder) -> Capture:
                                "cameras", "water", "truth", "extra", "provenance"})
     if top.get("kind") != KIND:
         r.fail("kind", f"expected {KIND!r}, got {top.get('kind')!r}")
+    version = r.number(top, "schema_version", "", SCHEMA_VERSION, lo=1, integer=True)
+    if isinstance(version, int) and version > SCHEMA_VERSION:
+        r.fail("schema_version", f"{version} is newer than this turbid3d reads "
+                                 f"({SCHEMA_VERSION}): update turbid3d")
     seq = None
     described = top.get("sequence")
     kind = described.get("kind") if isinstance(described, dict) else None
     r.section(described, "sequence", SEQUENCE_KEYS.get(kind, SEQUENCE_KEYS[None]))
     try:
         seq = Sequence.from_dict(top.get("sequence") or {})
-    except (KeyError, TypeError, ValueError) as exc:
-        r.fail("sequence", f"not a valid sequence description ({exc})")
+    except KeyError as exc:
+        r.fail(f"sequence.{exc.args[0]}", "required")
+    except (TypeError, ValueError) as exc:
+        r.fail("sequence", f"not a valid sequence description ({exc}; e.g. projector: "
+                           f"[1920, 1080])")
     if seq is not None and seq.kind == "line_sweep" and seq.count > 0:
         ends = (seq.start_px, seq.start_px + (seq.count - 1) * seq.step_px)
         first, last = min(ends), max(ends)
@@ -137,13 +145,37 @@ def read_capture(folder) -> Capture:
     for name, block in cams.items():
         b = r.section(block, f"cameras.{name}", {"stack", "bit_depth"})
         stack = r.text(b, "stack", f"cameras.{name}")
-        stacks[name] = (folder / stack) if stack else folder
+        if not (stack or "").strip():  # (an empty path would be the capture folder itself)
+            r.fail(f"cameras.{name}.stack", "required: the stack's file or folder, relative "
+                                            "to capture.yaml")
+            continue
+        if "\\" in stack and not (folder / stack).exists():
+            r.fail(f"cameras.{name}.stack", f"{stack!r} holds backslashes: write paths with "
+                                            f"forward slashes (stacks/cam1.tif), relative to "
+                                            f"capture.yaml")
+        stacks[name] = folder / stack
         bits[name] = r.number(b, "bit_depth", f"cameras.{name}", None, lo=1, hi=16,
                               integer=True)
-    if not stacks:
+    if not stacks and not cams:
         r.fail("cameras", "at least one camera is required")
+    same = {}
+    for name, p in stacks.items():  # two cameras' names for one stack: a copy-paste slip
+        other = same.setdefault(os.path.realpath(p), name)
+        if other != name:
+            r.fail(f"cameras.{name}.stack", f"is {other}'s stack too ({p.name}); each camera "
+                                            f"has its own")
+    water = top.get("water")
+    if water is None:
+        water = {}
+    elif not isinstance(water, dict):
+        r.fail("water", f"expected a mapping (ntu: 1.4, ...), got {type(water).__name__}")
+        water = {}
+    else:
+        water = dict(water)
+        if r.number(water, "ntu", "water", None, lo=0) is None:
+            water.pop("ntu", None)  # null: not known, as if not given
     r.finish()
     truth = top.get("truth")
     return Capture(folder=folder, sequence=seq, stacks=stacks, bit_depth=bits,
-                   water=top.get("water") or {}, truth=(folder / truth) if truth else None,
+                   water=water, truth=(folder / truth) if truth else None,
                    extra=top.get("extra") or {})

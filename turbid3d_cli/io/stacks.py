@@ -18,7 +18,7 @@ from ..errors import InputError
 from .atomic import atomic_path, current_umask
 from .images import read_image
 
-_NUMBER = re.compile(r"(\d+)(?!.*\d)")
+_DIGITS = re.compile(r"\d+")
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff")
 #: what to check when samples exceed the bit depth a stack was opened with
 BIT_DEPTH_HINT = ("check cameras.*.bit_depth in capture.yaml, or the rig's sensor.bit_depth "
@@ -117,12 +117,164 @@ def populate_pages(view) -> bool:
         return False
 
 
+def _grey_dims(shape):
+    """(frames, rows, cols) of an array shape: as it is in 2 or 3 dimensions; in more, once
+    its axes of size 1 are left out ((frames, rows, cols, 1) from software that writes a
+    sample axis for grey), or None where more than three remain (colour samples, channels
+    and time, z and time)."""
+    shape = tuple(int(d) for d in shape)
+    if len(shape) == 2:
+        return (1,) + shape
+    if len(shape) == 3:
+        return shape
+    dims = tuple(d for d in shape if d != 1)
+    if len(dims) == 2:
+        return (1,) + dims
+    return dims if len(dims) == 3 else None
+
+
+def _grey_shape(shape):
+    """(rows, cols) of the frames of an array of `shape` (`_grey_dims`), or None."""
+    dims = _grey_dims(shape)
+    return None if dims is None else dims[1:]
+
+
+def _grey_frames(series) -> int:
+    dims = _grey_dims(series.shape)
+    return 1 if dims is None else dims[0]
+
+
+def _frame_series(tif):
+    """([series], (rows, cols)): the file's frames. Usually its first series; a file
+    written a frame at a time (tifffile's `TiffWriter.write` in a loop, `append=True`)
+    holds one series per frame, and one that opens with a thumbnail has it as the first
+    series: the frames are then every full-size series of the largest frame size and the
+    same pixel type, in file order (reduced-resolution pages are not frames). None where
+    no series is grey frames."""
+    grey = [(s, _grey_shape(s.shape)) for s in tif.series
+            if not getattr(s, "is_reduced", False)]
+    grey = [(s, fs) for s, fs in grey if fs is not None]
+    if not grey:
+        return None
+    largest = max(fs[0] * fs[1] for _, fs in grey)
+    first, shape = grey[0]
+    if shape[0] * shape[1] == largest and (len(grey) == 1 or _grey_frames(first) > 1):
+        return [first], shape  # the usual: one series holds the frames
+    shape = next(fs for _, fs in grey if fs[0] * fs[1] == largest)
+    dtype = next(s.dtype for s, fs in grey if fs == shape)
+    return [s for s, fs in grey if fs == shape and s.dtype == dtype], shape
+
+
+def _pages_of(series):
+    """The TIFF page of every frame, in order, or None where a series stores its frames
+    without a page each (an ImageJ file over 4 GB: one page, the rest raw after it)."""
+    pages = []
+    for s in series:
+        got = [p for p in s.pages if p is not None]
+        if len(got) != _grey_frames(s):
+            return None
+        pages += got
+    return pages
+
+
+def _mapped(tif, series, shape):
+    """The frames as one (frames, rows, cols) view of the memory-mapped file (in the file's
+    byte order), or None where they are compressed, tiled or not evenly spaced."""
+    if len(series) == 1:
+        try:
+            index = tif.series.index(series[0])
+            return tifffile.memmap(tif.filehandle.path, series=index, mode="r").reshape(shape)
+        except Exception:  # compressed or tiled: decoded page by page
+            return None
+    pages = _pages_of(series)  # one page a frame: mapped if every page is one run of
+    if pages is None:  # pixels, the runs evenly spaced (a frame-by-frame writer's file)
+        return None
+    dtype = np.dtype(series[0].dtype)
+    size = int(np.prod(shape[1:])) * dtype.itemsize
+    starts = []
+    for p in pages:
+        run = p.is_contiguous
+        if not run or p.compression != 1:
+            return None
+        starts.append(p.dataoffsets[0])
+    steps = np.diff(np.asarray(starts, np.int64))
+    if steps.size and (steps != steps[0]).any() or steps.size and steps[0] < size:
+        return None
+    try:
+        mm = np.memmap(tif.filehandle.path, dtype=np.uint8, mode="r")
+    except (OSError, ValueError):
+        return None
+    step = int(steps[0]) if steps.size else size
+    if starts[0] + step * (len(pages) - 1) + size > mm.size:
+        return None
+    return np.ndarray(shape, dtype=dtype, buffer=mm, offset=starts[0],
+                      strides=(step, shape[2] * dtype.itemsize, dtype.itemsize))
+
+
+def _decode_problem(exc) -> str:
+    """Why a TIFF page could not be decoded, and what to do."""
+    text = str(exc)
+    if "imagecodecs" in text:
+        return (f"cannot be decoded here ({text}): install the imagecodecs package "
+                f"(pip install imagecodecs), which turbid3d's install includes")
+    return (f"cannot be decoded ({text}); the file is damaged: copy it again from the "
+            f"camera's disk")
+
+
+def read_frame_file(path):
+    """One frame of a folder stack: a TIFF with tifffile (exact values, any compression
+    imagecodecs decodes), anything else with OpenCV (`read_image`)."""
+    if Path(path).suffix.lower() in (".tif", ".tiff"):
+        try:
+            with tifffile.TiffFile(path) as tif:
+                img = tif.series[0].asarray()
+        except Exception as exc:
+            raise InputError(f"{path}: {_decode_problem(exc)}") from None
+        dims = _grey_dims(img.shape) if img.ndim > 3 else None
+        return img.reshape(dims[1:]) if dims is not None and dims[0] == 1 else img
+    return read_image(path)
+
+
 def folder_frames(folder) -> list:
-    """[(frame number, path)] of a folder stack's images in frame order: the PNG/TIFF
-    files whose names carry a number (the last one counts); other files are not frames."""
-    files = [p for p in Path(folder).iterdir()
-             if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()]
-    return sorted((int(m.group(1)), p) for p in files if (m := _NUMBER.search(p.stem)))
+    """[(frame number, path)] of a folder stack's images in frame order.
+
+    The frames are the PNG/TIFF files named alike: the same name once every run of digits
+    is read as a number (frame_0001.png, frame_0002.tif: "frame_#"; the extension does not
+    count). Where the folder holds several such sets, the largest is the stack, and the
+    others (a preview_1.png, a Windows "frame_0005 - Copy.png") are not frames; two largest
+    sets of the same size (both cameras' frames in one folder) are refused. Within the set
+    the frame number is the one number that changes from file to file (Micro-Manager's
+    img_channel000_position000_time000000001_z000.tif: the time), else the last that does
+    and never repeats, else the last. Files without a number and hidden ones (macOS writes
+    `._frame_0001.png` beside each file it copies to an exFAT card) are not frames."""
+    sets = {}
+    for p in Path(folder).iterdir():
+        if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and p.is_file():
+            runs = _DIGITS.findall(p.stem)
+            if runs:
+                sets.setdefault(_DIGITS.sub("#", p.stem), []).append((runs, p))
+    if not sets:
+        return []
+    sizes = sorted((len(v) for v in sets.values()), reverse=True)
+    if len(sizes) > 1 and sizes[0] == sizes[1] and sizes[0] > 1:
+        names = ", ".join(f"{k}: {len(v)}" for k, v in sets.items() if len(v) == sizes[0])
+        raise InputError(f"{folder}: two sets of numbered images of the same size ({names}; "
+                         f"# a number): give each camera's frames a folder of their own")
+    files = max(sets.values(), key=len)
+    values = [[int(r) for r in runs] for runs, _ in files]
+    n = len(values[0])
+    changing = [k for k in range(n) if len({v[k] for v in values}) > 1]
+    distinct = [k for k in changing if len({v[k] for v in values}) == len(values)]
+    k = (changing[0] if len(changing) == 1 else distinct[-1] if distinct else n - 1)
+    return sorted((v[k], p) for v, (_, p) in zip(values, files))
+
+
+def stray_images(folder, frames) -> list:
+    """The numbered PNG/TIFF files of `folder` that are not among its `frames`."""
+    chosen = {p for _, p in frames}
+    return sorted(p for p in Path(folder).iterdir()
+                  if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")
+                  and p.is_file() and _DIGITS.search(p.stem) and p not in chosen)
 
 
 def _numbering_note(nums):
@@ -144,8 +296,8 @@ def _numbering_note(nums):
 class StackReader:
     """Random and sequential access to the frames of one camera's stack.
 
-    `path` is a multi-page TIFF or a folder of numbered PNG/TIFF files (sorted by the
-    last number in the file name). Use as a context manager, or call close().
+    `path` is a multi-page TIFF or a folder of numbered PNG/TIFF files (in frame-number
+    order, `folder_frames`). Use as a context manager, or call close().
 
     Every decoded frame (a folder's images, a compressed TIFF's pages) is checked against
     the first: the same size and pixel type, and, with `max_value` (the capture's bit
@@ -160,41 +312,53 @@ class StackReader:
         self.max_value = max_value
         self._tif = None
         self._mm = None
+        self._raw = None  # a mapped stack of another byte order
+        self._pages = None  # the frames' TIFF pages, where each frame is a page
         self._files = None
         #: None, or what is irregular in a folder's frame numbers (for a warning)
         self.numbering = None
+        #: a folder's numbered images that are not its frames (named otherwise)
+        self.strays = []
         if self.path.is_dir():
             numbered = folder_frames(self.path)
             if not numbered:
                 raise InputError(f"{self.path}: no numbered PNG/TIFF images in the folder")
             nums = [n for n, _ in numbered]
             if len(set(nums)) != len(nums):
-                raise InputError(f"{self.path}: two images carry the same frame number")
+                i = next(i for i in range(1, len(nums)) if nums[i] == nums[i - 1])
+                a, b = numbered[i - 1][1].name, numbered[i][1].name
+                raise InputError(f"{self.path}: {a} and {b} both carry frame number "
+                                 f"{nums[i]}: move copies out of the folder, or rename the "
+                                 f"frames so that one number in their names counts them")
             self._files = [p for _, p in numbered]
             self.numbering = _numbering_note(nums)
-            first = read_image(self._files[0])
+            self.strays = stray_images(self.path, numbered)
+            first = read_frame_file(self._files[0])
             self.shape = (len(self._files),) + first.shape[:2]
             self.dtype = first.dtype
         elif self.path.is_file():
             try:
                 self._tif = tifffile.TiffFile(self.path)
-                series = self._tif.series[0]
+                chosen = _frame_series(self._tif)
             except Exception as exc:  # tifffile raises many types for broken files
+                if self._tif is not None:
+                    self._tif.close()
                 raise InputError(f"{self.path}: not a readable TIFF stack ({exc})") from None
-            shape = series.shape
-            if len(shape) == 2:
-                shape = (1,) + shape
-            if len(shape) != 3:
+            if chosen is None:
+                shape = self._tif.series[0].shape
+                self._tif.close()
                 raise InputError(f"{self.path}: expected a stack of grey frames, got shape "
-                                 f"{series.shape}")
-            self.shape = tuple(shape)
-            self.dtype = series.dtype
-            try:
-                self._mm = tifffile.memmap(self.path, mode="r").reshape(self.shape)
-            except Exception:  # compressed or tiled: decode page by page
-                self._mm = None
-            if self._mm is not None and not self._mm.dtype.isnative:
-                self._mm = None  # big-endian (ImageJ, Fiji): decoded pages come native
+                                 f"{shape} (colour, or more than frames x rows x columns)")
+            picked, frame_shape = chosen
+            frames = sum(_grey_frames(s) for s in picked)
+            self.shape = (frames,) + frame_shape
+            self.dtype = np.dtype(picked[0].dtype).newbyteorder("=")
+            self._pages = _pages_of(picked)
+            raw = _mapped(self._tif, picked, self.shape)
+            if raw is not None and raw.dtype.isnative:
+                self._mm = raw
+            else:  # big-endian (ImageJ, Fiji): frames byte-swapped as they are read
+                self._raw = raw
         else:
             raise InputError(f"{self.path}: no such image stack (a .tif file or a folder)")
 
@@ -222,13 +386,17 @@ class StackReader:
         if self._mm is not None:  # one frame: its values are checked too (no second pass)
             return self._checked(np.asarray(self._mm[i]), f"{self.path} (page {i})")
         if self._files is not None:
-            return self._checked(read_image(self._files[i]), self._files[i])
+            return self._checked(read_frame_file(self._files[i]), self._files[i])
         where = f"{self.path} (page {i})"
+        if self._raw is not None:
+            return self._checked(self._raw[i].astype(self.dtype), where)
+        if self._pages is None:
+            raise InputError(f"{where}: its frames are neither pages nor one mapped block; "
+                             f"write the stack one page per frame")
         try:
-            img = self._tif.pages[i].asarray()
+            img = self._pages[i].asarray().reshape(self.frame_shape)
         except Exception as exc:  # the codec's and tifffile's own error types
-            raise InputError(f"{where}: cannot be decoded ({exc}); the file is damaged: copy "
-                             f"it again from the camera's disk") from None
+            raise InputError(f"{where}: {_decode_problem(exc)}") from None
         return self._checked(img, where)
 
     def _checked(self, img, where):
@@ -273,7 +441,7 @@ class StackReader:
             yield self.frame(i)
 
     def close(self):
-        self._mm = None
+        self._mm = self._raw = self._pages = None
         if self._tif is not None:
             self._tif.close()
             self._tif = None

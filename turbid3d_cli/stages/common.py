@@ -374,10 +374,16 @@ def bit_depth_warning(camera, declared, sensor_bits, clip_level, holds=16):
 
 
 def warn_numbering(reader, reporter):
-    """Warn about a folder stack whose frame numbers jump (`StackReader.numbering`)."""
+    """Warn about a folder stack whose frame numbers jump (`StackReader.numbering`), and
+    about numbered images in it that are not its frames (`StackReader.strays`)."""
     note = getattr(reader, "numbering", None)
     if note:
         reporter.warn(f"{reader.path}: {note}; check the folder for a missing frame")
+    strays = getattr(reader, "strays", [])
+    if strays:
+        reporter.warn(f"{reader.path}: {len(strays)} numbered image(s) named unlike the "
+                      f"frames are not taken for frames ({', '.join(p.name for p in strays[:3])}"
+                      f"{', ...' if len(strays) > 3 else ''})")
 
 
 class Memo:
