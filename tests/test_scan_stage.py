@@ -98,3 +98,33 @@ def test_the_artifact_lists_each_input_with_the_blake3_of_its_bytes(tmp_path):
         data = f.read_bytes()
         assert item["bytes"] == len(data)
         assert item["blake3"] == blake3.blake3(data).hexdigest()
+
+
+@pytest.mark.parametrize("declared, warned", [(12, True), (10, False)])
+def test_peaks_flat_at_a_lower_bit_depths_top_are_warned_about(tmp_path, declared, warned):
+    """A camera run at 10 bits and declared 12 clips at 1023, where the 12-bit clipped-peak
+    check does not look: many peaks sitting exactly at 1023, the highest sample of any, and
+    a 10-bit camera's top, are warned about (declared 10, they are handled as clipped)."""
+    n, h, w = 80, 40, 100
+    rng = np.random.default_rng(3)
+    cube = 100.0 + rng.normal(0.0, 2.0, (n, h, w))
+    t = np.arange(n)[:, None]
+    lit = 2000
+    mu = 20.0 + 40.0 * np.arange(lit) / lit
+    flat = cube.reshape(n, h * w)
+    flat[:, :lit] += 3000.0 * np.exp(-0.5 * ((t - mu[None]) / 0.9) ** 2)
+    data = np.minimum(np.rint(cube), 1023).astype(np.uint16)
+    write_stack(tmp_path / "cam1.tif", iter(data), count=n, height=h, width=w)
+    write_capture(tmp_path, line_sweep_sequence(n, 16), {"cam1": "cam1.tif"},
+                  {"cam1": declared})
+    rep = Reporter(quiet=True, stream=io.StringIO())
+    summary = scan.run(DEMO_RIG, tmp_path, tmp_path / "peaks.h5", reporter=rep)
+    lines = [x for x in rep.stream.getvalue().splitlines() if "sit flat at 1023 DN" in x]
+    found, clipped = summary["cam1"]["peaks_found"], summary["cam1"]["saturated_peaks"]
+    assert found > 500
+    if warned:  # not seen as clipped
+        (line,) = lines
+        assert "a 10-bit camera's top" in line and "cameras.cam1.bit_depth: 10" in line
+        assert clipped == 0
+    else:
+        assert lines == [] and clipped > 0.2 * found

@@ -106,10 +106,16 @@ SEQUENCE_KEYS[None] = set().union(*SEQUENCE_KEYS.values())
 def read_capture(folder) -> Capture:
     folder = Path(folder)
     path = folder / CAPTURE_FILE if folder.is_dir() else folder
+    if path.is_file() and path.suffix.lower() not in (".yaml", ".yml"):
+        raise InputError(f"{path}: a file, not a capture folder: point at the folder that "
+                         f"holds {CAPTURE_FILE} (and the stacks)")
     folder = path.parent
     if not path.is_file():
-        raise InputError(f"{folder}: not a capture folder (no {CAPTURE_FILE}); point at the "
-                         f"folder that simulate or your acquisition wrote")
+        near = sorted(p.name for p in folder.glob("*") if p.is_file() and p.name.lower() in
+                      ("capture.yaml", "capture.yml")) if folder.is_dir() else []
+        hint = (f" ({', '.join(near)} is there: rename it {CAPTURE_FILE})" if near else "")
+        raise InputError(f"{folder}: not a capture folder (no {CAPTURE_FILE}{hint}); point at "
+                         f"the folder that simulate or your acquisition wrote")
     data = load_yaml(path)
     refuse_other_kind(data, path, "a capture description", KIND)
     r = _Reader(path)

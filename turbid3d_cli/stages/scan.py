@@ -212,9 +212,10 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     if wrap:  # back to the real frames' numbering
         pk.position[...] -= wrap
         pk.frame[pk.frame >= 0] -= wrap
+    info["flat_top"] = {}
     info["saturated"] = _saturated(pk, reader, design, nframes, cyclic, level=level,
                                    clip_map=clip, gaussian_widths=interpolator == "gaussian",
-                                   noise_dn=noise)
+                                   noise_dn=noise, flat=info["flat_top"])
     info["saturated_peaks"] = (int(info["saturated"].sum()) if info["saturated"] is not None
                                else None)
     return pk, info
@@ -226,7 +227,7 @@ REFINE_PEAKS = 1 << 18  # clipped peaks refined at a time
 
 
 def _saturated(pk, reader, design, nframes, cyclic, *, level=None, clip_map=None,
-               gaussian_widths=True, noise_dn=float("nan")):
+               gaussian_widths=True, noise_dn=float("nan"), flat=None):
     """Clipped peaks: (K, H, W) bool, or None where the bit depth is unknown (or a decoded
     stack comes without `clip_map`, the pixels that reached the clipping level). Their
     positions are re-estimated from the unclipped shoulders (`core.peaks.refine_saturated`:
@@ -236,7 +237,11 @@ def _saturated(pk, reader, design, nframes, cyclic, *, level=None, clip_map=None
     reading stays), and a second peak on the same plateau (a long plateau can hold two
     local maxima, each about a frame off) is dropped. A memory-mapped stack is read where
     needed; a decoded one is decoded once more, only if a pixel clipped, and only the
-    samples around the peaks of such pixels are kept."""
+    samples around the peaks of such pixels are kept.
+
+    `flat` (a dict, mapped stacks): set to {"dn", "peaks"} where the peaks' highest sample
+    is below `level` and the top of a camera of fewer bits (2^b - 1), with how many peaks
+    sit at it: a camera run at 10 bits, scanned as 12, clips there unseen."""
     declared = getattr(reader, "max_value", None)
     level = declared if level is None else level  # where the samples clip (`clip_level`)
     mapped = reader.memory_mapped
@@ -249,6 +254,9 @@ def _saturated(pk, reader, design, nframes, cyclic, *, level=None, clip_map=None
         if top > declared and cube.dtype.kind in "ui":  # as `StackReader` refuses a frame
             raise InputError(f"{reader.path}: a peak's pixel of {top:g}, above the capture's "
                              f"bit depth (at most {declared}); {BIT_DEPTH_HINT}")
+        t = int(top)
+        if flat is not None and 255 <= t < level and not (t + 1) & t:
+            flat.update(dn=t, peaks=int(clipped_at(cube, pk.frame, t)[0].sum()))
     else:  # the pixel reached the level in some frame
         sat = (pk.frame >= 0) & clip_map[None]
     if not sat.any():
@@ -420,6 +428,17 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
             if bits_from[cam] == "capture.yaml" and (note := bit_depth_warning(
                     cam, bits[cam], rig.sensor.bit_depth, level, holds)):
                 reporter.warn(f"{capture.folder}: {note}")
+            flat = info.pop("flat_top")
+            if flat.get("peaks", 0) > SATURATION_WARN * max(info["peaks_found"], 1):
+                b = flat["dn"].bit_length()
+                share = 100 * flat["peaks"] / info["peaks_found"]
+                reporter.warn(f"{capture.folder}: {cam}: {share:.1f} % of the peaks sit flat "
+                              f"at {flat['dn']} DN, the highest sample of any peak and "
+                              f"{'an' if b in (8, 11, 18) else 'a'} {b}-bit camera's top, "
+                              f"below the {bits[cam]}-bit depth it is scanned at: if the "
+                              f"camera ran at {b} bits, give "
+                              f"cameras.{cam}.bit_depth: {b} in capture.yaml, so that those "
+                              f"clipped peaks are placed from their shoulders")
             n_sat = info["saturated_peaks"] or 0
             if n_sat > SATURATION_WARN * max(info["peaks_found"], 1):
                 reporter.warn(f"{capture.folder}: {cam}: {100 * n_sat / info['peaks_found']:.1f} "
