@@ -9,6 +9,7 @@ name: demo
 
 cameras:
   cam1:
+    serial: "DEMO-A"                # serial number: capture.yaml and calibrate carry it, so swapped stacks are refused
     resolution: [320, 240]          # width, height (px)
     focal_px: [515.0, 515.0]        # fx, fy in water (px); 6 mm lens behind a flat port, scaled
     principal_px: [159.5, 119.5]    # cx, cy (px, pixel-centre convention)
@@ -18,6 +19,7 @@ cameras:
     position_mm: [-75.0, 0.0, 0.0]  # 75 mm left of the projector
     rotation_deg: [0.0, 4.8, 0.0]   # rx, ry, rz; R = Rz Ry Rx. ry > 0 toes in towards +x (aim ~0.9 m)
   cam2:
+    serial: "DEMO-B"
     resolution: [320, 240]
     focal_px: [515.0, 515.0]
     principal_px: [159.5, 119.5]

@@ -11,6 +11,7 @@ name: paper
 
 cameras:
   cam1:
+    serial: "PAPER-A"               # serial number: capture.yaml and calibrate carry it, so swapped stacks are refused
     resolution: [1440, 1080]          # width, height (px)
     focal_px: [2318.0, 2318.0]      # fx, fy in water (px); 6 mm lens, 3.45 um pixels, flat port
     principal_px: [719.5, 539.5]    # cx, cy (px, pixel-centre convention)
@@ -20,6 +21,7 @@ cameras:
     position_mm: [-75.0, 0.0, 0.0]  # 75 mm left of the projector
     rotation_deg: [0.0, 4.8, 0.0]   # rx, ry, rz; R = Rz Ry Rx. ry > 0 toes in towards +x (aim ~0.9 m)
   cam2:
+    serial: "PAPER-B"
     resolution: [1440, 1080]
     focal_px: [2318.0, 2318.0]
     principal_px: [719.5, 539.5]

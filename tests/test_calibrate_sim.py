@@ -25,6 +25,7 @@ from turbid3d_cli.core.board import coverage as board_coverage
 from turbid3d_cli.core.board_detect import detect_board
 from turbid3d_cli.core.calibration import rotation_angle_deg
 from turbid3d_cli.core.geometry import device_rays, project, transform
+from turbid3d_cli.errors import InputError
 from turbid3d_cli.io.calibration import read_calibration
 from turbid3d_cli.io.capture import read_capture
 from turbid3d_cli.stages import calibrate, simulate
@@ -140,6 +141,9 @@ def test_outputs_and_summary(cal_clear, sim_clear):
     assert "turbid3d calibration: GOOD" in s and "+-" in s and "loop closure" in s
     assert "leave-one-pose-out" in s and "CALIB_FIX_INTRINSIC" in s
     assert est.source == "estimated" and est.inputs
+    # each camera's serial number, as the poses' capture.yaml (the rig's) gave it
+    assert (est["cam1"].serial, est["cam2"].serial) == ("DEMO-A", "DEMO-B")
+    assert est["projector"].serial == ""
     assert "rectification" in est.quality and "R1" in est.quality["rectification"]["cam1_cam2"]
 
 
@@ -352,6 +356,21 @@ def test_bad_pose_is_dropped_with_a_reason_and_unreadable_pose_is_a_warning(sim_
     e = errors(truth, est)
     # ten good poses are left: the statistical floor is higher than with twelve
     assert e["cam2"]["t_mm"] < CLEAR["t_mm"] and e["cam2"]["focal"] < 0.004
+
+
+def test_poses_that_disagree_on_a_cameras_serial_are_refused(sim_clear, tmp_path):
+    """A pose whose cam1 and cam2 were named the other way round (its serials say so) is
+    not averaged into the calibration with the others."""
+    poses = tmp_path / "poses"
+    shutil.copytree(sim_clear / "calibration", poses)
+    last = sorted(poses.iterdir())[-1] / "capture.yaml"
+    d = yaml.safe_load(last.read_text())
+    d["cameras"]["cam1"], d["cameras"]["cam2"] = d["cameras"]["cam2"], d["cameras"]["cam1"]
+    last.write_text(yaml.safe_dump(d))
+    with pytest.raises(InputError, match="says cam1 is camera DEMO-B, but pose pose_00 says "
+                                         "DEMO-A"):
+        _calibrate(poses, tmp_path / "cal")
+    assert not (tmp_path / "cal" / "calibration.yaml").exists()
 
 
 def test_too_few_poses_is_a_clear_error(sim_clear, tmp_path):

@@ -115,6 +115,18 @@ def test_write_read_round_trip(tmp_path):
         np.testing.assert_array_equal(again[name].T_cam1_dev, back[name].T_cam1_dev)
 
 
+def test_a_cameras_serial_number_round_trips(tmp_path):
+    from dataclasses import replace
+
+    cal = make_calibration()
+    cal = replace(cal, devices={**cal.devices, "cam2": replace(cal["cam2"], serial="40123")})
+    write_calibration(tmp_path / "c.yaml", cal)
+    back = read_calibration(tmp_path / "c.yaml")
+    assert (back["cam1"].serial, back["cam2"].serial) == ("", "40123")
+    text = (tmp_path / "c.yaml").read_text()
+    assert text.count("serial") == 1
+
+
 def test_file_layout_is_a_readable_camchain(tmp_path):
     cal = make_calibration()
     path = tmp_path / "calibration.yaml"

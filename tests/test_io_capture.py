@@ -189,3 +189,19 @@ def test_a_folder_short_of_a_frame_says_where_its_numbers_jump(tmp_path):
     write_capture(tmp_path, seq, {"cam1": "cam1"}, {"cam1": 12})
     with pytest.raises(InputError, match=r"cut short.*4 is followed by 6 \(step 1"):
         read_capture(tmp_path).open("cam1")
+
+
+def test_a_cameras_serial_number_round_trips_and_must_be_text(tmp_path):
+    seq = line_sweep_sequence(16, 8)
+    write_cam(tmp_path / "cam1.tif", len(seq), 1)
+    write_capture(tmp_path, seq, {"cam1": "cam1.tif"}, {"cam1": 12}, serials={"cam1": "A17"})
+    assert read_capture(tmp_path).serials == {"cam1": "A17"}
+    data = yaml.safe_load((tmp_path / CAPTURE_FILE).read_text())
+    data["cameras"]["cam1"]["serial"] = 40123  # a number is its digits
+    (tmp_path / CAPTURE_FILE).write_text(yaml.safe_dump(data))
+    assert read_capture(tmp_path).serials == {"cam1": "40123"}
+    data["cameras"]["cam1"]["serial"] = ["A", "B"]
+    (tmp_path / CAPTURE_FILE).write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as ei:
+        read_capture(tmp_path)
+    assert any(p.startswith("cameras.cam1.serial:") for p in ei.value.problems)

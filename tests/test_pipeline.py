@@ -634,15 +634,27 @@ def test_a_truncated_stack_is_one_line(demo, tmp_path):
 def test_artifacts_of_another_rig_are_one_line(demo, tmp_path):
     """Peaks or points of the demo rig (320 x 240) with the paper rig's calibration
     (1440 x 1080): triangulate and crosscheck each say so, write nothing (triangulate by
-    the projector first: the demo's sweep is for its 256 x 200 projector)."""
+    the projector first: the demo's sweep is for its 256 x 200 projector). With the
+    cameras' serial numbers in both, triangulate names the other cameras first."""
+    from dataclasses import replace
+
     from turbid3d_cli.config import load_rig
     from turbid3d_cli.core.rig import nominal_calibration
     from turbid3d_cli.io.calibration import write_calibration
 
     paper = DEMO_RIG.parent / "rig_paper.yaml"
     cal = tmp_path / "paper_cal.yaml"
-    write_calibration(cal, nominal_calibration(load_rig(paper)))
+    nominal = nominal_calibration(load_rig(paper))
+    write_calibration(tmp_path / "serials.yaml", nominal)
+    write_calibration(cal, replace(nominal, devices={  # (the geometry checks speak)
+        k: replace(v, serial="") for k, v in nominal.devices.items()}))
     d = demo["files"]["1.4"]["dir"]
+    res = CliRunner().invoke(cli, ["-q", "triangulate", str(paper), str(d / "peaks.h5"),
+                                   str(tmp_path / "serials.yaml"), "-o",
+                                   str(tmp_path / "t.h5")], prog_name="turbid3d")
+    assert res.exit_code == 2 and _no_exception(res), res.output
+    (line,) = res.output.strip().splitlines()
+    assert "cam1's stack is from camera DEMO-A" in line and "another rig's" in line
     for stage, src in (("triangulate", "peaks.h5"), ("crosscheck", "points.h5")):
         out = tmp_path / f"{stage}.h5"
         res = CliRunner().invoke(cli, ["-q", stage, str(paper), str(d / src), str(cal), "-o",

@@ -128,3 +128,49 @@ def test_peaks_flat_at_a_lower_bit_depths_top_are_warned_about(tmp_path, declare
         assert clipped == 0
     else:
         assert lines == [] and clipped > 0.2 * found
+
+
+def test_stacks_named_the_other_way_round_are_refused_by_their_serials(tmp_path):
+    """cam1 and cam2 swapped in capture.yaml (other software names them left and right):
+    a mirrored rig makes the swapped pair agree with itself, and every trusted point was
+    at the wrong depth. With serial numbers in capture.yaml and in the calibration, `scan
+    -c` and `triangulate` refuse it in one line; another camera is named as such."""
+    from dataclasses import replace
+
+    from turbid3d_cli.config import load_rig
+    from turbid3d_cli.core.rig import nominal_calibration
+    from turbid3d_cli.errors import InputError
+    from turbid3d_cli.io.calibration import write_calibration
+    from turbid3d_cli.stages import triangulate
+    from turbid3d_cli.stages.common import check_camera_identity
+
+    cal = nominal_calibration(load_rig(DEMO_RIG))
+    assert (cal["cam1"].serial, cal["cam2"].serial) == ("DEMO-A", "DEMO-B")
+    write_calibration(tmp_path / "cal.yaml", cal)
+    check_camera_identity({"cam1": "DEMO-A", "cam2": "DEMO-B"}, "x", cal, "cal.yaml")
+    check_camera_identity({}, "x", cal, "cal.yaml")  # nothing said: nothing to check
+    bare = replace(cal, devices={k: replace(d, serial="") for k, d in cal.devices.items()})
+    check_camera_identity({"cam1": "DEMO-B"}, "x", bare, "cal.yaml")
+    with pytest.raises(InputError, match="which is cam2 in cal.yaml: cam1 and cam2 are "
+                                         "named the other way round"):
+        check_camera_identity({"cam1": "DEMO-B", "cam2": "DEMO-A"}, "x", cal, "cal.yaml")
+    with pytest.raises(InputError, match="calibrated camera DEMO-B as cam2: another rig's"):
+        check_camera_identity({"cam2": "40123"}, "x", cal, "cal.yaml")
+
+    n, h, w = 40, 240, 320  # the demo rig's cameras, two stacks of noise
+    rng = np.random.default_rng(0)
+    for cam in ("cam1", "cam2"):
+        write_stack(tmp_path / f"{cam}.tif", iter(rng.integers(90, 110, (n, h, w)).astype(
+            np.uint16)), count=n, height=h, width=w)
+    seq = line_sweep_sequence(256, 200, start_px=100.0, stop_px=100.0 + n - 1)
+    write_capture(tmp_path, seq, {"cam1": "cam2.tif", "cam2": "cam1.tif"},
+                  {"cam1": 12, "cam2": 12}, serials={"cam1": "DEMO-B", "cam2": "DEMO-A"})
+    with pytest.raises(InputError, match="named the other way round") as err:
+        scan.run(DEMO_RIG, tmp_path, tmp_path / "peaks.h5", calibration=tmp_path / "cal.yaml")
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "peaks.h5").exists()
+    scan.run(DEMO_RIG, tmp_path, tmp_path / "peaks.h5")  # no calibration: nothing to check
+    with pytest.raises(InputError, match="named the other way round"):
+        triangulate.run(DEMO_RIG, tmp_path / "peaks.h5", tmp_path / "cal.yaml",
+                        tmp_path / "points.h5")
+    assert not (tmp_path / "points.h5").exists()

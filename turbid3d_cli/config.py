@@ -218,6 +218,7 @@ class DeviceConfig:
     distortion: tuple  # k1, k2, p1, p2, k3
     position_mm: tuple
     rotation_deg: tuple
+    serial: str = ""  # a camera's serial number (simulate writes it into its captures)
 
 
 @dataclass(frozen=True)
@@ -328,8 +329,8 @@ _DEVICE_KEYS = {"resolution", "focal_px", "principal_px", "distortion", "positio
                 "rotation_deg"}
 
 
-def _device(r: _Reader, data, where, name, cls=DeviceConfig, extra=None):
-    allowed = set(_DEVICE_KEYS) | set(extra or {})
+def _device(r: _Reader, data, where, name, cls=DeviceConfig, extra=None, keys=()):
+    allowed = set(_DEVICE_KEYS) | set(extra or {}) | set(keys)
     d = r.section(data, where, allowed)
     if data is None:
         r.fail(where, "required")
@@ -344,6 +345,14 @@ def _device(r: _Reader, data, where, name, cls=DeviceConfig, extra=None):
         for key, spec in extra.items():
             kwargs[key] = r.number(d, key, where, spec["default"], lo=spec.get("lo"),
                                    hi=spec.get("hi"))
+    if "serial" in allowed:
+        serial = d.get("serial")
+        if serial is not None and (isinstance(serial, bool) or not isinstance(
+                serial, (str, int)) or not str(serial).strip()):
+            r.fail(_join(where, "serial"), f"expected the serial number as text, got "
+                                           f"{serial!r}")
+        elif serial is not None:
+            kwargs["serial"] = str(serial).strip()
     return cls(name=name, width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy,
                distortion=tuple(dist), position_mm=tuple(pos), rotation_deg=tuple(rot),
                **kwargs)
@@ -362,7 +371,8 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
     for cam in ("cam1", "cam2"):
         if cam not in cams_data:
             r.fail(f"cameras.{cam}", "required")
-        cams.append(_device(r, cams_data.get(cam, {}), f"cameras.{cam}", cam))
+        cams.append(_device(r, cams_data.get(cam, {}), f"cameras.{cam}", cam,
+                            keys=("serial",)))
     proj = _device(r, top.get("projector"), "projector", "projector", ProjectorConfig,
                    extra={"line_blur_px": {"default": 0.5, "lo": 0.0, "hi": 10.0}})
 

@@ -29,6 +29,7 @@ class Device:
     dist: np.ndarray  # (5,) k1 k2 p1 p2 k3
     T_cam1_dev: np.ndarray  # 4x4
     kind: str = "camera"  # "camera" | "projector"
+    serial: str = ""  # the camera's serial number where its captures gave one
 
     def __post_init__(self):
         object.__setattr__(self, "K", np.asarray(self.K, dtype=np.float64).reshape(3, 3))

@@ -25,5 +25,5 @@ def nominal_calibration(rig: RigConfig, water=None) -> Calibration:
         if dev.name == "cam1":
             T = np.eye(4)
         devices[dev.name] = Device(dev.name, dev.width, dev.height, K, np.array(dev.distortion),
-                                   T, kind=kind)
+                                   T, kind=kind, serial=dev.serial)
     return Calibration(devices=devices, water=dict(water or {}), source="simulator-truth")

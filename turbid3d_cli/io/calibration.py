@@ -41,6 +41,8 @@ def calibration_to_dict(cal: Calibration) -> dict:
             "distortion": list(d.dist),
             f"T_cam1_{name}": d.T_cam1_dev.tolist(),
         }
+        if d.serial:
+            devices[name]["serial"] = d.serial
     return {
         "kind": KIND,
         "schema_version": SCHEMA_VERSION,
@@ -94,7 +96,12 @@ def parse_calibration(data, path="calibration.yaml") -> Calibration:
         where = f"devices.{name}"
         tkey = f"T_cam1_{name}"
         b = r.section(block, where, {"kind", "model", "resolution", "intrinsics", "distortion",
-                                     tkey})
+                                     tkey, "serial"})
+        serial = b.get("serial")
+        if serial is not None and (isinstance(serial, bool) or not isinstance(
+                serial, (str, int)) or not str(serial).strip()):
+            r.fail(f"{where}.serial", f"expected the serial number as text, got {serial!r}")
+            serial = None
         kind = r.choice(b, "kind", where, ("camera", "projector"), "camera")
         model = b.get("model", MODEL)
         if model != MODEL:
@@ -122,7 +129,8 @@ def parse_calibration(data, path="calibration.yaml") -> Calibration:
                 T = np.eye(4)
         K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=np.float64)
         devices[name] = Device(name=name, width=w, height=h, K=K, dist=np.array(dist),
-                               T_cam1_dev=T, kind=kind)
+                               T_cam1_dev=T, kind=kind,
+                               serial=str(serial).strip() if serial is not None else "")
     projectors = [n for n, d in devices.items() if d.kind == "projector"]
     if len(projectors) > 1:
         r.fail("devices", f"one projector is supported, found {len(projectors)} "

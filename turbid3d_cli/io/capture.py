@@ -39,6 +39,7 @@ class Capture:
     water: dict = field(default_factory=dict)
     truth: Path | None = None
     extra: dict = field(default_factory=dict)
+    serials: dict = field(default_factory=dict)  # camera name -> serial number, where given
 
     @property
     def cameras(self):
@@ -71,7 +72,7 @@ class Capture:
 
 
 def write_capture(folder, sequence: Sequence, stacks: dict, bit_depth: dict, *, water=None,
-                  truth=None, extra=None, provenance=None):
+                  truth=None, extra=None, provenance=None, serials=None):
     folder = Path(folder)
     data = {
         "kind": KIND,
@@ -79,7 +80,8 @@ def write_capture(folder, sequence: Sequence, stacks: dict, bit_depth: dict, *, 
         "tool_version": __version__,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "sequence": sequence.to_dict(),
-        "cameras": {c: {"stack": str(stacks[c]), "bit_depth": int(bit_depth[c])}
+        "cameras": {c: {"stack": str(stacks[c]), "bit_depth": int(bit_depth[c]),
+                        **({"serial": str(serials[c])} if (serials or {}).get(c) else {})}
                     for c in stacks},
         "water": water or {},
     }
@@ -147,9 +149,17 @@ def read_capture(folder) -> Capture:
                                f"{seq.projector_width - 1}): its start_px, step_px or count "
                                f"does not describe this capture")
     cams = r.section(top.get("cameras"), "cameras", {"cam1", "cam2", "cam"})
-    stacks, bits = {}, {}
+    stacks, bits, serials = {}, {}, {}
     for name, block in cams.items():
-        b = r.section(block, f"cameras.{name}", {"stack", "bit_depth"})
+        b = r.section(block, f"cameras.{name}", {"stack", "bit_depth", "serial"})
+        serial = b.get("serial")
+        if serial is not None:
+            if isinstance(serial, bool) or not isinstance(serial, (str, int)) \
+                    or not str(serial).strip():
+                r.fail(f"cameras.{name}.serial", f"expected the camera's serial number as "
+                                                 f"text, got {serial!r}")
+            else:
+                serials[name] = str(serial).strip()
         stack = r.text(b, "stack", f"cameras.{name}")
         if not (stack or "").strip():  # (an empty path would be the capture folder itself)
             r.fail(f"cameras.{name}.stack", "required: the stack's file or folder, relative "
@@ -184,4 +194,4 @@ def read_capture(folder) -> Capture:
     truth = top.get("truth")
     return Capture(folder=folder, sequence=seq, stacks=stacks, bit_depth=bits,
                    water=water, truth=(folder / truth) if truth else None,
-                   extra=top.get("extra") or {})
+                   extra=top.get("extra") or {}, serials=serials)

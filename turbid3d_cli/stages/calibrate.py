@@ -136,12 +136,13 @@ def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporte
     """Detect the board and (optionally) the projector corners in one pose.
 
     Returns (observations {device: (ids, pts, extra)}, sizes {device: (w, h)}, water,
-    warnings list, inputs list)."""
+    warnings list, inputs list, serials {camera: serial number, where the pose says})."""
     warnings = []
     if path.suffix in (".h5", ".hdf5"):
         maps, attrs = read_decoded(path)
         proj_size = tuple(int(v) for v in attrs["projector"])
         water = attrs.get("water") or {}
+        serials = dict(attrs.get("serials") or {})
         inputs = [path]
         have_proj = attrs.get("column_bits", 0) > 0 and attrs.get("row_bits", 0) > 0
         _holds_a_camera(path, list(maps), opts)
@@ -150,6 +151,7 @@ def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporte
         _holds_a_camera(path, list(cap.cameras), opts)
         proj_size = (cap.sequence.projector_width, cap.sequence.projector_height)
         water = cap.water
+        serials = dict(cap.serials)
         inputs = [cap.stacks[c] for c in cap.cameras]
         if (cap.folder / CAPTURE_FILE).is_file():
             inputs.append(cap.folder / CAPTURE_FILE)
@@ -234,7 +236,7 @@ def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporte
                                                [n[o] for _, o, n in proj_parts]))) if ids.size
                                            else 0})
         sizes[PROJECTOR] = proj_size
-    return obs, sizes, water, warnings, inputs
+    return obs, sizes, water, warnings, inputs, serials
 
 
 # --------------------------------------------------------------------------- run
@@ -251,6 +253,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
     all_obs = []  # calib.Observation
     sizes = {}
     waters = []
+    serials = {}  # camera -> (serial number, the first pose that gave it)
     warnings = []
     input_files = []
     pose_names = []
@@ -261,8 +264,8 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         name = path.stem if path.suffix in (".h5", ".hdf5") else path.name
         pose_names.append(name)
         try:
-            obs, sz, water, warn, inp = _gather_pose(path, board, options, reporter,
-                                                     f"{name} ")
+            obs, sz, water, warn, inp, serial = _gather_pose(path, board, options, reporter,
+                                                             f"{name} ")
         except (InputError, ArtifactError) as exc:
             warnings.append(f"{name}: skipped: {exc}")
             skipped += 1
@@ -274,6 +277,12 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
             continue
         waters.append(water)
         input_files += inp
+        for cam, s in serial.items():  # a camera is one camera in every pose
+            first = serials.setdefault(cam, (s, name))
+            if first[0] != s:
+                raise InputError(f"{path}: says {cam} is camera {s}, but pose {first[1]} "
+                                 f"says {first[0]}: a pose of another camera, or cam1 and "
+                                 f"cam2 named the other way round there")
         for w in warn:
             warnings.append(f"{name}: {w}")
         for dev, s in sz.items():
@@ -400,11 +409,12 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
     for d in names:
         m = sol.devices[d]
         devices[d] = Device(d, int(m.size[0]), int(m.size[1]), m.K, m.dist, T_ref_dev[d],
-                            kind=m.kind)
+                            kind=m.kind, serial=serials.get(d, ("",))[0])
     if reference != "cam1":
         devices["cam1"] = devices.pop(reference)
         devices["cam1"] = Device("cam1", *devices["cam1"].size, devices["cam1"].K,
-                                 devices["cam1"].dist, np.eye(4))
+                                 devices["cam1"].dist, np.eye(4),
+                                 serial=devices["cam1"].serial)
     quality = _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, loo_focal,
                        zhang_fit, pose_names, extras, warnings, all_obs, board, copts, options)
     if "cam1" in sol.devices and "cam2" in sol.devices:

@@ -187,6 +187,28 @@ def provenance(stage: str, parameters, inputs, *, described=None) -> dict:
     }
 
 
+def check_camera_identity(serials: dict, where, cal, cal_path, cameras=("cam1", "cam2")):
+    """InputError where a capture's cameras, by the serial numbers its capture.yaml gives
+    (`serials`: camera name -> serial), are not the calibration's (the serials its poses
+    gave `calibrate`): cam1 and cam2 named the other way round (other software names them
+    left and right), another rig's calibration, or a replaced camera. A mirrored rig makes
+    swapped stacks agree with each other, so the cross-check would trust points that are
+    all at the wrong depth. Nothing to check where either side gives no serial."""
+    known = {c: d.serial for c, d in cal.devices.items() if d.serial}
+    for cam in cameras:
+        got, want = serials.get(cam), known.get(cam)
+        if not got or not want or got == want:
+            continue
+        other = next((c for c, s in known.items() if s == got), None)
+        if other is not None:
+            raise InputError(f"{where}: {cam}'s stack is from camera {got}, which is {other} "
+                             f"in {cal_path}: cam1 and cam2 are named the other way round; "
+                             f"swap their stacks (and serials) in capture.yaml")
+        raise InputError(f"{where}: {cam}'s stack is from camera {got}, but {cal_path} "
+                         f"calibrated camera {want} as {cam}: another rig's calibration, or a "
+                         f"camera replaced since; calibrate again with this rig's poses")
+
+
 def require_camera_counts(path, dtype):
     """InputError unless a line sweep's pixels are a camera's counts, unsigned 8- or
     16-bit integers. Anything else would be cast to 16 bits by the scanner without a word:

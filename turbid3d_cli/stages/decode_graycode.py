@@ -127,7 +127,8 @@ def write_decoded(path, cap: Capture, maps: dict, used: dict, prov: dict, files=
              "column_bits": seq.column_bits, "row_bits": seq.row_bits,
              "cameras": list(maps), "reasons": {str(k): v for k, v in REASONS.items()},
              "sequence": seq.to_dict(), "water": cap.water,
-             "bit_depth": {c: cap.bit_depth[c] for c in maps}}
+             "bit_depth": {c: cap.bit_depth[c] for c in maps},
+             "serials": {c: cap.serials[c] for c in maps if c in cap.serials}}
     with ArtifactWriter(path, "decoded", prov, attrs=attrs, files=files) as w:
         for cam, m in maps.items():
             w.put(f"{cam}/col", m.col, units="projector px",

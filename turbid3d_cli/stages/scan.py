@@ -50,7 +50,8 @@ from ..io.hdf5 import ArtifactWriter, Kept
 from ..io.stacks import BIT_DEPTH_HINT
 from .common import (CALIBRATION_ATTR, QUIET, Memo, Reporter, bit_depth_warning,
                      check_image_size, check_projector_size, check_sweep_geometry,
-                     checksum_file, describe_ahead, describe_inputs, memo_get, provenance,
+                     check_camera_identity, checksum_file, describe_ahead, describe_inputs,
+                     memo_get, provenance,
                      require_camera_counts, resolve_bit_depth, warn_about_calibration,
                      warn_numbering)
 
@@ -367,6 +368,9 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     for cam in cameras:  # before the stacks are hashed for provenance (seconds)
         with capture.open(cam) as reader:
             require_camera_counts(capture.stacks[cam], reader.dtype)
+    if calibration is not None:
+        check_camera_identity(capture.serials, capture.folder / "capture.yaml",
+                              read_calibration(calibration), calibration, cameras)
     capture, bits, bits_from = resolve_bit_depth(capture, rig.sensor.bit_depth, cameras,
                                                  reporter)
     params = {"peaks": k, "threshold": threshold, "threshold_sigma": sc.threshold_sigma,
@@ -377,7 +381,9 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     attrs = {"capture": str(Path(capture.folder).resolve()),
              "ntu": float(capture.water.get("ntu", float("nan"))),
              "sequence": json.dumps(seq.to_dict()), "cameras": json.dumps(list(cameras)),
-             "peaks_per_pixel": k, "interpolator": interpolator}
+             "peaks_per_pixel": k, "interpolator": interpolator,
+             "serials": json.dumps({c: capture.serials[c] for c in cameras
+                                    if c in capture.serials})}
     ahead = list(inputs)
     hashing = describe_ahead(ahead)  # on a thread, during the gate and the noise estimate
     windows = {}

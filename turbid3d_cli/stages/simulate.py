@@ -519,7 +519,8 @@ def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id,
                   water=iop.as_dict(), truth="truth.h5",
                   extra={"simulated": True, "rig": rig.name, "scene": scene.name},
                   provenance={k: prov[k] for k in ("stage", "tool_version", "command",
-                                                   "created")})
+                                                   "created")},
+                  serials={c: rig.camera(c).serial for c in CAMERAS})
     return views
 
 

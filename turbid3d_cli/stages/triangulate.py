@@ -31,9 +31,9 @@ from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
 from ..io.ply import encode_ply
 from ..models import Sequence
 from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Memo, Reporter,
-                     check_image_size, check_outputs, check_projector_size,
-                     check_sweep_geometry, checksum_file, geometry_digest, memo_get,
-                     provenance, warn_about_calibration)
+                     check_camera_identity, check_image_size, check_outputs,
+                     check_projector_size, check_sweep_geometry, checksum_file,
+                     geometry_digest, memo_get, provenance, warn_about_calibration)
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
@@ -137,6 +137,9 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
     with contextlib.ExitStack() as stack:
         pk = stack.enter_context(read_artifact(peaks_path, "peaks", keep))
         pattrs = pk.attrs
+        serials = pattrs.get("serials") or {}
+        check_camera_identity(json.loads(serials) if isinstance(serials, str) else serials,
+                              peaks_path, cal, calibration_path)
         seq = Sequence.from_dict(json.loads(pattrs["sequence"]) if isinstance(
             pattrs["sequence"], str) else pattrs["sequence"])
         _check_gate(peaks_path, pattrs, tri)
