@@ -205,3 +205,20 @@ def test_a_cameras_serial_number_round_trips_and_must_be_text(tmp_path):
     with pytest.raises(ConfigError) as ei:
         read_capture(tmp_path)
     assert any(p.startswith("cameras.cam1.serial:") for p in ei.value.problems)
+
+
+def test_a_stack_name_in_another_unicode_form_is_found(tmp_path):
+    """macOS stores names decomposed (NFD); capture.yaml typed elsewhere holds them composed
+    (NFC), and the two print alike: 'no such image stack' was all the user saw."""
+    import unicodedata
+
+    seq = line_sweep_sequence(16, 8)
+    composed = "Tauchgang_\u00fc.tif"
+    on_disk = unicodedata.normalize("NFD", composed)
+    assert on_disk != composed
+    write_cam(tmp_path / on_disk, len(seq), 1)
+    write_capture(tmp_path, seq, {"cam1": composed}, {"cam1": 12})
+    cap = read_capture(tmp_path)
+    assert cap.stacks["cam1"].name == on_disk
+    with cap.open("cam1") as reader:
+        assert len(reader) == len(seq)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import os
+import unicodedata
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -69,6 +70,20 @@ class Capture:
                              f"{self.sequence.kind} sequence in {self.folder / CAPTURE_FILE} "
                              f"has {len(self.sequence)}{hint}")
         return reader
+
+
+def _as_on_disk(folder, stack):
+    """`folder / stack`, or where that does not exist, the same path in the Unicode form
+    the disk holds: macOS writes names decomposed (NFD: u + combining diaeresis), while a
+    capture.yaml typed elsewhere holds them composed (NFC), and the two print alike."""
+    path = folder / stack
+    if path.exists():
+        return path
+    for form in ("NFC", "NFD"):
+        other = folder / unicodedata.normalize(form, stack)
+        if other.exists():
+            return other
+    return path
 
 
 def write_capture(folder, sequence: Sequence, stacks: dict, bit_depth: dict, *, water=None,
@@ -169,7 +184,7 @@ def read_capture(folder) -> Capture:
             r.fail(f"cameras.{name}.stack", f"{stack!r} holds backslashes: write paths with "
                                             f"forward slashes (stacks/cam1.tif), relative to "
                                             f"capture.yaml")
-        stacks[name] = folder / stack
+        stacks[name] = _as_on_disk(folder, stack)
         bits[name] = r.number(b, "bit_depth", f"cameras.{name}", None, lo=1, hi=16,
                               integer=True)
     if not stacks and not cams:
