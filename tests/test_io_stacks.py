@@ -443,3 +443,15 @@ def test_scan_warns_about_a_dropped_frame_in_a_folder(tmp_path):
     assert len(seen) == 1 and "cam1: the frame numbers do not step evenly: 16 is followed " \
                               "by 18" in seen[0]
 
+
+
+def test_a_mapped_stack_does_not_list_its_pages(tmp_path):
+    """Listing a 912-frame stack's pages parses every page's header: ~80 ms an open,
+    and a capture is opened ~8 times per camera (a regression of `process` by ~0.3 s,
+    seen in bench_end_to_end.py). A mapped stack never needs them."""
+    frames = make_frames(np.uint16, bit_depth=12)
+    write_stack(tmp_path / "s.tif", frames, count=N, height=H, width=W)
+    with StackReader(tmp_path / "s.tif") as r:
+        assert r.memory_mapped
+        np.testing.assert_array_equal(r.frame(N - 1), frames[-1])
+        assert r._pages is None

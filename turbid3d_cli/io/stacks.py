@@ -313,7 +313,8 @@ class StackReader:
         self._tif = None
         self._mm = None
         self._raw = None  # a mapped stack of another byte order
-        self._pages = None  # the frames' TIFF pages, where each frame is a page
+        self._series = None  # the TIFF series that hold the frames
+        self._pages = None  # their pages, once a frame is decoded from one
         self._files = None
         #: None, or what is irregular in a folder's frame numbers (for a warning)
         self.numbering = None
@@ -353,8 +354,8 @@ class StackReader:
             frames = sum(_grey_frames(s) for s in picked)
             self.shape = (frames,) + frame_shape
             self.dtype = np.dtype(picked[0].dtype).newbyteorder("=")
-            self._pages = _pages_of(picked)
-            raw = _mapped(self._tif, picked, self.shape)
+            self._series = picked  # (their pages are listed only if decoded: a page each
+            raw = _mapped(self._tif, picked, self.shape)  # of a long stack costs ~80 ms)
             if raw is not None and raw.dtype.isnative:
                 self._mm = raw
             else:  # big-endian (ImageJ, Fiji): frames byte-swapped as they are read
@@ -390,6 +391,8 @@ class StackReader:
         where = f"{self.path} (page {i})"
         if self._raw is not None:
             return self._checked(self._raw[i].astype(self.dtype), where)
+        if self._pages is None:
+            self._pages = _pages_of(self._series)
         if self._pages is None:
             raise InputError(f"{where}: its frames are neither pages nor one mapped block; "
                              f"write the stack one page per frame")
@@ -441,7 +444,7 @@ class StackReader:
             yield self.frame(i)
 
     def close(self):
-        self._mm = self._raw = self._pages = None
+        self._mm = self._raw = self._pages = self._series = None
         if self._tif is not None:
             self._tif.close()
             self._tif = None
