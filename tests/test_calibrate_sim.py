@@ -367,7 +367,7 @@ def test_poses_that_disagree_on_a_cameras_serial_are_refused(sim_clear, tmp_path
     d = yaml.safe_load(last.read_text())
     d["cameras"]["cam1"], d["cameras"]["cam2"] = d["cameras"]["cam2"], d["cameras"]["cam1"]
     last.write_text(yaml.safe_dump(d))
-    with pytest.raises(InputError, match="says cam1 is camera DEMO-B, but pose pose_00 says "
+    with pytest.raises(InputError, match="says cam1 is camera DEMO-B, but .*pose_00 says "
                                          "DEMO-A"):
         _calibrate(poses, tmp_path / "cal")
     assert not (tmp_path / "cal" / "calibration.yaml").exists()

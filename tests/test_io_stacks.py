@@ -194,7 +194,7 @@ def test_folder_with_duplicate_numbers_is_an_input_error(tmp_path):
     folder = tmp_path / "cam1"
     write_numbered(folder, [1, 2])
     write_numbered(folder, [2], prefix="img_0")  # img_02.png: number 2 again, same name
-    with pytest.raises(InputError, match="img_02.png and img_2.png both carry frame number 2"):
+    with pytest.raises(InputError, match="img_02.png and img_2.png carry the same numbers"):
         StackReader(folder)
 
 
@@ -455,3 +455,42 @@ def test_a_mapped_stack_does_not_list_its_pages(tmp_path):
         assert r.memory_mapped
         np.testing.assert_array_equal(r.frame(N - 1), frames[-1])
         assert r._pages is None
+
+
+def _names_read(folder, names):
+    folder.mkdir()
+    for i, name in enumerate(names):
+        cv2.imwrite(str(folder / name), np.full((H, W), i, np.uint16))
+    with StackReader(folder) as r:
+        return [int(f[0, 0]) for f in r], r.numbering
+
+
+def test_folder_frames_follow_the_names_numbers_left_to_right(tmp_path):
+    """A frame index with a timestamp after it (milliseconds of the second, or since the
+    start): the index orders and counts them, so an uneven timestamp is no dropped frame;
+    a time of day orders them across a second's boundary."""
+    n = 40
+    order, note = _names_read(tmp_path / "a", [f"frame{i:04d}_{(33 * i) % 1000:03d}.png"
+                                               for i in range(n)])
+    assert order == list(range(n)) and note is None
+    stamps = np.cumsum(np.random.default_rng(1).integers(3, 9, n))
+    order, note = _names_read(tmp_path / "b", [f"frame_{i:04d}_{t}.png"
+                                               for i, t in enumerate(stamps)])
+    assert order == list(range(n)) and note is None
+    import datetime as dt
+
+    start = dt.datetime(2026, 12, 14, 10, 59, 59, 700_000)  # across 11:00:00
+    times = [start + dt.timedelta(milliseconds=33 * i) for i in range(n)]
+    order, _ = _names_read(tmp_path / "c", [f"img_{t:%H-%M-%S}-{t.microsecond // 1000:03d}.png"
+                                            for t in times])
+    assert order == list(range(n))
+
+
+def test_both_cameras_frames_under_one_name_are_refused(tmp_path):
+    folder = tmp_path / "both"
+    folder.mkdir()
+    for cam in (1, 2):
+        for i in range(5):
+            cv2.imwrite(str(folder / f"cam{cam}_{i:04d}.png"), np.zeros((H, W), np.uint16))
+    with pytest.raises(InputError, match="2 sets of frames with the same numbers"):
+        StackReader(folder)

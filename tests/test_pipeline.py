@@ -1622,7 +1622,8 @@ def test_another_methods_depth_map_is_judged_by_the_same_labels(demo, tmp_path):
 @pytest.mark.parametrize("args, says", [
     (("mine", "3.3", "{good}"), "no input is labelled '3.3' (the labels: 1.4)"),
     (("mine", "1.4", "{small}"), "a depth map of 10 x 12 pixels, but camera 1's image is"),
-    (("baseline", "1.4", "{good}"), "the name of a method evaluate computes itself"),
+    (("baseline", "1.4", "{good}"), "begin with 'baseline' or 'cross-check'"),
+    (("cross-check mine", "1.4", "{good}"), "begin with 'baseline' or 'cross-check'"),
     (("mine", "1.4", "{text}"), "not a readable depth map"),
 ])
 def test_another_methods_depth_map_that_does_not_fit_is_refused_in_one_line(demo, tmp_path,

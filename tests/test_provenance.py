@@ -47,21 +47,15 @@ def test_a_large_file_is_hashed_mapped_or_read_alike(tmp_path, fresh_cache, monk
     f.write_bytes(data)
     want = blake3.blake3(data).hexdigest()
     assert common.checksum_file(f) == want
+    monkeypatch.setattr(common, "_CACHE", {})
+    monkeypatch.setattr(common, "_MAP_PART", 1 << 20)  # in four parts: the same digest
+    assert common.checksum_file(f) == want
 
-    real = blake3.blake3
-
-    class Unmappable:
-        AUTO = real.AUTO
-
-        def __init__(self, *a, **k):
-            self._h = real(*a, **k)
-            self.update, self.hexdigest = self._h.update, self._h.hexdigest
-
-        def update_mmap(self, path):
-            raise OSError(19, "No such device", str(path))
+    def unmappable(*a, **k):
+        raise OSError(19, "No such device")  # a file system that cannot map the file
 
     monkeypatch.setattr(common, "_CACHE", {})
-    monkeypatch.setattr(common.blake3, "blake3", Unmappable)
+    monkeypatch.setattr(common.mmap, "mmap", unmappable)
     assert common.checksum_file(f) == want
 
 
@@ -182,3 +176,27 @@ def test_inputs_described_ahead_are_those_described_now(tmp_path, fresh_cache):
     gone = common.describe_ahead([tmp_path / "a", tmp_path / "missing"])
     with pytest.raises(FileNotFoundError):  # raised where the stage asks for the list
         gone.result(timeout=60)
+
+
+def test_hashing_ahead_stops_when_asked(tmp_path, fresh_cache):
+    """A stage that fails while its stacks are hashed on a thread stops that hashing (it
+    went on for every gigabyte, beside a batch's next capture): the list raises
+    HashingStopped, and the thread is gone within a part of a file."""
+    import threading
+    import time
+
+    big = tmp_path / "big.tif"
+    with open(big, "wb") as fh:  # sparse: 4 GiB of zeros without the disk
+        fh.truncate(4 << 30)
+    ahead = common.describe_ahead([big])
+    ahead.stop()
+    with pytest.raises(common.HashingStopped):
+        ahead.result(timeout=30)
+    deadline = time.monotonic() + 10
+    while any(t.name == "turbid3d-hash-ahead" for t in threading.enumerate()):
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    small = tmp_path / "small.bin"
+    small.write_bytes(os.urandom(3 << 20))  # and unstopped, mapped parts hash as a whole
+    assert common.describe_ahead([small]).result(timeout=30)[0][common.CHECKSUM] == \
+        blake3.blake3(small.read_bytes()).hexdigest()

@@ -153,8 +153,8 @@ def read_capture(folder) -> Capture:
     except KeyError as exc:
         r.fail(f"sequence.{exc.args[0]}", "required")
     except (TypeError, ValueError) as exc:
-        r.fail("sequence", f"not a valid sequence description ({exc}; e.g. projector: "
-                           f"[1920, 1080])")
+        hint = "; e.g. projector: [1920, 1080]" if "unpack" in str(exc) else ""
+        r.fail("sequence", f"not a valid sequence description ({exc}{hint})")
     if seq is not None and seq.kind == "line_sweep" and seq.count > 0:
         ends = (seq.start_px, seq.start_px + (seq.count - 1) * seq.step_px)
         first, last = min(ends), max(ends)
@@ -175,7 +175,7 @@ def read_capture(folder) -> Capture:
                                                  f"text, got {serial!r}")
             else:
                 serials[name] = str(serial).strip()
-        stack = r.text(b, "stack", f"cameras.{name}")
+        stack = r.text(b, "stack", f"cameras.{name}", default=None)
         if not (stack or "").strip():  # (an empty path would be the capture folder itself)
             r.fail(f"cameras.{name}.stack", "required: the stack's file or folder, relative "
                                             "to capture.yaml")

@@ -139,30 +139,44 @@ def _grey_shape(shape):
     return None if dims is None else dims[1:]
 
 
+def _series_frame_shape(series):
+    """`_grey_shape` of a TIFF series, None for a colour one: three dimensions whose pages
+    hold several samples (RGB in separate planes: (3, rows, cols) is no three frames)."""
+    if len(series.shape) == 3:
+        page = series.keyframe
+        if page is not None and page.samplesperpixel > 1:
+            return None
+    return _grey_shape(series.shape)
+
+
 def _grey_frames(series) -> int:
     dims = _grey_dims(series.shape)
     return 1 if dims is None else dims[0]
 
 
-def _frame_series(tif):
-    """([series], (rows, cols)): the file's frames. Usually its first series; a file
-    written a frame at a time (tifffile's `TiffWriter.write` in a loop, `append=True`)
-    holds one series per frame, and one that opens with a thumbnail has it as the first
-    series: the frames are then every full-size series of the largest frame size and the
-    same pixel type, in file order (reduced-resolution pages are not frames). None where
-    no series is grey frames."""
-    grey = [(s, _grey_shape(s.shape)) for s in tif.series
+def _frame_series(tif, path):
+    """([series], (rows, cols)): the file's frames. Usually its one series; a file written
+    a frame (or a batch) at a time (tifffile's `TiffWriter.write` in a loop, `append=True`)
+    holds a series per write, and one may open or end with a thumbnail. The frames are the
+    series from the first to the last of the largest frame size (reduced-resolution pages,
+    and smaller ones before or after those, are not frames); a series between them of
+    another size or pixel type is refused (leaving it out would shift every later frame).
+    None where no series is grey frames."""
+    grey = [(s, _series_frame_shape(s)) for s in tif.series
             if not getattr(s, "is_reduced", False)]
-    grey = [(s, fs) for s, fs in grey if fs is not None]
-    if not grey:
+    if not any(fs is not None for _, fs in grey):
         return None
-    largest = max(fs[0] * fs[1] for _, fs in grey)
-    first, shape = grey[0]
-    if shape[0] * shape[1] == largest and (len(grey) == 1 or _grey_frames(first) > 1):
-        return [first], shape  # the usual: one series holds the frames
-    shape = next(fs for _, fs in grey if fs[0] * fs[1] == largest)
-    dtype = next(s.dtype for s, fs in grey if fs == shape)
-    return [s for s, fs in grey if fs == shape and s.dtype == dtype], shape
+    largest = max(fs[0] * fs[1] for _, fs in grey if fs is not None)
+    at = [i for i, (_, fs) in enumerate(grey) if fs is not None and fs[0] * fs[1] == largest]
+    shape, dtype = grey[at[0]][1], grey[at[0]][0].dtype
+    for i in range(at[0], at[-1] + 1):
+        s, fs = grey[i]
+        if fs != shape or s.dtype != dtype:
+            got = f"{fs[1]} x {fs[0]}" if fs is not None else f"shape {s.shape}"
+            raise InputError(f"{path}: series {i} ({got}, {s.dtype}) lies between frames of "
+                             f"{shape[1]} x {shape[0]} {dtype}; every frame of a stack must "
+                             f"have one size and pixel type")
+    return [grey[i][0] for i in range(at[0], at[-1] + 1)], shape
 
 
 def _pages_of(series):
@@ -189,8 +203,8 @@ def _mapped(tif, series, shape):
     pages = _pages_of(series)  # one page a frame: mapped if every page is one run of
     if pages is None:  # pixels, the runs evenly spaced (a frame-by-frame writer's file)
         return None
-    dtype = np.dtype(series[0].dtype)
-    size = int(np.prod(shape[1:])) * dtype.itemsize
+    dtype = np.dtype(series[0].dtype).newbyteorder(tif.byteorder)  # the file's, not the
+    size = int(np.prod(shape[1:])) * dtype.itemsize  # decoded arrays' native order
     starts = []
     for p in pages:
         run = p.is_contiguous
@@ -227,11 +241,17 @@ def read_frame_file(path):
     if Path(path).suffix.lower() in (".tif", ".tiff"):
         try:
             with tifffile.TiffFile(path) as tif:
-                img = tif.series[0].asarray()
+                chosen = _frame_series(tif, path)  # (a thumbnail first is not the frame)
+                (series, *more) = chosen[0] if chosen else (tif.series[0],)
+                dims = [d for d in series.shape if d != 1]  # (1, H, W), (H, W, 1): grey
+                if more or len(dims) != 2:
+                    raise InputError(f"{path}: expected one grey image, got shape "
+                                     f"{series.shape} (colour, or several frames)")
+                return series.asarray().reshape(dims)
+        except InputError:
+            raise
         except Exception as exc:
             raise InputError(f"{path}: {_decode_problem(exc)}") from None
-        dims = _grey_dims(img.shape) if img.ndim > 3 else None
-        return img.reshape(dims[1:]) if dims is not None and dims[0] == 1 else img
     return read_image(path)
 
 
@@ -242,17 +262,22 @@ def folder_frames(folder) -> list:
     is read as a number (frame_0001.png, frame_0002.tif: "frame_#"; the extension does not
     count). Where the folder holds several such sets, the largest is the stack, and the
     others (a preview_1.png, a Windows "frame_0005 - Copy.png") are not frames; two largest
-    sets of the same size (both cameras' frames in one folder) are refused. Within the set
-    the frame number is the one number that changes from file to file (Micro-Manager's
-    img_channel000_position000_time000000001_z000.tif: the time), else the last that does
-    and never repeats, else the last. Files without a number and hidden ones (macOS writes
+    sets of the same size (left_0001.png, right_0001.png) are refused, and so is one set
+    whose first changing number splits it into groups of the same numbers (cam1_0001.png,
+    cam2_0001.png: both cameras' frames in one folder). The order is that of the names'
+    numbers, read left to right (img_10-59-59-990.png before img_11-00-00-020.png;
+    Micro-Manager's img_channel000_position000_time000000001_z000.tif by its time). The
+    frame number is the first of those numbers that counts the frames evenly (frame_0007
+    of frame_0007_1234567.png, its timestamp after it), else the first that grows, else the
+    frame's place. Files without a number and hidden ones (macOS writes
     `._frame_0001.png` beside each file it copies to an exFAT card) are not frames."""
     sets = {}
     for p in Path(folder).iterdir():
         if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".") and p.is_file():
             runs = _DIGITS.findall(p.stem)
             if runs:
-                sets.setdefault(_DIGITS.sub("#", p.stem), []).append((runs, p))
+                sets.setdefault(_DIGITS.sub("#", p.stem), []).append(
+                    (tuple(int(r) for r in runs), p))
     if not sets:
         return []
     sizes = sorted((len(v) for v in sets.values()), reverse=True)
@@ -260,13 +285,33 @@ def folder_frames(folder) -> list:
         names = ", ".join(f"{k}: {len(v)}" for k, v in sets.items() if len(v) == sizes[0])
         raise InputError(f"{folder}: two sets of numbered images of the same size ({names}; "
                          f"# a number): give each camera's frames a folder of their own")
-    files = max(sets.values(), key=len)
-    values = [[int(r) for r in runs] for runs, _ in files]
-    n = len(values[0])
-    changing = [k for k in range(n) if len({v[k] for v in values}) > 1]
-    distinct = [k for k in changing if len({v[k] for v in values}) == len(values)]
-    k = (changing[0] if len(changing) == 1 else distinct[-1] if distinct else n - 1)
-    return sorted((v[k], p) for v, (_, p) in zip(values, files))
+    files = sorted(max(sets.values(), key=len), key=lambda vp: (vp[0], vp[1].name))
+    for (a, pa), (b, pb) in zip(files, files[1:]):
+        if a == b:  # img_2.png and img_02.png
+            raise InputError(f"{folder}: {pa.name} and {pb.name} carry the same numbers: move "
+                             f"copies out of the folder, or rename the frames so that each "
+                             f"name is its own")
+    values = [v for v, _ in files]
+    changing = [k for k in range(len(values[0])) if len({v[k] for v in values}) > 1]
+    if len(changing) > 1:  # several cameras' (or channels') frames under one name
+        groups = {}
+        for v in values:
+            groups.setdefault(v[changing[0]], set()).add(tuple(v[k] for k in changing[1:]))
+        sets_of = list(groups.values())
+        if len(sets_of) > 1 and len(sets_of[0]) > 1 and all(g == sets_of[0] for g in sets_of):
+            raise InputError(f"{folder}: {files[0][1].name} and {files[-1][1].name} belong "
+                             f"to {len(sets_of)} sets of frames with the same numbers (both "
+                             f"cameras' frames in one folder?): give each camera's frames a "
+                             f"folder of their own")
+
+    def counts(k, even):
+        steps = np.diff([v[k] for v in values])
+        return steps.size == 0 or (steps > 0).all() and (not even or (steps == steps[0]).all())
+
+    k = next((k for k in changing if counts(k, True)), None)
+    if k is None:
+        k = next((k for k in changing if counts(k, False)), None)
+    return [(v[k] if k is not None else i, p) for i, (v, p) in enumerate(files)]
 
 
 def stray_images(folder, frames) -> list:
@@ -325,12 +370,6 @@ class StackReader:
             if not numbered:
                 raise InputError(f"{self.path}: no numbered PNG/TIFF images in the folder")
             nums = [n for n, _ in numbered]
-            if len(set(nums)) != len(nums):
-                i = next(i for i in range(1, len(nums)) if nums[i] == nums[i - 1])
-                a, b = numbered[i - 1][1].name, numbered[i][1].name
-                raise InputError(f"{self.path}: {a} and {b} both carry frame number "
-                                 f"{nums[i]}: move copies out of the folder, or rename the "
-                                 f"frames so that one number in their names counts them")
             self._files = [p for _, p in numbered]
             self.numbering = _numbering_note(nums)
             self.strays = stray_images(self.path, numbered)
@@ -340,7 +379,10 @@ class StackReader:
         elif self.path.is_file():
             try:
                 self._tif = tifffile.TiffFile(self.path)
-                chosen = _frame_series(self._tif)
+                chosen = _frame_series(self._tif, self.path)
+            except InputError:
+                self._tif.close()
+                raise
             except Exception as exc:  # tifffile raises many types for broken files
                 if self._tif is not None:
                     self._tif.close()
@@ -393,9 +435,10 @@ class StackReader:
             return self._checked(self._raw[i].astype(self.dtype), where)
         if self._pages is None:
             self._pages = _pages_of(self._series)
-        if self._pages is None:
-            raise InputError(f"{where}: its frames are neither pages nor one mapped block; "
-                             f"write the stack one page per frame")
+        if self._pages is None:  # (a stack whose pages are not all there, and not mapped)
+            raise InputError(f"{where}: cannot be decoded (the file holds fewer pages than "
+                             f"its stack's {len(self)} frames); the file is damaged: copy it "
+                             f"again from the camera's disk")
         try:
             img = self._pages[i].asarray().reshape(self.frame_shape)
         except Exception as exc:  # the codec's and tifffile's own error types

@@ -253,7 +253,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
     all_obs = []  # calib.Observation
     sizes = {}
     waters = []
-    serials = {}  # camera -> (serial number, the first pose that gave it)
+    serials = {}  # camera -> (serial number, the first pose input that gave it)
     warnings = []
     input_files = []
     pose_names = []
@@ -278,11 +278,11 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         waters.append(water)
         input_files += inp
         for cam, s in serial.items():  # a camera is one camera in every pose
-            first = serials.setdefault(cam, (s, name))
+            first = serials.setdefault(cam, (s, path))
             if first[0] != s:
-                raise InputError(f"{path}: says {cam} is camera {s}, but pose {first[1]} "
-                                 f"says {first[0]}: a pose of another camera, or cam1 and "
-                                 f"cam2 named the other way round there")
+                raise InputError(f"{path}: says {cam} is camera {s}, but {first[1]} says "
+                                 f"{first[0]}: a pose of another camera, or cam1 and cam2 "
+                                 f"named the other way round there")
         for w in warn:
             warnings.append(f"{name}: {w}")
         for dev, s in sz.items():

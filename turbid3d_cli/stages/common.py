@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import mmap
 import os
 import sys
 import threading
@@ -37,9 +38,14 @@ CALIBRATION_ATTR = f"calibration_{CHECKSUM}"
 CALIBRATION_GEOMETRY_ATTR = f"calibration_geometry_{CHECKSUM}"
 _CHUNK = 8 << 20
 _MAP_MIN_BYTES = 1 << 20
+_MAP_PART = 256 << 20  # a mapped file's parts: a stop waits for one (~30 ms)
 
 
-def checksum_file(path) -> str:
+class HashingStopped(Exception):
+    """`describe_ahead`'s hashing was stopped (`Ahead.stop`): its stage failed."""
+
+
+def checksum_file(path, stop: threading.Event | None = None) -> str:
     """BLAKE3 (hex) of a file, remembered per (path, size, mtime, ctime, inode) in a small
     cache, so that a rerun or the next stage does not hash a multi-gigabyte stack again.
     The ctime changes with any write or metadata change and cannot be set back, so an
@@ -50,7 +56,7 @@ def checksum_file(path) -> str:
     cache = _checksum_cache()
     if key in cache:
         return cache[key]
-    digest = _blake3_of(path, st.st_size)
+    digest = _blake3_of(path, st.st_size, stop)
     if st.st_size >= _CACHE_MIN_BYTES:
         with _CACHE_LOCK:
             cache[key] = digest
@@ -58,19 +64,33 @@ def checksum_file(path) -> str:
     return digest
 
 
-def _blake3_of(path, size) -> str:
+def _blake3_of(path, size, stop=None) -> str:
+    """BLAKE3 of a file: mapped, in parts of _MAP_PART bytes hashed on all cores (no copy;
+    `stop` is looked at between parts), or where it cannot be mapped, read in blocks."""
     if size >= _MAP_MIN_BYTES:
-        try:  # hashed where it lies in the page cache (no copy), on all cores
-            h = blake3.blake3(max_threads=blake3.blake3.AUTO)
-            h.update_mmap(path)
-            return h.hexdigest()
-        except OSError:  # a file system that cannot map it: read it
+        try:
+            with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) \
+                    as mm:
+                h = blake3.blake3(max_threads=blake3.blake3.AUTO)
+                view = memoryview(mm)
+                try:
+                    for a in range(0, len(mm), _MAP_PART):
+                        if stop is not None and stop.is_set():
+                            raise HashingStopped(path)
+                        with view[a:a + _MAP_PART] as part:  # (released before the unmap)
+                            h.update(part)
+                finally:
+                    view.release()
+                return h.hexdigest()
+        except (OSError, ValueError):  # a file system that cannot map it: read it
             pass
     h = blake3.blake3()
     buf = bytearray(min(_CHUNK, max(size, 1)))
     view = memoryview(buf)
     with open(path, "rb", buffering=0) as fh:  # into one buffer: no copy per block
         while n := fh.readinto(buf):
+            if stop is not None and stop.is_set():
+                raise HashingStopped(path)
             h.update(view[:n])
     return h.hexdigest()
 
@@ -131,7 +151,7 @@ def _remember(key, digest):
         pass  # the cache is an optimisation; a read-only home must not fail a stage
 
 
-def describe_inputs(paths) -> list:
+def describe_inputs(paths, stop: threading.Event | None = None) -> list:
     """[{path, bytes, blake3}] for files, by absolute path (a symlink's own: the path
     given, made absolute, as a relative one would not say later where the file was); a
     folder is a stack, listed frame by frame (the images `io.stacks.StackReader` reads:
@@ -145,9 +165,9 @@ def describe_inputs(paths) -> list:
         files += [q for _, q in folder_frames(p)] if p.is_dir() else [p]
     if len(files) > 1:
         with ThreadPoolExecutor(max_workers=2, thread_name_prefix="turbid3d-hash") as ex:
-            digests = list(ex.map(checksum_file, files))
+            digests = list(ex.map(lambda q: checksum_file(q, stop), files))
     else:
-        digests = [checksum_file(q) for q in files]
+        digests = [checksum_file(q, stop) for q in files]
     return [{"path": os.path.abspath(q), "bytes": q.stat().st_size, CHECKSUM: d}
             for q, d in zip(files, digests)]
 
@@ -157,20 +177,34 @@ def recorded_parameters(parameters) -> dict:
     return json.loads(json.dumps(to_plain(parameters), default=str))
 
 
-def describe_ahead(paths) -> Future:
-    """`describe_inputs(paths)` on a thread of its own, for a stage to do its single-core
-    work (its depth gate, its noise estimate) while its inputs are hashed. A daemon
-    thread: a stage that fails before it waits does not wait for it either."""
-    done = Future()
+class Ahead:
+    """`describe_inputs(paths)` on a thread of its own (`describe_ahead`): `result()` waits
+    for the list; `stop()` ends the hashing at its next part of a file (a stage that
+    failed: a batch's next capture must not scan beside a dead one's hashing)."""
 
-    def work():
+    def __init__(self, paths):
+        self._stop = threading.Event()
+        self._done = Future()
+        threading.Thread(target=self._work, args=(list(paths),), name="turbid3d-hash-ahead",
+                         daemon=True).start()
+
+    def _work(self, paths):
         try:
-            done.set_result(describe_inputs(paths))
+            self._done.set_result(describe_inputs(paths, self._stop))
         except BaseException as exc:  # (the caller raises it when it asks)
-            done.set_exception(exc)
+            self._done.set_exception(exc)
 
-    threading.Thread(target=work, name="turbid3d-hash-ahead", daemon=True).start()
-    return done
+    def result(self, timeout=None) -> list:
+        return self._done.result(timeout)
+
+    def stop(self):
+        self._stop.set()
+
+
+def describe_ahead(paths) -> Ahead:
+    """The inputs hashed while a stage does its single-core work (its depth gate, its
+    noise estimate); it calls `stop()` if that work fails (module `Ahead`)."""
+    return Ahead(paths)
 
 
 def provenance(stage: str, parameters, inputs, *, described=None) -> dict:

@@ -562,6 +562,9 @@ def _other_methods(methods, groups):
         name, text = str(name).strip(), str(label).strip()
         if not name or not name.isprintable():
             raise InputError(f"--method {name!r}: a method's name must be printable text")
+        if name.startswith(("baseline", "cross-check")):  # the figures find those by name
+            raise InputError(f"--method {name}: names that begin with 'baseline' or "
+                             f"'cross-check' are evaluate's own methods'; give yours another")
         key = f"{float(text):g}" if _NUMBER.fullmatch(text) else text
         if key not in groups:
             raise InputError(f"--method {name} {label} {path}: no input is labelled {label!r} "

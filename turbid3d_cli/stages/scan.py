@@ -386,23 +386,26 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                                     if c in capture.serials})}
     ahead = list(inputs)
     hashing = describe_ahead(ahead)  # on a thread, during the gate and the noise estimate
-    windows = {}
-    if calibration is not None:
-        windows = _gate_windows(rig, capture, cameras, calibration, reporter, memo)
-        if windows:
-            gate = [rig.processing.triangulate.depth_min_mm,
-                    rig.processing.triangulate.depth_max_mm]
-            params.update(gate_depth_mm=gate, gate_margin_frames=WINDOW_MARGIN,
-                          calibration=os.path.abspath(calibration))
-            attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()))
-            attrs[CALIBRATION_ATTR] = checksum_file(calibration)
-            inputs.append(calibration)
-    noises = {}  # (single-core work, while the stacks are hashed)
-    for cam in cameras:
-        with capture.open(cam) as reader:
-            noises[cam] = _noise(reader, camera_design(rig, cam, seq), len(seq), seq.cyclic,
-                                 threshold)
-    described = hashing.result() + describe_inputs(inputs[len(ahead):])  # (calibration)
+    windows, noises = {}, {}
+    try:
+        if calibration is not None:
+            windows = _gate_windows(rig, capture, cameras, calibration, reporter, memo)
+            if windows:
+                gate = [rig.processing.triangulate.depth_min_mm,
+                        rig.processing.triangulate.depth_max_mm]
+                params.update(gate_depth_mm=gate, gate_margin_frames=WINDOW_MARGIN,
+                              calibration=os.path.abspath(calibration))
+                attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()))
+                attrs[CALIBRATION_ATTR] = checksum_file(calibration)
+            inputs.append(calibration)  # (read for the cameras' serials, gate or none)
+        for cam in cameras:  # (single-core work, while the stacks are hashed)
+            with capture.open(cam) as reader:
+                noises[cam] = _noise(reader, camera_design(rig, cam, seq), len(seq),
+                                     seq.cyclic, threshold)
+        described = hashing.result() + describe_inputs(inputs[len(ahead):])  # (calibration)
+    except BaseException:
+        hashing.stop()  # a failed scan's stacks are not hashed on beside the next capture's
+        raise
     prov = provenance("scan", params, inputs, described=described)
     summary = {}
     with ArtifactWriter(output, "peaks", prov, attrs=attrs, shuffle=False, keep=keep) as w:
