@@ -494,3 +494,59 @@ def test_both_cameras_frames_under_one_name_are_refused(tmp_path):
             cv2.imwrite(str(folder / f"cam{cam}_{i:04d}.png"), np.zeros((H, W), np.uint16))
     with pytest.raises(InputError, match="2 sets of frames with the same numbers"):
         StackReader(folder)
+
+
+def test_a_big_endian_tiff_written_frame_by_frame_reads_its_values(tmp_path):
+    """Its pages are evenly spaced, so they are mapped, in the file's byte order: a
+    native-order view had read every pixel byte-swapped, without a word."""
+    frames = make_frames(np.uint16, bit_depth=12)
+    path = tmp_path / "be.tif"
+    with tifffile.TiffWriter(path, byteorder=">") as tw:
+        for f in frames:
+            tw.write(f, contiguous=False)
+    _same_frames(path, frames, mapped=False)
+
+
+def test_series_written_in_batches_are_one_stack_and_an_odd_page_is_refused(tmp_path):
+    frames = make_frames(np.uint16, bit_depth=12)
+    path = tmp_path / "batches.tif"
+    with tifffile.TiffWriter(path) as tw:
+        tw.write(frames[:3], photometric="minisblack")
+        tw.write(frames[3:], photometric="minisblack")
+    _same_frames(path, frames, mapped=False)
+    odd = tmp_path / "odd.tif"
+    with tifffile.TiffWriter(odd) as tw:  # frame 2 of another pixel type: not left out
+        for i, f in enumerate(frames):
+            tw.write(f.astype(np.uint8) if i == 2 else f)
+    with pytest.raises(InputError, match="series 2 .* lies between frames"):
+        StackReader(odd)
+
+
+@pytest.mark.parametrize("how", ["leading_axis", "trailing_axis", "thumbnail_first"])
+def test_per_frame_tiffs_as_other_software_writes_them(tmp_path, how):
+    frames = make_frames(np.uint16, bit_depth=12)
+    folder = tmp_path / "cam1"
+    folder.mkdir()
+    for i, f in enumerate(frames):
+        p = folder / f"frame_{i:04d}.tif"
+        if how == "leading_axis":
+            tifffile.imwrite(p, f[None], photometric="minisblack")
+        elif how == "trailing_axis":
+            tifffile.imwrite(p, f[..., None])
+        else:
+            with tifffile.TiffWriter(p) as tw:
+                tw.write(np.zeros((2, 3), np.uint8))
+                tw.write(f)
+    _same_frames(folder, frames, mapped=False)
+
+
+def test_a_truncated_compressed_stack_is_called_damaged(tmp_path):
+    frames = make_frames(np.uint16, bit_depth=12)
+    path = tmp_path / "cam1.tif"
+    tifffile.imwrite(path, frames, imagej=True, compression="zlib")
+    data = path.read_bytes()
+    for cut in (3, 6, 9):  # (tenths kept: the pages' index or the pixels are cut)
+        path.write_bytes(data[:len(data) * cut // 10])
+        with pytest.raises(InputError, match="copy it again from the camera's disk"):
+            with StackReader(path) as r:
+                r.batch(0, len(r))

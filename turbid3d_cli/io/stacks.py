@@ -386,7 +386,9 @@ class StackReader:
             except Exception as exc:  # tifffile raises many types for broken files
                 if self._tif is not None:
                     self._tif.close()
-                raise InputError(f"{self.path}: not a readable TIFF stack ({exc})") from None
+                raise InputError(f"{self.path}: not a readable TIFF stack ({exc}); if it is "
+                                 f"one, it is damaged or cut short: copy it again from the "
+                                 f"camera's disk") from None
             if chosen is None:
                 shape = self._tif.series[0].shape
                 self._tif.close()
