@@ -137,6 +137,19 @@ class _Reader:
             return str(value)
         return value
 
+    def serial(self, data, key, where):
+        """A serial number as text (a whole number is its digits), or None where absent.
+        (Unquoted YAML reads 0123 as octal: serials with a leading zero need quotes.)"""
+        value = data.get(key)
+        if value is None:
+            return None
+        if isinstance(value, bool) or not isinstance(value, (str, int)) \
+                or not str(value).strip():
+            self.fail(_join(where, key), f"expected the serial number as text, got "
+                                         f"{value!r}")
+            return None
+        return str(value).strip()
+
     def finish(self):
         if self.problems:
             raise ConfigError(self.path, self.problems)
@@ -345,14 +358,8 @@ def _device(r: _Reader, data, where, name, cls=DeviceConfig, extra=None, keys=()
         for key, spec in extra.items():
             kwargs[key] = r.number(d, key, where, spec["default"], lo=spec.get("lo"),
                                    hi=spec.get("hi"))
-    if "serial" in allowed:
-        serial = d.get("serial")
-        if serial is not None and (isinstance(serial, bool) or not isinstance(
-                serial, (str, int)) or not str(serial).strip()):
-            r.fail(_join(where, "serial"), f"expected the serial number as text, got "
-                                           f"{serial!r}")
-        elif serial is not None:
-            kwargs["serial"] = str(serial).strip()
+    if "serial" in allowed and (serial := r.serial(d, "serial", where)) is not None:
+        kwargs["serial"] = serial
     return cls(name=name, width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy,
                distortion=tuple(dist), position_mm=tuple(pos), rotation_deg=tuple(rot),
                **kwargs)

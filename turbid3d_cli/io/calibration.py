@@ -97,11 +97,7 @@ def parse_calibration(data, path="calibration.yaml") -> Calibration:
         tkey = f"T_cam1_{name}"
         b = r.section(block, where, {"kind", "model", "resolution", "intrinsics", "distortion",
                                      tkey, "serial"})
-        serial = b.get("serial")
-        if serial is not None and (isinstance(serial, bool) or not isinstance(
-                serial, (str, int)) or not str(serial).strip()):
-            r.fail(f"{where}.serial", f"expected the serial number as text, got {serial!r}")
-            serial = None
+        serial = r.serial(b, "serial", where)
         kind = r.choice(b, "kind", where, ("camera", "projector"), "camera")
         model = b.get("model", MODEL)
         if model != MODEL:
@@ -130,7 +126,7 @@ def parse_calibration(data, path="calibration.yaml") -> Calibration:
         K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], dtype=np.float64)
         devices[name] = Device(name=name, width=w, height=h, K=K, dist=np.array(dist),
                                T_cam1_dev=T, kind=kind,
-                               serial=str(serial).strip() if serial is not None else "")
+                               serial=serial or "")
     projectors = [n for n, d in devices.items() if d.kind == "projector"]
     if len(projectors) > 1:
         r.fail("devices", f"one projector is supported, found {len(projectors)} "

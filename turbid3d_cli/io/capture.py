@@ -167,14 +167,8 @@ def read_capture(folder) -> Capture:
     stacks, bits, serials = {}, {}, {}
     for name, block in cams.items():
         b = r.section(block, f"cameras.{name}", {"stack", "bit_depth", "serial"})
-        serial = b.get("serial")
-        if serial is not None:
-            if isinstance(serial, bool) or not isinstance(serial, (str, int)) \
-                    or not str(serial).strip():
-                r.fail(f"cameras.{name}.serial", f"expected the camera's serial number as "
-                                                 f"text, got {serial!r}")
-            else:
-                serials[name] = str(serial).strip()
+        if (serial := r.serial(b, "serial", f"cameras.{name}")) is not None:
+            serials[name] = serial
         stack = r.text(b, "stack", f"cameras.{name}", default=None)
         if not (stack or "").strip():  # (an empty path would be the capture folder itself)
             r.fail(f"cameras.{name}.stack", "required: the stack's file or folder, relative "

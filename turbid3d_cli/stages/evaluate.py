@@ -460,10 +460,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
                      and not m.endswith(" fused")]:
             rep, pts = methods[name]  # both filters in sequence
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
-        for name, path in others.get(label, ()):
-            if name in methods:
-                raise InputError(f"--method {name}: the name of a method evaluate computes "
-                                 f"itself ({', '.join(methods)}); give yours another")
+        for name, path in others.get(label, ()):  # (names of evaluate's own: refused)
             methods[name] = _depth_map_points(path, first, cal)
         if "truth" in label_sets:  # what the amplitude baseline measures right
             label_sets["measured"] = _measured_labels(label_sets["truth"], base_rep,

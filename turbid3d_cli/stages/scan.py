@@ -368,9 +368,10 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     for cam in cameras:  # before the stacks are hashed for provenance (seconds)
         with capture.open(cam) as reader:
             require_camera_counts(capture.stacks[cam], reader.dtype)
-    if calibration is not None:
-        check_camera_identity(capture.serials, capture.folder / "capture.yaml",
-                              read_calibration(calibration), calibration, cameras)
+    cal = None if calibration is None else read_calibration(calibration)
+    if cal is not None:
+        check_camera_identity(capture.serials, capture.folder / "capture.yaml", cal,
+                              calibration, cameras)
     capture, bits, bits_from = resolve_bit_depth(capture, rig.sensor.bit_depth, cameras,
                                                  reporter)
     params = {"peaks": k, "threshold": threshold, "threshold_sigma": sc.threshold_sigma,
@@ -389,7 +390,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     windows, noises = {}, {}
     try:
         if calibration is not None:
-            windows = _gate_windows(rig, capture, cameras, calibration, reporter, memo)
+            windows = _gate_windows(rig, capture, cameras, calibration, cal, reporter, memo)
             if windows:
                 gate = [rig.processing.triangulate.depth_min_mm,
                         rig.processing.triangulate.depth_max_mm]
@@ -477,7 +478,7 @@ def compiling(info) -> str:
             if info.get("compiled") else "")
 
 
-def _gate_windows(rig, capture, cameras, calibration_path, reporter, memo=None):
+def _gate_windows(rig, capture, cameras, calibration_path, cal, reporter, memo=None):
     """{camera: frame windows per tile} for the rig's depth gate, or {} (with a warning)
     for a sweep the gate does not apply to."""
     seq = capture.sequence
@@ -485,7 +486,6 @@ def _gate_windows(rig, capture, cameras, calibration_path, reporter, memo=None):
         reporter.warn(f"{capture.folder}: {seq.lines_per_frame} lines per frame; the depth "
                       f"gate applies to single-line sweeps, so every frame is scanned")
         return {}
-    cal = read_calibration(calibration_path)
     warn_about_calibration(cal, calibration_path, reporter, rig)
     if cal.projector is None:
         raise InputError(f"{calibration_path}: the calibration has no projector; the depth "
