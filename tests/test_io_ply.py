@@ -1,4 +1,6 @@
-"""PLY (DESIGN §6): binary little-endian, x y z float, red green blue, scalar properties."""
+"""PLY (DESIGN §6): binary little-endian, x y z float, red green blue, MeshLab's quality and
+scalar fields named as CloudCompare loads them (scalar_<name>), in the types every reader
+takes (uchar, int, float, double)."""
 
 from __future__ import annotations
 
@@ -33,8 +35,15 @@ def cloud(n=50, seed=3):
 
 
 def split_header(raw: bytes):
-    end = raw.index(b"end_header\n") + len(b"end_header\n")
-    return raw[:end].decode("ascii").splitlines(), raw[end:]
+    """Header lines and body, as a PLY reader reads them: line by line up to the line that
+    is `end_header` alone."""
+    lines, at = [], 0
+    while True:
+        end = raw.index(b"\n", at) + 1
+        lines.append(raw[at:end - 1].decode("ascii"))
+        at = end
+        if lines[-1] == "end_header":
+            return lines, raw[at:]
 
 
 def parse_header(lines):
@@ -51,19 +60,23 @@ def parse_header(lines):
 def test_round_trip_with_rgb_and_scalars(tmp_path):
     xyz, rgb, scalars = cloud()
     path = tmp_path / "points.ply"
-    write_ply(path, xyz, rgb=rgb, scalars=scalars, comments=["made by a test"])
+    write_ply(path, xyz, rgb=rgb, scalars=scalars, quality=scalars["amplitude"],
+              comments=["made by a test"])
     got = read_ply(path)
-    assert list(got) == ["x", "y", "z", "red", "green", "blue", "trust_class", "candidate",
-                         "amplitude", "trusted"]
+    assert list(got) == ["x", "y", "z", "red", "green", "blue", "quality",
+                         "scalar_trust_class", "scalar_candidate", "scalar_amplitude",
+                         "scalar_trusted"]
     np.testing.assert_array_equal(np.stack([got["x"], got["y"], got["z"]], axis=1), xyz)
     np.testing.assert_array_equal(np.stack([got["red"], got["green"], got["blue"]], axis=1),
                                   rgb)
     for name in ("trust_class", "candidate", "amplitude"):
-        assert got[name].dtype == scalars[name].dtype, name
-        np.testing.assert_array_equal(got[name], scalars[name])
-    # bool is stored as uchar 0/1
-    assert got["trusted"].dtype == np.uint8
-    np.testing.assert_array_equal(got["trusted"], scalars["trusted"].astype(np.uint8))
+        np.testing.assert_array_equal(got["scalar_" + name], scalars[name])
+    np.testing.assert_array_equal(got["quality"], scalars["amplitude"])
+    assert got["quality"].dtype == np.float32
+    # bool is stored as uchar 0/1, int16 as int (Open3D's tensor reader skips short)
+    assert got["scalar_trusted"].dtype == np.uint8
+    np.testing.assert_array_equal(got["scalar_trusted"], scalars["trusted"].astype(np.uint8))
+    assert got["scalar_candidate"].dtype == np.int32
 
 
 def test_header_is_binary_little_endian_with_standard_properties(tmp_path):
@@ -79,10 +92,43 @@ def test_header_is_binary_little_endian_with_standard_properties(tmp_path):
     assert n == 17
     assert props == [("float", "x"), ("float", "y"), ("float", "z"),
                      ("uchar", "red"), ("uchar", "green"), ("uchar", "blue"),
-                     ("uchar", "trust_class"), ("short", "candidate"),
-                     ("float", "amplitude"), ("uchar", "trusted")]
+                     ("uchar", "scalar_trust_class"), ("int", "scalar_candidate"),
+                     ("float", "scalar_amplitude"), ("uchar", "scalar_trusted")]
     assert lines[-1] == "end_header"
 
+
+def test_integers_are_written_exactly_in_types_every_reader_takes(tmp_path):
+    n = 4
+    big = np.array([0, 1, 2 ** 40 + 1, -(2 ** 35) - 3], np.int64)  # beyond int: double
+    scalars = {"i8": np.array([-128, 0, 5, 127], np.int8),
+               "u16": np.array([0, 1, 40000, 65535], np.uint16),
+               "u32": np.array([0, 1, 2 ** 32 - 1, 7], np.uint32),
+               "i64": np.array([-5, 0, 2 ** 31 - 1, -(2 ** 31)], np.int64),
+               "big": big, "f64": np.array([0.1, 1e300, -2.5, np.pi])}
+    path = tmp_path / "types.ply"
+    write_ply(path, np.zeros((n, 3)), scalars=scalars)
+    lines, _ = split_header(path.read_bytes())
+    types = dict((name, t) for t, name in parse_header(lines)[1])
+    assert set(types.values()) <= {"uchar", "int", "float", "double"}
+    assert [types["scalar_" + k] for k in scalars] == ["int", "int", "double", "int",
+                                                       "double", "double"]
+    got = read_ply(path)
+    for name, values in scalars.items():
+        assert got["scalar_" + name].tolist() == values.tolist(), name
+
+
+def test_names_must_be_one_word_and_comments_one_line(tmp_path):
+    xyz = np.zeros((2, 3))
+    for bad in ("sigma mm", "", "a\tb", "\u03c3"):
+        with pytest.raises(ValueError, match="property name"):
+            write_ply(tmp_path / "bad.ply", xyz, scalars={bad: np.zeros(2)})
+    assert os.listdir(tmp_path) == []
+    path = tmp_path / "ok.ply"
+    write_ply(path, xyz, comments=["capture /data/dive 3\nend_header", "d\u00e9j\u00e0 vu"])
+    lines, body = split_header(path.read_bytes())
+    assert "comment capture /data/dive 3 end_header" in lines
+    assert lines.count("end_header") == 1 and len(body) == 2 * 12
+    assert any(line.startswith("comment d") and line.isascii() for line in lines)
 
 def test_body_length_matches_the_header_and_decodes_independently(tmp_path):
     xyz, rgb, scalars = cloud(n=33)
@@ -93,7 +139,7 @@ def test_body_length_matches_the_header_and_decodes_independently(tmp_path):
     assert len(body) == n * sum(PLY_SIZES[t] for t, _ in props)
     rec = np.frombuffer(body, dtype=[(name, PLY_NUMPY[t]) for t, name in props])
     np.testing.assert_array_equal(rec["z"], xyz[:, 2])
-    np.testing.assert_array_equal(rec["candidate"], scalars["candidate"])
+    np.testing.assert_array_equal(rec["scalar_candidate"], scalars["candidate"])
 
 
 def test_points_only_and_empty_cloud(tmp_path):
@@ -109,13 +155,13 @@ def test_points_only_and_empty_cloud(tmp_path):
     lines, body = split_header(empty.read_bytes())
     assert parse_header(lines)[0] == 0 and body == b""
     got = read_ply(empty)
-    assert got["x"].shape == (0,) and got["trust_class"].dtype == np.uint8
+    assert got["x"].shape == (0,) and got["scalar_trust_class"].dtype == np.uint8
 
 
 def test_wrong_length_scalars_raise_and_leave_no_file(tmp_path):
     xyz, _, _ = cloud(n=10)
     path = tmp_path / "bad.ply"
-    with pytest.raises(ValueError, match="'amplitude' has 9 values for 10 points"):
+    with pytest.raises(ValueError, match="'scalar_amplitude' has 9 values for 10 points"):
         write_ply(path, xyz, scalars={"amplitude": np.ones(9, np.float32)})
     assert os.listdir(tmp_path) == []
 

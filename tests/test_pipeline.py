@@ -107,7 +107,8 @@ def test_triangulated_points_lie_on_the_true_surface(demo):
         err = np.linalg.norm(p["cam1/point"][..., 0, :] - t["cam1/point_cam1"], axis=-1)
         assert np.nanmedian(err[ok]) < 1.0  # mm, at 0.7-1 m with 320 x 240 cameras
     ply = read_ply(f["dir"] / "points.ply")
-    assert {"x", "y", "z", "amplitude", "candidate", "camera"} <= set(ply)
+    assert {"x", "y", "z", "quality", "scalar_amplitude", "scalar_candidate",
+            "scalar_camera"} <= set(ply)
 
 
 def test_crosscheck_outputs_and_both_directions_agree(demo):
@@ -127,7 +128,8 @@ def test_crosscheck_outputs_and_both_directions_agree(demo):
     trusted = read_ply(d / "crosscheck_trusted.ply")
     assert len(trusted["x"]) == int((trust == 1).sum())
     classes = read_ply(d / "crosscheck_classes.ply")
-    assert {"red", "green", "blue", "trust", "candidate", "match"} <= set(classes)
+    assert {"red", "green", "blue", "quality", "scalar_trust", "scalar_candidate",
+            "scalar_match"} <= set(classes)
     assert (d / "crosscheck_classes.png").stat().st_size > 1000
     with read_artifact(d / "crosscheck_tz.h5", "crosscheck") as c:
         assert "cam1/fused_point" in c and "cam1/sigma_mm" in c
@@ -141,9 +143,30 @@ def test_crosscheck_outputs_and_both_directions_agree(demo):
     assert np.isfinite(fsig).all() and (fsig <= own * (1 + 1e-6)).all()
     assert np.median(fsig / own) < 0.8
     ply = read_ply(d / "crosscheck_tz_trusted.ply")  # --fuse: the trusted cloud is fused
-    np.testing.assert_allclose(ply["sigma_mm"], fsig, rtol=1e-6)
+    np.testing.assert_allclose(ply["scalar_sigma_mm"], fsig, rtol=1e-6)
     np.testing.assert_allclose(np.stack([ply["x"], ply["y"], ply["z"]], axis=-1), fused,
                                atol=1e-4)
+
+
+def test_an_empty_trusted_cloud_is_written_and_said_to_be_empty(demo, tmp_path):
+    # t of 1 nm: no pair is Close, so no pixel is Trusted1. The PLY is still written (a
+    # Makefile's rule expects it) and valid, but CloudCompare and Open3D refuse a PLY
+    # without points, so the run says so; the classes cloud is not empty and is not named
+    d = demo["files"]["1.4"]["dir"]
+    text = run("crosscheck", DEMO_RIG, d / "points.h5", demo["cal"], "-o",
+               tmp_path / "cc.h5", "--t-mode", "fixed", "--t-mm", "1e-6")
+    trusted = read_ply(tmp_path / "cc_trusted.ply")
+    assert len(trusted["x"]) == 0
+    assert f"{tmp_path / 'cc_trusted.ply'}: no Trusted1 points; CloudCompare" in text
+    assert len(read_ply(tmp_path / "cc_classes.ply")["x"]) > 1000
+    assert "cc_classes.ply: no valid" not in text
+    rig = tmp_path / "rig.yaml"  # a depth gate that holds none of the scene
+    rig.write_text(Path(DEMO_RIG).read_text().replace("depth_max_mm: 2000.0",
+                                                      "depth_max_mm: 320.0"))
+    text = run("triangulate", rig, d / "peaks.h5", demo["cal"], "-o", tmp_path / "p.h5",
+               "--ply", tmp_path / "p.ply")
+    assert len(read_ply(tmp_path / "p.ply")["x"]) == 0
+    assert f"{tmp_path / 'p.ply'}: no valid candidate points; CloudCompare" in text
 
 
 def test_fused_points_are_more_precise_on_the_plane(demo):

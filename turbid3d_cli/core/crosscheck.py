@@ -61,7 +61,8 @@ MATCH_NAMES = ("absent", "Close", "Far", "None", "Indirect")
 # trust classes of a pixel (uint8)
 TRUSTED0, TRUSTED1, UNTRUSTED1, UNTRUSTED2, UNTRUSTED3 = 0, 1, 2, 3, 4
 TRUST_NAMES = ("Trusted0", "Trusted1", "Untrusted1", "Untrusted2", "Untrusted3")
-#: paper Fig. 11 colours (RGB): green, blue, brown, dark red, beige
+#: paper Fig. 11 colours (RGB), by class index: Trusted0 blue, Trusted1 green, Untrusted1
+#: brown, Untrusted2 dark red, Untrusted3 beige
 TRUST_COLOURS = np.array([(40, 90, 220), (0, 170, 0), (140, 85, 30), (130, 0, 0),
                           (230, 210, 165)], np.uint8)
 

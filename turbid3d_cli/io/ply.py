@@ -1,6 +1,18 @@
-"""Binary little-endian PLY with x y z, optional red green blue, and scalar properties.
+"""Binary little-endian PLY: x y z, optional red green blue, a `quality` and scalar fields.
 
-Readable by Open3D, MeshLab and CloudCompare.
+What the viewers users open these in take from such a file (checked with each, 2026-12):
+
+* positions and colours: every reader (Open3D, MeshLab, CloudCompare, plyfile, trimesh);
+* scalar fields are written as `scalar_<name>`, CloudCompare's own naming, which it loads
+  as scalar fields without asking (it loads other names only when assigned by hand in
+  its open dialog, and not at all with -SILENT); Open3D's tensor API
+  (`o3d.t.io.read_point_cloud`) and plyfile read them under that name;
+* MeshLab loads one per-vertex scalar, `quality` (colourise, select by vertex quality),
+  so a cloud can name one of its fields to be written as that too;
+* property types are uchar, int, float and double only: Open3D's tensor reader skips
+  char, short, ushort and uint (so smaller integers are written as int);
+* a cloud of no points is valid PLY, but CloudCompare and Open3D's legacy reader refuse
+  it: a stage that writes one says so (`EMPTY_CLOUD_NOTE`).
 """
 
 from __future__ import annotations
@@ -9,59 +21,82 @@ import numpy as np
 
 from .atomic import write_bytes
 
-_PLY_TYPES = {
-    np.dtype("float32"): "float", np.dtype("float64"): "double",
-    np.dtype("uint8"): "uchar", np.dtype("int8"): "char",
-    np.dtype("uint16"): "ushort", np.dtype("int16"): "short",
-    np.dtype("uint32"): "uint", np.dtype("int32"): "int",
-}
+#: what a stage says of a PLY that holds no points
+EMPTY_CLOUD_NOTE = "CloudCompare and Open3D do not open a PLY without points"
+#: the prefix of scalar fields' property names (CloudCompare loads these as fields)
+SCALAR_PREFIX = "scalar_"
+
+_WRITTEN = {np.dtype("float32"): "float", np.dtype("float64"): "double",
+            np.dtype("uint8"): "uchar", np.dtype("int32"): "int"}
+#: every PLY 1.0 type, for reading
+_PLY_TYPES = {"char": "i1", "uchar": "u1", "short": "<i2", "ushort": "<u2", "int": "<i4",
+              "uint": "<u4", "float": "<f4", "double": "<f8",
+              "int8": "i1", "uint8": "u1", "int16": "<i2", "uint16": "<u2",
+              "int32": "<i4", "uint32": "<u4", "float32": "<f4", "float64": "<f8"}
+_INT32 = np.iinfo(np.int32)
 
 
-def write_ply(path, xyz, *, rgb=None, scalars=None, comments=()):
-    """Write points `xyz` (N, 3) with optional `rgb` (N, 3) uint8 and `scalars`
-    (name -> (N,) array), atomically."""
-    write_bytes(path, encode_ply(xyz, rgb=rgb, scalars=scalars, comments=comments))
+def write_ply(path, xyz, *, rgb=None, scalars=None, quality=None, comments=()):
+    """Write points `xyz` (N, 3) with optional `rgb` (N, 3) uint8, `scalars` (name -> (N,)
+    array, written as `scalar_<name>`) and `quality` ((N,) array written as MeshLab's
+    float `quality` property), atomically."""
+    write_bytes(path, encode_ply(xyz, rgb=rgb, scalars=scalars, quality=quality,
+                                 comments=comments))
 
 
-def encode_ply(xyz, *, rgb=None, scalars=None, comments=()) -> list:
+def encode_ply(xyz, *, rgb=None, scalars=None, quality=None, comments=()) -> list:
     """`write_ply`'s file as parts (header bytes, vertex records) to write in order."""
     xyz = np.asarray(xyz, dtype=np.float32).reshape(-1, 3)
     n = len(xyz)
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
     cols = {"x": xyz[:, 0], "y": xyz[:, 1], "z": xyz[:, 2]}
     if rgb is not None:
         rgb = np.asarray(rgb, dtype=np.uint8).reshape(-1, 3)
-        for i, c in enumerate(("red", "green", "blue")):
-            fields.append((c, "u1"))
-            cols[c] = rgb[:, i]
+        cols.update(red=rgb[:, 0], green=rgb[:, 1], blue=rgb[:, 2])
+    if quality is not None:
+        cols["quality"] = np.asarray(quality, dtype=np.float32)
     for name, arr in (scalars or {}).items():
-        arr = np.asarray(arr)
-        if arr.dtype == np.bool_:
-            arr = arr.astype(np.uint8)
-        elif arr.dtype.kind in "iu" and arr.dtype.itemsize == 8:
-            info = np.iinfo(np.int32)
-            if arr.size == 0 or (arr.min() >= info.min and arr.max() <= info.max):
-                arr = arr.astype(np.int32)
-        if arr.dtype not in _PLY_TYPES:
-            arr = arr.astype(np.float32)
-        if len(arr) != n:
-            raise ValueError(f"scalar {name!r} has {len(arr)} values for {n} points")
-        fields.append((name, arr.dtype.newbyteorder("<").str))
-        cols[name] = arr
-    rec = np.empty(n, dtype=fields)
-    for name, _ in fields:
-        rec[name] = cols[name]
+        _check_name(name)
+        cols[SCALAR_PREFIX + name] = _storable(np.asarray(arr))
+    for name, arr in cols.items():
+        if arr.shape != (n,):
+            raise ValueError(f"{name!r} has {arr.size} values for {n} points")
+    rec = np.empty(n, dtype=[(name, arr.dtype.newbyteorder("<")) for name, arr in cols.items()])
+    for name, arr in cols.items():
+        rec[name] = arr
     header = ["ply", "format binary_little_endian 1.0"]
-    header += [f"comment {c}" for c in comments]
+    header += [f"comment {_one_line(c)}" for c in comments]
     header.append(f"element vertex {n}")
-    for name, typ in fields:
-        header.append(f"property {_PLY_TYPES[np.dtype(typ).newbyteorder('=')]} {name}")
+    header += [f"property {_WRITTEN[arr.dtype]} {name}" for name, arr in cols.items()]
     header.append("end_header")
     return [("\n".join(header) + "\n").encode("ascii"), rec.view(np.uint8)]
 
 
+def _storable(arr):
+    """`arr` in a type every reader takes (uchar, int, float, double), its values exact:
+    bool as 0/1, integers as int (double beyond int's range: exact to 2^53)."""
+    if arr.dtype == np.bool_ or arr.dtype == np.uint8:
+        return arr.astype(np.uint8, copy=False)
+    if arr.dtype.kind in "iu":
+        fits = arr.size == 0 or (int(arr.min()) >= _INT32.min and int(arr.max()) <= _INT32.max)
+        return arr.astype(np.int32 if fits else np.float64)
+    if arr.dtype.kind == "f" and arr.dtype.itemsize == 8:
+        return arr.astype(np.float64, copy=False)
+    return arr.astype(np.float32)
+
+
+def _check_name(name):
+    if not (isinstance(name, str) and name and name.isascii() and name.isprintable()
+            and not any(c.isspace() for c in name)):
+        raise ValueError(f"PLY property name {name!r}: one word of printable ASCII")
+
+
+def _one_line(text):
+    """A comment as one line of ASCII (a line break would end the header's line)."""
+    return " ".join(str(text).split()).encode("ascii", "backslashreplace").decode("ascii")
+
+
 def read_ply(path):
-    """Read a binary little-endian PLY written by `write_ply` -> dict of arrays."""
+    """Read a binary little-endian PLY of one vertex element -> {property name: array}."""
     with open(path, "rb") as fh:
         lines = []
         while True:
@@ -76,12 +111,13 @@ def read_ply(path):
             raise ValueError(f"{path}: not a binary little-endian PLY file")
         n = 0
         fields = []
-        rev = {v: k for k, v in _PLY_TYPES.items()}
         for line in lines:
             parts = line.split()
             if parts[:2] == ["element", "vertex"]:
                 n = int(parts[2])
             elif parts and parts[0] == "property":
-                fields.append((parts[2], rev[parts[1]].newbyteorder("<").str))
+                if parts[1] not in _PLY_TYPES:
+                    raise ValueError(f"{path}: property type {parts[1]!r} is not read here")
+                fields.append((parts[2], _PLY_TYPES[parts[1]]))
         data = np.frombuffer(fh.read(), dtype=fields, count=n)
     return {name: data[name] for name, _ in fields}

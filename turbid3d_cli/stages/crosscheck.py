@@ -53,7 +53,7 @@ from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
 from ..io.atomic import atomic_files
 from ..io.images import encode_png
-from ..io.ply import encode_ply
+from ..io.ply import EMPTY_CLOUD_NOTE, encode_ply
 from ..models import Sequence
 from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Reporter,
                      check_image_size, check_outputs, check_sweep_geometry, checksum_file,
@@ -193,6 +193,10 @@ def run(rig_path, points_path, calibration_path, output,
                 _write_camera(w, cam, res[cam], data[cam])
         for path, contents in beside.result().items():
             outputs.put(path, contents)
+    if counts["cam1"]["Trusted1"] == 0:
+        reporter.warn(f"{files['trusted_ply']}: no Trusted1 points; {EMPTY_CLOUD_NOTE}")
+    if not np.isfinite(data["cam1"]["point"][..., 0]).any():
+        reporter.warn(f"{files['classes_ply']}: no valid candidates; {EMPTY_CLOUD_NOTE}")
     return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
             "t_rule": t_rule, "files": [str(f) for f in files.values()]}
 
@@ -378,16 +382,18 @@ def _encode_plys(files, r, d) -> dict:
         scalars["sigma_mm"] = chosen_values(d["sigma"], r["chosen"])[trusted]
     out = {files["trusted_ply"]: encode_ply(
         xyz, rgb=np.broadcast_to(TRUST_COLOURS[TRUSTED1], xyz.shape).astype(np.uint8),
-        scalars=scalars,
+        scalars=scalars, quality=scalars["distance"],
         comments=["turbid3d crosscheck: camera 1 Trusted1 points"
-                  + (", fused with camera 2's" if fused else "") + ", camera 1 frame (mm)"])}
+                  + (", fused with camera 2's" if fused else "") + ", camera 1 frame (mm)",
+                  "quality: distance (mm) to camera 2's point"])}
     valid = np.isfinite(d["point"][..., 0])
-    trust = np.broadcast_to(r["trust"][..., None], valid.shape)
+    trust = np.broadcast_to(r["trust"][..., None], valid.shape)[valid]
     cand = np.broadcast_to(np.arange(valid.shape[2], dtype=np.uint8), valid.shape)
     out[files["classes_ply"]] = encode_ply(
-        d["point"][valid], rgb=class_colours(trust[valid]),
-        scalars={"trust": trust[valid].astype(np.uint8), "candidate": cand[valid],
+        d["point"][valid], rgb=class_colours(trust), quality=trust,
+        scalars={"trust": trust.astype(np.uint8), "candidate": cand[valid],
                  "match": r["match"][valid], "amplitude": d["amplitude"][valid]},
         comments=["turbid3d crosscheck: all camera 1 candidates by trust class: "
-                  + ", ".join(f"{i} {n}" for i, n in enumerate(TRUST_NAMES))])
+                  + ", ".join(f"{i} {n}" for i, n in enumerate(TRUST_NAMES)),
+                  "quality: trust class"])
     return out

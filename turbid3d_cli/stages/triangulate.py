@@ -28,7 +28,7 @@ from ..errors import InputError
 from ..io.atomic import atomic_files
 from ..io.calibration import read_calibration
 from ..io.hdf5 import ArtifactWriter, Kept, read_artifact
-from ..io.ply import encode_ply
+from ..io.ply import EMPTY_CLOUD_NOTE, encode_ply
 from ..models import Sequence
 from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Memo, Reporter,
                      check_camera_identity, check_image_size, check_outputs,
@@ -220,11 +220,16 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                                    np.full(int(ok.sum()), ci + 1, np.uint8)))
         if ply:
             xyz = np.concatenate([c[0] for c in clouds])
+            amplitude = np.concatenate([c[1] for c in clouds])
             files.put(ply, encode_ply(
-                xyz, scalars={"amplitude": np.concatenate([c[1] for c in clouds]),
+                xyz, scalars={"amplitude": amplitude,
                               "candidate": np.concatenate([c[2] for c in clouds]),
                               "camera": np.concatenate([c[3] for c in clouds])},
-                comments=["turbid3d triangulate: candidate points in camera 1's frame (mm)"]))
+                quality=amplitude,
+                comments=["turbid3d triangulate: candidate points in camera 1's frame (mm)",
+                          "quality: peak amplitude (DN)"]))
+            if not len(xyz):
+                reporter.warn(f"{ply}: no valid candidate points; {EMPTY_CLOUD_NOTE}")
     return summary
 
 
