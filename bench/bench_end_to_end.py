@@ -14,12 +14,23 @@ would run them (fresh processes, page cache warm after a first read):
    new), its stacks hashed for provenance afresh (an empty checksum cache each run).
 
 Issue 4 asks for < 3 s in all; the rig captures the 912 frames in ~4 s (227 frames/s).
+
+With --cold-batch, it times instead what a night of dive data meets: `process` of a batch
+of two unseen captures (the capture and a copy of it, made once beside it: 5.7 GB more
+disk for the paper rig's) whose stacks are not in the page cache (dropped with
+posix_fadvise before each run; Linux), as the batch's wall time and each capture's
+seconds: the disk then sets the pace. This VM's disk is cached by its host at times (a
+file read lately comes at 1-2 GB/s, one not read for hours at ~0.4 GB/s); --read-mbps N
+caps the reads of `process` at N MB/s (a blkio cgroup; Linux, root, cgroup v1) to time a
+disk of that speed.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -49,10 +60,63 @@ def _capture():
     return cap, cal
 
 
-def _timed(args, env=None):
+def _drop_from_page_cache(paths):
+    for p in paths:
+        fd = os.open(p, os.O_RDONLY)
+        try:
+            os.fsync(fd)  # (a fresh copy's dirty pages cannot be dropped)
+            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        finally:
+            os.close(fd)
+
+
+def _throttled(path, mbps):
+    """A preexec_fn that puts the child in a blkio cgroup reading at most `mbps` MB/s from
+    the disk that holds `path` (None: no cap)."""
+    if not mbps:
+        return None
+    dev = os.stat(path).st_dev
+    block = Path(f"/sys/dev/block/{os.major(dev)}:{os.minor(dev)}")
+    if (block / "partition").exists():  # the cap is the whole disk's
+        block = block.resolve().parent
+    disk = (block / "dev").read_text().strip()
+    group = Path("/sys/fs/cgroup/blkio/turbid3d_bench")
+    group.mkdir(exist_ok=True)
+    (group / "blkio.throttle.read_bps_device").write_text(f"{disk} {int(mbps * 1e6)}")
+    tasks = group / "tasks"
+    return lambda: tasks.write_text(str(os.getpid()))
+
+
+def _cold_batch(rig, cap, cal, reps, mbps=None):
+    copy = Path(cap).parent / (Path(cap).name + "_copy")
+    if not (copy / "capture.yaml").is_file():
+        print(f"copying {cap} to {copy} (once) ...", flush=True)
+        shutil.copytree(cap, copy, dirs_exist_ok=True)
+    stacks = sorted(Path(cap).glob("cam*.tif")) + sorted(copy.glob("cam*.tif"))
+    walls, each = [], [[], []]
+    for _ in range(reps):
+        with tempfile.TemporaryDirectory(dir="/tmp") as tmp:
+            _drop_from_page_cache(stacks)
+            out, empty = Path(tmp) / "dive", Path(tmp) / "cache"
+            empty.mkdir()
+            walls.append(_timed(["process", rig, cap, copy, cal, "-o", out],
+                                env=dict(os.environ, TURBID3D_CACHE=str(empty)),
+                                preexec_fn=_throttled(cap, mbps)))
+            with open(out / "process_summary.csv", newline="") as f:
+                for i, row in enumerate(csv.DictReader(f)):
+                    each[i].append(float(row["seconds"]))
+    cap_text = f", reads capped at {mbps:g} MB/s" if mbps else ""
+    print(f"cold batch of 2 unseen captures ({cap} and its copy{cap_text}), {reps} runs: "
+          f"wall median "
+          f"{statistics.median(walls):.2f} s (best {min(walls):.2f}, worst {max(walls):.2f});"
+          f" per capture, median: first {statistics.median(each[0]):.2f} s, second "
+          f"{statistics.median(each[1]):.2f} s")
+
+
+def _timed(args, env=None, preexec_fn=None):
     t0 = time.perf_counter()
     subprocess.run(T3D + [str(a) for a in args], check=True, stdout=subprocess.DEVNULL,
-                   env=env)
+                   env=env, preexec_fn=preexec_fn)
     return time.perf_counter() - t0
 
 
@@ -62,11 +126,18 @@ def main():
     ap.add_argument("--calibration", type=Path, help="its calibration.yaml")
     ap.add_argument("--rig", type=Path, default=RIG)
     ap.add_argument("--reps", type=int, default=2)
+    ap.add_argument("--cold-batch", action="store_true",
+                    help="time a batch of two unseen captures read from disk (Linux)")
+    ap.add_argument("--read-mbps", type=float,
+                    help="with --cold-batch: cap the reads at this many MB/s (root)")
     a = ap.parse_args()
     if a.capture:
         cap, cal = a.capture, a.calibration
     else:
         cap, cal = _capture()
+    if a.cold_batch:
+        _cold_batch(a.rig, cap, cal, a.reps, a.read_mbps)
+        return
     for stack in sorted(Path(cap).glob("cam*.tif")):  # into the page cache
         with open(stack, "rb") as f:
             while f.read(64 << 20):
