@@ -188,3 +188,57 @@ def test_read_ply_refuses_a_file_that_is_not_ply(tmp_path):
     with deadline(1.0):
         with pytest.raises((ValueError, Turbid3dError)):
             read_ply(path)
+
+
+def _header(fmt, elements):
+    """A PLY header written by hand (the PLY 1.0 grammar), not by the code under test."""
+    lines = ["ply", f"format {fmt} 1.0", "comment written by a test"]
+    for name, count, props in elements:
+        lines.append(f"element {name} {count}")
+        lines += [f"property {p}" for p in props]
+    return ("\n".join(lines + ["end_header"]) + "\n").encode("ascii")
+
+
+XYZ = np.array([[1.5, -2.0, 700.25], [0.0, 3.25, 950.5], [-10.0, 4.0, 1200.0]])
+
+
+def test_reads_ascii_ply_with_faces_before_and_after_the_vertices(tmp_path):
+    path = tmp_path / "ascii.ply"
+    head = _header("ascii", [("face", 2, ["list uchar int vertex_indices"]),
+                             ("vertex", 3, ["float x", "float y", "float z", "uchar red"]),
+                             ("edge", 1, ["int vertex1", "int vertex2"])])
+    body = "3 0 1 2\n3 2 1 0\n" + "".join(f"{x} {y} {z} 7\n" for x, y, z in XYZ) + "0 1\n"
+    path.write_bytes(head + body.encode("ascii"))
+    got = read_ply(path)
+    np.testing.assert_array_equal(np.stack([got["x"], got["y"], got["z"]], axis=1), XYZ)
+    assert got["x"].dtype == np.float32 and got["red"].tolist() == [7, 7, 7]
+
+
+@pytest.mark.parametrize("order, fmt", [(">", "binary_big_endian"),
+                                        ("<", "binary_little_endian")])
+def test_reads_binary_ply_of_either_byte_order_past_an_element_before_it(tmp_path, order,
+                                                                         fmt):
+    path = tmp_path / "bin.ply"
+    head = _header(fmt, [("camera", 1, ["float view_px", "double scale"]),
+                         ("vertex", 3, ["double x", "double y", "double z", "int id"])])
+    rec = np.zeros(3, [("x", order + "f8"), ("y", order + "f8"), ("z", order + "f8"),
+                       ("id", order + "i4")])
+    rec["x"], rec["y"], rec["z"], rec["id"] = XYZ[:, 0], XYZ[:, 1], XYZ[:, 2], [5, 6, 70000]
+    camera = np.zeros(1, [("v", order + "f4"), ("s", order + "f8")]).tobytes()
+    path.write_bytes(head + camera + rec.tobytes())
+    got = read_ply(path)
+    np.testing.assert_array_equal(np.stack([got["x"], got["y"], got["z"]], axis=1), XYZ)
+    assert got["id"].tolist() == [5, 6, 70000]
+
+
+@pytest.mark.parametrize("elements, body, says", [
+    ([("face", 1, ["list uchar int vertex_indices"]), ("vertex", 1, ["float x"])],
+     b"\x03" + b"\x00" * 12 + b"\x00" * 4, "comes before the vertices"),
+    ([("face", 1, ["list uchar int vertex_indices"])], b"", "no vertex element"),
+    ([("vertex", 2, ["float x", "float y", "float z"])], b"\x00" * 12, "ends before"),
+])
+def test_a_ply_that_cannot_be_read_says_why(tmp_path, elements, body, says):
+    path = tmp_path / "bad.ply"
+    path.write_bytes(_header("binary_little_endian", elements) + body)
+    with pytest.raises(ValueError, match=says):
+        read_ply(path)

@@ -1624,19 +1624,28 @@ def test_another_methods_depth_map_is_judged_by_the_same_labels(demo, tmp_path):
     with read_artifact(f["dir"] / "crosscheck.h5", "crosscheck") as c:
         trusted = c["cam1/trust"] == 1
         z = np.where(trusted, c["cam1/chosen_point"][..., 2], 0.0)  # 0: no point
+        cloud = c["cam1/chosen_point"][trusted]
     np.save(tmp_path / "again.npy", z)
+    # the same points as a cloud, in an ascii PLY as other software writes one
+    (tmp_path / "cloud.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex %d\nproperty double x\nproperty double y\n"
+        "property double z\nend_header\n" % len(cloud)
+        + "".join("%.9g %.9g %.9g\n" % tuple(p) for p in cloud))
     ev = tmp_path / "ev"
     table = run("evaluate", DEMO_RIG, f["dir"] / "crosscheck.h5", "-o", ev,
                 "--method", "perfect", "1.40", tmp_path / "truth.tif",
-                "--method", "again", "1.4", tmp_path / "again.npy")
-    assert "perfect" in table and "again" in table
+                "--method", "again", "1.4", tmp_path / "again.npy",
+                "--method", "cloud", "1.4", tmp_path / "cloud.ply")
+    assert "perfect" in table and "again" in table and "cloud" in table
     m = json.loads((ev / "metrics.json").read_text())["ntu"][0]["labels"]["truth"]["methods"]
     assert m["perfect"]["FP"] == 0 and m["perfect"]["FN"] == 0 and m["perfect"]["TP"] > 10000
     assert m["perfect"]["wrong_depth"] == 0
     for k in ("TP", "FP", "FN", "TN", "wrong_depth"):
         assert m["again"][k] == m["cross-check"][k], k
-    assert m["again"]["depth_error_median_mm"] == pytest.approx(
-        m["cross-check"]["depth_error_median_mm"], abs=1e-4)
+        assert m["cloud"][k] == m["cross-check"][k], k
+    for name in ("again", "cloud"):
+        assert m[name]["depth_error_median_mm"] == pytest.approx(
+            m["cross-check"]["depth_error_median_mm"], abs=1e-4)
     with read_artifact(ev / "evaluation.h5", "evaluation") as art:
         listed = [Path(i["path"]).name for i in art.provenance["inputs"]]
     assert "truth.tif" in listed and "again.npy" in listed
@@ -1648,6 +1657,9 @@ def test_another_methods_depth_map_is_judged_by_the_same_labels(demo, tmp_path):
     (("baseline", "1.4", "{good}"), "begin with 'baseline' or 'cross-check'"),
     (("cross-check mine", "1.4", "{good}"), "begin with 'baseline' or 'cross-check'"),
     (("mine", "1.4", "{text}"), "not a readable depth map"),
+    (("mine", "1.4", "{behind}"), "none of its 2 points is in front of camera 1"),
+    (("mine", "1.4", "{noxyz}"), "its vertices have no x, y and z"),
+    (("mine", "1.4", "{junk}"), "not a readable point cloud"),
 ])
 def test_another_methods_depth_map_that_does_not_fit_is_refused_in_one_line(demo, tmp_path,
                                                                            args, says):
@@ -1659,6 +1671,13 @@ def test_another_methods_depth_map_that_does_not_fit_is_refused_in_one_line(demo
     np.save(files["good"], np.full(shape, 900.0))
     np.save(files["small"], np.full((10, 12), 900.0))
     files["text"].write_text("not an image")
+    head = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float {}\nproperty float y\n"
+    head += "property float z\nend_header\n"
+    files.update(behind=tmp_path / "behind.ply", noxyz=tmp_path / "noxyz.ply",
+                 junk=tmp_path / "junk.ply")
+    files["behind"].write_text(head.format("x") + "0 0 -900\n10 5 -950\n")
+    files["noxyz"].write_text(head.format("u") + "0 0 900\n10 5 950\n")
+    files["junk"].write_text("solid cube\n")
     name, label, path = args
     res = CliRunner().invoke(cli, ["-q", "evaluate", str(DEMO_RIG), str(f["dir"] / "crosscheck.h5"),
                                    "-o", str(tmp_path / "ev"), "--method", name, label,

@@ -274,3 +274,46 @@ def test_an_ok_point_lies_on_its_column(tmp_path):
     # the point is float32: its column is good to ~1e-4 px at these ranges
     assert np.max(np.abs(u - cols[ok])) < 2e-3
     assert np.nanmax(out["residual_px"]) < 1e-3
+
+
+def test_a_point_cloud_becomes_a_depth_map_at_the_pixels_opencv_projects_it_to():
+    """`core.geometry.depth_map_from_points` (evaluate's other methods' clouds): each point
+    at the pixel OpenCV's own projection puts it nearest to, z in the device frame; the
+    nearest of several in one pixel; points behind the camera or outside its image
+    left out. Here the device is camera 2 of a rig (its frame is not camera 1's)."""
+    import cv2
+
+    from turbid3d_cli.core.geometry import depth_map_from_points
+    from turbid3d_cli.models import Device
+
+    K = np.array([[300.0, 0, 80.5], [0, 310.0, 60.25], [0, 0, 1]])
+    dist = np.array([-0.12, 0.03, 0.001, -0.002, 0.0])
+    R, _ = cv2.Rodrigues(np.array([0.02, -0.08, 0.01]))
+    T_cam1_dev = np.eye(4)
+    T_cam1_dev[:3, :3], T_cam1_dev[:3, 3] = R, [150.0, -5.0, 3.0]
+    cam = Device("cam2", 160, 120, K, dist, T_cam1_dev)
+    rng = np.random.default_rng(4)
+    X_dev = np.column_stack([rng.uniform(-300, 300, 400), rng.uniform(-250, 250, 400),
+                             rng.uniform(600, 1500, 400)])
+    X_dev[:3] = [[0, 0, -900.0], [5000.0, 0, 500.0], [np.nan, 0, 800.0]]  # left out
+    X_cam1 = X_dev @ R.T + T_cam1_dev[:3, 3]
+    uv, _ = cv2.projectPoints(X_dev, np.zeros(3), np.zeros(3), K, dist)
+    col, row = np.rint(uv[:, 0, 0]), np.rint(uv[:, 0, 1])
+    inside = (col >= 0) & (col < 160) & (row >= 0) & (row < 120) & (X_dev[:, 2] > 0)
+    inside[:3] = False
+    z, several = depth_map_from_points(cam, X_cam1)
+    want = {}
+    for c, r, d in zip(col[inside].astype(int), row[inside].astype(int), X_dev[inside, 2]):
+        want[(int(r), int(c))] = min(d, want.get((int(r), int(c)), np.inf))
+    got = {(int(r), int(c)): z[r, c] for r, c in zip(*np.nonzero(np.isfinite(z)))}
+    assert got.keys() == want.keys() and len(want) > 200
+    for key, d in want.items():
+        assert got[key] == pytest.approx(d, rel=1e-9)
+    assert several == sum(np.bincount(row[inside].astype(int) * 160 + col[inside].astype(int))
+                          > 1)
+    far = X_cam1[5] + 200.0 * (X_cam1[5] - T_cam1_dev[:3, 3]) / np.linalg.norm(
+        X_cam1[5] - T_cam1_dev[:3, 3])  # behind point 5 on its ray: the pixel keeps point 5
+    z2, several2 = depth_map_from_points(cam, np.vstack([X_cam1, far]))
+    r5, c5 = int(row[5]), int(col[5])
+    assert inside[5] and z2[r5, c5] == pytest.approx(want[(r5, c5)], rel=1e-9)
+    assert several2 >= several

@@ -41,8 +41,10 @@ def _label_pairs(ctx, param, values):
               help="Judge another method beside the built-in ones (repeatable): DEPTH is its "
                    "result for the input labelled LABEL, a depth map in camera 1's image "
                    "(rows x cols of a float TIFF, a .npy array or a 16-bit PNG): z in mm in "
-                   "camera 1's frame, no point where it is not a positive number. Each "
-                   "pixel's point is its ray at that z.")
+                   "camera 1's frame, no point where it is not a positive number; or its "
+                   "point cloud, a .ply of x y z in mm in camera 1's frame, each point put "
+                   "at the pixel it projects to (the nearest where several fall in one). "
+                   "Each pixel's point is its ray at that z.")
 @click.pass_context
 def command(ctx, rig, crosschecks, output, reference, labels, methods):
     """Compare the cross-check with the amplitude baseline (swept: ROC) and a statistical

@@ -98,3 +98,23 @@ def in_image(device: Device, u, v, margin=0.5):
     """Whether (u, v) lies on the device's pixel area (pixel-centre convention)."""
     return ((u >= -margin) & (u <= device.width - 1 + margin)
             & (v >= -margin) & (v <= device.height - 1 + margin))
+
+
+def depth_map_from_points(device: Device, X_cam1):
+    """A point cloud (N, 3) in camera 1's frame as a depth map of `device`'s image:
+    (z (H, W) float64, NaN where no point falls, z in the device's frame; the number of
+    pixels where several points fall, which keep the nearest). Each point goes to the
+    pixel its projection is nearest to (lens distortion applied); points behind the
+    device, outside its image or not finite are left out."""
+    X = transform(device.T_dev_cam1, np.asarray(X_cam1, np.float64).reshape(-1, 3))
+    u, v, z = project(device, X)
+    with np.errstate(invalid="ignore"):
+        col, row = np.rint(u), np.rint(v)  # (pixel centres at whole numbers)
+        ok = ((z > 0) & (col >= 0) & (col < device.width) & (row >= 0)
+              & (row < device.height))  # (NaN compares False)
+    idx = row[ok].astype(np.int64) * device.width + col[ok].astype(np.int64)
+    depth = np.full(device.width * device.height, np.inf)
+    np.minimum.at(depth, idx, z[ok])
+    depth[~np.isfinite(depth)] = np.nan
+    several = int((np.bincount(idx, minlength=depth.size) > 1).sum())
+    return depth.reshape(device.height, device.width), several

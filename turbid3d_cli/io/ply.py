@@ -95,29 +95,81 @@ def _one_line(text):
     return " ".join(str(text).split()).encode("ascii", "backslashreplace").decode("ascii")
 
 
+_FORMATS = {"binary_little_endian": "<", "binary_big_endian": ">", "ascii": None}
+
+
 def read_ply(path):
-    """Read a binary little-endian PLY of one vertex element -> {property name: array}."""
+    """The vertex element of a PLY file (ascii, binary little- or big-endian; what other
+    software writes as well as `write_ply`) -> {property name: array}. Elements before
+    the vertices are passed over (faces, as some meshers write them first, in ascii or
+    with fixed-size properties); those after are not read. ValueError where the file is
+    not one this can read, saying why."""
     with open(path, "rb") as fh:
+        if not fh.read(3) == b"ply":
+            raise ValueError(f"{path}: not a PLY file (it does not begin with 'ply')")
+        fh.seek(0)
         lines = []
         while True:
             raw = fh.readline()
-            if not raw:
+            if not raw or len(lines) > 10000:
                 raise ValueError(f"{path}: not a PLY file (no end_header)")
             line = raw.decode("ascii", errors="replace").strip()
             lines.append(line)
             if line == "end_header":
                 break
-        if lines[0] != "ply" or "format binary_little_endian 1.0" not in lines:
-            raise ValueError(f"{path}: not a binary little-endian PLY file")
-        n = 0
-        fields = []
-        for line in lines:
+        fmt, elements = None, []  # [(name, count, [(type or ('list', ...), name)])]
+        for line in lines[1:]:
             parts = line.split()
-            if parts[:2] == ["element", "vertex"]:
-                n = int(parts[2])
-            elif parts and parts[0] == "property":
-                if parts[1] not in _PLY_TYPES:
-                    raise ValueError(f"{path}: property type {parts[1]!r} is not read here")
-                fields.append((parts[2], _PLY_TYPES[parts[1]]))
-        data = np.frombuffer(fh.read(), dtype=fields, count=n)
-    return {name: data[name] for name, _ in fields}
+            if not parts or parts[0] in ("comment", "obj_info", "end_header"):
+                continue
+            if parts[0] == "format" and len(parts) >= 2:
+                if parts[1] not in _FORMATS:
+                    raise ValueError(f"{path}: PLY format {parts[1]!r} is not one of "
+                                     f"{', '.join(_FORMATS)}")
+                fmt = parts[1]
+            elif parts[0] == "element" and len(parts) == 3:
+                elements.append((parts[1], int(parts[2]), []))
+            elif parts[0] == "property" and elements:
+                if parts[1] == "list":
+                    elements[-1][2].append(("list", parts[-1]))
+                elif len(parts) == 3 and parts[1] in _PLY_TYPES:
+                    elements[-1][2].append((parts[1], parts[2]))
+                else:
+                    raise ValueError(f"{path}: PLY property line {line!r} is not understood")
+        if fmt is None:
+            raise ValueError(f"{path}: the PLY header has no format line")
+        names = [e[0] for e in elements]
+        if "vertex" not in names:
+            raise ValueError(f"{path}: the PLY file has no vertex element")
+        order = _FORMATS[fmt]
+        for name, count, props in elements:
+            if name == "vertex" and any(t == "list" for t, _ in props):
+                raise ValueError(f"{path}: its vertices have list properties, which are "
+                                 f"not read here")
+            if name == "vertex":
+                if order is None:
+                    rows = [fh.readline().split()[:len(props)] for _ in range(count)]
+                    try:
+                        table = np.array(rows, dtype=np.float64).reshape(count, len(props))
+                    except ValueError:
+                        raise ValueError(f"{path}: a vertex line of the PLY file is not "
+                                         f"{len(props)} numbers, or the file ends before "
+                                         f"its last vertex") from None
+                    return {pname: table[:, i].astype(np.dtype(_PLY_TYPES[t]).newbyteorder("="))
+                            for i, (t, pname) in enumerate(props)}
+                dtype = np.dtype([(pname, order + _PLY_TYPES[t].lstrip("<"))
+                                  for t, pname in props])
+                body = fh.read(count * dtype.itemsize)
+                if len(body) < count * dtype.itemsize:
+                    raise ValueError(f"{path}: the PLY file ends before its last vertex")
+                data = np.frombuffer(body, dtype=dtype, count=count)
+                return {pname: data[pname] for _, pname in props}
+            if order is None:  # an element before the vertices: passed over
+                for _ in range(count):
+                    fh.readline()
+            elif any(t == "list" for t, _ in props):
+                raise ValueError(f"{path}: its {name} element (with list properties) comes "
+                                 f"before the vertices, which is not read here")
+            else:
+                fh.seek(count * sum(np.dtype(_PLY_TYPES[t]).itemsize for t, _ in props), 1)
+    raise AssertionError("unreachable")

@@ -37,8 +37,10 @@ defaults: 20 neighbours, 2 sigma), the **cross-check** (Trusted1 only), and the
 cross-check followed by the same outlier filter. **Other methods** (`other_methods`: a name, a
 label and a depth map each) are judged beside them by the same labels and yardsticks:
 a method's result is its depth map in camera 1's image, z in mm in camera 1's frame
-(not the range along the ray), no point where it is not a positive finite number; each
-pixel's point is its ray (the calibration's camera 1, distortion removed) at that z.
+(not the range along the ray), no point where it is not a positive finite number, or its
+point cloud (a PLY of x y z in mm in camera 1's frame), made such a depth map: each point
+at the pixel its projection is nearest to, the nearest point where several fall in one;
+each pixel's point is its ray (the calibration's camera 1, distortion removed) at that z.
 """
 
 from __future__ import annotations
@@ -54,7 +56,7 @@ import numpy as np
 
 from ..config import load_rig
 from ..core import figures
-from ..core.geometry import device_rays
+from ..core.geometry import depth_map_from_points, device_rays
 from ..core.crosscheck import TRUSTED1, chosen_values
 from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             labels_from_reference, labels_from_truth,
@@ -69,6 +71,7 @@ from ..io.calibration import read_calibration
 from ..io.capture import read_capture
 from ..io.hdf5 import ArtifactWriter, read_artifact
 from ..io.images import encode_png, read_depth_map
+from ..io.ply import read_ply
 from . import crosscheck
 from .common import QUIET, Reporter, provenance
 
@@ -461,7 +464,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
             rep, pts = methods[name]  # both filters in sequence
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
         for name, path in others.get(label, ()):  # (names of evaluate's own: refused)
-            methods[name] = _depth_map_points(path, first, cal)
+            methods[name] = _depth_map_points(path, first, cal, reporter)
         if "truth" in label_sets:  # what the amplitude baseline measures right
             label_sets["measured"] = _measured_labels(label_sets["truth"], base_rep,
                                                       base_pts, truth["point_cam1"],
@@ -573,23 +576,48 @@ def _other_methods(methods, groups):
     return out
 
 
-def _depth_map_points(path, run, cal):
-    """(reported, points in camera 1's frame) of another method's depth map (module doc)."""
-    z = read_depth_map(path)
+def _depth_map_points(path, run, cal, reporter=QUIET):
+    """(reported, points in camera 1's frame) of another method's depth map, or of its
+    point cloud (a .ply: first made a depth map of camera 1's image) (module doc)."""
     shape = run["cam1"]["trust"].shape
-    if z.shape != shape:
-        raise InputError(f"{path}: a depth map of {z.shape[0]} x {z.shape[1]} pixels, but "
-                         f"camera 1's image is {shape[0]} x {shape[1]} (rows x cols); give "
-                         f"the method's depth in camera 1's pixels")
     if cal is None or "cam1" not in cal.devices:
         raise InputError(f"{path}: the calibration {run['path']} was cross-checked with "
                          f"cannot be read, and camera 1's rays are needed to place the "
                          f"depths; keep the calibration where it was")
+    if Path(path).suffix.lower() == ".ply":
+        z = _cloud_depth(path, cal["cam1"], reporter)
+    else:
+        z = read_depth_map(path)
+    if z.shape != shape:
+        raise InputError(f"{path}: a depth map of {z.shape[0]} x {z.shape[1]} pixels, but "
+                         f"camera 1's image is {shape[0]} x {shape[1]} (rows x cols); give "
+                         f"the method's depth in camera 1's pixels")
     rays = device_rays(cal["cam1"])
     with np.errstate(invalid="ignore"):
         reported = np.isfinite(z) & (z > 0)
     points = np.where(reported[..., None], rays * (z / rays[..., 2])[..., None], np.nan)
     return reported, points
+
+
+def _cloud_depth(path, cam1, reporter):
+    """Another method's point cloud as camera 1's depth map: each point at the pixel it
+    projects to, the nearest where several fall in one (`core.geometry`)."""
+    try:
+        ply = read_ply(path)
+        xyz = np.stack([np.asarray(ply[c], np.float64) for c in "xyz"], axis=-1)
+    except KeyError:
+        raise InputError(f"{path}: its vertices have no x, y and z") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable point cloud ({exc})") from None
+    z, several = depth_map_from_points(cam1, xyz)
+    placed = int(np.isfinite(z).sum())
+    if len(xyz) and not placed:
+        raise InputError(f"{path}: none of its {len(xyz)} points is in front of camera 1 "
+                         f"and inside its image; give the points in camera 1's frame, in mm")
+    if several:
+        reporter.info(f"{path}: {len(xyz)} points on {placed} pixels of camera 1; "
+                      f"{several} pixels hold several, and keep the nearest")
+    return z
 
 
 # --------------------------------------------------------------------------- output
