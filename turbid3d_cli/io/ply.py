@@ -105,7 +105,7 @@ def read_ply(path):
     with fixed-size properties); those after are not read. ValueError where the file is
     not one this can read, saying why."""
     with open(path, "rb") as fh:
-        if not fh.read(3) == b"ply":
+        if fh.read(3) != b"ply":
             raise ValueError(f"{path}: not a PLY file (it does not begin with 'ply')")
         fh.seek(0)
         lines = []
