@@ -1658,6 +1658,7 @@ def test_another_methods_depth_map_is_judged_by_the_same_labels(demo, tmp_path):
     (("cross-check mine", "1.4", "{good}"), "begin with 'baseline' or 'cross-check'"),
     (("mine", "1.4", "{text}"), "not a readable depth map"),
     (("mine", "1.4", "{behind}"), "none of its 2 points is in front of camera 1"),
+    (("mine", "1.4", "{metres}"), "a median of 0.9, below the rig's depth gate (300-2000 mm)"),
     (("mine", "1.4", "{noxyz}"), "its vertices have no x, y and z"),
     (("mine", "1.4", "{junk}"), "not a readable point cloud"),
 ])
@@ -1670,6 +1671,8 @@ def test_another_methods_depth_map_that_does_not_fit_is_refused_in_one_line(demo
              "text": tmp_path / "text.tif"}
     np.save(files["good"], np.full(shape, 900.0))
     np.save(files["small"], np.full((10, 12), 900.0))
+    files["metres"] = tmp_path / "metres.npy"  # a float depth image as ROS holds it
+    np.save(files["metres"], np.full(shape, 0.9))
     files["text"].write_text("not an image")
     head = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float {}\nproperty float y\n"
     head += "property float z\nend_header\n"

@@ -464,7 +464,8 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
             rep, pts = methods[name]  # both filters in sequence
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
         for name, path in others.get(label, ()):  # (names of evaluate's own: refused)
-            methods[name] = _depth_map_points(path, first, cal, reporter)
+            methods[name] = _depth_map_points(path, first, cal, reporter,
+                                              gate=_gate_of(rig))
         if "truth" in label_sets:  # what the amplitude baseline measures right
             label_sets["measured"] = _measured_labels(label_sets["truth"], base_rep,
                                                       base_pts, truth["point_cam1"],
@@ -576,9 +577,17 @@ def _other_methods(methods, groups):
     return out
 
 
-def _depth_map_points(path, run, cal, reporter=QUIET):
+def _gate_of(rig):
+    tri = rig.processing.triangulate
+    return float(tri.depth_min_mm), float(tri.depth_max_mm)
+
+
+def _depth_map_points(path, run, cal, reporter=QUIET, gate=None):
     """(reported, points in camera 1's frame) of another method's depth map, or of its
-    point cloud (a .ply: first made a depth map of camera 1's image) (module doc)."""
+    point cloud (a .ply: first made a depth map of camera 1's image) (module doc). A map
+    whose depths would lie in the rig's depth `gate` (mm) only if they were metres is
+    refused: a depth in metres (ROS's float depth images hold metres) would make every
+    point wrong."""
     shape = run["cam1"]["trust"].shape
     if cal is None or "cam1" not in cal.devices:
         raise InputError(f"{path}: the calibration {run['path']} was cross-checked with "
@@ -595,6 +604,13 @@ def _depth_map_points(path, run, cal, reporter=QUIET):
     rays = device_rays(cal["cam1"])
     with np.errstate(invalid="ignore"):
         reported = np.isfinite(z) & (z > 0)
+    if gate is not None and reported.any():
+        median = float(np.median(z[reported]))
+        lo, hi = gate
+        if median < lo and lo <= 1000.0 * median <= hi:
+            raise InputError(f"{path}: its depths have a median of {median:.4g}, below the "
+                             f"rig's depth gate ({lo:g}-{hi:g} mm), and inside it as metres: "
+                             f"give z in mm (metres x 1000)")
     points = np.where(reported[..., None], rays * (z / rays[..., 2])[..., None], np.nan)
     return reported, points
 
