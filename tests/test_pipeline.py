@@ -1651,6 +1651,43 @@ def test_another_methods_depth_map_is_judged_by_the_same_labels(demo, tmp_path):
     assert "truth.tif" in listed and "again.npy" in listed
 
 
+def test_the_profile_takes_camera_2s_candidates_on_camera_1s_row(demo, tmp_path):
+    """The Fig. 10 profile: camera 2's candidates are those that project into camera 1's
+    middle row (by OpenCV's projection), whatever camera 2's own rows; a camera 2 with
+    fewer rows than half of camera 1's made evaluate fail with an IndexError (a helper's
+    rig with a 160 x 120 camera 2 beside a 320 x 240 camera 1)."""
+    import cv2
+    import shutil
+
+    from turbid3d_cli.io.calibration import read_calibration
+    from turbid3d_cli.stages.evaluate import profile_points
+
+    d = demo["files"]["1.4"]["dir"]
+    cal = read_calibration(demo["cal"])
+    with read_artifact(d / "crosscheck.h5", "crosscheck") as c:
+        arrays = {"cam1": {"point": c["cam1/point"]},
+                  "cam2": {"point": c["cam2/point"][70:170]}}  # another camera's 100 rows
+    m, p1, p2 = profile_points(arrays, cal)
+    assert m == arrays["cam1"]["point"].shape[0] // 2
+    p2 = p2[np.isfinite(p2[:, 0])]
+    assert len(p2) > 50
+    K, dist = cal["cam1"].K, cal["cam1"].dist
+    uv, _ = cv2.projectPoints(p2.astype(np.float64), np.zeros(3), np.zeros(3), K, dist)
+    assert np.abs(uv[:, 0, 1] - m).max() <= 0.5 + 1e-6
+    short = tmp_path / "short.h5"  # camera 2 cut to 100 of 240 rows: evaluate still runs
+    import h5py
+
+    shutil.copy(d / "crosscheck.h5", short)
+    with h5py.File(short, "r+") as f:
+        for name in list(f["cam2"]):
+            data, attrs = f["cam2"][name][70:170], dict(f["cam2"][name].attrs)
+            del f["cam2"][name]
+            f["cam2"].create_dataset(name, data=data)
+            f["cam2"][name].attrs.update(attrs)
+    run("evaluate", DEMO_RIG, short, "-o", tmp_path / "ev")
+    assert (tmp_path / "ev" / "figures" / "profile_ntu1.4.png").is_file()
+
+
 @pytest.mark.parametrize("args, says", [
     (("mine", "3.3", "{good}"), "no input is labelled '3.3' (the labels: 1.4)"),
     (("mine", "1.4", "{small}"), "a depth map of 10 x 12 pixels, but camera 1's image is"),

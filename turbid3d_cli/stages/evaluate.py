@@ -56,7 +56,7 @@ import numpy as np
 
 from ..config import load_rig
 from ..core import figures
-from ..core.geometry import depth_map_from_points, device_rays
+from ..core.geometry import depth_map_from_points, device_rays, project, transform
 from ..core.crosscheck import TRUSTED1, chosen_values
 from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             labels_from_reference, labels_from_truth,
@@ -538,7 +538,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
         main = "truth" if "truth" in label_sets else "reference"
         roc_figs.append(_roc_figure(title, entry["labels"][main]))
         fig_rows[_file_stem(label, ntu)] = _label_figures(title, first, truth, base_rep,
-                                                          base_pts, methods)
+                                                          base_pts, methods, cal)
         reporter.info(f"{title}: evaluated {len(methods)} methods against "
                       f"{', '.join(label_sets)}")
     table = format_table(metrics)
@@ -871,7 +871,7 @@ def _rates_figure(entries):
     return figures.tile([axf.render(), axn.render()], cols=2)
 
 
-def _label_figures(title, run, truth, base_rep, base_pts, methods):
+def _label_figures(title, run, truth, base_rep, base_pts, methods, cal=None):
     imgs = {}
     imgs["classes"] = figures.class_map_image(run["cam1"]["trust"], run["cam2"]["trust"])
     z_base = np.where(base_rep, base_pts[..., 2], np.nan)
@@ -886,16 +886,32 @@ def _label_figures(title, run, truth, base_rep, base_pts, methods):
     if truth is not None:
         tiles.append(figures.depth_image(ref, lo=lo, hi=hi, title="truth"))
     imgs["depth"] = figures.tile(tiles, cols=len(tiles))
-    imgs["profile"] = _profile(title, run, truth)
+    imgs["profile"] = _profile(title, run, truth, cal)
     return imgs
 
 
-def _profile(title, run, truth):
-    """Fig. 10 analogue: one image row, every candidate of both cameras, x vs z."""
-    h = run["cam1"]["point"].shape[0]
-    m = h // 2
+def profile_points(run, cal=None):
+    """(row m, camera 1's candidates on it, camera 2's) of the profile figure: camera 1's
+    middle row; camera 2's candidates whose points project into that row of camera 1
+    (within half a pixel: the cameras' rows need not be alike), or without a calibration
+    camera 2's own middle row. Points (N, 3) in camera 1's frame."""
+    m = run["cam1"]["point"].shape[0] // 2
     p1 = run["cam1"]["point"][m].reshape(-1, 3)
-    p2 = run["cam2"]["point"][m].reshape(-1, 3)
+    p2 = run["cam2"]["point"].reshape(-1, 3)
+    if cal is not None and "cam1" in cal.devices:
+        cam1 = cal["cam1"]
+        with np.errstate(invalid="ignore"):
+            _, v, z = project(cam1, transform(cam1.T_dev_cam1, p2))
+            p2 = p2[(np.abs(v - m) <= 0.5) & (z > 0)]
+    else:
+        p2 = run["cam2"]["point"][run["cam2"]["point"].shape[0] // 2].reshape(-1, 3)
+    return m, p1, p2
+
+
+def _profile(title, run, truth, cal=None):
+    """Fig. 10 analogue: one row of camera 1, every candidate of both cameras on it, x vs
+    z (`profile_points`)."""
+    m, p1, p2 = profile_points(run, cal)
     allp = np.concatenate([p1, p2])
     allp = allp[np.isfinite(allp[:, 0])]
     if len(allp) == 0:
