@@ -317,3 +317,18 @@ def test_a_point_cloud_becomes_a_depth_map_at_the_pixels_opencv_projects_it_to()
     r5, c5 = int(row[5]), int(col[5])
     assert inside[5] and z2[r5, c5] == pytest.approx(want[(r5, c5)], rel=1e-9)
     assert several2 >= several
+
+
+def test_projecting_points_at_infinity_or_nan_warns_of_nothing():
+    # simulate projects every pixel's point, open water's at infinity among them: numpy
+    # printed "invalid value encountered in multiply" from the distortion (a helper's rigs)
+    import warnings
+
+    cam = Device("cam1", 64, 48, np.array([[60.0, 0, 32], [0, 60, 24], [0, 0, 1]]),
+                 np.array([-0.2, 0.05, 0.001, 0.001, 0.01]), np.eye(4))
+    X = np.array([[np.inf, 0, np.inf], [np.nan, np.nan, np.nan], [0, np.inf, 1e300],
+                  [10.0, -5.0, 900.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        u, v, z = project(cam, X)
+    assert np.isfinite(u[3]) and np.isfinite(v[3]) and not np.isfinite(u[:2]).any()

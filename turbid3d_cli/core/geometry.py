@@ -73,13 +73,13 @@ def project(device: Device, X):
     """Points X (..., 3) in the device frame -> (u, v, z). z <= 0 is behind the device."""
     X = np.asarray(X, dtype=np.float64)
     z = X[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x = X[..., 0] / z
-        y = X[..., 1] / z
-    xd, yd = distort_normalized(x, y, device.dist)
     K = device.K
-    u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
-    v = K[1, 1] * yd + K[1, 2]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # (points at
+        x = X[..., 0] / z  # infinity, NaN ones: NaN pixels, said nowhere)
+        y = X[..., 1] / z
+        xd, yd = distort_normalized(x, y, device.dist)
+        u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+        v = K[1, 1] * yd + K[1, 2]
     return u, v, z
 
 
