@@ -174,3 +174,35 @@ def test_stacks_named_the_other_way_round_are_refused_by_their_serials(tmp_path)
         triangulate.run(DEMO_RIG, tmp_path / "peaks.h5", tmp_path / "cal.yaml",
                         tmp_path / "points.h5")
     assert not (tmp_path / "points.h5").exists()
+
+
+@pytest.mark.parametrize("sigma, warned", [(0.7, False), (0.45, False), (0.22, True)])
+def test_peaks_too_narrow_to_place_between_frames_are_warned_about(tmp_path, sigma, warned):
+    """A line a quarter of a frame wide (sigma) leaves its flanks in the noise: the fit
+    returns the sample frame, so the positions pile up at whole frames (a helper's rigs
+    with a 1 px line swept 2 px a frame lost 5 % of their true points to it); one warning
+    that says what to change. Lines of 0.45-0.7 frames are placed between frames."""
+    from turbid3d_cli.core.peaks import whole_frame_share
+
+    n, h, w = 90, 40, 100  # a vertical line crossing the columns at 0.7 frames a column,
+    rng = np.random.default_rng(1)  # its true position at every phase (row offsets)
+    cube = 100.0 + rng.normal(0.0, 2.0, (n, h, w))
+    mu = 10.0 + 0.7 * np.arange(w)[None, :] + 0.0371 * np.arange(h)[:, None]
+    cube += 400.0 * np.exp(-0.5 * ((np.arange(n)[:, None, None] - mu) / sigma) ** 2)
+    write_stack(tmp_path / "cam1.tif", iter(np.rint(cube).astype(np.uint16)), count=n,
+                height=h, width=w, bit_depth=12)
+    write_capture(tmp_path, line_sweep_sequence(n, 16), {"cam1": "cam1.tif"}, {"cam1": 12})
+    rep = Reporter(quiet=True, stream=io.StringIO())
+    scan.run(DEMO_RIG, tmp_path, tmp_path / "peaks.h5", reporter=rep)
+    lines = [x for x in rep.stream.getvalue().splitlines() if "whole frame" in x]
+    assert len(lines) == int(warned), lines
+    if warned:
+        assert "cam1:" in lines[0] and "sweep in smaller steps or project a wider line" in lines[0]
+    # the share itself, against the true positions' even spread
+    from turbid3d_cli.io.hdf5 import read_artifact
+
+    with read_artifact(tmp_path / "peaks.h5", "peaks") as p:
+        share, n = whole_frame_share(p["cam1/position"][..., 0], p["cam1/frame"][..., 0],
+                                     p["cam1/amplitude"][..., 0], 100.0)
+    assert n > 2500  # (a 0.22-frame line at a half-frame phase peaks at ~30 DN twice)
+    assert (share > 0.5) if warned else (0.12 < share < 0.3)

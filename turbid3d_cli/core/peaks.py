@@ -312,6 +312,28 @@ def _position_sigma(pos, amp, width, n2, g, mode, out):
         out[i] = sd
 
 
+# --------------------------------------------------------------------------- checks
+
+#: a peak's sub-frame position this close to its sample frame is "at a whole frame"; an
+#: even spread of the true positions puts 2 x WHOLE_FRAME_REACH (20 %) of them there
+WHOLE_FRAME_REACH = 0.1
+
+
+def whole_frame_share(position, frame, amplitude, min_amplitude):
+    """(share, count) of the peaks at least `min_amplitude` high (count) whose sub-frame
+    position lies within WHOLE_FRAME_REACH of their sample frame (share; NaN for none).
+    About 0.2 where the sweep resolves the line between frames; far more where the line
+    is too narrow in frames for the three samples to place it (its flanks are lost in the
+    noise, and the fit returns the sample frame): depths then come in whole-frame steps."""
+    pos, fr, a = (np.asarray(x) for x in (position, frame, amplitude))
+    with np.errstate(invalid="ignore"):
+        bright = (fr >= 0) & (a >= min_amplitude) & np.isfinite(pos)
+    n = int(bright.sum())
+    if not n:
+        return float("nan"), 0
+    return float((np.abs(pos[bright] - fr[bright]) < WHOLE_FRAME_REACH).mean()), n
+
+
 # --------------------------------------------------------------------------- noise
 
 

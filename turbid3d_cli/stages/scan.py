@@ -39,7 +39,8 @@ import numpy as np
 
 from ..config import RigConfig, load_rig
 from ..core.highpass import design_highpass
-from ..core.peaks import (NOISE_BANDS, NOISE_ROWS, SATURATION_REACH, TILE, PeakScanner,
+from ..core.peaks import (NOISE_BANDS, NOISE_ROWS, SATURATION_REACH, TILE, WHOLE_FRAME_REACH,
+                          PeakScanner, whole_frame_share,
                           block_plan, clipped_at, compilations, estimate_noise, peak_windows,
                           refine_saturated)
 from ..core.triangulation import WINDOW_MARGIN, frame_windows
@@ -449,6 +450,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                               f"camera ran at {b} bits, give "
                               f"cameras.{cam}.bit_depth: {b} in capture.yaml, so that those "
                               f"clipped peaks are placed from their shoulders")
+            _warn_whole_frames(capture, cam, pk, info, seq, reporter)
             n_sat = info["saturated_peaks"] or 0
             if n_sat > SATURATION_WARN * max(info["peaks_found"], 1):
                 reporter.warn(f"{capture.folder}: {cam}: {100 * n_sat / info['peaks_found']:.1f} "
@@ -470,6 +472,28 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                           f"{info['threshold_dn']:.1f} DN, {info['peaks_found']} peaks, "
                           f"{info['frames_per_second']:.0f} frames/s{compiling(info)}")
     return summary
+
+
+#: bright peaks (this many times the threshold) whose positions are looked at, at least
+#: WHOLE_FRAME_PEAKS of them, and the share of those at a whole frame that is warned of
+WHOLE_FRAME_AMPLITUDE, WHOLE_FRAME_PEAKS, WHOLE_FRAME_WARN = 5.0, 1000, 0.35
+
+
+def _warn_whole_frames(capture, cam, pk, info, seq, reporter):
+    """Warn where the bright peaks' sub-frame positions pile up at whole frames
+    (`core.peaks.whole_frame_share`; 19-22 % on the bundled rigs, 49-76 % on rigs a
+    helper made with a 1 px line swept 2 px a frame)."""
+    share, n = whole_frame_share(pk.position[0], pk.frame[0], pk.amplitude[0],
+                                 WHOLE_FRAME_AMPLITUDE * info["threshold_dn"])
+    if n >= WHOLE_FRAME_PEAKS and share > WHOLE_FRAME_WARN:
+        reporter.warn(f"{capture.folder}: {cam}: {100 * share:.0f} % of the bright peaks "
+                      f"lie within {WHOLE_FRAME_REACH} frame of a whole frame (about "
+                      f"{200 * WHOLE_FRAME_REACH:.0f} % where the line is placed between "
+                      f"frames): a {abs(seq.width_px):g} px line swept {abs(seq.step_px):g} px "
+                      f"a frame is too narrow in frames for its position to be found "
+                      f"between them, so depths come in steps of about a frame and the "
+                      f"cross-check may lose true points; sweep in smaller steps or project "
+                      f"a wider line")
 
 
 def compiling(info) -> str:
