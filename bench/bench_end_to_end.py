@@ -79,8 +79,12 @@ def _throttled(path, mbps):
     block = Path(f"/sys/dev/block/{os.major(dev)}:{os.minor(dev)}")
     if (block / "partition").exists():  # the cap is the whole disk's
         block = block.resolve().parent
+    root = Path("/sys/fs/cgroup/blkio")
+    if not (block / "dev").is_file() or not root.is_dir():
+        sys.exit(f"--read-mbps needs a block device under {path} (not {block}) and cgroup "
+                 f"v1's blkio controller at {root}")
     disk = (block / "dev").read_text().strip()
-    group = Path("/sys/fs/cgroup/blkio/turbid3d_bench")
+    group = root / "turbid3d_bench"
     group.mkdir(exist_ok=True)
     (group / "blkio.throttle.read_bps_device").write_text(f"{disk} {int(mbps * 1e6)}")
     tasks = group / "tasks"
@@ -91,7 +95,10 @@ def _cold_batch(rig, cap, cal, reps, mbps=None):
     copy = Path(cap).parent / (Path(cap).name + "_copy")
     if not (copy / "capture.yaml").is_file():
         print(f"copying {cap} to {copy} (once) ...", flush=True)
-        shutil.copytree(cap, copy, dirs_exist_ok=True)
+        part = copy.with_name(copy.name + ".part")  # (a copy cut short is not taken)
+        shutil.rmtree(part, ignore_errors=True)
+        shutil.copytree(cap, part)
+        os.replace(part, copy)
     stacks = sorted(Path(cap).glob("cam*.tif")) + sorted(copy.glob("cam*.tif"))
     walls, each = [], [[], []]
     for _ in range(reps):
@@ -131,6 +138,8 @@ def main():
     ap.add_argument("--read-mbps", type=float,
                     help="with --cold-batch: cap the reads at this many MB/s (root)")
     a = ap.parse_args()
+    if a.read_mbps and not a.cold_batch:
+        ap.error("--read-mbps caps the reads of --cold-batch; give both")
     if a.capture:
         cap, cal = a.capture, a.calibration
     else:

@@ -126,7 +126,8 @@ def test_names_must_be_one_word_and_comments_one_line(tmp_path):
     path = tmp_path / "ok.ply"
     write_ply(path, xyz, comments=["capture /data/dive 3\nend_header", "d\u00e9j\u00e0 vu"])
     lines, body = split_header(path.read_bytes())
-    assert "comment capture /data/dive 3 end_header" in lines
+    # (and not the word end_header: trimesh ends the header at any line that holds it)
+    assert "comment capture /data/dive 3 end-header" in lines
     assert lines.count("end_header") == 1 and len(body) == 2 * 12
     assert any(line.startswith("comment d") and line.isascii() for line in lines)
 
@@ -161,7 +162,7 @@ def test_points_only_and_empty_cloud(tmp_path):
 def test_wrong_length_scalars_raise_and_leave_no_file(tmp_path):
     xyz, _, _ = cloud(n=10)
     path = tmp_path / "bad.ply"
-    with pytest.raises(ValueError, match="'scalar_amplitude' has 9 values for 10 points"):
+    with pytest.raises(ValueError, match=r"'scalar_amplitude' is of shape \(9,\), for 10 points"):
         write_ply(path, xyz, scalars={"amplitude": np.ones(9, np.float32)})
     assert os.listdir(tmp_path) == []
 
@@ -200,6 +201,20 @@ def _header(fmt, elements):
 
 
 XYZ = np.array([[1.5, -2.0, 700.25], [0.0, 3.25, 950.5], [-10.0, 4.0, 1200.0]])
+
+
+def test_reads_the_wider_types_other_writers_use_and_any_case(tmp_path):
+    # trimesh writes int64 attributes as "int64"; some writers spell types in capitals
+    path = tmp_path / "wide.ply"
+    head = _header("binary_little_endian", [("vertex", 2, ["FLOAT x", "Float y", "float z",
+                                                            "int64 id", "uint64 n"])])
+    rec = np.zeros(2, [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("id", "<i8"),
+                       ("n", "<u8")])
+    rec["z"], rec["id"], rec["n"] = [700.0, 800.0], [-(2 ** 40), 3], [2 ** 63, 1]
+    path.write_bytes(head + rec.tobytes())
+    got = read_ply(path)
+    assert got["z"].tolist() == [700.0, 800.0] and got["id"].tolist() == [-(2 ** 40), 3]
+    assert got["n"].tolist() == [2 ** 63, 1]
 
 
 def test_reads_ascii_ply_with_faces_before_and_after_the_vertices(tmp_path):

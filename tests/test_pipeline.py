@@ -1649,6 +1649,13 @@ def test_another_methods_depth_map_is_judged_by_the_same_labels(demo, tmp_path):
     with read_artifact(ev / "evaluation.h5", "evaluation") as art:
         listed = [Path(i["path"]).name for i in art.provenance["inputs"]]
     assert "truth.tif" in listed and "again.npy" in listed
+    # triangulate's cloud (every candidate of both cameras) and an empty map: said so
+    np.save(tmp_path / "none.npy", np.full(z.shape, np.nan))
+    text = run("evaluate", DEMO_RIG, f["dir"] / "crosscheck.h5", "-o", tmp_path / "ev2",
+               "--method", "cands", "1.4", f["dir"] / "points.ply",
+               "--method", "none", "1.4", tmp_path / "none.npy")
+    assert "hold several (candidates of one pixel?)" in text
+    assert "none.npy: holds no point" in text
 
 
 def test_the_profile_takes_camera_2s_candidates_on_camera_1s_row(demo, tmp_path):

@@ -196,6 +196,11 @@ def test_peaks_too_narrow_to_place_between_frames_are_warned_about(tmp_path, sig
     scan.run(DEMO_RIG, tmp_path, tmp_path / "peaks.h5", reporter=rep)
     lines = [x for x in rep.stream.getvalue().splitlines() if "whole frame" in x]
     assert len(lines) == int(warned), lines
+    # the centroid locks to frames on any line (41 % at 1.2 frames in a review): not warned
+    rep = Reporter(quiet=True, stream=io.StringIO())
+    scan.run(DEMO_RIG, tmp_path, tmp_path / "centroid.h5", reporter=rep,
+             options=scan.ScanOptions(interpolator="centroid"))
+    assert "whole frame" not in rep.stream.getvalue()
     if warned:
         assert "cam1:" in lines[0] and "sweep in smaller steps or project a wider line" in lines[0]
     # the share itself, against the true positions' even spread

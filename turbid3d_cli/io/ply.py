@@ -32,7 +32,9 @@ _WRITTEN = {np.dtype("float32"): "float", np.dtype("float64"): "double",
 _PLY_TYPES = {"char": "i1", "uchar": "u1", "short": "<i2", "ushort": "<u2", "int": "<i4",
               "uint": "<u4", "float": "<f4", "double": "<f8",
               "int8": "i1", "uint8": "u1", "int16": "<i2", "uint16": "<u2",
-              "int32": "<i4", "uint32": "<u4", "float32": "<f4", "float64": "<f8"}
+              "int32": "<i4", "uint32": "<u4", "float32": "<f4", "float64": "<f8",
+              # not PLY 1.0's, but written by some (trimesh's int64 attributes)
+              "int64": "<i8", "uint64": "<u8", "float16": "<f2"}
 _INT32 = np.iinfo(np.int32)
 
 
@@ -59,7 +61,8 @@ def encode_ply(xyz, *, rgb=None, scalars=None, quality=None, comments=()) -> lis
         cols[SCALAR_PREFIX + name] = _storable(np.asarray(arr))
     for name, arr in cols.items():
         if arr.shape != (n,):
-            raise ValueError(f"{name!r} has {arr.size} values for {n} points")
+            raise ValueError(f"{name!r} is of shape {arr.shape}, for {n} points: one value "
+                             f"each, shape ({n},)")
     rec = np.empty(n, dtype=[(name, arr.dtype.newbyteorder("<")) for name, arr in cols.items()])
     for name, arr in cols.items():
         rec[name] = arr
@@ -91,8 +94,10 @@ def _check_name(name):
 
 
 def _one_line(text):
-    """A comment as one line of ASCII (a line break would end the header's line)."""
-    return " ".join(str(text).split()).encode("ascii", "backslashreplace").decode("ascii")
+    """A comment as one line of ASCII (a line break would end the header's line) without
+    the word end_header (some readers end the header at any line that holds it)."""
+    words = ["end-header" if w == "end_header" else w for w in str(text).split()]
+    return " ".join(words).encode("ascii", "backslashreplace").decode("ascii")
 
 
 _FORMATS = {"binary_little_endian": "<", "binary_big_endian": ">", "ascii": None}
@@ -130,10 +135,11 @@ def read_ply(path):
             elif parts[0] == "element" and len(parts) == 3:
                 elements.append((parts[1], int(parts[2]), []))
             elif parts[0] == "property" and elements:
-                if parts[1] == "list":
+                kind = parts[1].lower() if len(parts) > 1 else ""
+                if kind == "list":
                     elements[-1][2].append(("list", parts[-1]))
-                elif len(parts) == 3 and parts[1] in _PLY_TYPES:
-                    elements[-1][2].append((parts[1], parts[2]))
+                elif len(parts) == 3 and kind in _PLY_TYPES:
+                    elements[-1][2].append((kind, parts[2]))
                 else:
                     raise ValueError(f"{path}: PLY property line {line!r} is not understood")
         if fmt is None:
@@ -155,7 +161,9 @@ def read_ply(path):
                         raise ValueError(f"{path}: a vertex line of the PLY file is not "
                                          f"{len(props)} numbers, or the file ends before "
                                          f"its last vertex") from None
-                    return {pname: table[:, i].astype(np.dtype(_PLY_TYPES[t]).newbyteorder("="))
+                    with np.errstate(invalid="ignore"):  # (a NaN in an int column)
+                        return {pname: table[:, i].astype(
+                            np.dtype(_PLY_TYPES[t]).newbyteorder("="))
                             for i, (t, pname) in enumerate(props)}
                 dtype = np.dtype([(pname, order + _PLY_TYPES[t].lstrip("<"))
                                   for t, pname in props])

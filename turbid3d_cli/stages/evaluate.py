@@ -604,6 +604,9 @@ def _depth_map_points(path, run, cal, reporter=QUIET, gate=None):
     rays = device_rays(cal["cam1"])
     with np.errstate(invalid="ignore"):
         reported = np.isfinite(z) & (z > 0)
+    if not reported.any():
+        reporter.warn(f"{path}: holds no point (every depth NaN, 0 or negative): it is "
+                      f"scored as reporting nothing")
     if gate is not None and reported.any():
         median = float(np.median(z[reported]))
         lo, hi = gate
@@ -613,6 +616,10 @@ def _depth_map_points(path, run, cal, reporter=QUIET, gate=None):
                              f"give z in mm (metres x 1000)")
     points = np.where(reported[..., None], rays * (z / rays[..., 2])[..., None], np.nan)
     return reported, points
+
+
+#: a cloud where more than this share of its pixels hold several points is warned of
+CLOUD_SEVERAL_WARN = 0.01
 
 
 def _cloud_depth(path, cam1, reporter):
@@ -630,7 +637,12 @@ def _cloud_depth(path, cam1, reporter):
     if len(xyz) and not placed:
         raise InputError(f"{path}: none of its {len(xyz)} points is in front of camera 1 "
                          f"and inside its image; give the points in camera 1's frame, in mm")
-    if several:
+    if several > CLOUD_SEVERAL_WARN * placed:  # a few: neighbours' points at an edge
+        reporter.warn(f"{path}: {several} of the {placed} camera-1 pixels its {len(xyz)} "
+                      f"points fall on hold several (candidates of one pixel?); each is "
+                      f"judged by its nearest point: give one point per pixel, the one the "
+                      f"method chose")
+    elif several:
         reporter.info(f"{path}: {len(xyz)} points on {placed} pixels of camera 1; "
                       f"{several} pixels hold several, and keep the nearest")
     return z

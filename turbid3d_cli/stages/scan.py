@@ -450,7 +450,8 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                               f"camera ran at {b} bits, give "
                               f"cameras.{cam}.bit_depth: {b} in capture.yaml, so that those "
                               f"clipped peaks are placed from their shoulders")
-            _warn_whole_frames(capture, cam, pk, info, seq, reporter)
+            if interpolator == "gaussian":  # (the other two lock to frames by design)
+                _warn_whole_frames(capture, cam, pk, info, seq, reporter)
             n_sat = info["saturated_peaks"] or 0
             if n_sat > SATURATION_WARN * max(info["peaks_found"], 1):
                 reporter.warn(f"{capture.folder}: {cam}: {100 * n_sat / info['peaks_found']:.1f} "
@@ -482,7 +483,9 @@ WHOLE_FRAME_AMPLITUDE, WHOLE_FRAME_PEAKS, WHOLE_FRAME_WARN = 5.0, 1000, 0.35
 def _warn_whole_frames(capture, cam, pk, info, seq, reporter):
     """Warn where the bright peaks' sub-frame positions pile up at whole frames
     (`core.peaks.whole_frame_share`; 19-22 % on the bundled rigs, 49-76 % on rigs a
-    helper made with a 1 px line swept 2 px a frame)."""
+    helper made with a 1 px line swept 2 px a frame). For the Gaussian fit only: the
+    parabola and the centroid pull positions towards the sample frame on any line
+    (peak locking, docs/pipeline.md §1), 41 % at a line of 1.2 frames for the centroid."""
     share, n = whole_frame_share(pk.position[0], pk.frame[0], pk.amplitude[0],
                                  WHOLE_FRAME_AMPLITUDE * info["threshold_dn"])
     if n >= WHOLE_FRAME_PEAKS and share > WHOLE_FRAME_WARN:
