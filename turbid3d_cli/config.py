@@ -303,6 +303,11 @@ class TriangulateConfig:
     indirect_min_px: float  # core.indirect: camera pixels closer than this never explain
     indirect_glow_mrad: float = 15.0  # core.indirect: the glow's reach in the image; 0 off
 
+    @property
+    def depth_range_mm(self) -> tuple:
+        """(depth_min_mm, depth_max_mm): the depth gate."""
+        return (float(self.depth_min_mm), float(self.depth_max_mm))
+
 
 @dataclass(frozen=True)
 class CrosscheckConfig:

@@ -246,7 +246,7 @@ def scaled_laws(rig, cal, *, t_sigma=None):
     laws = {cam: scaled_threshold_law(cal, cam, t_sigma=t_sigma,
                                       column_sigma_px=COLUMN_SIGMA_FLOOR_PX)
             for cam in ("cam1", "cam2")}
-    gate = (tri.depth_min_mm, tri.depth_max_mm)
+    gate = tri.depth_range_mm
     try:
         return laws, working_distance_mm(cal, gate), "the working distance", None
     except ValueError as exc:
@@ -325,7 +325,7 @@ def auto_threshold(rig, cal, *, t_sigma=None):
     cc, tri = rig.processing.crosscheck, rig.processing.triangulate
     return auto_threshold_mm(cal, t_sigma=cc.t_sigma if t_sigma is None else t_sigma,
                              column_sigma_px=COLUMN_SIGMA_FLOOR_PX,
-                             depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm))
+                             depth_range_mm=tri.depth_range_mm)
 
 
 def _write_camera(w, cam, r, d):

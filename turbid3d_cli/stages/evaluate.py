@@ -465,7 +465,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
         for name, path in others.get(label, ()):  # (names of evaluate's own: refused)
             methods[name] = _depth_map_points(path, first, cal, reporter,
-                                              gate=_gate_of(rig))
+                                              gate=rig.processing.triangulate.depth_range_mm)
         if "truth" in label_sets:  # what the amplitude baseline measures right
             label_sets["measured"] = _measured_labels(label_sets["truth"], base_rep,
                                                       base_pts, truth["point_cam1"],
@@ -575,11 +575,6 @@ def _other_methods(methods, groups):
             raise InputError(f"--method {name} {label}: given twice for that label")
         out.setdefault(key, []).append((name, path))
     return out
-
-
-def _gate_of(rig):
-    tri = rig.processing.triangulate
-    return float(tri.depth_min_mm), float(tri.depth_max_mm)
 
 
 def _depth_map_points(path, run, cal, reporter=QUIET, gate=None):
@@ -766,7 +761,7 @@ def _write_outputs(out, metrics, rows, table, roc_figs, rates_fig, fig_rows, rig
               + [path for _, _, path in methods])
     prov = provenance("evaluate", {"reference": str(reference) if reference else None,
                                    "labels": labels,
-                                   "methods": [{"name": n, "label": lab, "depth_map": str(p)}
+                                   "methods": [{"name": n, "label": lab, "result": str(p)}
                                                for n, lab, p in methods]}, inputs)
     fig = out / "figures"
     with atomic_files() as outputs:

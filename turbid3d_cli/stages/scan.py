@@ -393,8 +393,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
         if calibration is not None:
             windows = _gate_windows(rig, capture, cameras, calibration, cal, reporter, memo)
             if windows:
-                gate = [rig.processing.triangulate.depth_min_mm,
-                        rig.processing.triangulate.depth_max_mm]
+                gate = list(rig.processing.triangulate.depth_range_mm)
                 params.update(gate_depth_mm=gate, gate_margin_frames=WINDOW_MARGIN,
                               calibration=os.path.abspath(calibration))
                 attrs.update(gate_depth_mm=gate, calibration=str(Path(calibration).resolve()))
@@ -541,7 +540,7 @@ def gate_windows(cal, cam, seq, tri, *, margin=WINDOW_MARGIN):
     processing.triangulate): what the gated scan keeps, and (margin 0) what
     `triangulate` needs of it."""
     return frame_windows(cal[cam], cal.projector, start_px=seq.start_px, step_px=seq.step_px,
-                         nframes=len(seq), depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm),
+                         nframes=len(seq), depth_range_mm=tri.depth_range_mm,
                          tile=TILE, margin=margin)
 
 

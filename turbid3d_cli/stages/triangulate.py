@@ -178,7 +178,7 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                 t1 = time.perf_counter()
                 out = triangulate_columns(origin, rays, columns, cal.projector,
                                           cal.T("projector", "cam1"),
-                                          depth_range_mm=(tri.depth_min_mm, tri.depth_max_mm),
+                                          depth_range_mm=tri.depth_range_mm,
                                           lines_per_frame=seq.lines_per_frame,
                                           spacing_px=seq.spacing_px)
                 t2 = time.perf_counter()
