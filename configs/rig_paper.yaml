@@ -63,7 +63,9 @@ sequences:
     rows: true
   line_sweep:
     width_px: 1.0                   # line width (projector columns)
-    step_px: 1.0                    # advance per frame (columns)
+    step_px: 1.0                    # advance per frame (columns); a step much wider than the line
+                                    # (1 px line, 2 px step) leaves peaks too narrow to place
+                                    # between frames: scan warns (pipeline.md §1)
     start_px: 0.0                   # first line centre (column)
     stop_px: null                   # last line centre; null = the last column
     lines_per_frame: 1              # > 1: several lines per frame, spacing_px apart (docs/sequences.md)
