@@ -111,11 +111,12 @@ def test_interpolators_on_exact_shapes():
 
 
 @pytest.mark.parametrize("interpolator", ["gaussian", "parabolic", "centroid"])
-@pytest.mark.parametrize("width, amp, noise, gain", [(0.6, 100.0, 2.0, 0.4),
-                                                     (0.6, 400.0, 1.0, 0.39),
-                                                     (0.9, 200.0, 1.2, 0.39)])
+@pytest.mark.parametrize("width, amp, noise, gain, pedestal", [(0.6, 100.0, 2.0, 0.4, 0.0),
+                                                               (0.6, 400.0, 1.0, 0.39, 0.0),
+                                                               (0.9, 200.0, 1.2, 0.39, 0.0),
+                                                               (0.75, 400.0, 1.2, 0.39, 400.0)])
 def test_position_sigma_predicts_the_interpolators_scatter(interpolator, width, amp, noise,
-                                                           gain):
+                                                           gain, pedestal):
     """Monte Carlo, as `scan` sees peaks: Gaussian pulses at random sub-frame positions,
     five samples each with read noise and the shot noise of its own light (var = noise^2
     + gain y), the three around the largest of the middle three. Each error of
@@ -123,12 +124,14 @@ def test_position_sigma_predicts_the_interpolators_scatter(interpolator, width, 
     samples (so the interpolator's bias, a function of the phase, is not counted), over
     the predicted sigma of that peak: a standard deviation within 15 % of 1 in each half
     of the phase (|d| < 1/4 and >= 1/4). Without the shot noise the prediction would be
-    2-7x low at these gains."""
+    2-7x low at these gains. With a pedestal (turbid water: backscatter and glow that the
+    filter removes, but not their shot noise, var = noise^2 + gain (y + pedestal)) the
+    prediction needs it too: without it, it is low by more than 30 %."""
     rng = np.random.default_rng(3)
     n = 60000
     mu = rng.uniform(-0.5, 0.5, n)
     clean = amp * np.exp(-0.5 * ((np.arange(-2, 3)[None, :] - mu[:, None]) / width) ** 2)
-    y = clean + rng.normal(size=clean.shape) * np.sqrt(noise ** 2 + gain * clean)
+    y = clean + rng.normal(size=clean.shape) * np.sqrt(noise ** 2 + gain * (clean + pedestal))
     rows = np.arange(n)
     m = 1 + np.argmax(y[:, 1:4], axis=1)
     top = (y[rows, m] >= y[rows, m - 1]) & (y[rows, m] >= y[rows, m + 1])
@@ -138,7 +141,7 @@ def test_position_sigma_predicts_the_interpolators_scatter(interpolator, width, 
     exact, _, _ = refine_subframe(frame, clean[rows, m - 1], clean[rows, m],
                                   clean[rows, m + 1], interpolator=interpolator)
     sig = position_sigma_frames(pos, a, w, noise_dn=noise, gain_dn_per_e=gain,
-                                interpolator=interpolator)
+                                interpolator=interpolator, pedestal_dn=np.full(n, pedestal))
     z = ((pos - exact) / sig)[top]
     phase = np.abs(pos - np.rint(pos))[top]
     for half in (phase < 0.25, phase >= 0.25):
@@ -147,6 +150,10 @@ def test_position_sigma_predicts_the_interpolators_scatter(interpolator, width, 
     dark = position_sigma_frames(pos, a, w, noise_dn=noise, gain_dn_per_e=0.0,
                                  interpolator=interpolator)[top]
     assert np.median(dark) < 0.6 * np.median(sig[top])  # the shot noise matters here
+    if pedestal:
+        bare = position_sigma_frames(pos, a, w, noise_dn=noise, gain_dn_per_e=gain,
+                                     interpolator=interpolator)[top]
+        assert np.std(((pos - exact)[top] / bare)) > 1.3
 
 
 def test_position_sigma_keeps_the_shape_nan_and_its_bound():

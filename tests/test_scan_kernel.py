@@ -24,6 +24,25 @@ def _assert_same(got, ref):
                                atol=1e-3)
     np.testing.assert_allclose(got.width[have], ref.width[have], rtol=1e-3, atol=1e-4)
     np.testing.assert_allclose(got.samples[have], ref.samples[have], rtol=1e-5, atol=1e-3)
+    np.testing.assert_allclose(got.pedestal[have], ref.pedestal[have], rtol=1e-5, atol=1e-3)
+    assert np.isnan(got.pedestal[~have]).all()
+
+
+def test_pedestal_is_the_light_under_the_peak():
+    """A line on a flat pedestal of known height (no row ring: the temporal ring's mean
+    is the pedestal exactly, the guard keeps the line out of it), in both scanners."""
+    n, h, w = 80, 3, 40
+    t = np.arange(n, dtype=np.float64)[:, None, None]
+    base = 50.0 + 10.0 * np.arange(w)[None, None, :]  # a different pedestal per column
+    centre = 20 + 0.9 * np.arange(w)[None, None, :] + 0.3
+    line = np.round(base + 800 * np.exp(-0.5 * ((t - centre) / 0.7) ** 2)).astype(np.uint16)
+    cube = np.ascontiguousarray(np.broadcast_to(line, (n, h, w)))
+    d = HighPassDesign(guard=3, half_window=11)
+    for pk in (scan_reference(cube, d, peaks=1, threshold=50.0),
+               scan_cube(cube, d, peaks=1, threshold=50.0, batch=17)):
+        assert (pk.count == 1).all()
+        np.testing.assert_allclose(pk.pedestal[0], np.broadcast_to(base[0], (h, w)),
+                                   atol=0.6)  # the line's rounded tails in the ring
 
 
 def _cube(seed=0, n=150, h=20, w=140):

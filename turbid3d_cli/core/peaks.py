@@ -226,15 +226,19 @@ POSITION_SIGMA_MAX = 1.0 / math.sqrt(12.0)
 
 
 def position_sigma_frames(position, amplitude, width, *, noise_dn, gain_dn_per_e,
-                          interpolator="gaussian"):
+                          interpolator="gaussian", pedestal_dn=0.0):
     """Predicted standard deviation (frames) of the sub-frame positions `refine_subframe`
     gave, from each peak's position, amplitude and width (broadcast together; NaN
     position: no peak, NaN out).
 
     Each of the three samples has the noise of the capture (`noise_dn`, filtered DN,
     measured where no line is) plus the shot noise of its own light above the
-    background, ``var = noise_dn^2 + gain_dn_per_e * y`` (DN^2; the gain is the sensor's
-    DN per electron). Linear error propagation through the interpolator at the peak's
+    background, ``var = noise_dn^2 + gain_dn_per_e * (y + pedestal_dn)`` (DN^2; the
+    gain is the sensor's DN per electron). `pedestal_dn` (broadcast with the peaks; 0
+    where unknown) is the light under the peak beyond the level `noise_dn` was measured
+    at: the backscatter and forward-scatter glow the filter subtracted, whose shot noise
+    it cannot subtract (in turbid water it is several times the line's own light at the
+    detection limit). Linear error propagation through the interpolator at the peak's
     sub-frame phase d (its position less the nearest frame), with the samples its model
     implies, over t = -1, 0, 1:
 
@@ -263,19 +267,20 @@ def position_sigma_frames(position, amplitude, width, *, noise_dn, gain_dn_per_e
     if interpolator not in INTERPOLATORS:
         raise ValueError(f"`interpolator` must be one of {', '.join(INTERPOLATORS)}, "
                          f"got {interpolator!r}")
-    pos, a, w = np.broadcast_arrays(np.asarray(position, np.float32),
-                                    np.asarray(amplitude, np.float32),
-                                    np.asarray(width, np.float32))
+    pos, a, w, ped = np.broadcast_arrays(np.asarray(position, np.float32),
+                                         np.asarray(amplitude, np.float32),
+                                         np.asarray(width, np.float32),
+                                         np.asarray(pedestal_dn, np.float32))
     shape = pos.shape
     out = np.empty(pos.size, np.float32)
-    _position_sigma(np.ascontiguousarray(pos).reshape(-1), np.ascontiguousarray(a).reshape(-1),
-                    np.ascontiguousarray(w).reshape(-1), float(noise_dn) ** 2,
-                    max(float(gain_dn_per_e), 0.0), INTERPOLATORS.index(interpolator), out)
+    flat = [np.ascontiguousarray(v).reshape(-1) for v in (pos, a, w, ped)]
+    _position_sigma(*flat, float(noise_dn) ** 2, max(float(gain_dn_per_e), 0.0),
+                    INTERPOLATORS.index(interpolator), out)
     return out.reshape(shape)
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
-def _position_sigma(pos, amp, width, n2, g, mode, out):
+def _position_sigma(pos, amp, width, ped, n2, g, mode, out):
     """Elementwise `position_sigma_frames`; mode: the index in INTERPOLATORS."""
     for i in nb.prange(pos.shape[0]):
         p = np.float64(pos[i])
@@ -283,6 +288,9 @@ def _position_sigma(pos, amp, width, n2, g, mode, out):
             out[i] = np.nan
             continue
         a, w = np.float64(amp[i]), np.float64(width[i])
+        e = np.float64(ped[i])
+        if not e > 0.0:  # NaN (not measured) or below the noise's own level
+            e = 0.0
         d = min(max(p - np.rint(p), -0.5), 0.5)  # the phase within the sample frame
         s2 = w * w  # the Gaussian's variance (frames^2) the samples follow
         if mode == 2:  # centroid: `width` is the parabola's, r = 1 - 1 / (2 w^2)
@@ -305,7 +313,7 @@ def _position_sigma(pos, amp, width, n2, g, mode, out):
                 grad = (0.5 - d, 2.0 * d, -0.5 - d)[j] / (-2.0 * k)
             else:
                 grad = (-1.0 - dc, -dc, 1.0 - dc)[j] / total
-            var += grad * grad * (n2 + g * max(y[j], 0.0))
+            var += grad * grad * (n2 + g * (max(y[j], 0.0) + e))
         sd = math.sqrt(var)
         if not (a > 0.0 and sd <= POSITION_SIGMA_MAX):  # NaN included
             sd = POSITION_SIGMA_MAX
@@ -465,6 +473,8 @@ def _highpass_block(x, guard, half, rows_half, cols_guard, cols_half):
 # --------------------------------------------------------------------------- kernel
 
 
+#: values kept per candidate while streaming: its three filtered samples and its pedestal
+SLOTS = 4
 BAND = 8  # image rows per work item: the band's ring of frames and state stay in L2
 CHUNK = 32  # columns per lazily evaluated row-ring chunk
 PREFETCH_FRAMES = 2  # the ring's entering frame is fetched this many frames ahead
@@ -484,8 +494,9 @@ def _parabolic_height(a, b, c):
 
 
 @nb.njit(cache=True, inline="always")
-def _insert(top_f, top_s, m, n, f, a, b, c):
-    """Insert a committed peak into the pixel's amplitude-ordered top-K."""
+def _insert(top_f, top_s, m, n, f, a, b, c, e):
+    """Insert a committed peak (samples a, b, c; pedestal e) into the pixel's
+    amplitude-ordered top-K."""
     k_n = top_f.shape[0]
     amp = _parabolic_height(a, b, c)
     j = k_n
@@ -502,18 +513,20 @@ def _insert(top_f, top_s, m, n, f, a, b, c):
         return
     for i in range(k_n - 1, j, -1):
         top_f[i, m, n] = top_f[i - 1, m, n]
-        for t in range(3):
+        for t in range(SLOTS):
             top_s[i, m, n, t] = top_s[i - 1, m, n, t]
     top_f[j, m, n] = f
     top_s[j, m, n, 0] = a
     top_s[j, m, n, 1] = b
     top_s[j, m, n, 2] = c
+    top_s[j, m, n, 3] = e
 
 
 @nb.njit(cache=True, inline="always")
-def _candidate(m, n, f, guard, a, b, c, pend_f, pend_s, top_f, top_s, keep_lo, keep_hi):
-    """A local maximum y[f-1] = a < y[f] = b >= y[f+1] = c above the threshold; a merged
-    peak is kept only if its frame lies in [keep_lo, keep_hi)."""
+def _candidate(m, n, f, guard, a, b, c, e, pend_f, pend_s, top_f, top_s, keep_lo, keep_hi):
+    """A local maximum y[f-1] = a < y[f] = b >= y[f+1] = c above the threshold, on a
+    pedestal e (the raw level less b); a merged peak is kept only if its frame lies in
+    [keep_lo, keep_hi)."""
     pf = pend_f[m, n]
     if pf >= 0 and f - pf <= guard:
         if _parabolic_height(a, b, c) > _parabolic_height(
@@ -522,14 +535,16 @@ def _candidate(m, n, f, guard, a, b, c, pend_f, pend_s, top_f, top_s, keep_lo, k
             pend_s[m, n, 0] = a
             pend_s[m, n, 1] = b
             pend_s[m, n, 2] = c
+            pend_s[m, n, 3] = e
     else:
         if pf >= keep_lo and pf < keep_hi:
             _insert(top_f, top_s, m, n, pf, pend_s[m, n, 0], pend_s[m, n, 1],
-                    pend_s[m, n, 2])
+                    pend_s[m, n, 2], pend_s[m, n, 3])
         pend_f[m, n] = f
         pend_s[m, n, 0] = a
         pend_s[m, n, 1] = b
         pend_s[m, n, 2] = c
+        pend_s[m, n, 3] = e
 
 
 @nb.njit(cache=True, inline="always")
@@ -788,8 +803,9 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                         a = yring[t2, m, n]
                         cc = yring[t0, m, n]
                         if b > threshold and b > a and b >= cc:
-                            _candidate(m, n, q, guard, a, b, cc, pend_f, pend_s, top_f, top_s,
-                                       dwin[band, c, 0], dwin[band, c, 1])
+                            e = np.float32(buf[ix - 1, m, n]) - b  # the pedestal at q
+                            _candidate(m, n, q, guard, a, b, cc, e, pend_f, pend_s, top_f,
+                                       top_s, dwin[band, c, 0], dwin[band, c, 1])
 
 
 @nb.njit(cache=True, parallel=True)
@@ -800,7 +816,7 @@ def _commit_pending(pend_f, pend_s, top_f, top_s, dwin):
             f = pend_f[m, n]
             if f >= dwin[m // BAND, n // CHUNK, 0] and f < dwin[m // BAND, n // CHUNK, 1]:
                 _insert(top_f, top_s, m, n, pend_f[m, n], pend_s[m, n, 0], pend_s[m, n, 1],
-                        pend_s[m, n, 2])
+                        pend_s[m, n, 2], pend_s[m, n, 3])
                 pend_f[m, n] = -1
 
 
@@ -813,7 +829,10 @@ class Peaks:
 
     position (K, H, W) float32 frames; amplitude (K, H, W) float32 filtered DN;
     width (K, H, W) float32 frames (Gaussian sigma); frame (K, H, W) int32 sample frame
-    (-1 where absent); samples (K, H, W, 3) float32 filtered samples around it.
+    (-1 where absent); samples (K, H, W, 3) float32 filtered samples around it;
+    pedestal (K, H, W) float32 the raw level under the peak (its sample at the peak frame
+    less the filtered one, raw DN: the backscatter and glow the filter took away, whose
+    shot noise the samples carry; None where not measured).
     `PeakScanner` lays position, amplitude and width out (H, W, K) in memory (their
     `np.moveaxis(a, 0, 2)` is contiguous): the per-pixel order every artifact stores.
     """
@@ -823,6 +842,7 @@ class Peaks:
     width: np.ndarray
     frame: np.ndarray
     samples: np.ndarray
+    pedestal: np.ndarray | None = None
 
     @property
     def count(self) -> np.ndarray:
@@ -986,9 +1006,9 @@ class PeakScanner:
                              ((3, h, w), np.float32),  # y, evaluated lazily per chunk
                              ((3, h, nch), np.int32)])  # frame of each y chunk
         self._filt[4][...] = -1
-        self._pend = _carve([((h, w), np.int32), ((h, w, 3), np.float32)])
+        self._pend = _carve([((h, w), np.int32), ((h, w, SLOTS), np.float32)])
         self._pend[0][...] = -1
-        self._top = _carve([((k, h, w), np.int32), ((k, h, w, 3), np.float32)])
+        self._top = _carve([((k, h, w), np.int32), ((k, h, w, SLOTS), np.float32)])
         self._top[0][...] = -1
         self._next = 0  # next output frame
         self._fed = 0  # frames received
@@ -1056,7 +1076,7 @@ class PeakScanner:
                           wid)
         self._top = ()
         self._result = Peaks(position=pos, amplitude=amp, width=wid, frame=frame,
-                             samples=samples)
+                             samples=samples[..., :3], pedestal=samples[..., 3])
         return self._result
 
 
@@ -1086,6 +1106,7 @@ def _refine_and_order(frame, samples, mode, pos, amp, wid):
                     samples[k, m, n, 0] = nan
                     samples[k, m, n, 1] = nan
                     samples[k, m, n, 2] = nan
+                    samples[k, m, n, 3] = nan
                     continue
                 a = samples[k, m, n, 0]
                 b = samples[k, m, n, 1]
@@ -1137,7 +1158,7 @@ def _refine_and_order(frame, samples, mode, pos, amp, wid):
                     tf = frame[j, m, n]
                     frame[j, m, n] = frame[j - 1, m, n]
                     frame[j - 1, m, n] = tf
-                    for t3 in range(3):
+                    for t3 in range(SLOTS):
                         ts = samples[j, m, n, t3]
                         samples[j, m, n, t3] = samples[j - 1, m, n, t3]
                         samples[j - 1, m, n, t3] = ts
@@ -1176,23 +1197,24 @@ def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
         before, after = merge_reach(design.guard)
         slo, shi = np.maximum(lo - before, 0), np.minimum(hi + after, n)
     pend_f = np.full((h, w), -1)
-    pend_s = np.zeros((h, w, 3))
-    out = []  # committed peaks: (pixel, frame, a, b, c), chronological per pixel
+    pend_s = np.zeros((h, w, SLOTS))  # a, b, c and the pedestal (raw less b)
+    out = []  # committed peaks: (pixel, frame, a, b, c, pedestal), chronological per pixel
+    x = np.asarray(cube)
 
     def commit(mask):
         idx = np.flatnonzero(mask & (pend_f >= lo) & (pend_f < hi))
-        out.append((idx, pend_f.ravel()[idx], pend_s.reshape(-1, 3)[idx].copy()))
+        out.append((idx, pend_f.ravel()[idx], pend_s.reshape(-1, SLOTS)[idx].copy()))
 
     for q in range(1, n - 1):
         a, b, c = y[q - 1], y[q], y[q + 1]
         cand = (b > threshold) & (b > a) & (b >= c) & (q >= slo) & (q < shi)
         merge = cand & (pend_f >= 0) & (q - pend_f <= design.guard)
-        better = merge & (height(a, b, c) > height(*np.moveaxis(pend_s, -1, 0)))
+        better = merge & (height(a, b, c) > height(*np.moveaxis(pend_s[..., :3], -1, 0)))
         fresh = cand & ~merge
         commit(fresh & (pend_f >= 0))
         take = better | fresh
         pend_f[take] = q
-        pend_s[take] = np.stack([a, b, c], axis=-1)[take]
+        pend_s[take] = np.stack([a, b, c, x[q] - b], axis=-1)[take]
     commit(pend_f >= 0)
     pix = np.concatenate([o[0] for o in out])
     frm = np.concatenate([o[1] for o in out])
@@ -1205,11 +1227,11 @@ def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
     rank = np.arange(len(pix)) - first
     keep = rank < k_n
     frame = np.full((k_n, h * w), -1, np.int32)
-    samples = np.zeros((k_n, h * w, 3), np.float32)
+    samples = np.zeros((k_n, h * w, SLOTS), np.float32)
     frame[rank[keep], pix[keep]] = frm[keep]
     samples[rank[keep], pix[keep]] = smp[keep]
     frame = frame.reshape(k_n, h, w)
-    samples = samples.reshape(k_n, h, w, 3)
+    samples = samples.reshape(k_n, h, w, SLOTS)
     pos, amp, wid = refine_subframe(frame, samples[..., 0], samples[..., 1],
                                     samples[..., 2], interpolator=interpolator)
     key = np.where(np.isnan(amp), -np.inf, amp)
@@ -1217,7 +1239,8 @@ def scan_reference(cube, design: HighPassDesign, *, peaks=2, threshold,
     pos, amp, wid, frame = (np.take_along_axis(v, o, axis=0) for v in (pos, amp, wid, frame))
     samples = np.take_along_axis(samples, o[..., None], axis=0)
     samples[frame < 0] = np.nan
-    return Peaks(position=pos, amplitude=amp, width=wid, frame=frame, samples=samples)
+    return Peaks(position=pos, amplitude=amp, width=wid, frame=frame,
+                 samples=samples[..., :3], pedestal=samples[..., 3])
 
 
 def block_plan(nframes, design: HighPassDesign, batch):

@@ -24,8 +24,8 @@ optics and baselines only, not on where the cameras are aimed (until session 13 
 ``s = Z^2 / (f_p B) x sigma_u``: Z its depth in its camera, f_p the projector's focal
 length (columns), B the camera-projector baseline, and sigma_u its column uncertainty,
 ``sqrt((step_px x sigma_d)^2 + FLOOR^2)``: sigma_d the position noise of its peak
-(`core.peaks.position_sigma_frames`: the capture's noise and the peak's own shot noise),
-plus a floor for interpolation bias and calibration. ``--fuse`` keeps the fused point's
+(`core.peaks.position_sigma_frames`: the capture's noise, the shot noise of the
+pedestal under the peak and the peak's own), plus a floor for interpolation bias and calibration. ``--fuse`` keeps the fused point's
 sigma too (`fused_sigma_mm`, and `sigma_mm` in the trusted PLY).
 """
 
@@ -74,18 +74,25 @@ class CrosscheckOptions:
 
 
 def candidate_sigma_mm(points, position, amplitude, width, *, cal, camera, noise_dn,
-                       gain_dn_per_e, interpolator, step_px):
+                       gain_dn_per_e, interpolator, step_px, pedestal=None,
+                       noise_level_dn=float("nan")):
     """Predicted depth uncertainty (mm) of every candidate of one camera (H, W, K): the
-    position noise of its peak (`core.peaks.position_sigma_frames`: the capture's noise
-    and the peak's own shot noise) in projector columns, with COLUMN_SIGMA_FLOOR_PX in
-    quadrature, through the depth step of one column."""
+    position noise of its peak (`core.peaks.position_sigma_frames`: the capture's noise,
+    the shot noise of the pedestal it stands on above the level the noise was measured
+    at, `noise_level_dn`, and the peak's own shot noise) in projector columns, with
+    COLUMN_SIGMA_FLOOR_PX in quadrature, through the depth step of one column. Without a
+    measured `pedestal` or level (older artifacts) the pedestal term is left out."""
     dev = cal[camera]
     proj = cal.projector
     T = dev.T_dev_cam1
     z = np.asarray(points, np.float32) @ T[2, :3].astype(np.float32) + np.float32(T[2, 3])
     baseline = column_baseline_mm(cal, camera)
+    extra = 0.0
+    if pedestal is not None and np.isfinite(noise_level_dn):
+        extra = np.asarray(pedestal, np.float32) - np.float32(noise_level_dn)
     frames = position_sigma_frames(position, amplitude, width, noise_dn=noise_dn,
-                                   gain_dn_per_e=gain_dn_per_e, interpolator=interpolator)
+                                   gain_dn_per_e=gain_dn_per_e, interpolator=interpolator,
+                                   pedestal_dn=extra)
     sigma_u = np.sqrt((step_px * np.nan_to_num(frames, nan=0.0)) ** 2
                       + COLUMN_SIGMA_FLOOR_PX ** 2)
     return depth_sigma_mm(z, focal_px=proj.K[0, 0], baseline_mm=baseline,
@@ -128,6 +135,11 @@ def run(rig_path, points_path, calibration_path, output,
             data[cam]["indirect"] = (pts[f"{cam}/explained_by"] >= 0
                                      if f"{cam}/explained_by" in pts.file else None)
             data[cam]["noise_dn"] = float(pts.file[cam].attrs.get("noise_dn", np.nan))
+            # older artifacts have no pedestals: sigma from the capture's noise alone
+            data[cam]["noise_level_dn"] = float(pts.file[cam].attrs.get("noise_level_dn",
+                                                                        np.nan))
+            data[cam]["pedestal"] = (pts[f"{cam}/pedestal"] if f"{cam}/pedestal" in pts.file
+                                     else None)
         if _made_with_another(pattrs, cal, calibration_path):
             reporter.warn(f"{points_path}: was triangulated with another calibration "
                           f"({pattrs.get('calibration')}) than {calibration_path}: the "
@@ -144,7 +156,8 @@ def run(rig_path, points_path, calibration_path, output,
             d["sigma"] = candidate_sigma_mm(
                 d["point"], d["position"], d["amplitude"], d["width"], cal=cal, camera=cam,
                 noise_dn=d["noise_dn"], gain_dn_per_e=rig.sensor.gain_dn_per_e,
-                interpolator=interpolator, step_px=seq.step_px)
+                interpolator=interpolator, step_px=seq.step_px, pedestal=d["pedestal"],
+                noise_level_dn=d["noise_level_dn"])
     res = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         law = params["t_law"][other] if params["t_law"] else None

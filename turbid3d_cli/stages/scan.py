@@ -137,10 +137,11 @@ def clip_level(max_value, low_bits):
 
 
 def _noise(reader, design, nframes, cyclic, threshold):
-    """(noise, low_bits): the filtered signal's noise (DN), or NaN when the sweep is too
-    short to measure it and the threshold is fixed (a short sweep with threshold auto is
-    refused), and the OR of the integer samples it was measured on (0: none; for
-    `clip_level`)."""
+    """(noise, low_bits, level): the filtered signal's noise (DN), or NaN when the sweep
+    is too short to measure it and the threshold is fixed (a short sweep with threshold
+    auto is refused); the OR of the integer samples it was measured on (0: none; for
+    `clip_level`); and their median raw level (DN, NaN where not measured): the noise
+    holds the shot noise of that much light, a peak's pedestal above it adds its own."""
     if cyclic or nframes > 2 * design.half_window:
         blocks = list(_noise_blocks(reader, design, nframes, cyclic))
         low_bits, lo, hi = 0, None, None
@@ -152,12 +153,13 @@ def _noise(reader, design, nframes, cyclic, threshold):
                 hi = b_hi if hi is None else max(hi, b_hi)
         if low_bits and hi - lo < STEP_EVIDENCE_LEVELS * (low_bits & -low_bits):
             low_bits = 0  # too few levels to tell a step (a dark, near-constant stack)
-        return estimate_noise(blocks, design, exclude_lines=cyclic), low_bits
+        level = float(np.median(np.concatenate([b[::2, ::4, ::4].ravel() for b in blocks])))
+        return estimate_noise(blocks, design, exclude_lines=cyclic), low_bits, level
     if threshold == "auto":
         raise InputError(f"the sweep has {nframes} frames, too few to measure the noise "
                          f"(the high-pass filter spans {2 * design.half_window + 1}); give "
                          f"processing.scan.threshold in DN, or sweep more frames")
-    return float("nan"), 0
+    return float("nan"), 0, float("nan")
 
 
 def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, interpolator,
@@ -169,11 +171,11 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     is scanned with its last frames before it and its first frames after it, peaks only
     in the real frames, so columns lit in the first or last frame are found too (their
     temporal neighbours are at the other end). Positions are then those of the real
-    frames: in [-0.5, nframes - 0.5). `noise`: `_noise`'s (noise, low bits) of this stack,
-    if it was measured already."""
+    frames: in [-0.5, nframes - 0.5). `noise`: `_noise`'s (noise, low bits, level) of this
+    stack, if it was measured already."""
     warn_numbering(reader, reporter)
-    noise, low_bits = (_noise(reader, design, nframes, cyclic, threshold) if noise is None
-                       else noise)
+    noise, low_bits, noise_level = (_noise(reader, design, nframes, cyclic, threshold)
+                                    if noise is None else noise)
     level = clip_level(getattr(reader, "max_value", None), low_bits)
     thr = float(threshold_sigma) * noise if threshold == "auto" else float(threshold)
     wrap = design.half_window + 2 if cyclic else 0  # the ring + one frame (may wrap twice)
@@ -202,7 +204,7 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
             np.logical_or(clip, (block >= level).any(axis=0), out=clip)
         scanner.feed(block, lo)
     seconds = time.perf_counter() - t0
-    info = {"noise_dn": noise, "threshold_dn": thr,
+    info = {"noise_dn": noise, "noise_level_dn": noise_level, "threshold_dn": thr,
             "threshold_rule": (f"auto: {threshold_sigma} x measured noise"
                                if threshold == "auto" else "fixed (rig config)"),
             "highpass": design.to_dict(), "seconds": seconds,
@@ -307,6 +309,8 @@ def _saturated(pk, reader, design, nframes, cyclic, *, level=None, clip_map=None
         d = (kk[drop], ys[drop], xs[drop])
         pk.position[d] = pk.amplitude[d] = pk.width[d] = np.nan
         pk.samples[d] = np.nan
+        if pk.pedestal is not None:
+            pk.pedestal[d] = np.nan
         pk.frame[d] = -1
         out[d] = False
         _compact(pk, out)
@@ -323,8 +327,9 @@ def _compact(pk, flag):
     """Candidates back to the front of each pixel's K after some were dropped (their order
     kept: strongest first)."""
     perm = np.argsort(pk.frame < 0, axis=0, kind="stable")  # (K, H, W)
-    for a in (pk.position, pk.amplitude, pk.width, pk.frame, flag):
-        a[...] = np.take_along_axis(a, perm, axis=0)
+    for a in (pk.position, pk.amplitude, pk.width, pk.frame, pk.pedestal, flag):
+        if a is not None:
+            a[...] = np.take_along_axis(a, perm, axis=0)
     pk.samples[...] = np.take_along_axis(pk.samples, perm[..., None], axis=0)
 
 
@@ -565,6 +570,10 @@ def _write_camera(w: ArtifactWriter, cam, pk, seq, info):
           doc="frame of the sample maximum (-1: no peak)")
     w.put(g + "samples", _hwk(pk.samples), units="DN",
           doc="filtered samples at frame-1, frame, frame+1 (for re-interpolation)")
+    if pk.pedestal is not None:
+        w.put(g + "pedestal", _hwk(pk.pedestal), units="DN",
+              doc="raw level under the peak: its raw sample at the peak frame less the "
+                  "filtered one (backscatter and glow; their shot noise is in the samples)")
     w.put(g + "count", pk.count, units="1", doc="number of peaks found per pixel")
     if info.get("saturated") is not None:
         w.put(g + "saturated", _hwk(info["saturated"]).astype(np.uint8), units="bool",
@@ -572,6 +581,6 @@ def _write_camera(w: ArtifactWriter, cam, pk, seq, info):
                   "from the unclipped shoulders)")
         w.set_attr("saturated_peaks", info["saturated_peaks"], group=cam)
         w.set_attr("clip_level_dn", info["clip_level_dn"], group=cam)
-    for key in ("noise_dn", "threshold_dn", "threshold_rule"):
+    for key in ("noise_dn", "noise_level_dn", "threshold_dn", "threshold_rule"):
         w.set_attr(key, info[key], group=cam)
     w.set_attr("highpass", info["highpass"], group=cam)

@@ -37,6 +37,7 @@ from .common import (CALIBRATION_ATTR, CALIBRATION_GEOMETRY_ATTR, QUIET, Memo, R
 from .scan import gate_windows
 
 CARRIED = ("amplitude", "width", "position")  # peak fields every later stage needs
+CARRIED_IF_THERE = ("pedestal",)  # and those older peaks artifacts may not hold
 
 
 def _check_gate(peaks_path, pattrs, tri):
@@ -182,7 +183,8 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                                           lines_per_frame=seq.lines_per_frame,
                                           spacing_px=seq.spacing_px)
                 t2 = time.perf_counter()
-                carried = {key: pk[f"{cam}/{key}"] for key in CARRIED}  # read once
+                carried = {key: pk[f"{cam}/{key}"] for key in CARRIED  # read once
+                           + tuple(k for k in CARRIED_IF_THERE if f"{cam}/{k}" in pk)}
                 amplitude = carried["amplitude"]
                 tol_v = None
                 if tri.indirect_ratio > 0:
@@ -208,7 +210,8 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                                 "indirect": n_ind, "indirect_tol_rows": tol_v,
                                 "rays_seconds": t1 - t0, "solve_seconds": t2 - t1,
                                 "indirect_seconds": t3 - t2}
-                w.set_attr("noise_dn", pk.file[cam].attrs.get("noise_dn", np.nan), group=cam)
+                for key in ("noise_dn", "noise_level_dn"):
+                    w.set_attr(key, pk.file[cam].attrs.get(key, np.nan), group=cam)
                 if tol_v is not None:
                     w.set_attr("indirect_tol_rows", tol_v, group=cam)
                 reporter.info(f"{cam}: {counts[0]} valid points, {n_ind} explained as "
