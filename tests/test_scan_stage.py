@@ -211,3 +211,43 @@ def test_peaks_too_narrow_to_place_between_frames_are_warned_about(tmp_path, sig
                                      p["cam1/amplitude"][..., 0], 100.0)
     assert n > 2500  # (a 0.22-frame line at a half-frame phase peaks at ~30 DN twice)
     assert (share > 0.5) if warned else (0.12 < share < 0.3)
+
+
+@pytest.mark.parametrize("name1, description1, refused", [
+    ("DEMO-B_0001.tif", None, "its file name holds the serial of camera DEMO-B (cam2)"),
+    ("cam1.tif", "acA1440-220um serial DEMO-B", "its TIFF tag ImageDescription holds the "
+                                                "serial of camera DEMO-B (cam2)"),
+    ("DEMO-A_0001.tif", "serial DEMO-B", None),  # its own serial too: not evidence
+    ("DEMO-BX.tif", "sn DEMO-B2", None),  # not the serial as a whole word
+    ("cam1.tif", None, None)])  # nothing said: nothing to check
+def test_stacks_swapped_on_disk_are_refused_by_the_serial_they_carry(tmp_path, name1,
+                                                                      description1, refused):
+    """Files swapped on disk under the names capture.yaml gives defeat the serials in
+    capture.yaml (a mirrored rig then trusts points all at the wrong depth). Acquisition
+    software often writes the camera's serial into the file name or a TIFF tag: a stack
+    that names the other camera's serial and not its own is refused in one line, before
+    any work; capture.yaml's serials suffice (no calibration needed)."""
+    import tifffile
+
+    from turbid3d_cli.errors import InputError
+
+    n, h, w = 40, 24, 32
+    rng = np.random.default_rng(0)
+    names = {"cam1": name1, "cam2": "DEMO-B_0002.tif" if name1 != "DEMO-B_0001.tif"
+             else "DEMO-A_0002.tif"}
+    for cam, name in names.items():
+        desc = description1 if cam == "cam1" else None
+        tifffile.imwrite(tmp_path / name, rng.integers(90, 110, (n, h, w)).astype(np.uint16),
+                         description=desc, metadata=None)
+    seq = line_sweep_sequence(n, 16)
+    write_capture(tmp_path, seq, names, {"cam1": 12, "cam2": 12},
+                  serials={"cam1": "DEMO-A", "cam2": "DEMO-B"})
+    out = tmp_path / "peaks.h5"
+    if refused is None:
+        scan.run(DEMO_RIG, tmp_path, out, reporter=Reporter(quiet=True, stream=io.StringIO()))
+        assert out.exists()
+        return
+    with pytest.raises(InputError, match=refused.replace("(", r"\(").replace(")", r"\)")) as e:
+        scan.run(DEMO_RIG, tmp_path, out)
+    assert "swapped on disk" in str(e.value) and "\n" not in str(e.value)
+    assert not out.exists()

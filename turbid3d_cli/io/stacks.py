@@ -338,6 +338,27 @@ def _numbering_note(nums):
             f"taken in number order, so a dropped frame shifts every later one")
 
 
+#: how much of a TIFF tag's text `identity_text` looks at (an ImageJ or OME description
+#: can hold a whole XML document)
+TAG_TEXT_CHARS = 1 << 16
+
+
+def _text_tags(tif) -> list:
+    """[(tag name, text)] of the first page's ASCII tags."""
+    out = []
+    try:
+        tags = tif.pages[0].tags.values()
+    except Exception:
+        return out
+    for tag in tags:
+        value = tag.value
+        if isinstance(value, bytes):
+            value = value.decode("latin-1", "replace")
+        if isinstance(value, str) and value.strip():
+            out.append((f"TIFF tag {tag.name}", value[:TAG_TEXT_CHARS]))
+    return out
+
+
 class StackReader:
     """Random and sequential access to the frames of one camera's stack.
 
@@ -418,6 +439,25 @@ class StackReader:
     def container_bits(self) -> int:
         """The bit depth its pixel type holds: 8 for 8-bit images, else 16."""
         return 8 if np.dtype(self.dtype).itemsize == 1 else 16
+
+    def identity_text(self) -> list:
+        """[(where, text)]: what may name the camera that wrote the stack (its serial, as
+        acquisition software writes it): the file's or folder's name, a folder's first
+        file name, and the text tags of a TIFF's first page (ImageDescription, Make,
+        Model, CameraSerialNumber, ...). No pixels are read."""
+        out = [("folder name" if self._files is not None else "file name", self.path.name)]
+        if self._files is not None:
+            out.append(("first file name", self._files[0].name))
+            first = self._files[0]
+            if first.suffix.lower() in (".tif", ".tiff"):
+                try:
+                    with tifffile.TiffFile(first) as tif:
+                        out += _text_tags(tif)
+                except Exception:  # unreadable tags say nothing; the pixels are checked
+                    pass
+        elif self._tif is not None:
+            out += _text_tags(self._tif)
+        return out
 
     @property
     def memory_mapped(self) -> bool:

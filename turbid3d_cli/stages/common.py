@@ -7,6 +7,7 @@ import datetime as _dt
 import json
 import mmap
 import os
+import re
 import sys
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -241,6 +242,40 @@ def check_camera_identity(serials: dict, where, cal, cal_path, cameras=("cam1", 
         raise InputError(f"{where}: {cam}'s stack is from camera {got}, but {cal_path} "
                          f"calibrated camera {want} as {cam}: another rig's calibration, or a "
                          f"camera replaced since; calibrate again with this rig's poses")
+
+
+def check_stack_identity(capture, readers: dict, known: dict | None = None):
+    """InputError where a stack names the other camera's serial (in its file name or a
+    TIFF tag: acquisition software often writes it there) and not its own: the files
+    swapped on disk, under the names capture.yaml gives. capture.yaml's serials (or,
+    where it gives none, `known`: camera name -> serial, e.g. the calibration's) are the
+    cameras'; `readers`: camera name -> open StackReader. A mirrored rig makes a swapped
+    pair agree with itself (README, "Serial numbers"), so this is the only guard there is
+    against files renamed the wrong way round. Nothing to check without both serials."""
+    serials = dict(known or {})
+    serials.update({c: s for c, s in capture.serials.items() if s})
+    for cam, reader in readers.items():
+        own = serials.get(cam)
+        others = {c: s for c, s in serials.items() if c != cam and s and s != own}
+        if not own or not others:
+            continue
+        texts = reader.identity_text()
+        if any(_names(own, text) for _, text in texts):
+            continue
+        for other, serial in others.items():
+            hit = next((where for where, text in texts if _names(serial, text)), None)
+            if hit is not None:
+                raise InputError(
+                    f"{reader.path}: its {hit} holds the serial of camera {serial} "
+                    f"({other}), but capture.yaml reads it as {cam} (camera {own}): the "
+                    f"stacks look swapped on disk; make cameras.{cam}.stack in capture.yaml "
+                    f"name {cam}'s own file")
+
+
+def _names(serial, text) -> bool:
+    """Whether `text` holds `serial` as a whole word (12345 is not in 123456)."""
+    return re.search(rf"(?<![0-9A-Za-z]){re.escape(str(serial))}(?![0-9A-Za-z])",
+                     text) is not None
 
 
 def require_camera_counts(path, dtype):

@@ -51,8 +51,8 @@ from ..io.hdf5 import ArtifactWriter, Kept
 from ..io.stacks import BIT_DEPTH_HINT
 from .common import (CALIBRATION_ATTR, QUIET, Memo, Reporter, bit_depth_warning,
                      check_image_size, check_projector_size, check_sweep_geometry,
-                     check_camera_identity, checksum_file, describe_ahead, describe_inputs,
-                     memo_get, provenance,
+                     check_camera_identity, check_stack_identity, checksum_file,
+                     describe_ahead, describe_inputs, memo_get, provenance,
                      require_camera_counts, resolve_bit_depth, warn_about_calibration,
                      warn_numbering)
 
@@ -371,13 +371,20 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     cameras = options.cameras or tuple(c for c in ("cam1", "cam2") if c in capture.stacks)
     if not cameras:
         raise InputError(f"{capture.folder}: the capture has no cam1/cam2 stacks")
-    for cam in cameras:  # before the stacks are hashed for provenance (seconds)
-        with capture.open(cam) as reader:
-            require_camera_counts(capture.stacks[cam], reader.dtype)
     cal = None if calibration is None else read_calibration(calibration)
     if cal is not None:
         check_camera_identity(capture.serials, capture.folder / "capture.yaml", cal,
                               calibration, cameras)
+    known = {} if cal is None else {c: d.serial for c, d in cal.devices.items() if d.serial}
+    readers = {}
+    try:  # before the stacks are hashed for provenance (seconds)
+        for cam in cameras:
+            readers[cam] = capture.open(cam)
+            require_camera_counts(capture.stacks[cam], readers[cam].dtype)
+        check_stack_identity(capture, readers, known)
+    finally:
+        for reader in readers.values():
+            reader.close()
     capture, bits, bits_from = resolve_bit_depth(capture, rig.sensor.bit_depth, cameras,
                                                  reporter)
     params = {"peaks": k, "threshold": threshold, "threshold_sigma": sc.threshold_sigma,
