@@ -163,6 +163,20 @@ def test_a_full_disk_is_one_line_saying_what_to_do(tmp_path, monkeypatch):
     assert isinstance(verbose.exception, OSError)
 
 
+@pytest.mark.parametrize("output, says", [
+    ("/dev/null", "/dev/null: is a device, pipe or socket, not a folder"),
+    ("afile/sub", "afile: is a file, not a folder")])
+def test_an_output_folder_that_is_no_folder_is_named_as_such(tmp_path, output, says):
+    """`-o /dev/null` (or a file) where a command writes a folder: mkdir said only "File
+    exists", blamed on the path and the free space."""
+    (tmp_path / "afile").write_text("x")
+    out = output if output.startswith("/") else str(tmp_path / output)
+    result = run("-q", "patterns", str(DEMO_RIG), "-o", out)
+    assert result.exit_code == 2 and result.stdout == ""
+    (line,) = result.stderr.splitlines()
+    assert says in line and "give -o a folder path" in line and "File exists" not in line
+
+
 def test_a_bug_is_one_line_with_exit_code_1_unless_verbose(tmp_path, monkeypatch):
     from turbid3d_cli.stages import patterns
 

@@ -550,3 +550,20 @@ def test_a_bit_depth_given_as_text_is_one_problem_not_two():
         parse_rig(set_key(demo_rig_data(), "sensor.bit_depth", "8"))
     hits = problems_at(problems_of(ei), "sensor.bit_depth")
     assert len(hits) == 1 and "number" in hits[0] and "got 0" not in hits[0]
+
+
+@pytest.mark.parametrize("head, says", [
+    (b"\x89HDF\r\n\x1a\n\x00\x00\xff\xfe", "this is an HDF5 file (a turbid3d artifact"),
+    (b"II*\x00\x08\x00\x00\x00\xff\xfe", "this is a TIFF image (a camera stack?)"),
+    (b"\xff\xfe\x00\x81", "not UTF-8 text")])
+def test_a_binary_file_given_for_a_yaml_one_is_named(tmp_path, head, says):
+    """`process RIG CAPTURE crosscheck.h5`: an artifact in the calibration's place was
+    "not UTF-8 text (invalid start byte at byte 0)"; it is now named, with the likely
+    cause. Unknown binary data keeps the plain message."""
+    from turbid3d_cli.config import load_yaml
+
+    path = tmp_path / "calibration.yaml"
+    path.write_bytes(head + bytes(range(256)))
+    with pytest.raises(ConfigError) as err:
+        load_yaml(path)
+    assert says in str(err.value) and "\n" not in str(err.value)

@@ -20,6 +20,8 @@ from conftest import DEMO_RIG, write_rig
 
 from turbid3d_cli.cli.main import cli
 from turbid3d_cli.core.crosscheck import TRUSTED1, UNTRUSTED2
+from turbid3d_cli.core.patterns import line_sweep_sequence
+from turbid3d_cli.io.capture import write_capture
 from turbid3d_cli.io.hdf5 import ArtifactWriter
 from turbid3d_cli.stages.common import provenance
 
@@ -40,7 +42,11 @@ def write_crosscheck(path, *, scatter_rows=0, ntu=None, t_mode="scaled", capture
         point[where, 0, :2], point[where, 0, 2] = xy[where], z_mm
         amplitude[where, 0] = amplitude_dn
     trust = np.where(plane, TRUSTED1, np.where(scatter, UNTRUSTED2, 0)).astype(np.uint8)
-    attrs = {"t_mode": t_mode, "capture": capture}
+    folder = path.parent / capture  # a capture.yaml there (no stacks, no truth: real data)
+    if not (folder / "capture.yaml").exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        write_capture(folder, line_sweep_sequence(16, 16), {"cam1": "cam1.tif"}, {"cam1": 12})
+    attrs = {"t_mode": t_mode, "capture": str(folder.resolve())}
     if t_mm is not None:  # the t the cross-check used (no calibration file here)
         attrs["t_mm"] = t_mm
     if ntu is not None:
@@ -340,3 +346,44 @@ def test_the_fpr_gain_claims_nothing_when_neither_method_reports_a_false_point()
     assert math.isnan(fpr_gain(0.0, 0.0))
     assert fpr_gain(0.70, 0.00614) == pytest.approx(114.0, rel=0.01)
     assert math.isnan(fpr_gain(0.5, math.nan)) and math.isnan(fpr_gain(math.nan, 0.1))
+
+
+def test_the_reference_among_the_inputs_is_not_scored_against_itself(tmp_path, ref):
+    """A shell glob over a night's outputs takes the clear-water reference too: it is left
+    out of the inputs (a row of zeros would say nothing), with a note; alone, one line."""
+    a = write_crosscheck(tmp_path / "a.h5", scatter_rows=10, ntu=1.4)
+    res = evaluate(tmp_path, ref, a, ref, quiet=False)
+    assert res.exit_code == 0, res.output
+    entries, _, _ = outputs(tmp_path)
+    assert list(entries) == ["1.4"]
+    assert "is the reference; it is not evaluated against itself" in res.stderr
+    res = evaluate(tmp_path, ref, ref)
+    assert_one_line_error(res, str(ref), "is the reference and the only input")
+
+
+def test_a_reference_of_another_simulated_scene_is_one_line_exit_2(tmp_path):
+    """The simulator records the scene and rig in capture.yaml (`extra`): a clear-water
+    reference of another scene scored every cross-check point as wrong without a word."""
+    for name, scene in (("clear", "seabed"), ("capture_a", "rods")):
+        folder = tmp_path / name
+        folder.mkdir()
+        write_capture(folder, line_sweep_sequence(16, 16), {"cam1": "cam1.tif"}, {"cam1": 12},
+                      extra={"simulated": True, "rig": "demo", "scene": scene})
+    ref = write_crosscheck(tmp_path / "clear.h5", ntu=0.0, capture="clear")
+    a = write_crosscheck(tmp_path / "a.h5", ntu=1.4)
+    res = evaluate(tmp_path, ref, a)
+    assert_one_line_error(res, str(a), "scene 'rods'", "is of scene 'seabed'",
+                          "same scene, rig and view")
+
+
+def test_a_capture_that_moved_is_said_to_leave_out_the_truth(tmp_path, ref):
+    """The truth is found through the capture folder scan recorded; where that folder is
+    gone the truth tables used to vanish without a word."""
+    import shutil
+
+    a = write_crosscheck(tmp_path / "a.h5", scatter_rows=10, ntu=1.4)
+    shutil.rmtree(tmp_path / "capture_a")
+    res = evaluate(tmp_path, ref, a)
+    assert res.exit_code == 0, res.output
+    (line,) = [x for x in res.stderr.splitlines() if "capture_a" in x]
+    assert "is not there (moved?)" in line and "left out" in line

@@ -193,6 +193,26 @@ def refuse_other_kind(data, path, expected: str, kind):
                                  f"{expected}{want}"])
 
 
+#: the first bytes of the binary files a turbid3d user has around, and what they are
+_MAGIC = ((b"\x89HDF\r\n\x1a\n", "an HDF5 file (a turbid3d artifact: peaks, points, "
+                                      "crosscheck, ...)"),
+          (b"II*\x00", "a TIFF image (a camera stack?)"), (b"MM\x00*", "a TIFF image (a camera "
+                                                                      "stack?)"),
+          (b"II+\x00", "a BigTIFF image (a camera stack?)"),
+          (b"\x89PNG\r\n\x1a\n", "a PNG image"), (b"ply\n", "a PLY point cloud"),
+          (b"ply\r\n", "a PLY point cloud"))
+
+
+def _binary_kind(path) -> str | None:
+    """What a binary file given for a YAML one is, by its first bytes (None: unknown)."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(16)
+    except OSError:
+        return None
+    return next((what for magic, what in _MAGIC if head.startswith(magic)), None)
+
+
 def load_yaml(path) -> Any:
     """Parse a YAML file; a syntax error becomes a one-line ConfigError."""
     path = Path(path)
@@ -202,6 +222,11 @@ def load_yaml(path) -> Any:
         with open(path, encoding="utf-8") as fh:
             return yaml.load(fh, Loader=_LOADER)
     except UnicodeDecodeError as exc:
+        binary = _binary_kind(path)
+        if binary:
+            raise ConfigError(path, [f"this is {binary}, not a YAML text file: a file given in "
+                                     f"another's place? (check the order of the arguments)"]
+                              ) from None
         raise ConfigError(path, [f"not UTF-8 text ({exc.reason} at byte {exc.start})"]) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)

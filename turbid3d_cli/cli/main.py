@@ -9,8 +9,10 @@ import importlib
 import logging
 import os
 import signal
+import stat
 import sys
 import threading
+from pathlib import Path
 
 import click
 
@@ -86,7 +88,7 @@ class _Group(click.Group):
         except (click.ClickException, click.exceptions.Exit, click.exceptions.Abort):
             raise
         except (KeyboardInterrupt, Terminated) as exc:  # outputs cleaned up on the way here
-            raise _stopped(exc) from None
+            raise _stopped(exc, command=ctx.invoked_subcommand) from None
         except BrokenPipeError:  # `turbid3d ... | head`: the reader left; not an error of ours
             sys.stdout = open(os.devnull, "w")
             raise click.exceptions.Exit(141) from None
@@ -94,6 +96,9 @@ class _Group(click.Group):
             _raise_if_stopped(exc, ctx)
             if ctx.obj and ctx.obj.get("verbose"):
                 raise
+            not_folder = _not_a_folder(exc)
+            if not_folder:
+                raise _Failure(not_folder, 2) from None
             hint = _SYSTEM_ERRORS.get(exc.errno, "check the path and the free space, or write "
                                                  "the output elsewhere (-o)")
             where = f"{exc.filename}: " if exc.filename else ""
@@ -110,10 +115,31 @@ class _Group(click.Group):
         return done
 
 
-def _stopped(exc, surfaced=None, *, finished=False):
+def _not_a_folder(exc) -> str | None:
+    """The one line for an output folder that is a file, a device, a pipe or a socket
+    (`-o /dev/null` to a command that writes a folder; mkdir says only "File exists"),
+    or None where that is not what the error is."""
+    if exc.errno not in (errno.EEXIST, errno.ENOTDIR) or not exc.filename:
+        return None
+    path = Path(os.fsdecode(exc.filename))
+    for p in (path, *path.parents):  # the deepest one that is there and is no folder
+        try:
+            mode = os.stat(p).st_mode
+        except OSError:
+            continue
+        if stat.S_ISDIR(mode):
+            return None
+        kind = "a file" if stat.S_ISREG(mode) else "a device, pipe or socket"
+        return (f"{p}: is {kind}, not a folder, and the output needs a folder there; give "
+                f"-o a folder path")
+    return None
+
+
+def _stopped(exc, surfaced=None, *, finished=False, command=None):
     """The one line of a command stopped by a signal (`exc`: KeyboardInterrupt or
     Terminated); `surfaced`: the error the stop came out as, said under -v; `finished`:
-    the command finished all the same (a library swallowed the stop)."""
+    the command finished all the same (a library swallowed the stop); `command`: the
+    subcommand stopped (process is rerun with --resume, the others as they were)."""
     signum = getattr(exc, "signum", signal.SIGINT)
     name = signal.Signals(signum).name + (" (Ctrl-C)" if signum == signal.SIGINT else "")
     if finished:
@@ -121,9 +147,10 @@ def _stopped(exc, surfaced=None, *, finished=False):
                         f"complete", 128 + signum)
     how = (f" (it surfaced as {type(surfaced).__name__}: {surfaced})"
            if surfaced is not None else "")
+    rerun = ("rerun it with --resume to skip the captures already done" if command == "process"
+             else "rerun it" if command else "rerun it, or `process --resume` for a batch")
     return _Failure(f"stopped by {name}: nothing it had not finished writing is left "
-                    f"(outputs finished before stay; rerun it, or `process --resume` for a "
-                    f"batch){how}", 128 + signum)
+                    f"(outputs finished before stay; {rerun}){how}", 128 + signum)
 
 
 def _raise_if_stopped(exc, ctx):
@@ -133,7 +160,8 @@ def _raise_if_stopped(exc, ctx):
     stop = stop_noted()
     if stop is not None:
         verbose = bool(ctx.obj and ctx.obj.get("verbose"))
-        raise _stopped(stop, exc if verbose else None, finished=exc is None) from None
+        raise _stopped(stop, exc if verbose else None, finished=exc is None,
+                       command=ctx.invoked_subcommand) from None
 
 
 def _verbose(args) -> bool:

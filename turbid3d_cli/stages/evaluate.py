@@ -109,6 +109,36 @@ def _load(path):
     return d
 
 
+def _without_reference(runs, ref, reporter):
+    """The inputs less the reference itself (a shell glob over a night's outputs takes it
+    too): scored against itself it is a row of zeros that says nothing."""
+    key = Path(ref["path"]).resolve()
+    kept = [r for r in runs if Path(r["path"]).resolve() != key]
+    if len(kept) < len(runs):
+        if not kept:
+            raise InputError(f"{ref['path']}: is the reference and the only input; give the "
+                             f"captures to evaluate against it")
+        reporter.info(f"{ref['path']}: is the reference; it is not evaluated against itself")
+    return kept
+
+
+def _check_same_scene(runs, ref):
+    """InputError where the simulator recorded another scene or rig for an input than for
+    the reference (capture.yaml's `extra`): the clear-water protocol compares a capture
+    with one of the same scene and view. Real captures record no scene: nothing to check."""
+    ref_cap, _ = _capture_of(ref)
+    ref_extra = ref_cap.extra if ref_cap is not None else {}
+    for r in runs:
+        cap, _ = _capture_of(r)
+        extra = cap.extra if cap is not None else {}
+        for key in ("scene", "rig"):
+            a, b = extra.get(key), ref_extra.get(key)
+            if a and b and a != b:
+                raise InputError(f"{r['path']}: a capture of {key} {a!r}, but the reference "
+                                 f"{ref['path']} is of {key} {b!r}; a clear-water reference "
+                                 f"must be a capture of the same scene, rig and view")
+
+
 def _check_rig_fits(rig, rig_path, runs, reporter):
     """Warn, once per input, where camera 1's image is not the size the rig gives it:
     evaluate takes its yardsticks from the rig (t, the depth gate, the sensor's gain), so
@@ -138,15 +168,37 @@ def _scan_levels(attrs):
     return math.nan, math.nan
 
 
-def _truth(d):
-    cap = d["attrs"].get("capture")
-    if not cap:
+def _capture_of(d):
+    """(capture or None, why not): the capture the artifact was scanned from, as
+    recorded; `why` names a capture that was recorded but cannot be read (moved)."""
+    if "capture_read" not in d:
+        cap = d["attrs"].get("capture")
+        capture, why = None, None
+        if cap:
+            try:
+                capture = read_capture(cap)
+            except Exception:  # the capture moved: no truth, not an error
+                why = f"its capture folder {cap} is not there (moved?)"
+        d["capture_read"] = (capture, why)
+    return d["capture_read"]
+
+
+def _truth(d, reporter=QUIET):
+    """(truth or None, water): the simulator's ground truth through the capture folder.
+    Where the capture or its truth file was recorded but is gone, `reporter` says so:
+    the truth tables are then left out."""
+    capture, why = _capture_of(d)
+    if capture is None:
+        if why:
+            reporter.warn(f"{d['path']}: {why}; its tables against the simulator's truth "
+                          f"are left out (keep the capture folder, with its truth.h5, where "
+                          f"it was scanned)")
         return None, {}
-    try:
-        capture = read_capture(cap)
-    except Exception:  # the capture moved: no truth, not an error
-        return None, {}
-    if capture.truth is None or not Path(capture.truth).is_file():
+    if capture.truth is None:  # a real capture: no truth to look for
+        return None, capture.water
+    if not Path(capture.truth).is_file():
+        reporter.warn(f"{d['path']}: the capture's ground truth {capture.truth} is not there; "
+                      f"its tables against the simulator's truth are left out")
         return None, capture.water
     with read_artifact(capture.truth, "ground_truth") as t:
         truth = {k: t[f"cam1/{k}"] for k in ("point_cam1", "sees_surface", "lit",
@@ -369,6 +421,8 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
     if not runs:
         raise InputError("evaluate needs at least one crosscheck artifact")
     ref = _load(reference) if reference else None
+    if ref is not None:
+        runs = _without_reference(runs, ref, reporter)
     tol = _rig_tolerance(rig, runs[0])
     for r in runs:  # one yardstick for every input: say so where an input used another t
         used = float(r["attrs"].get("t_mm", math.nan))
@@ -383,9 +437,11 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
                                  f"{ref['path']} is {b}; a clear-water reference must be a "
                                  f"capture of the same rig and view")
     _check_rig_fits(rig, rig_path, runs + ([ref] if ref is not None else []), reporter)
+    if ref is not None:
+        _check_same_scene(runs, ref)
     ref_water, ref_truth = {}, None
     if ref is not None:
-        ref_truth, ref_water = _truth(ref)
+        ref_truth, ref_water = _truth(ref, reporter)
     cal = None
     _assign_labels(runs, labels or (), reporter)
     groups = _group_by_label(runs)
@@ -398,7 +454,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
         first = group[0]
         ntu = first["label_ntu"]
         title = _title(label, ntu)
-        truth, water = _truth(first)
+        truth, water = _truth(first, reporter)
         if cal is None:
             cal = _calibration_of(first)
             problem = sweep_geometry_problem(cal) if cal is not None and cal.projector \
