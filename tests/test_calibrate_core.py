@@ -285,3 +285,28 @@ def test_the_verdict_takes_the_larger_of_the_fits_and_the_jackknifes_focal_uncer
     verdict, problems = _verdict({"cam1": dev(0.0021, 0.0039)}, None, {}, None)
     assert verdict == "poor" and len(problems) == 1
     assert "+-0.39 %" in problems[0] and "jackknife" in problems[0] and "+-0.21 %" in problems[0]
+
+
+def test_poses_of_another_rig_are_said_to_be_that_not_a_bad_board():
+    """`calibrate POSES --rig` with another rig's config blamed the board ("a wrong square
+    size or corner count") for the baselines it could not match. The poses' serials and
+    image sizes are checked against the rig config first."""
+    from turbid3d_cli.errors import InputError
+    from turbid3d_cli.stages.calibrate import check_poses_fit_rig
+
+    rig = {"cam1": ("DEMO-A", (320, 240)), "cam2": ("DEMO-B", (320, 240)),
+           "projector": ("", (256, 200))}
+    fine = {"cam1": (320, 240), "cam2": (320, 240), "projector": (256, 200)}
+    check_poses_fit_rig({"cam1": ("DEMO-A", "p0"), "cam2": ("DEMO-B", "p0")}, fine, rig)
+    check_poses_fit_rig({}, fine, rig)  # poses without serials: sizes only
+    check_poses_fit_rig({"cam1": ("X", "p0")}, fine, None)  # no --rig: nothing to check
+    with pytest.raises(InputError, match="p3: says cam1 is camera DEMO-B, which is cam2 in "
+                                         "the rig config .--rig.: cam1 and cam2 named the "
+                                         "other way round"):
+        check_poses_fit_rig({"cam1": ("DEMO-B", "p3")}, fine, rig)
+    with pytest.raises(InputError, match="says cam2 is camera PAPER-B, but the rig config "
+                                         ".--rig. has DEMO-B: poses of another rig"):
+        check_poses_fit_rig({"cam2": ("PAPER-B", "p0")}, fine, rig)
+    with pytest.raises(InputError, match="cam1 images are 1440x1080 in the poses, but the rig "
+                                         "config .--rig. gives 320x240: poses of another rig"):
+        check_poses_fit_rig({}, {**fine, "cam1": (1440, 1080)}, rig)

@@ -89,6 +89,7 @@ def test_a_subcommands_usage_error_is_one_line_naming_its_help(tmp_path, args, s
     (["--versio"], "No such option '--versio'. (Did you mean one of: '--verbose', "
                    "'--version'?) See 'turbid3d --help'."),
     (["reconstruct"], "No such command 'reconstruct'; see 'turbid3d --help'"),
+    (["proces"], "No such command 'proces'. Did you mean 'process'? See 'turbid3d --help'."),
 ])
 def test_a_usage_error_of_the_group_itself_is_one_line_too(args, line):
     """The group's own options are parsed before any subcommand: the same one line."""
@@ -97,6 +98,28 @@ def test_a_usage_error_of_the_group_itself_is_one_line_too(args, line):
     assert result.stderr == f"turbid3d: error: {line}\n"
     verbose = run("-v", *args)
     assert verbose.exit_code == 2 and "Usage: turbid3d" in verbose.stderr
+
+
+@pytest.mark.parametrize("option", ["-q", "--verbose"])
+def test_a_group_option_after_the_command_says_where_it_goes(tmp_path, option):
+    """`process ... -q` said "No such option '-q'; see 'turbid3d process --help'", whose
+    help does not list it either."""
+    result = run("scan", str(DEMO_RIG), str(tmp_path), "-o", str(tmp_path / "p.h5"), option)
+    assert result.exit_code == 2 and result.stdout == ""
+    assert result.stderr == (f"turbid3d: error: {option} is an option of turbid3d itself, "
+                             f"not of scan: put it before the command (turbid3d {option} "
+                             f"scan ...)\n")
+
+
+def test_process_without_its_calibration_says_that_is_what_is_missing(tmp_path):
+    """`process RIG CAPTURE -o DIR`: click took the capture for the calibration and asked
+    for CAPTURE..."""
+    (tmp_path / "cap").mkdir()
+    result = run("process", str(DEMO_RIG), str(tmp_path / "cap"), "-o", str(tmp_path / "o"))
+    assert result.exit_code == 2 and result.stdout == ""
+    (line,) = result.stderr.splitlines()
+    assert "cap is a folder (a capture?), and no CALIBRATION file follows" in line
+    assert not (tmp_path / "o").exists()
 
 
 def test_turbid3d_alone_prints_its_help_and_a_later_v_is_not_the_groups():
@@ -174,7 +197,7 @@ def test_an_output_folder_that_is_no_folder_is_named_as_such(tmp_path, output, s
     result = run("-q", "patterns", str(DEMO_RIG), "-o", out)
     assert result.exit_code == 2 and result.stdout == ""
     (line,) = result.stderr.splitlines()
-    assert says in line and "give -o a folder path" in line and "File exists" not in line
+    assert says in line and "check the output path (-o)" in line and "File exists" not in line
 
 
 def test_a_bug_is_one_line_with_exit_code_1_unless_verbose(tmp_path, monkeypatch):

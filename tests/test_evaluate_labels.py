@@ -348,17 +348,18 @@ def test_the_fpr_gain_claims_nothing_when_neither_method_reports_a_false_point()
     assert math.isnan(fpr_gain(0.5, math.nan)) and math.isnan(fpr_gain(math.nan, 0.1))
 
 
-def test_the_reference_among_the_inputs_is_not_scored_against_itself(tmp_path, ref):
-    """A shell glob over a night's outputs takes the clear-water reference too: it is left
-    out of the inputs (a row of zeros would say nothing), with a note; alone, one line."""
+def test_the_reference_among_the_inputs_is_said_to_be_compared_with_itself(tmp_path, ref):
+    """A shell glob over a night's outputs takes the clear-water reference too. Against
+    the truth its rates are its own (kept); against the reference its row is zeros by
+    construction, and a note says why."""
     a = write_crosscheck(tmp_path / "a.h5", scatter_rows=10, ntu=1.4)
     res = evaluate(tmp_path, ref, a, ref, quiet=False)
     assert res.exit_code == 0, res.output
     entries, _, _ = outputs(tmp_path)
-    assert list(entries) == ["1.4"]
-    assert "is the reference; it is not evaluated against itself" in res.stderr
-    res = evaluate(tmp_path, ref, ref)
-    assert_one_line_error(res, str(ref), "is the reference and the only input")
+    assert set(entries) == {"0", "1.4"}
+    assert baseline_fpr(entries["0"]) == 0
+    assert "is the reference and an input: its row against the reference compares it " \
+           "with itself" in res.stderr
 
 
 def test_a_reference_of_another_simulated_scene_is_one_line_exit_2(tmp_path):
@@ -387,3 +388,16 @@ def test_a_capture_that_moved_is_said_to_leave_out_the_truth(tmp_path, ref):
     assert res.exit_code == 0, res.output
     (line,) = [x for x in res.stderr.splitlines() if "capture_a" in x]
     assert "is not there (moved?)" in line and "left out" in line
+
+
+def test_a_label_may_hold_an_equals_sign_and_a_name_keeps_the_recorded_ntu(tmp_path, ref):
+    """--label PATH=TEXT splits where PATH is a file (a label 'night 3 scan=01' was split
+    at its own '='); the CSV of a named input keeps the NTU its artifact recorded."""
+    a = write_crosscheck(tmp_path / "a.h5", scatter_rows=10, ntu=1.4)
+    res = evaluate(tmp_path, ref, a, "--label", f"{a}=night 3 scan=01")
+    assert res.exit_code == 0, res.output
+    entries, rows, _ = outputs(tmp_path)
+    assert list(entries) == ["night 3 scan=01"]
+    assert entries["night 3 scan=01"]["ntu"] is None
+    assert entries["night 3 scan=01"]["recorded_ntu"] == 1.4
+    assert {r["ntu"] for r in rows} == {"1.4"}

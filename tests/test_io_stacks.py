@@ -550,3 +550,20 @@ def test_a_truncated_compressed_stack_is_called_damaged(tmp_path):
         with pytest.raises(InputError, match="copy it again from the camera's disk"):
             with StackReader(path) as r:
                 r.batch(0, len(r))
+
+
+def test_an_uncompressed_imagej_stack_cut_short_says_so_not_one_frame(tmp_path):
+    """An interrupted copy of an uncompressed ImageJ stack: tifffile falls back to the one
+    page it can still read, and the stack was "1 frames, but the sequence has 256". Its
+    header's frame count says what happened."""
+    frames = make_frames(np.uint16, bit_depth=12)
+    path = tmp_path / "cam1.tif"
+    tifffile.imwrite(path, frames, imagej=True)
+    data = path.read_bytes()
+    path.write_bytes(data[:len(data) - 5000])
+    with pytest.raises(InputError, match=rf"ImageJ header says {len(frames)} frames, but only "
+                                         r"\d+ can be read: the file is cut short"):
+        StackReader(path)
+    path.write_bytes(data)
+    with StackReader(path) as r:
+        assert len(r) == len(frames)

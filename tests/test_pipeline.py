@@ -1734,3 +1734,29 @@ def test_another_methods_depth_map_that_does_not_fit_is_refused_in_one_line(demo
     assert says in line, res.output
     assert "Traceback" not in res.output
     assert not (tmp_path / "ev").exists()
+
+
+def test_a_rerun_into_a_nights_folder_keeps_the_other_captures_rows(tmp_path):
+    """process_summary.csv lists the night: a later run of one capture into the same folder
+    replaced the whole list with its one row. Its row is replaced now, the others kept (in
+    their order, before this run's); a file that is no summary of ours is not merged."""
+    import csv
+
+    from turbid3d_cli.stages import process
+
+    path = tmp_path / process.SUMMARY
+    night = [{"capture": f"cap{i}", "output": str(tmp_path / f"cap{i}"), "status": "ok",
+              "cam1_peaks": str(100 + i)} for i in range(3)]
+    process._write_summary(path, night)
+    rerun = {"capture": "cap1", "output": "night/cap1", "status": "failed",  # another cwd
+             "error": "cam1.tif: cut short"}
+    process._write_summary(path, [rerun])
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["capture"], r["status"]) for r in rows] == [("cap0", "ok"), ("cap2", "ok"),
+                                                           ("cap1", "failed")]
+    assert rows[0]["cam1_peaks"] == "100" and rows[2]["error"] == "cam1.tif: cut short"
+    path.write_text("something,else\n1,2\n")
+    process._write_summary(path, [rerun])
+    with open(path, newline="") as f:
+        assert [r["capture"] for r in csv.DictReader(f)] == ["cap1"]

@@ -214,9 +214,9 @@ def test_peaks_too_narrow_to_place_between_frames_are_warned_about(tmp_path, sig
 
 
 @pytest.mark.parametrize("name1, description1, refused", [
-    ("DEMO-B_0001.tif", None, "its file name holds the serial of camera DEMO-B (cam2)"),
-    ("cam1.tif", "acA1440-220um serial DEMO-B", "its TIFF tag ImageDescription holds the "
-                                                "serial of camera DEMO-B (cam2)"),
+    ("DEMO-B_0001.tif", None, "the serial of camera DEMO-B (cam2) is in its file name"),
+    ("cam1.tif", "acA1440-220um serial DEMO-B", "the serial of camera DEMO-B (cam2) is in its "
+                                                "TIFF tag ImageDescription"),
     ("DEMO-A_0001.tif", "serial DEMO-B", None),  # its own serial too: not evidence
     ("DEMO-BX.tif", "sn DEMO-B2", None),  # not the serial as a whole word
     ("cam1.tif", None, None)])  # nothing said: nothing to check
@@ -250,4 +250,44 @@ def test_stacks_swapped_on_disk_are_refused_by_the_serial_they_carry(tmp_path, n
     with pytest.raises(InputError, match=refused.replace("(", r"\(").replace(")", r"\)")) as e:
         scan.run(DEMO_RIG, tmp_path, out)
     assert "swapped on disk" in str(e.value) and "\n" not in str(e.value)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("serials, folders, refused", [
+    # the serial in every frame's name (acquisition software naming by camera)
+    ({"cam1": "22801234", "cam2": "22805678"}, {"cam1": "22801234", "cam2": "22805678"}, None),
+    ({"cam1": "22801234", "cam2": "22805678"}, {"cam1": "22805678", "cam2": "22801234"},
+     "the serial of camera 22805678 (cam2) is in its frames' file names"),
+    # frame numbers and timestamps change along the stack: not a serial, even if equal
+    ({"cam1": "4711", "cam2": "0002"}, {"cam1": "frame", "cam2": "frame"}, None),
+    # serials of 1-3 characters turn up anywhere (frame_2, ImageJ=1.11a): not looked for
+    ({"cam1": "1", "cam2": "2"}, {"cam1": "frame_2", "cam2": "frame_1"}, None)])
+def test_folder_stacks_are_checked_by_what_every_frame_name_says(tmp_path, serials, folders,
+                                                                 refused):
+    """A folder of PNGs per camera: the digits that change along the stack are its frame
+    numbers, not a camera's serial; a serial shorter than 4 characters is not looked for
+    (a helper's serials 1 and 2 refused frame_1.png and every ImageJ stack)."""
+    import cv2
+
+    from turbid3d_cli.errors import InputError
+
+    n, h, w = 40, 24, 32
+    rng = np.random.default_rng(0)
+    stacks = {}
+    for cam in ("cam1", "cam2"):
+        folder = tmp_path / f"{cam}_frames"
+        folder.mkdir()
+        for i in range(n):
+            assert cv2.imwrite(str(folder / f"{folders[cam]}_{i + 1:04d}.png"),
+                               rng.integers(90, 110, (h, w)).astype(np.uint16))
+        stacks[cam] = folder.name
+    write_capture(tmp_path, line_sweep_sequence(n, 16), stacks, {"cam1": 12, "cam2": 12},
+                  serials=serials)
+    out = tmp_path / "peaks.h5"
+    if refused is None:
+        scan.run(DEMO_RIG, tmp_path, out, reporter=Reporter(quiet=True, stream=io.StringIO()))
+        assert out.exists()
+        return
+    with pytest.raises(InputError, match=refused.replace("(", r"\(").replace(")", r"\)")):
+        scan.run(DEMO_RIG, tmp_path, out)
     assert not out.exists()

@@ -218,15 +218,14 @@ def load_yaml(path) -> Any:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(path, ["file not found"])
+    binary = _binary_kind(path)  # (an empty PLY is ASCII, a TIFF may parse as YAML text)
+    if binary:
+        raise ConfigError(path, [f"this is {binary}, not a YAML text file: a file given in "
+                                 f"another's place? (check the order of the arguments)"])
     try:
         with open(path, encoding="utf-8") as fh:
             return yaml.load(fh, Loader=_LOADER)
     except UnicodeDecodeError as exc:
-        binary = _binary_kind(path)
-        if binary:
-            raise ConfigError(path, [f"this is {binary}, not a YAML text file: a file given in "
-                                     f"another's place? (check the order of the arguments)"]
-                              ) from None
         raise ConfigError(path, [f"not UTF-8 text ({exc.reason} at byte {exc.start})"]) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)

@@ -1,6 +1,8 @@
 """`turbid3d evaluate RIG CROSSCHECK.h5... -o DIR [--reference CLEAR.h5] [--label PATH=TEXT]
 [--method NAME LABEL DEPTH]`"""
 
+import os
+
 import click
 
 from ..errors import InputError
@@ -8,10 +10,15 @@ from .options import output_dir_option, reporter, rig_argument
 
 
 def _label_pairs(ctx, param, values):
-    """PATH=TEXT -> (PATH, TEXT); split at the last '=', so a path may hold one."""
+    """PATH=TEXT -> (PATH, TEXT): split at the first '=' whose left part is a file, so
+    either a path or a label may hold one ('night 3 scan=01'); else at the last."""
     pairs = []
     for value in values:
         path, sep, text = value.rpartition("=")
+        cuts = [i for i, c in enumerate(value) if c == "="]
+        first = next((i for i in cuts if os.path.isfile(value[:i])), None)
+        if first is not None:
+            path, sep, text = value[:first], "=", value[first + 1:]
         if not sep or not path or not text.strip():
             raise InputError(f"--label {value!r}: expected PATH=TEXT, e.g. "
                              f"--label dive3/crosscheck.h5=dive3-0412 or "

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import atexit
 import ctypes
+import difflib
 import errno
 import importlib
 import logging
@@ -58,6 +59,15 @@ class _Group(click.Group):
             return None
         module = importlib.import_module(f"{__package__}.{COMMANDS[name]}")
         return module.command
+
+    def resolve_command(self, ctx, args):
+        name = args[0] if args else ""
+        if name and not name.startswith("-") and name not in COMMANDS:
+            close = difflib.get_close_matches(name, list(COMMANDS), n=1, cutoff=0.6)
+            if close:  # `turbid3d proces`: say which command was meant
+                raise click.UsageError(f"No such command '{name}'. Did you mean "
+                                       f"'{close[0]}'?", ctx)
+        return super().resolve_command(ctx, args)
 
     def parse_args(self, ctx, args):
         given = list(args)  # the parser consumes `args`
@@ -130,8 +140,8 @@ def _not_a_folder(exc) -> str | None:
         if stat.S_ISDIR(mode):
             return None
         kind = "a file" if stat.S_ISREG(mode) else "a device, pipe or socket"
-        return (f"{p}: is {kind}, not a folder, and the output needs a folder there; give "
-                f"-o a folder path")
+        return (f"{p}: is {kind}, not a folder, and the output needs a folder there; check "
+                f"the output path (-o)")
     return None
 
 
@@ -175,9 +185,17 @@ def _verbose(args) -> bool:
     return False
 
 
+#: the options of turbid3d itself, which go before the command
+GROUP_OPTIONS = ("-q", "--quiet", "-v", "--verbose")
+
+
 def _usage_line(exc, where):
     """A usage error as one line that says where the help is."""
     body, see = exc.format_message().rstrip("."), f"'{where} --help'"
+    if isinstance(exc, click.NoSuchOption) and exc.option_name in GROUP_OPTIONS:
+        command = where.split()[-1] if " " in where else "COMMAND"
+        return (f"{exc.option_name} is an option of turbid3d itself, not of {command}: put "
+                f"it before the command (turbid3d {exc.option_name} {command} ...)")
     return f"{body} See {see}." if body.endswith(("?", "?)")) else f"{body}; see {see}"
 
 

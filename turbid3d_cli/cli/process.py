@@ -13,9 +13,8 @@ from .options import echo_error, output_dir_option, reporter, rig_argument
 
 @click.command("process")
 @rig_argument
-@click.argument("captures", metavar="CAPTURE...", nargs=-1, required=True,
-                type=click.Path(exists=True))
-@click.argument("calibration", type=click.Path(exists=True, dir_okay=False))
+@click.argument("captures", metavar="CAPTURE...", nargs=-1, type=click.Path(exists=True))
+@click.argument("calibration", type=click.Path(exists=True))
 @output_dir_option
 @click.option("--each", is_flag=True,
               help="Write every capture into DIR/<capture folder name>, also when there "
@@ -43,6 +42,10 @@ def command(ctx, rig, captures, calibration, output, each, resume, t_mode, t_mm,
     from ..errors import InputError
     from ..stages import process
 
+    if not captures or Path(calibration).is_dir():  # RIG CAPTURE -o DIR: click took the
+        what = (f"{calibration} is a folder (a capture?), and no CALIBRATION file follows"
+                if Path(calibration).is_dir() else "no CAPTURE folder given")
+        raise click.UsageError(f"{what}: give RIG CAPTURE... CALIBRATION", ctx)
     options = crosscheck_cli.options_of(t_mode, t_mm, radius, fuse)
     if len(captures) == 1 and not each:  # its error is the command's, as for every command
         if resume and process.up_to_date(rig, captures[0], calibration, output, options):

@@ -343,8 +343,25 @@ def _numbering_note(nums):
 TAG_TEXT_CHARS = 1 << 16
 
 
+def _imagej_images(tif):
+    """The frame count an ImageJ TIFF's header declares (None: not ImageJ, or not said)."""
+    try:
+        if not tif.is_imagej:
+            return None
+        n = (tif.imagej_metadata or {}).get("images")
+        return int(n) if n is not None else None
+    except Exception:  # a header tifffile cannot parse says nothing
+        return None
+
+
+#: TIFF tags that say when, not which camera
+_NOT_IDENTITY_TAGS = {"DateTime", "DateTimeOriginal", "DateTimeDigitized"}
+#: descriptions software writes about the array, not the camera (ImageJ's, tifffile's)
+_ARRAY_DESCRIPTIONS = ("ImageJ=", '{"shape"')
+
+
 def _text_tags(tif) -> list:
-    """[(tag name, text)] of the first page's ASCII tags."""
+    """[(tag name, text)] of the first page's ASCII tags that may name the camera."""
     out = []
     try:
         tags = tif.pages[0].tags.values()
@@ -354,9 +371,21 @@ def _text_tags(tif) -> list:
         value = tag.value
         if isinstance(value, bytes):
             value = value.decode("latin-1", "replace")
-        if isinstance(value, str) and value.strip():
-            out.append((f"TIFF tag {tag.name}", value[:TAG_TEXT_CHARS]))
+        if (not isinstance(value, str) or not value.strip() or tag.name in _NOT_IDENTITY_TAGS
+                or value.lstrip().startswith(_ARRAY_DESCRIPTIONS)):
+            continue
+        out.append((f"TIFF tag {tag.name}", value[:TAG_TEXT_CHARS]))
     return out
+
+
+def _constant_part(first, last) -> str:
+    """A folder's first frame's name with the digit runs that change along the stack (frame
+    numbers, timestamps) blanked: what every frame's name says, as a serial would be."""
+    a, b = _DIGITS.findall(first), _DIGITS.findall(last)
+    if len(a) != len(b):
+        return _DIGITS.sub("#", first)
+    keep = iter([x if x == y else "#" for x, y in zip(a, b)])
+    return _DIGITS.sub(lambda m: next(keep), first)
 
 
 class StackReader:
@@ -417,6 +446,12 @@ class StackReader:
                                  f"{shape} (colour, or more than frames x rows x columns)")
             picked, frame_shape = chosen
             frames = sum(_grey_frames(s) for s in picked)
+            declared = _imagej_images(self._tif)
+            if declared is not None and declared > frames:  # tifffile fell back to the pages
+                self._tif.close()  # it could read: a file cut short at its end
+                raise InputError(f"{self.path}: its ImageJ header says {declared} frames, but "
+                                 f"only {frames} can be read: the file is cut short (an "
+                                 f"interrupted copy?); copy it again from the camera's disk")
             self.shape = (frames,) + frame_shape
             self.dtype = np.dtype(picked[0].dtype).newbyteorder("=")
             self._series = picked  # (their pages are listed only if decoded: a page each
@@ -447,7 +482,8 @@ class StackReader:
         Model, CameraSerialNumber, ...). No pixels are read."""
         out = [("folder name" if self._files is not None else "file name", self.path.name)]
         if self._files is not None:
-            out.append(("first file name", self._files[0].name))
+            out.append(("frames' file names", _constant_part(self._files[0].stem,
+                                                             self._files[-1].stem)))
             first = self._files[0]
             if first.suffix.lower() in (".tif", ".tiff"):
                 try:

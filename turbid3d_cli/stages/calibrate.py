@@ -58,6 +58,7 @@ class CalibrateOptions:
     water: dict | None = None  # what it was calibrated in (default: from the captures)
     sensor_bits: int | None = None  # the rig's sensor.bit_depth, where a capture says none
     nominal_centres: dict | None = None  # the rig's device centres (mm, cam1's frame)
+    nominal_devices: dict | None = None  # the rig's {device: (serial, (width, height))}
 
 
 def sensor_bits(rig) -> int | None:
@@ -72,6 +73,42 @@ def nominal_centres(rig) -> dict | None:
         return None
     cal = nominal_calibration(load_rig(rig))
     return {d: [float(v) for v in dev.centre_cam1] for d, dev in cal.devices.items()}
+
+
+def nominal_devices(rig) -> dict | None:
+    """The rig config's {device: (serial, (width, height))} (None without a rig): what the
+    poses' cameras are checked against, so that poses of another rig (or the wrong --rig)
+    are said to be that, not blamed on the board."""
+    if rig is None:
+        return None
+    cal = nominal_calibration(load_rig(rig))
+    return {d: (dev.serial, (dev.width, dev.height)) for d, dev in cal.devices.items()}
+
+
+def check_poses_fit_rig(serials, sizes, nominal, rig_path="the rig config (--rig)"):
+    """InputError where the poses' cameras are not the rig config's: a serial number that
+    is another camera's (or another device's of the rig: cam1 and cam2 named the other way
+    round), or an image size that is not the device's resolution."""
+    if not nominal:
+        return
+    for cam, (got, where) in serials.items():
+        want = nominal.get(cam, ("", None))[0]
+        if not got or not want or got == want:
+            continue
+        other = next((d for d, (s, _) in nominal.items() if s == got), None)
+        if other is not None:
+            raise InputError(f"{where}: says {cam} is camera {got}, which is {other} in "
+                             f"{rig_path}: cam1 and cam2 named the other way round in the "
+                             f"poses")
+        raise InputError(f"{where}: says {cam} is camera {got}, but {rig_path} has {want}: "
+                         f"poses of another rig, or the wrong --rig")
+    for dev, size in sizes.items():
+        want = nominal.get(dev, (None, None))[1]
+        if want is not None and tuple(size) != tuple(want):
+            raise InputError(f"{dev} images are {size[0]}x{size[1]} in the poses, but "
+                             f"{rig_path} gives {want[0]}x{want[1]}: poses of another "
+                             f"rig, or the wrong --rig (or its resolution is not the "
+                             f"camera's mode)")
 
 
 def board_from_options(rig=None, *, kind=None, inner=None, square_mm=None,
@@ -299,6 +336,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
             all_obs.append(calib.Observation(k, dev, ids.astype(np.int64),
                                              np.asarray(pts, np.float64)))
             extras[(k, dev)] = extra
+    check_poses_fit_rig(serials, sizes, options.nominal_devices)
     for w in warnings:
         reporter.warn(w)
     devices_seen = sorted({o.device for o in all_obs}, key=_device_order)

@@ -244,6 +244,10 @@ def check_camera_identity(serials: dict, where, cal, cal_path, cameras=("cam1", 
                          f"camera replaced since; calibrate again with this rig's poses")
 
 
+#: the shortest serial number `check_stack_identity` looks for in names and tags
+MIN_SERIAL_CHARS = 4
+
+
 def check_stack_identity(capture, readers: dict, known: dict | None = None):
     """InputError where a stack names the other camera's serial (in its file name or a
     TIFF tag: acquisition software often writes it there) and not its own: the files
@@ -254,6 +258,8 @@ def check_stack_identity(capture, readers: dict, known: dict | None = None):
     against files renamed the wrong way round. Nothing to check without both serials."""
     serials = dict(known or {})
     serials.update({c: s for c, s in capture.serials.items() if s})
+    # a serial of 1-3 characters ("1", "A2") turns up in frame numbers and version strings
+    serials = {c: str(s) for c, s in serials.items() if len(str(s)) >= MIN_SERIAL_CHARS}
     for cam, reader in readers.items():
         own = serials.get(cam)
         others = {c: s for c, s in serials.items() if c != cam and s and s != own}
@@ -266,8 +272,8 @@ def check_stack_identity(capture, readers: dict, known: dict | None = None):
             hit = next((where for where, text in texts if _names(serial, text)), None)
             if hit is not None:
                 raise InputError(
-                    f"{reader.path}: its {hit} holds the serial of camera {serial} "
-                    f"({other}), but capture.yaml reads it as {cam} (camera {own}): the "
+                    f"{reader.path}: the serial of camera {serial} ({other}) is in its "
+                    f"{hit}, but capture.yaml reads it as {cam} (camera {own}): the "
                     f"stacks look swapped on disk; make cameras.{cam}.stack in capture.yaml "
                     f"name {cam}'s own file")
 

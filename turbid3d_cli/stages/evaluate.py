@@ -109,17 +109,15 @@ def _load(path):
     return d
 
 
-def _without_reference(runs, ref, reporter):
-    """The inputs less the reference itself (a shell glob over a night's outputs takes it
-    too): scored against itself it is a row of zeros that says nothing."""
+def _note_reference_among_inputs(runs, ref, reporter):
+    """Say where the reference is an input too (a shell glob over a night's outputs takes
+    it): against the truth its rates are its own, against the reference it is compared
+    with itself, so that table's row of it is zeros by construction."""
     key = Path(ref["path"]).resolve()
-    kept = [r for r in runs if Path(r["path"]).resolve() != key]
-    if len(kept) < len(runs):
-        if not kept:
-            raise InputError(f"{ref['path']}: is the reference and the only input; give the "
-                             f"captures to evaluate against it")
-        reporter.info(f"{ref['path']}: is the reference; it is not evaluated against itself")
-    return kept
+    if any(Path(r["path"]).resolve() == key for r in runs):
+        reporter.info(f"{ref['path']}: is the reference and an input: its row against the "
+                      f"reference compares it with itself (zeros); its rows against the "
+                      f"truth are its own")
 
 
 def _check_same_scene(runs, ref):
@@ -177,8 +175,10 @@ def _capture_of(d):
         if cap:
             try:
                 capture = read_capture(cap)
-            except Exception:  # the capture moved: no truth, not an error
-                why = f"its capture folder {cap} is not there (moved?)"
+            except Exception as exc:  # the capture moved, or changed: no truth, no error
+                why = (f"its capture folder {cap} is not there (moved?)"
+                       if not Path(cap).is_dir() else
+                       f"its capture {cap} cannot be read ({' '.join(str(exc).split())})")
         d["capture_read"] = (capture, why)
     return d["capture_read"]
 
@@ -422,7 +422,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
         raise InputError("evaluate needs at least one crosscheck artifact")
     ref = _load(reference) if reference else None
     if ref is not None:
-        runs = _without_reference(runs, ref, reporter)
+        _note_reference_among_inputs(runs, ref, reporter)
     tol = _rig_tolerance(rig, runs[0])
     for r in runs:  # one yardstick for every input: say so where an input used another t
         used = float(r["attrs"].get("t_mm", math.nan))
@@ -527,8 +527,9 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
                                                       base_pts, truth["point_cam1"],
                                                       _tolerance(truth["point_cam1"], tol,
                                                                  cal))
-        entry = {"label": label, "ntu": ntu, "threshold_dn": thr, "labels": {},
-                 "files": [r["path"] for r in group]}
+        recorded = first["ntu"] if math.isfinite(first["ntu"]) else None
+        entry = {"label": label, "ntu": ntu, "recorded_ntu": recorded, "threshold_dn": thr,
+                 "labels": {}, "files": [r["path"] for r in group]}
         # a method's points at this capture's marine snow are real particles: neither a
         # false point nor a surface's depth, so excluded from that method's rates
         snow_at = {m: _snow_points(truth, pts, rep, tol, cal) for m, (rep, pts) in
@@ -564,7 +565,9 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
             res["roc"] = {"threshold_dn": ths.tolist(), "FPR": fpr.tolist(), "TPR": tpr.tolist()}
             entry["labels"][lname] = res
             for mname, m in res["methods"].items():
-                rows.append({"ntu": ntu, "labels": lname, "method": mname,
+                # (a name label keeps the NTU the capture recorded)
+                rows.append({"ntu": ntu if ntu is not None else recorded, "labels": lname,
+                             "method": mname,
                              **{k: m.get(k) for k in ("FPR", "FNR", "wrong_depth_rate", "TP",
                                                       "FP", "TN", "FN", "reported",
                                                       "depth_error_median_mm",

@@ -401,8 +401,32 @@ def _summary_row(cap, out, s, error, status=None):
 
 
 def _write_summary(path, rows):
+    """The batch's rows, after the rows an earlier batch wrote there of captures this one
+    does not list (a rerun of one capture into a night's folder keeps the night's)."""
+    ours = {_output_key(r.get("output")) for r in rows}
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=SUMMARY_FIELDS, restval="", lineterminator="\n")
     w.writeheader()
+    w.writerows([r for r in _earlier_rows(path) if _output_key(r.get("output")) not in ours])
     w.writerows(rows)
     write_text(path, buf.getvalue())
+
+
+def _earlier_rows(path):
+    """The rows of an earlier summary at `path` (none where there is none, or it is not
+    one: another header, unreadable)."""
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            if tuple(reader.fieldnames or ()) != SUMMARY_FIELDS:
+                return []
+            return [{k: v for k, v in r.items() if k in SUMMARY_FIELDS} for r in reader]
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return []
+
+
+def _output_key(output):
+    """A row's capture in the batch's folder: its output folder's name (a batch writes
+    each capture into DIR/<capture folder name>, the names unique), whatever the working
+    directory the path was written from."""
+    return os.path.basename(os.path.normpath(str(output or "")))
