@@ -373,6 +373,24 @@ def test_poses_that_disagree_on_a_cameras_serial_are_refused(sim_clear, tmp_path
     assert not (tmp_path / "cal" / "calibration.yaml").exists()
 
 
+def test_poses_of_another_rig_are_refused_before_any_detection(sim_clear, tmp_path,
+                                                               monkeypatch):
+    """`calibrate --rig` with another rig's config: the poses' serials are checked against
+    it as each pose is opened, before its decoding and board detection (minutes on a
+    large set), and the run is refused rather than every pose skipped."""
+    from turbid3d_cli.stages import calibrate as stage
+
+    def no_detection(*args, **kwargs):
+        raise AssertionError("the board was searched for")
+
+    monkeypatch.setattr(stage, "detect_board", no_detection)
+    nominal = {"cam1": ("PAPER-A", (320, 240)), "cam2": ("PAPER-B", (320, 240))}
+    with pytest.raises(InputError, match="says cam1 is camera DEMO-A, but the rig config "
+                                         r"\(--rig\) has PAPER-A: poses of another rig"):
+        _calibrate(sim_clear / "calibration", tmp_path / "cal", nominal_devices=nominal)
+    assert not (tmp_path / "cal" / "calibration.yaml").exists()
+
+
 def test_too_few_poses_is_a_clear_error(sim_clear, tmp_path):
     poses = tmp_path / "poses"
     poses.mkdir()

@@ -85,6 +85,11 @@ def nominal_devices(rig) -> dict | None:
     return {d: (dev.serial, (dev.width, dev.height)) for d, dev in cal.devices.items()}
 
 
+class RigMismatch(InputError):
+    """Poses that are not of the rig config's cameras: the whole run is refused, not the
+    pose skipped (every pose would be, and the message lost among the warnings)."""
+
+
 def check_poses_fit_rig(serials, sizes, nominal, rig_path="the rig config (--rig)"):
     """InputError where the poses' cameras are not the rig config's: a serial number that
     is another camera's (or another device's of the rig: cam1 and cam2 named the other way
@@ -97,15 +102,15 @@ def check_poses_fit_rig(serials, sizes, nominal, rig_path="the rig config (--rig
             continue
         other = next((d for d, (s, _) in nominal.items() if s == got), None)
         if other is not None:
-            raise InputError(f"{where}: says {cam} is camera {got}, which is {other} in "
+            raise RigMismatch(f"{where}: says {cam} is camera {got}, which is {other} in "
                              f"{rig_path}: cam1 and cam2 named the other way round in the "
                              f"poses")
-        raise InputError(f"{where}: says {cam} is camera {got}, but {rig_path} has {want}: "
+        raise RigMismatch(f"{where}: says {cam} is camera {got}, but {rig_path} has {want}: "
                          f"poses of another rig, or the wrong --rig")
     for dev, size in sizes.items():
         want = nominal.get(dev, (None, None))[1]
         if want is not None and tuple(size) != tuple(want):
-            raise InputError(f"{dev} images are {size[0]}x{size[1]} in the poses, but "
+            raise RigMismatch(f"{dev} images are {size[0]}x{size[1]} in the poses, but "
                              f"{rig_path} gives {want[0]}x{want[1]}: poses of another "
                              f"rig, or the wrong --rig (or its resolution is not the "
                              f"camera's mode)")
@@ -180,6 +185,8 @@ def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporte
         proj_size = tuple(int(v) for v in attrs["projector"])
         water = attrs.get("water") or {}
         serials = dict(attrs.get("serials") or {})
+        check_poses_fit_rig({c: (v, path) for c, v in serials.items()}, {},
+                            opts.nominal_devices)
         inputs = [path]
         have_proj = attrs.get("column_bits", 0) > 0 and attrs.get("row_bits", 0) > 0
         _holds_a_camera(path, list(maps), opts)
@@ -189,6 +196,8 @@ def _gather_pose(path: Path, board: BoardConfig, opts: CalibrateOptions, reporte
         proj_size = (cap.sequence.projector_width, cap.sequence.projector_height)
         water = cap.water
         serials = dict(cap.serials)
+        check_poses_fit_rig({c: (v, path) for c, v in serials.items()}, {},
+                            opts.nominal_devices)  # before minutes of decoding and detection
         inputs = [cap.stacks[c] for c in cap.cameras]
         if (cap.folder / CAPTURE_FILE).is_file():
             inputs.append(cap.folder / CAPTURE_FILE)
@@ -303,6 +312,8 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         try:
             obs, sz, water, warn, inp, serial = _gather_pose(path, board, options, reporter,
                                                              f"{name} ")
+        except RigMismatch:
+            raise
         except (InputError, ArtifactError) as exc:
             warnings.append(f"{name}: skipped: {exc}")
             skipped += 1
