@@ -477,9 +477,10 @@ class StackReader:
 
     def identity_text(self) -> list:
         """[(where, text)]: what may name the camera that wrote the stack (its serial, as
-        acquisition software writes it): the file's or folder's name, a folder's first
-        file name, and the text tags of a TIFF's first page (ImageDescription, Make,
-        Model, CameraSerialNumber, ...). No pixels are read."""
+        acquisition software writes it): the file's or folder's name, what every frame's
+        name of a folder says (`_constant_part`), and the text tags of a TIFF's first page
+        (ImageDescription, Make, Model, CameraSerialNumber, ...; not ImageJ's or
+        tifffile's description of the array, nor the date). No pixels are read."""
         out = [("folder name" if self._files is not None else "file name", self.path.name)]
         if self._files is not None:
             out.append(("frames' file names", _constant_part(self._files[0].stem,

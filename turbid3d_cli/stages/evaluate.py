@@ -190,9 +190,9 @@ def _truth(d, reporter=QUIET):
     capture, why = _capture_of(d)
     if capture is None:
         if why:
-            reporter.warn(f"{d['path']}: {why}; its tables against the simulator's truth "
-                          f"are left out (keep the capture folder, with its truth.h5, where "
-                          f"it was scanned)")
+            reporter.warn(f"{d['path']}: {why}; tables against a simulator's truth, if "
+                          f"it had one, are left out (keep the capture folder, with its "
+                          f"truth.h5, where it was scanned)")
         return None, {}
     if capture.truth is None:  # a real capture: no truth to look for
         return None, capture.water
