@@ -138,8 +138,9 @@ def run(rig_path, points_path, calibration_path, output,
             # older artifacts have no pedestals: sigma from the capture's noise alone
             data[cam]["noise_level_dn"] = float(pts.file[cam].attrs.get("noise_level_dn",
                                                                         np.nan))
-            data[cam]["pedestal"] = (pts[f"{cam}/pedestal"] if f"{cam}/pedestal" in pts.file
-                                     else None)
+            needs_sigma = t_mode == "depth" or options.fuse  # (read only for the sigmas)
+            data[cam]["pedestal"] = (pts[f"{cam}/pedestal"] if needs_sigma
+                                     and f"{cam}/pedestal" in pts.file else None)
         if _made_with_another(pattrs, cal, calibration_path):
             reporter.warn(f"{points_path}: was triangulated with another calibration "
                           f"({pattrs.get('calibration')}) than {calibration_path}: the "
