@@ -217,8 +217,15 @@ def test_peaks_too_narrow_to_place_between_frames_are_warned_about(tmp_path, sig
     ("DEMO-B_0001.tif", None, "the serial of camera DEMO-B (cam2) is in its file name"),
     ("cam1.tif", "acA1440-220um serial DEMO-B", "the serial of camera DEMO-B (cam2) is in its "
                                                 "TIFF tag ImageDescription"),
-    ("DEMO-A_0001.tif", "serial DEMO-B", None),  # its own serial too: not evidence
+    # what the acquisition software wrote outranks a name anyone may have changed
+    ("DEMO-A_0001.tif", "serial DEMO-B", "the serial of camera DEMO-B (cam2) is in its "
+                                         "TIFF tag ImageDescription"),
+    ("DEMO-B_0001.tif", "serial DEMO-A", None),
+    ("demo-b_0001.tif", None, "the serial of camera DEMO-B (cam2) is in its file name"),
     ("DEMO-BX.tif", "sn DEMO-B2", None),  # not the serial as a whole word
+    ("cam1.tif", "ImageJ=1.11a\nimages=40\ncamera=DEMO-B", "the serial of camera DEMO-B "
+                                                         "(cam2) is in its TIFF tag "
+                                                         "ImageDescription"),
     ("cam1.tif", None, None)])  # nothing said: nothing to check
 def test_stacks_swapped_on_disk_are_refused_by_the_serial_they_carry(tmp_path, name1,
                                                                       description1, refused):
@@ -233,8 +240,7 @@ def test_stacks_swapped_on_disk_are_refused_by_the_serial_they_carry(tmp_path, n
 
     n, h, w = 40, 24, 32
     rng = np.random.default_rng(0)
-    names = {"cam1": name1, "cam2": "DEMO-B_0002.tif" if name1 != "DEMO-B_0001.tif"
-             else "DEMO-A_0002.tif"}
+    names = {"cam1": name1, "cam2": "stack_0002.tif"}  # camera 2's: nothing said
     for cam, name in names.items():
         desc = description1 if cam == "cam1" else None
         tifffile.imwrite(tmp_path / name, rng.integers(90, 110, (n, h, w)).astype(np.uint16),

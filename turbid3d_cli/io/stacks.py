@@ -7,6 +7,7 @@ buffering); anything else is decoded page by page.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from pathlib import Path
@@ -338,9 +339,9 @@ def _numbering_note(nums):
             f"taken in number order, so a dropped frame shifts every later one")
 
 
-#: how much of a TIFF tag's text `identity_text` looks at (an ImageJ or OME description
-#: can hold a whole XML document)
-TAG_TEXT_CHARS = 1 << 16
+#: how much of a TIFF tag's text `identity_text` looks at (an OME description holds an XML
+#: document of ~1 KB a plane: 4 MB covers a few thousand frames)
+TAG_TEXT_CHARS = 1 << 22
 
 
 def _imagej_images(tif):
@@ -356,26 +357,56 @@ def _imagej_images(tif):
 
 #: TIFF tags that say when, not which camera
 _NOT_IDENTITY_TAGS = {"DateTime", "DateTimeOriginal", "DateTimeDigitized"}
-#: descriptions software writes about the array, not the camera (ImageJ's, tifffile's)
-_ARRAY_DESCRIPTIONS = ("ImageJ=", '{"shape"')
+#: the keys of ImageJ's description that describe the array (its own, not the camera's)
+_IMAGEJ_ARRAY_KEYS = {"imagej", "images", "channels", "slices", "frames", "hyperstack",
+                      "mode", "loop", "min", "max", "spacing", "unit", "finterval", "fps",
+                      "xorigin", "yorigin", "zorigin"}
 
 
 def _text_tags(tif) -> list:
-    """[(tag name, text)] of the first page's ASCII tags that may name the camera."""
+    """[(tag name, text)] of the first page's text tags that may name the camera: ASCII
+    tags, and those tifffile parses into mappings (ImageJ's Info and Micro-Manager's
+    metadata), as text; ImageJ's and tifffile's own descriptions of the array (frame
+    counts, shape, display range) left out, the keys a user's script added kept."""
     out = []
     try:
         tags = tif.pages[0].tags.values()
     except Exception:
         return out
     for tag in tags:
-        value = tag.value
+        if tag.name in _NOT_IDENTITY_TAGS:
+            continue
+        try:
+            value = tag.value
+        except Exception:  # a tag tifffile cannot read says nothing
+            continue
         if isinstance(value, bytes):
             value = value.decode("latin-1", "replace")
-        if (not isinstance(value, str) or not value.strip() or tag.name in _NOT_IDENTITY_TAGS
-                or value.lstrip().startswith(_ARRAY_DESCRIPTIONS)):
+        elif isinstance(value, dict):
+            value = json.dumps(value, default=str)
+        if not isinstance(value, str) or not value.strip():
             continue
+        if tag.name == "ImageDescription":
+            value = _without_array_description(value)
         out.append((f"TIFF tag {tag.name}", value[:TAG_TEXT_CHARS]))
     return out
+
+
+def _without_array_description(text) -> str:
+    """An ImageDescription less what ImageJ or tifffile write about the array."""
+    head = text.lstrip()
+    if head.startswith("ImageJ="):
+        return "\n".join(ln for ln in text.splitlines()
+                         if ln.split("=", 1)[0].strip().lower() not in _IMAGEJ_ARRAY_KEYS)
+    if head.startswith("{"):
+        try:
+            meta = json.loads(text)
+        except ValueError:
+            return text
+        if isinstance(meta, dict):
+            meta.pop("shape", None)
+            return json.dumps(meta, default=str)
+    return text
 
 
 def _constant_part(first, last) -> str:
@@ -440,6 +471,11 @@ class StackReader:
                                  f"one, it is damaged or cut short: copy it again from the "
                                  f"camera's disk") from None
             if chosen is None:
+                if not self._tif.series:  # a header and nothing after it
+                    self._tif.close()
+                    raise InputError(f"{self.path}: a TIFF header without images: the file "
+                                     f"is cut short (an interrupted copy?); copy it again "
+                                     f"from the camera's disk")
                 shape = self._tif.series[0].shape
                 self._tif.close()
                 raise InputError(f"{self.path}: expected a stack of grey frames, got shape "
@@ -515,9 +551,9 @@ class StackReader:
         if self._pages is None:
             self._pages = _pages_of(self._series)
         if self._pages is None:  # (a stack whose pages are not all there, and not mapped)
-            raise InputError(f"{where}: cannot be decoded (the file holds fewer pages than "
-                             f"its stack's {len(self)} frames); the file is damaged: copy it "
-                             f"again from the camera's disk")
+            raise InputError(f"{self.path}: the file holds fewer pages than its stack's "
+                             f"{len(self)} frames: it is cut short or damaged (an interrupted "
+                             f"copy?); copy it again from the camera's disk")
         try:
             img = self._pages[i].asarray().reshape(self.frame_shape)
         except Exception as exc:  # the codec's and tifffile's own error types

@@ -266,22 +266,33 @@ def check_stack_identity(capture, readers: dict, known: dict | None = None):
         if not own or not others:
             continue
         texts = reader.identity_text()
-        if any(_names(own, text) for _, text in texts):
-            continue
-        for other, serial in others.items():
-            hit = next((where for where, text in texts if _names(serial, text)), None)
-            if hit is not None:
-                raise InputError(
-                    f"{reader.path}: the serial of camera {serial} ({other}) is in its "
-                    f"{hit}, but capture.yaml reads it as {cam} (camera {own}): the "
-                    f"stacks look swapped on disk; make cameras.{cam}.stack in capture.yaml "
-                    f"name {cam}'s own file")
+        try:  # the folders of its path in capture.yaml (stack: DEMO-B/frames.tif)
+            rel = Path(reader.path).resolve().relative_to(Path(capture.folder).resolve())
+            texts += [("path in capture.yaml", part) for part in rel.parts[:-1]]
+        except ValueError:  # a stack outside the capture's folder
+            pass
+        # what the acquisition software wrote into the file outranks the file's name,
+        # which anyone may have changed since
+        tags = [t for t in texts if t[0].startswith("TIFF tag")]
+        names = [t for t in texts if not t[0].startswith("TIFF tag")]
+        for tier in (tags, names):
+            if any(_names(own, text) for _, text in tier):
+                break
+            for other, serial in others.items():
+                hit = next((where for where, text in tier if _names(serial, text)), None)
+                if hit is not None:
+                    raise InputError(
+                        f"{reader.path}: the serial of camera {serial} ({other}) is in its "
+                        f"{hit}, but capture.yaml reads it as {cam} (camera {own}): the "
+                        f"stacks look swapped on disk; make cameras.{cam}.stack in "
+                        f"capture.yaml name {cam}'s own file")
 
 
 def _names(serial, text) -> bool:
-    """Whether `text` holds `serial` as a whole word (12345 is not in 123456)."""
-    return re.search(rf"(?<![0-9A-Za-z]){re.escape(str(serial))}(?![0-9A-Za-z])",
-                     text) is not None
+    """Whether `text` holds `serial` as a whole word, in any case (12345 is not in
+    123456; demo-b is DEMO-B)."""
+    return re.search(rf"(?<![0-9A-Za-z]){re.escape(str(serial))}(?![0-9A-Za-z])", text,
+                     re.IGNORECASE) is not None
 
 
 def require_camera_counts(path, dtype):
