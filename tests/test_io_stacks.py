@@ -121,7 +121,7 @@ def test_frame_index_out_of_range(tmp_path):
 def write_numbered(folder, numbers, *, dtype=np.uint16, shape=(H, W), prefix="img_"):
     folder.mkdir(parents=True, exist_ok=True)
     for n in numbers:
-        img = np.full(shape, n * 100, dtype=dtype)
+        img = np.full(shape, n * 100 % 65536, dtype=dtype)  # (a clock's ms wrap: fine)
         assert cv2.imwrite(str(folder / f"{prefix}{n}.png"), img)
 
 
@@ -407,6 +407,10 @@ def test_a_damaged_compressed_page_is_an_input_error(tmp_path):
     ([1, 2, 3, 10, 11, 20], "3 is followed by 10 (step 1 elsewhere; 2 such jumps)"),
     ([5, 6, 8, 9], "6 is followed by 8 (step 1 elsewhere; 1 such jump)"),
     ([0, 2, 4, 6, 8, 9, 11, 13], "8 is followed by 9 (step 2 elsewhere; 1 such jump)"),
+    # frames named by a clock (ms): its jitter and a digit rolling over are no jump ...
+    ([103059917, 103059950, 103059984, 103100016, 103100050], None),
+    # ... a frame missing from it is
+    ([1000, 1033, 1100, 1133, 1167, 1200], "1033 is followed by 1100"),
 ])
 def test_a_folders_uneven_frame_numbers_are_named(tmp_path, numbers, note):
     """Frames are read in number order whatever the numbers; a jump (a dropped frame?)

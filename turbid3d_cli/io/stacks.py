@@ -323,17 +323,32 @@ def stray_images(folder, frames) -> list:
                   and p.is_file() and _DIGITS.search(p.stem) and p not in chosen)
 
 
+#: a typical step of at least this many is a clock (frames named by a timestamp in ms or
+#: us), not a frame counter: its steps jitter, and its digits roll over (59.983 s ->
+#: 1:00.016 is a jump of 40,033 in HHMMSSmmm)
+CLOCK_STEP = 10
+
+
 def _numbering_note(nums):
     """None if the sorted frame numbers step evenly (1, 2, 3, ...; or every second
     number, as a counter shared by two cameras gives), else the first place where they
-    do not take the most common step."""
+    do not take the most common step. Numbers that are a clock (a median step of
+    CLOCK_STEP or more) are uneven only where a step is 1.5-100 times the median: a
+    dropped frame; less is the camera's jitter, more a digit of the clock rolling over."""
     steps = np.diff(np.asarray(nums, np.int64))
     if steps.size == 0 or (steps == steps[0]).all():
         return None
     values, counts = np.unique(steps, return_counts=True)
     usual = int(values[np.argmax(counts)])
-    i = int(np.argmax(steps != usual))
-    odd = int((steps != usual).sum())
+    median = float(np.median(steps))
+    odd_steps = steps != usual
+    if median >= CLOCK_STEP:
+        odd_steps = (steps > 1.5 * median) & (steps < 100 * median)
+        if not odd_steps.any():
+            return None
+        usual = int(round(median))
+    i = int(np.argmax(odd_steps))
+    odd = int(odd_steps.sum())
     return (f"the frame numbers do not step evenly: {nums[i]} is followed by {nums[i + 1]} "
             f"(step {usual} elsewhere; {odd} such jump{'s' if odd > 1 else ''}); frames are "
             f"taken in number order, so a dropped frame shifts every later one")
