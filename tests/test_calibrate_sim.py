@@ -391,6 +391,30 @@ def test_poses_of_another_rig_are_refused_before_any_detection(sim_clear, tmp_pa
     assert not (tmp_path / "cal" / "calibration.yaml").exists()
 
 
+def test_a_projector_that_gave_no_corners_makes_the_calibration_poor(sim_clear, tmp_path):
+    """Poses with the projector off (or its Gray code not decoded, as in turbid water) gave
+    a GOOD calibration of the two cameras alone: a scanner without its projector, said
+    only in per-pose warnings. Nothing decodes at a contrast of the whole white - black."""
+    res, cal = _calibrate(sim_clear / "calibration", tmp_path / "cal",
+                          decode={"contrast_rel": 1.0})
+    assert set(cal.devices) == {"cam1", "cam2"}
+    assert res["quality"]["verdict"] == "poor"
+    (line,) = [p for p in res["quality"]["problems"] if p.startswith("projector is not")]
+    assert "gave no usable corners in any" in line and "--contrast-rel" in line
+
+
+def test_pose_names_are_unique_and_a_decoded_file_is_named_by_its_folder(tmp_path):
+    """decode-graycode writes DIR/decoded.h5: twenty of them were one pose, 'decoded', in
+    the summary and corners.yaml."""
+    from turbid3d_cli.stages.calibrate import _pose_name
+
+    taken = []
+    for p in ("d/pose_00/decoded.h5", "d/pose_01/decoded.h5", "x/pose_00/decoded.h5",
+              "poses/pose_02", "poses/p3.h5"):
+        taken.append(_pose_name(Path(p), taken))
+    assert taken == ["pose_00", "pose_01", "pose_00#2", "pose_02", "p3"]
+
+
 def test_too_few_poses_is_a_clear_error(sim_clear, tmp_path):
     poses = tmp_path / "poses"
     poses.mkdir()

@@ -57,11 +57,14 @@ def _pair(kind):
               help="Decoding: shadow threshold (DN), as decode-graycode.")
 @click.option("--contrast-dn", type=FiniteRange(min=0),
               help="Decoding: smallest |pattern - inverse| (DN), as decode-graycode.")
+@click.option("--contrast-rel", type=FiniteRange(0, 1),
+              help="Decoding: ... and this fraction of the pixel's own white - black, as "
+                   "decode-graycode (lower it for turbid poses).")
 @click.option("--robust", is_flag=True, help="Decoding: direct/global bit classification.")
 @click.pass_context
 def command(ctx, poses, output, rig, kind, inner_corners, square_mm, marker_square,
             marker_fill, projector, cameras, no_projector, models, patch_px, outlier_factor,
-            outlier_floor_px, no_loo, shadow_dn, contrast_dn, robust):
+            outlier_floor_px, no_loo, shadow_dn, contrast_dn, contrast_rel, robust):
     """Calibrate cameras and projector from board poses lit by Gray code.
 
     POSES are capture folders, a folder of pose_*/ captures (as `simulate` writes),
@@ -74,7 +77,7 @@ def command(ctx, poses, output, rig, kind, inner_corners, square_mm, marker_squa
     board = calibrate.board_from_options(rig, kind=kind, inner=inner_corners,
                                          square_mm=square_mm, marker_square=marker_square,
                                          marker_fill=marker_fill)
-    decode = {"shadow_dn": shadow_dn, "contrast_dn": contrast_dn}
+    decode = {"shadow_dn": shadow_dn, "contrast_dn": contrast_dn, "contrast_rel": contrast_rel}
     if robust:
         decode["robust"] = True
     opts = calibrate.CalibrateOptions(

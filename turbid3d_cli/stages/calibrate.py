@@ -307,7 +307,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
     looked, missed = Counter(), Counter()  # per device: poses searched, board not found
     skipped = 0  # inputs that are no readable pose
     for k, path in enumerate(reporter.progress(poses, length=len(poses), label="poses")):
-        name = path.stem if path.suffix in (".h5", ".hdf5") else path.name
+        name = _pose_name(path, pose_names)
         pose_names.append(name)
         try:
             obs, sz, water, warn, inp, serial = _gather_pose(path, board, options, reporter,
@@ -466,6 +466,14 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
                                  serial=devices["cam1"].serial)
     quality = _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, loo_focal,
                        zhang_fit, pose_names, extras, warnings, all_obs, board, copts, options)
+    for d in sorted((d for d in looked if looked[d] and d not in sol.devices),
+                    key=_device_order):  # searched for in every pose, found in none
+        why = (" (the projector off, or its Gray code not decoded: in turbid water lower "
+               "--contrast-rel or try --robust)" if d == PROJECTOR else "")
+        quality["problems"].append(f"{d} is not calibrated: it was searched in {looked[d]} "
+                                   f"poses and gave no usable corners in any{why}; the "
+                                   f"calibration holds no {d}")
+        quality["verdict"] = "poor"
     if "cam1" in sol.devices and "cam2" in sol.devices:
         quality["rectification"] = {"cam1_cam2": {
             k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in
@@ -598,6 +606,19 @@ def judged_focal_rel_std(s) -> float:
 COVERAGE_REACH = 0.8  # the share of the half-diagonal the corners should reach
 
 
+def _pose_name(path: Path, taken) -> str:
+    """A pose's name in the summary and corners.yaml: its folder's name, or a decoded
+    file's stem; decode-graycode's DIR/decoded.h5 is named DIR. Made unique (name#2)."""
+    if path.suffix in (".h5", ".hdf5"):
+        name = path.parent.name if path.stem == "decoded" and path.parent.name else path.stem
+    else:
+        name = path.name
+    unique, k = name, 2
+    while unique in taken:
+        unique, k = f"{name}#{k}", k + 1
+    return unique
+
+
 def _few_poses_hint(board: BoardConfig, dev, looked, missed, read, need) -> str:
     """What to check when device `dev` has too few poses: too few poses read; for the
     projector, the decoding its corners come from; the board's description where it was
@@ -607,8 +628,9 @@ def _few_poses_hint(board: BoardConfig, dev, looked, missed, read, need) -> str:
         return f"only {read} poses could be read; give at least {need}"
     if dev == PROJECTOR:
         return ("its corners come from the Gray code decoded around the cameras' corners: "
-                "see the warnings above, and check the decoding (--contrast-dn, --shadow-dn, "
-                "--robust) and that the poses hold the projector's Gray code")
+                "see the warnings above, and check the decoding (--contrast-dn, "
+                "--contrast-rel, --shadow-dn, --robust) and that the poses hold the "
+                "projector's Gray code")
     if looked and missed > looked / 2:
         c, r = board.inner_cols, board.inner_rows
         return (f"the board was not found in {missed} of the {looked} poses searched: is it "
