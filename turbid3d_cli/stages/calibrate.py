@@ -467,7 +467,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
     quality = _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, loo_focal,
                        zhang_fit, pose_names, extras, warnings, all_obs, board, copts, options)
     for d in sorted((d for d in looked if looked[d] and d not in sol.devices),
-                    key=_device_order):  # searched for in every pose, found in none
+                    key=_device_order):  # searched for in the poses, found in none
         why = (" (the projector off, or its Gray code not decoded: in turbid water lower "
                "--contrast-rel or try --robust)" if d == PROJECTOR else "")
         quality["problems"].append(f"{d} is not calibrated: it was searched in {looked[d]} "
