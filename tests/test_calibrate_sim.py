@@ -358,6 +358,63 @@ def test_bad_pose_is_dropped_with_a_reason_and_unreadable_pose_is_a_warning(sim_
     assert e["cam2"]["t_mm"] < CLEAR["t_mm"] and e["cam2"]["focal"] < 0.004
 
 
+def test_a_pose_with_its_gray_code_out_of_order_does_not_spoil_the_projector(sim_clear,
+                                                                            tmp_path):
+    """The projector corners of a pose whose two highest column bits were captured the
+    other way round are some 30 px off. Chosen with that pose in, the projector's model
+    was 'no distortion', kept once the pose was dropped (POOR, the board's tilt blamed);
+    the good poses it spoiled were dropped as outliers too. Only the bad pose is dropped
+    now, and the projector's model is chosen without it."""
+    import tifffile
+
+    poses = _copy_poses(sim_clear, tmp_path / "poses")
+    bad = sorted(poses.iterdir())[4]
+    for cam in ("cam1", "cam2"):
+        src = (bad / f"{cam}.tif").resolve()
+        frames = tifffile.imread(src)
+        order = list(range(len(frames)))
+        order[0:2], order[2:4] = order[2:4], order[0:2]  # (pattern, inverse) of bits 7, 6
+        (bad / f"{cam}.tif").unlink()
+        tifffile.imwrite(bad / f"{cam}.tif", frames[order])
+    res, est = _calibrate(poses, tmp_path / "c", leave_one_out=True)
+    q = res["quality"]
+    assert [(d["pose"], d["device"]) for d in q["dropped_views"]] == [(bad.name, "projector")]
+    assert q["verdict"] == "good", q["problems"]
+    truth = read_calibration(sim_clear / "calibration_true.yaml")
+    e = errors(truth, est)
+    for name in ("cam2", "projector"):
+        assert e[name]["t_mm"] < CLEAR["t_mm"] and e[name]["focal"] < CLEAR["focal"], name
+    # the true projector lens is distorted: its model must say so
+    assert q["model_selection"]["projector"]["chosen"] != "none"
+
+
+def test_a_view_whose_every_corner_the_joint_fit_rejects_is_dropped(sim_clear, tmp_path,
+                                                                    monkeypatch):
+    """Such a view has no RMS: it was printed as 'nan', left out of the outlier test and
+    counted among the poses used. The joint fit is made to reject all of one view's
+    corners (its first call only), as it does for corners far off the others' solution."""
+    from turbid3d_cli.core import calibration as core
+
+    real, calls = core.solve_rig, []
+
+    def rejecting(*args, **kwargs):
+        sol = real(*args, **kwargs)
+        calls.append(1)
+        if len(calls) == 1:
+            row = next(p for p in sol.report["joint"]["per_obs"]
+                       if p["device"] == "cam2" and p["view"] == 2)
+            row.update(rms=np.nan, n=0, dropped=len(row["kept"]))
+        return sol
+
+    monkeypatch.setattr(core, "solve_rig", rejecting)
+    res, _ = _calibrate(sim_clear / "calibration", tmp_path / "c", leave_one_out=False)
+    q = res["quality"]
+    (d,) = [d for d in q["dropped_views"] if d["device"] == "cam2"]
+    assert d["pose"] == "pose_02" and "corners are outliers" in d["reason"]
+    assert "pose_02" not in q["devices"]["cam2"]["per_view_rms_px"]
+    assert "nan" not in res["summary"]
+
+
 def test_poses_that_disagree_on_a_cameras_serial_are_refused(sim_clear, tmp_path):
     """A pose whose cam1 and cam2 were named the other way round (its serials say so) is
     not averaged into the calibration with the others."""
@@ -451,6 +508,20 @@ def test_a_wrong_corner_count_says_what_to_check(sim_clear, tmp_path):
     assert "--inner-corners" in last
 
 
+def test_a_board_found_in_no_pose_is_described(sim_clear, tmp_path):
+    """Told a plain checkerboard of 12x9 inner corners, the detector finds none in the
+    rig's marked 9x6 board: the error names what it looked for, not a generic 'check the
+    board options'."""
+    r = CliRunner().invoke(cli, ["calibrate", str(sim_clear / "calibration"), "--board",
+                                 "checkerboard", "--inner-corners", "12x9", "--square-mm", "25",
+                                 "-o", str(tmp_path / "c")])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    last = r.output.strip().splitlines()[-1]
+    n = len(list((sim_clear / "calibration").iterdir()))
+    assert f"in any camera image of the {n} poses read" in last, last
+    assert "checkerboard with 12x9 inner corners" in last and "--inner-corners" in last
+
+
 def test_calibrate_from_decoded_files(sim_clear, tmp_path):
     files = []
     for k in range(POSES):
@@ -497,8 +568,7 @@ def test_a_wrong_square_size_is_caught_by_the_rigs_baselines(sim_clear, tmp_path
     factor = 36.0 / calibrate.board_from_options(RIG).square_mm
     assert abs(factor - 1) > 0.15
     board = calibrate.board_from_options(RIG, square_mm=36.0)
-    opts = calibrate.CalibrateOptions(nominal_centres=calibrate.nominal_centres(RIG),
-                                      leave_one_out=False)
+    opts = calibrate.CalibrateOptions(**calibrate.rig_options(RIG), leave_one_out=False)
     res = calibrate.run([sim_clear], tmp_path / "wrong", board=board, options=opts)
     q = res["quality"]
     assert q["verdict"] == "poor"
@@ -509,6 +579,28 @@ def test_a_wrong_square_size_is_caught_by_the_rigs_baselines(sim_clear, tmp_path
     ok = calibrate.run([sim_clear], tmp_path / "right", board=calibrate.board_from_options(RIG),
                        options=opts)["quality"]
     assert not [p for p in ok["problems"] if "--square-mm" in p]
+
+
+def test_focal_lengths_far_from_the_rigs_are_a_problem_named_as_such(sim_clear, tmp_path):
+    """Poses of the demo rig judged against a rig config whose lenses are given in air
+    (the water's 515 px over 1.33): every camera's focal length is 33 % above the config's
+    and the calibration is POOR for that reason; against the right config it is not."""
+    rig = yaml.safe_load(RIG.read_text())
+    for cam in rig["cameras"].values():
+        cam["focal_px"] = [f / 1.33 for f in cam["focal_px"]]
+    in_air = tmp_path / "rig_in_air.yaml"
+    in_air.write_text(yaml.safe_dump(rig))
+    board = calibrate.board_from_options(RIG)
+    for name, config, far in (("air", in_air, True), ("water", RIG, False)):
+        res = calibrate.run([sim_clear], tmp_path / name, board=board, options=(
+            calibrate.CalibrateOptions(**calibrate.rig_options(config), leave_one_out=False)))
+        focal = [p for p in res["quality"]["problems"] if "focal length fx" in p]
+        if far:
+            assert res["quality"]["verdict"] == "poor"
+            assert len(focal) == 2 and all("+33 %" in p and "in air" in p for p in focal)
+            assert not any(p.startswith("projector") for p in focal)
+        else:
+            assert not focal and res["quality"]["verdict"] == "good"
 
 
 def test_the_four_outputs_are_written_as_one_set(sim_clear, cal_clear, tmp_path, monkeypatch):

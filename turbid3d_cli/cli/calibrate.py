@@ -86,8 +86,7 @@ def command(ctx, poses, output, rig, kind, inner_corners, square_mm, marker_squa
         models=tuple(models) if models else calibrate.CalibrateOptions().models,
         patch_half_px=patch_px, outlier_factor=outlier_factor,
         outlier_floor_px=outlier_floor_px, leave_one_out=not no_loo,
-        sensor_bits=calibrate.sensor_bits(rig), nominal_centres=calibrate.nominal_centres(rig),
-        nominal_devices=calibrate.nominal_devices(rig))
+        **calibrate.rig_options(rig))
     result = calibrate.run(poses, output, board=board, options=opts, reporter=reporter(ctx))
     click.echo(result["summary"], nl=False)
     click.echo(f"-> {output}/calibration.yaml, summary.txt, report.png")

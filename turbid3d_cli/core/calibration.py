@@ -314,9 +314,9 @@ def select_model(obs: list, objp, size, options: CalibOptions, *, progress=None)
     richest = names[-1]
     if richest in fits and richest != chosen:
         f = fits[richest]
+        what = "leave-one-out error" if err == "loo_rms" else "error"
         why = "; ".join(f["reasons"]) if f["reasons"] else (
-            f"its leave-one-out error {f['loo_rms']:.3f} px is no better than "
-            f"{fits[chosen]['loo_rms']:.3f} px")
+            f"its {what} {f[err]:.3f} px is no better than {fits[chosen][err]:.3f} px")
         notes.append(f"distortion model {richest} rejected ({why}); using {chosen}")
         if f["reasons"]:
             notes.append("over-fitted distortion detected: fell back to fewer terms")

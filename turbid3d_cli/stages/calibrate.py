@@ -36,10 +36,13 @@ from ..io.capture import CAPTURE_FILE
 from ..io.images import encode_png
 from ..io.yamlio import dump_yaml
 from ..models import Calibration, Device
-from .common import BASELINE_REL_TOLERANCE, CHECKSUM, QUIET, Reporter, describe_inputs
+from .common import (BASELINE_REL_TOLERANCE, CHECKSUM, FOCAL_REL_TOLERANCE, QUIET, Reporter,
+                     describe_inputs)
 from .decode_graycode import decode_capture, open_capture, read_decoded
 
 PROJECTOR = "projector"
+#: at most one view in this many is dropped as an outlier before the joint fit, per device
+MAX_OUTLIER_SHARE = 4
 
 
 @dataclass
@@ -59,30 +62,26 @@ class CalibrateOptions:
     sensor_bits: int | None = None  # the rig's sensor.bit_depth, where a capture says none
     nominal_centres: dict | None = None  # the rig's device centres (mm, cam1's frame)
     nominal_devices: dict | None = None  # the rig's {device: (serial, (width, height))}
+    nominal_focal: dict | None = None  # the rig's {device: (fx, fy)} (px)
 
 
-def sensor_bits(rig) -> int | None:
-    """The rig config's sensor.bit_depth (None without a rig)."""
-    return load_rig(rig).sensor.bit_depth if rig is not None else None
-
-
-def nominal_centres(rig) -> dict | None:
-    """The rig config's device centres in camera 1's frame (mm; None without a rig): what
-    the estimated baselines are checked against."""
+def rig_options(rig) -> dict:
+    """What `calibrate` checks against in the rig config (none without a rig), as
+    CalibrateOptions fields: the sensor's bit depth (where a capture says none), the
+    devices' serials and resolutions (poses of another rig are said to be that, not blamed
+    on the board), their centres in camera 1's frame (mm: the estimated baselines) and
+    their focal lengths (px)."""
     if rig is None:
-        return None
-    cal = nominal_calibration(load_rig(rig))
-    return {d: [float(v) for v in dev.centre_cam1] for d, dev in cal.devices.items()}
-
-
-def nominal_devices(rig) -> dict | None:
-    """The rig config's {device: (serial, (width, height))} (None without a rig): what the
-    poses' cameras are checked against, so that poses of another rig (or the wrong --rig)
-    are said to be that, not blamed on the board."""
-    if rig is None:
-        return None
-    cal = nominal_calibration(load_rig(rig))
-    return {d: (dev.serial, (dev.width, dev.height)) for d, dev in cal.devices.items()}
+        return {}
+    cfg = load_rig(rig)
+    cal = nominal_calibration(cfg)
+    return {"sensor_bits": cfg.sensor.bit_depth,
+            "nominal_centres": {d: [float(v) for v in dev.centre_cam1]
+                                for d, dev in cal.devices.items()},
+            "nominal_devices": {d: (dev.serial, (dev.width, dev.height))
+                                for d, dev in cal.devices.items()},
+            "nominal_focal": {d: (float(dev.K[0, 0]), float(dev.K[1, 1]))
+                              for d, dev in cal.devices.items()}}
 
 
 class RigMismatch(InputError):
@@ -358,8 +357,8 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
                              f"could be read (see the warnings above); give Gray code "
                              f"captures of the board, such as simulate's calibration/pose_NN "
                              f"folders, or their decode-graycode artifacts")
-        raise InputError("the board was not found in any camera image of any pose; check "
-                         "the board options (--rig or --inner-corners/--square-mm)")
+        raise InputError(f"the board was not found in any camera image of the "
+                         f"{len(poses) - skipped} poses read: " + _board_question(board))
     reference = "cam1" if "cam1" in cameras else cameras[0]
     copts = calib.CalibOptions(models=tuple(options.models),
                                outlier_factor=options.outlier_factor,
@@ -375,20 +374,29 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
                              f"{options.min_views}); "
                              + _few_poses_hint(board, dev, looked[dev], missed[dev],
                                                len(waters), options.min_views))
-        reporter.info(f"{dev}: choosing the distortion model over {len(obs_d)} poses")
-        chosen, fits, notes = calib.select_model(obs_d, objp, sizes[dev], copts)
-        if chosen is None:
-            raise InputError(f"{dev}: OpenCV could not calibrate it from these poses")
-        fit = fits[chosen]
-        bad = calib.outlier_views({o.view: e for o, e in zip(obs_d, fit["per_view"])}, copts)
-        if bad and len(obs_d) - len(bad) >= options.min_views:
-            for v, why in bad.items():
-                dropped.append({"pose": pose_names[v], "device": dev, "reason": why})
-                warnings.append(f"{pose_names[v]}: {dev}: dropped: {why}")
-                reporter.warn(f"{pose_names[v]}: {dev}: dropped: {why}")
-            all_obs = [o for o in all_obs if not (o.device == dev and o.view in bad)]
-            obs_d = [o for o in obs_d if o.view not in bad]
-            fit = calib.zhang(obs_d, objp, sizes[dev], chosen)
+        # Outlier views are dropped one at a time, the worst first, and the model is
+        # chosen again each time. One pose of wrong corners (Gray-code frames out of
+        # order: 30 px) took every model's error to 7 px and the choice to no
+        # distortion; the views it spoiled passed for outliers too, and the choice
+        # stayed after they were dropped.
+        max_rounds = max(1, len(obs_d) // MAX_OUTLIER_SHARE)
+        for rounds in range(max_rounds + 1):
+            reporter.info(f"{dev}: choosing the distortion model over {len(obs_d)} poses"
+                          + (f" ({rounds} dropped)" if rounds else ""))
+            chosen, fits, notes = calib.select_model(obs_d, objp, sizes[dev], copts)
+            if chosen is None:
+                raise InputError(f"{dev}: OpenCV could not calibrate it from these poses")
+            fit = fits[chosen]
+            per_view = {o.view: e for o, e in zip(obs_d, fit["per_view"])}
+            bad = calib.outlier_views(per_view, copts)
+            if not bad or len(obs_d) <= options.min_views or rounds == max_rounds:
+                break
+            v = max(bad, key=per_view.get)
+            dropped.append({"pose": pose_names[v], "device": dev, "reason": bad[v]})
+            warnings.append(f"{pose_names[v]}: {dev}: dropped: {bad[v]}")
+            reporter.warn(f"{pose_names[v]}: {dev}: dropped: {bad[v]}")
+            all_obs = [o for o in all_obs if not (o.device == dev and o.view == v)]
+            obs_d = [o for o in obs_d if o.view != v]
         kind = "projector" if dev == PROJECTOR else "camera"
         dev_models[dev] = calib.DeviceModel(dev, kind, sizes[dev], fit["K"], fit["dist"],
                                             chosen)
@@ -411,10 +419,14 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
     joint = sol.report["joint"]
     # Views that are consistent for each device alone but not across devices (a swapped
     # or mislabelled stack, a board that moved between cameras) show up here.
+    # A view whose every corner was rejected as an outlier has no RMS: it is one too.
     bad = {}
     for dev in names:
-        for v, why in calib.outlier_views({p["view"]: p["rms"] for p in joint["per_obs"]
-                                           if p["device"] == dev and np.isfinite(p["rms"])},
+        rows = [p for p in joint["per_obs"] if p["device"] == dev]
+        for p in rows:
+            if p["n"] == 0:
+                bad[(p["view"], dev)] = f"all {p['dropped']} corners are outliers"
+        for v, why in calib.outlier_views({p["view"]: p["rms"] for p in rows if p["n"]},
                                           copts).items():
             bad[(v, dev)] = why
     if bad:
@@ -550,6 +562,11 @@ def _quality(sol, joint, selection, dropped, pairs, loop, loo, loo_overall, loo_
                 calib.inv_T(T[d])[:3, 3] - calib.inv_T(T[ref])[:3, 3]))
             per_dev[d]["nominal_baseline_mm"] = float(np.linalg.norm(
                 np.subtract(options.nominal_centres[d], options.nominal_centres[ref])))
+    for d in per_dev:
+        if options.nominal_focal and d in options.nominal_focal:
+            per_dev[d]["focal_px"] = [float(sol.devices[d].K[0, 0]),
+                                      float(sol.devices[d].K[1, 1])]
+            per_dev[d]["nominal_focal_px"] = list(options.nominal_focal[d])
     verdict, problems = _verdict(per_dev, loop, loo_overall, options)
     q = {
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
@@ -632,12 +649,17 @@ def _few_poses_hint(board: BoardConfig, dev, looked, missed, read, need) -> str:
                 "--contrast-rel, --shadow-dn, --robust) and that the poses hold the "
                 "projector's Gray code")
     if looked and missed > looked / 2:
-        c, r = board.inner_cols, board.inner_rows
-        return (f"the board was not found in {missed} of the {looked} poses searched: is it "
-                f"a {board.kind} with {c}x{r} inner corners (where four squares meet: "
-                f"{c + 1}x{r + 1} squares)? Check --rig or --board / --inner-corners"
-                + (" / --marker-square" if board.kind == "marked_checkerboard" else ""))
+        return (f"the board was not found in {missed} of the {looked} poses searched: "
+                + _board_question(board))
     return "see the warnings above"
+
+
+def _board_question(board: BoardConfig) -> str:
+    """The board that was looked for, and the options that describe it."""
+    c, r = board.inner_cols, board.inner_rows
+    return (f"is it a {board.kind} with {c}x{r} inner corners (where four squares meet: "
+            f"{c + 1}x{r + 1} squares)? Check --rig or --board / --inner-corners"
+            + (" / --marker-square" if board.kind == "marked_checkerboard" else ""))
 
 
 def _verdict(per_dev, loop, loo, options):
@@ -667,6 +689,15 @@ def _verdict(per_dev, loop, loo, options):
                             f"wrong square size or corner count of the board scales every "
                             f"length and depth; check --square-mm / --inner-corners (or the "
                             f"rig's board and geometry)")
+        for axis, f, f0 in zip(("fx", "fy"), s.get("focal_px", ()),
+                               s.get("nominal_focal_px", ())):
+            if abs(f - f0) > FOCAL_REL_TOLERANCE * f0:
+                problems.append(f"{d}'s focal length {axis} is {f:.0f} px, but the rig's is "
+                                f"{f0:.0f} px ({100 * (f / f0 - 1):+.0f} %): poses of another "
+                                f"rig or lens (or of two mixed), or a calibration in air for "
+                                f"a rig in water (a flat port scales it by ~1.33); check the "
+                                f"poses and --rig")
+                break  # one line a device: fy follows fx in most such mistakes
     if loop is not None and loop[0] > 1.0:
         problems.append(f"loop closure {loop[0]:.2f} mm: the pairwise calibrations disagree")
     used = min((s["poses"] for s in per_dev.values()), default=0)  # in the joint fit
@@ -739,7 +770,8 @@ def format_summary(cal: Calibration, q: dict) -> str:
         L.append("  model        RMS px   LOO px   sane")
         for name, c in cands.items():
             mark = "*" if name == s["distortion_model"] else " "
-            L.append(f"  {mark}{name:<11} {c['rms_px']:7.3f}  {c['loo_px']:7.3f}   "
+            loo_px = f"{c['loo_px']:7.3f}" if np.isfinite(c["loo_px"]) else "      -"
+            L.append(f"  {mark}{name:<11} {c['rms_px']:7.3f}  {loo_px}   "
                      f"{'yes' if c['sane'] else 'no: ' + '; '.join(c['reasons'])}")
     if q["pairwise"]:
         L.append("")
