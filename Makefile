@@ -23,7 +23,8 @@ install: $(STAMP)
 
 # The whole pipeline on the bundled demo rig and scene (see README "Demo").
 demo: $(STAMP)
-	$(MAKE) --no-print-directory -j2 -f demo.mk T3D=$(abspath $(T3D)) OUT=$(DEMO_OUT) \
+	$(MAKE) --no-print-directory $(if $(filter -j%,$(MAKEFLAGS)),,-j2) -f demo.mk \
+		T3D=$(abspath $(T3D)) OUT=$(DEMO_OUT) \
 		RIG=$(DEMO_RIG) SCENE=$(DEMO_SCENE)
 
 test: $(STAMP)

@@ -1,5 +1,5 @@
 # The demo pipeline, driven by files: a rerun redoes only what changed, and independent
-# captures run in parallel (the Makefile calls this with -j2).
+# captures run in parallel (the Makefile calls this with -j2 unless given a -j).
 # Called from the Makefile with T3D (the turbid3d executable), OUT, RIG and SCENE.
 #
 #   simulate  -> OUT/sim/{calibration/pose_NN, scan_ntuN, calibration_true.yaml}
@@ -15,11 +15,17 @@ SIM     := $(OUT)/sim
 CAL     := $(OUT)/cal/calibration.yaml
 ALL_NTU := $(REF_NTU) $(NTUS)
 XCHECKS := $(foreach n,$(NTUS),$(OUT)/res/ntu$(n)/crosscheck.h5)
+TRUTHS  := $(foreach n,$(ALL_NTU),$(SIM)/scan_ntu$(n)/truth.h5)
+# Every file of the chain is named here, so none is an intermediate that make would take
+# for up to date while it is missing (a deleted peaks.h5, or a whole capture folder, is
+# made again with what depends on it) or delete after the run.
+CHAIN   := $(foreach n,$(ALL_NTU),$(foreach f,peaks.h5 points.h5 crosscheck.h5,\
+             $(OUT)/res/ntu$(n)/$(f)) $(foreach f,capture.yaml cam1.tif cam2.tif truth.h5,\
+             $(SIM)/scan_ntu$(n)/$(f)))
 
 .PHONY: all
-.SECONDARY:
 
-all: $(OUT)/eval/table.txt
+all: $(OUT)/eval/table.txt $(CHAIN)
 	@echo
 	@echo "demo: everything is in $(OUT)/ (eval/table.txt, eval/figures/, res/ntu*/*.ply)"
 
@@ -28,7 +34,9 @@ $(SIM)/calibration/done: $(RIG) $(SCENE)
 	$(T3D) -q simulate $(RIG) $(SCENE) -o $(SIM) --poses $(POSES) --no-scans -j $(SIMJOBS)
 	touch $@
 
-$(SIM)/scan_ntu%/capture.yaml: $(RIG) $(SCENE)
+# (one recipe makes all four files of a capture)
+$(SIM)/scan_ntu%/capture.yaml $(SIM)/scan_ntu%/cam1.tif $(SIM)/scan_ntu%/cam2.tif \
+$(SIM)/scan_ntu%/truth.h5: $(RIG) $(SCENE)
 	$(T3D) -q simulate $(RIG) $(SCENE) -o $(OUT)/parts/ntu$* --poses 0 --ntu $* -j $(SIMJOBS)
 	rm -rf $(SIM)/scan_ntu$* && mkdir -p $(SIM) && mv $(OUT)/parts/ntu$*/scan_ntu$* $(SIM)/
 	rm -rf $(OUT)/parts/ntu$*
@@ -38,7 +46,8 @@ $(CAL): $(SIM)/calibration/done $(RIG)
 	$(T3D) -q calibrate $(SIM)/calibration --rig $(RIG) -o $(OUT)/cal
 
 # ---- per capture: scan -> triangulate -> crosscheck
-$(OUT)/res/ntu%/peaks.h5: $(SIM)/scan_ntu%/capture.yaml $(RIG) $(CAL)
+$(OUT)/res/ntu%/peaks.h5: $(SIM)/scan_ntu%/capture.yaml $(SIM)/scan_ntu%/cam1.tif \
+                          $(SIM)/scan_ntu%/cam2.tif $(RIG) $(CAL)
 	$(T3D) -q scan $(RIG) $(SIM)/scan_ntu$* -o $@ --calibration $(CAL)
 
 $(OUT)/res/ntu%/points.h5: $(OUT)/res/ntu%/peaks.h5 $(CAL)
@@ -48,6 +57,6 @@ $(OUT)/res/ntu%/crosscheck.h5: $(OUT)/res/ntu%/points.h5 $(CAL)
 	$(T3D) -q crosscheck $(RIG) $< $(CAL) -o $@ --fuse
 
 # ---- evaluate against the simulator's truth and the clear-water reference
-$(OUT)/eval/table.txt: $(XCHECKS) $(OUT)/res/ntu$(REF_NTU)/crosscheck.h5
+$(OUT)/eval/table.txt: $(XCHECKS) $(OUT)/res/ntu$(REF_NTU)/crosscheck.h5 $(TRUTHS)
 	$(T3D) -q evaluate $(RIG) $(XCHECKS) --reference $(OUT)/res/ntu$(REF_NTU)/crosscheck.h5 \
 		-o $(OUT)/eval

@@ -230,7 +230,12 @@ def test_evaluate_writes_table_metrics_and_figures(demo):
     for name in ("roc.png", "rates_vs_ntu.png", "classes_ntu1.4.png", "depth_ntu1.4.png",
                  "profile_ntu1.4.png"):
         assert (ev / "figures" / name).stat().st_size > 1000, name
-    read_artifact(ev / "evaluation.h5", "evaluation").close()
+    with read_artifact(ev / "evaluation.h5", "evaluation") as art:
+        listed = {Path(i["path"]).resolve() for i in art.provenance["inputs"]}
+    # the simulator's truth files are inputs of the evaluation too (a changed truth is
+    # a changed result), each once
+    truths = {f["truth"].resolve() for f in demo["files"].values()}
+    assert truths <= listed
     grey = _entry(demo, "0")["planes"]["grey_plane"]["cross-check"]
     assert grey["precision_mm"] < 0.5
     # points on excluded surfaces (the halo in the rods' shadows, silhouettes) are left

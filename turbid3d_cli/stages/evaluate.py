@@ -208,6 +208,7 @@ def _truth(d, reporter=QUIET):
         if "cam1/snow_point_cam1" in t.file:  # marine snow: the particles camera 1 sees
             truth["snow"] = (t["cam1/snow_point_cam1"], t["cam1/snow_pixel"])
         truth["object_names"] = t.attrs.get("object_names", [])
+    truth["file"] = str(capture.truth)  # (an input of the evaluation's provenance)
     return truth, capture.water
 
 
@@ -439,7 +440,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
     _check_rig_fits(rig, rig_path, runs + ([ref] if ref is not None else []), reporter)
     if ref is not None:
         _check_same_scene(runs, ref)
-    ref_water, ref_truth = {}, None
+    ref_water, ref_truth, truth_files = {}, None, []
     if ref is not None:
         ref_truth, ref_water = _truth(ref, reporter)
     cal = None
@@ -455,6 +456,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
         ntu = first["label_ntu"]
         title = _title(label, ntu)
         truth, water = _truth(first, reporter)
+        truth_files += [t["file"] for t in (truth, ref_truth) if t is not None]
         if cal is None:
             cal = _calibration_of(first)
             problem = sweep_geometry_problem(cal) if cal is not None and cal.projector \
@@ -610,7 +612,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
     rates_fig = _rates_figure(numeric) if numeric else None
     _write_outputs(out, metrics, rows, table, roc_figs, rates_fig, fig_rows, rig_path,
                    crosscheck_paths, reference, {r["path"]: r["label"] for r in runs},
-                   other_methods)
+                   other_methods, truths=list(dict.fromkeys(truth_files)))
     return table, metrics
 
 
@@ -813,11 +815,12 @@ def _pct(v, digits=2):
 
 
 def _write_outputs(out, metrics, rows, table, roc_figs, rates_fig, fig_rows, rig_path, paths,
-                   reference, labels, methods=()):
+                   reference, labels, methods=(), truths=()):
     """Every output of the run, or (a failure half-way, a full disk) none of them: all are
-    renamed into place together once each is complete (`io.atomic.atomic_files`)."""
+    renamed into place together once each is complete (`io.atomic.atomic_files`).
+    `truths`: the simulator's truth files read, inputs too."""
     inputs = ([rig_path] + list(paths) + ([reference] if reference else [])
-              + [path for _, _, path in methods])
+              + [path for _, _, path in methods] + list(truths))
     prov = provenance("evaluate", {"reference": str(reference) if reference else None,
                                    "labels": labels,
                                    "methods": [{"name": n, "label": lab, "result": str(p)}
