@@ -133,6 +133,49 @@ def test_the_glow_search_matches_a_brute_force_search(reach):
     assert n_explained > 20
 
 
+
+@pytest.mark.parametrize("reach", [2.5, 4.0])
+def test_the_glow_tail_search_matches_a_brute_force_search(reach):
+    """`glow_of` with depths: within the reach as without; beyond it, out to GLOW_TAIL
+    reaches, explained by a candidate of the same column ratio x (d / reach)^2 times
+    stronger whose point is at the candidate's depth within d x z / f; the nearest such."""
+    from turbid3d_cli.core.indirect import GLOW_TAIL
+
+    rng = np.random.default_rng(11)
+    h, w, k, f = 40, 44, 2, 500.0
+    u = (np.arange(w, dtype=np.float32)[None, :, None] * 0.8
+         + rng.normal(0, 0.3, (h, w, k))).astype(np.float32)
+    a = rng.uniform(5, 40, (h, w, k)).astype(np.float32)
+    bright = rng.random((h, w, k)) < 0.03
+    a[bright] = rng.uniform(400, 20000, bright.sum())
+    # depths: most near one surface (within a footprint or two), some far behind it
+    z = (600.0 + rng.normal(0, 2.0, (h, w, k))).astype(np.float32)
+    z[rng.random((h, w, k)) < 0.3] += 300.0
+    u[rng.random((h, w, k)) < 0.15] = np.nan
+    z[np.isnan(u)] = np.nan
+    tol_u, ratio = 0.46, 20.0
+    out = np.full(u.shape, -1, np.int32)
+    glow_of(u, a, tol_u=tol_u, ratio=ratio, reach_px=reach, out=out, z=z, focal_px=f)
+    m, n = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    M, N = (np.repeat(x.ravel(), k) for x in (m, n))
+    U, A, Z = u.ravel(), a.ravel().astype(np.float64), z.ravel().astype(np.float64)
+    ok = np.isfinite(U)
+    tails = 0
+    for idx in np.flatnonzero(ok):
+        d2 = ((M - M[idx]) ** 2 + (N - N[idx]) ** 2).astype(np.float64)
+        near = (d2 > 0) & (d2 <= reach ** 2) & (A >= ratio * A[idx])
+        tail = ((d2 > reach ** 2) & (d2 <= (GLOW_TAIL * reach) ** 2)
+                & (A * reach ** 2 >= ratio * A[idx] * d2)
+                & (np.abs(Z - Z[idx]) <= np.sqrt(d2) * Z / f))
+        cand = ok & (np.abs(U - U[idx]) <= tol_u) & (near | tail)
+        got = out.ravel()[idx]
+        if not cand.any():
+            assert got == -1, idx
+        else:
+            assert cand[got] and d2[got] == d2[cand].min(), idx
+            tails += bool(tail[got])
+    assert tails > 20  # the tail was exercised
+
 def test_a_split_beam_is_never_explained():
     """A line cut by an occluding edge lights two real surfaces with its two parts; their
     centroids are at least 1.6 sigma apart wherever the cut falls (checked here by
@@ -218,3 +261,35 @@ def test_the_glow_reach_spares_a_real_surface_beside_a_bright_one():
             u[m, n, 0], v[m, n, 0], a[m, n, 0] = u[13, n, 0], 40.0 + m - 8, 360.0
     e = explained_by(u, v, a, tol_u=0.46, tol_v=0.8, min_px=3, ratio=20, glow_px=4)
     assert np.all(e[8:17, 15:30, 0] == -1)
+
+
+def test_the_glow_tail_past_the_reach_takes_weak_glow_at_the_sources_depth_only():
+    """Past the reach, glow above a very bright object (a 16-bit camera on a white panel:
+    hundreds of times weaker, 7-12 px out past a 6 px reach, at the panel's depth) is
+    explained when the depths are given; a dark surface on the same light plane but behind
+    the object (another depth), and glow not weak enough for its distance (ratio x (d /
+    reach)^2), are not."""
+    u, v, a = _grid(h=40, w=40)
+    z = np.full(u.shape, np.nan, np.float32)
+    _bright_block(u, v, a, rows=(18, 24), amp=30000.0)
+    z[18:24, 15:25, 0] = 500.0
+    glow = [(10, 18), (8, 22), (30, 17)]  # 8-10 px above or below the block
+    for m, n in glow:
+        src = 18 if m < 18 else 23
+        u[m, n, 0], v[m, n, 0], a[m, n, 0] = u[src, n, 0], 40.0 + m - 18, 60.0
+        z[m, n, 0] = 501.0
+    behind = (9, 20)  # same column and distance as glow, but 300 mm behind: a backdrop
+    u[behind + (0,)], v[behind + (0,)], a[behind + (0,)] = u[18, 20, 0], 31.0, 60.0
+    z[behind + (0,)] = 800.0
+    strong = (33, 21)  # 10 px below, only 100x weaker: 20 x (10 / 4)^2 = 125x is needed
+    u[strong + (0,)], v[strong + (0,)], a[strong + (0,)] = u[23, 21, 0], 55.0, 300.0
+    z[strong + (0,)] = 500.0
+    kw = dict(tol_u=0.46, tol_v=0.8, min_px=3, ratio=20, glow_px=4)
+    without = explained_by(u, v, a, **kw)
+    assert all(without[m, n, 0] == -1 for m, n in glow)  # past the reach
+    e = explained_by(u, v, a, z=z, focal_px=500.0, **kw)
+    for m, n in glow:
+        sm, sn = divmod(int(e[m, n, 0]) // 2, 40)
+        assert e[m, n, 0] >= 0 and 18 <= sm < 24 and abs(u[sm, sn, 0] - u[m, n, 0]) <= 0.46
+    assert e[behind + (0,)] == -1 and e[strong + (0,)] == -1
+    assert np.all(e[18:24, 15:25, 0] == -1)  # the object itself is direct

@@ -316,17 +316,20 @@ def _row_pack(u, amp, u0, cw, nu, offset, start, perm, cmax):
 
 
 @nb.njit(cache=True, parallel=True)
-def _glow_search(u, amp, near, offset, start, perm, cmax, column, u0, cw, nu, du, reach,
-                 tol_u, max2, ratio, out):
+def _glow_search(u, amp, z, near, offset, start, perm, cmax, column, u0, cw, nu, du, reach,
+                 tol_u, max2, ratio, r2, inv_f, out):
     """`_search` in the (camera row, projector column) cells of `_row_pack`, for the
     candidates still unexplained with a `ratio` times stronger one within the square of
-    the reach (`near`, as a float32 product): the nearest in the image (0 < d^2 <= max2,
-    an integer, camera px) within tol_u in u; of equals, the first in cell order. Rows are
-    visited outwards from the candidate's own, so the search ends at the first row
+    the search (`near`, as a float32 product): the nearest in the image (0 < d^2 <= max2,
+    an integer, camera px) within tol_u in u; of equals, the first in cell order. Beyond
+    the reach (d^2 > r2, camera px^2) it is the tail's (`glow_of`): ratio x d^2 / r2 times
+    stronger, and its point's z within d x z / f of the candidate's (`inv_f`: 1 / f). Rows
+    are visited outwards from the candidate's own, so the search ends at the first row
     farther than the nearest found. `column`: the camera column of a place in a row."""
     h, w, k = u.shape
     ratio32 = np.float32(ratio)
     u2, amp2 = u.reshape(h, w * k), amp.reshape(h, w * k)
+    z2 = z.reshape(z.shape[0], z.shape[1] * z.shape[2])  # (read in the tail only)
     for m in nb.prange(h):
         for n in range(w):
             for i in range(k):
@@ -337,6 +340,7 @@ def _glow_search(u, amp, near, offset, start, perm, cmax, column, u0, cw, nu, du
                 if c < 0:
                     continue
                 need = _at_least(ratio * amp[m, n, i])
+                need64 = ratio * np.float64(amp[m, n, i])
                 lo, hi = max(0, c - du), min(nu, c + du + 1)
                 best = _NONE
                 for t in range(reach + 1):
@@ -358,6 +362,10 @@ def _glow_search(u, amp, near, offset, start, perm, cmax, column, u0, cw, nu, du
                             dd = dm2 + (column[p] - n) ** 2
                             ok = ((amp_row[p] >= need) & (abs(u_row[p] - uu) <= tol_u)
                                   & (dd > 0) & (dd <= max2))
+                            if ok and dd > r2:  # the tail
+                                za, zb = np.float64(z[m, n, i]), np.float64(z2[jv, p])
+                                ok = ((np.float64(amp_row[p]) * r2 >= need64 * dd)
+                                      & (abs(zb - za) <= math.sqrt(dd) * zb * inv_f))
                             best = min(best, (np.int64(dd) << 32) | np.int64(q) if ok
                                        else _NONE)
                 if best != _NONE:
@@ -385,7 +393,7 @@ def _floor(x):
 
 
 def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
-                 projector_size=None, glow_px=0):
+                 projector_size=None, glow_px=0, z=None, focal_px=None):
     """For every candidate, the candidate of the same camera that explains it as
     indirect light (see the module doc), or -1.
 
@@ -401,6 +409,8 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
     glow_px : the glow's reach (camera px): a candidate with a `ratio` times stronger one
         of the same projector column (within tol_u) at most this far in the image, at any
         projector row and however near, is glow too (`glow_of`); 0: off
+    z, focal_px : the candidates' depths (mm) and the camera's focal length (px): the
+        glow's tail is searched too, beyond the reach (`glow_of`); None: not
 
     Returns (H, W, K) int32 flat index ``(m * W + n) * K + k`` of the explaining
     candidate, -1 where none: of the same projector pixel, the one closest in u; as glow,
@@ -446,11 +456,11 @@ def explained_by(u, v, amplitude, *, tol_u, tol_v, min_px=3.0, ratio=20.0,
             _floor(float(min_px) ** 2), float(ratio), out)
     del cell, start, packed
     if glow_px > 0:
-        _glow(u, amp, span_u, tol_u, ratio, glow_px, out)
+        _glow(u, amp, span_u, tol_u, ratio, glow_px, out, z=z, focal_px=focal_px)
     return out
 
 
-def glow_of(u, amplitude, *, tol_u, ratio, reach_px, out):
+def glow_of(u, amplitude, *, tol_u, ratio, reach_px, out, z=None, focal_px=None):
     """Mark in `out` (as `explained_by` does, where it is still -1) every candidate that a
     `ratio` times stronger candidate at most `reach_px` camera px away, in the same
     projector column (|u_A - u_B| <= tol_u), explains as glow: the glow around a bright
@@ -460,18 +470,46 @@ def glow_of(u, amplitude, *, tol_u, ratio, reach_px, out):
     object along that light plane, and the mirrored camera's glow does the same, so the
     cross-check cannot reject it. A real surface beside a bright one is in another column
     one footprint per pixel away; what this also takes is the dark side (>= `ratio`
-    contrast) of an edge along the line, within the reach."""
+    contrast) of an edge along the line, within the reach.
+
+    With the candidates' depths `z` (mm, (H, W, K); NaN: none) and the camera's
+    `focal_px`, the glow's tail is searched too, out to GLOW_TAIL reaches: a candidate d
+    px away (d > the reach) is glow of one ratio x (d / reach)^2 times stronger in the
+    same column whose point lies at its depth, within its lateral offset d x z / f. A
+    bright source's glow stays above the threshold farther out (a 16-bit camera on a
+    white panel at 0.5 m: 350-500x weaker glow 7-12 px away, past a 6 px reach, 177 of
+    a capture's 195 false Trusted1 points); a scatter tail falls off more slowly than
+    the inverse square of the angle (a line's as theta^-(m - 1) for a phase function
+    falling as theta^-m, m ~ 1.5-2 at small angles), so the growing ratio keeps a darker
+    real surface from being taken as glow, and the depth keeps the dark surface behind a
+    bright object (another depth on the same light plane: the backdrop beside a rod)
+    out of the tail. Glow above or below its source lies on the light plane at the
+    source's depth."""
     u = np.ascontiguousarray(u, np.float32)
     return _glow(u, np.ascontiguousarray(amplitude, np.float32), _span(u), tol_u, ratio,
-                 reach_px, out)
+                 reach_px, out, z=z, focal_px=focal_px)
 
 
-def _glow(u, amp, span_u, tol_u, ratio, reach_px, out):
+#: how far the glow's tail is searched, in reaches (`glow_of`): the ratio asked there is
+#: 16 x the reach's (a 16-bit source 320 x 20 above a threshold glow)
+GLOW_TAIL = 4.0
+
+
+def _glow(u, amp, span_u, tol_u, ratio, reach_px, out, *, z=None, focal_px=None):
     """`glow_of` for float32 `u`, `amp` and the `_span` of `u`."""
-    reach = int(math.ceil(reach_px))
     h, w, k = u.shape
     if not u.size:
         return out
+    tail = z is not None and focal_px is not None and focal_px > 0
+    r2 = float(reach_px) ** 2  # beyond it, the tail
+    if tail:
+        z = np.ascontiguousarray(z, np.float32)
+        if z.shape != u.shape:
+            raise ValueError("`z` must have the shape of `u`")
+        search_px, inv_f = GLOW_TAIL * float(reach_px), 1.0 / float(focal_px)
+    else:  # (z is read in the tail only: d^2 <= r2 everywhere searched)
+        z, search_px, inv_f = np.full((1, 1, 1), np.nan, np.float32), float(reach_px), 0.0
+    reach = int(math.ceil(search_px))
     # only a candidate with a `ratio` times stronger one within a square of the reach (a
     # cheap dilation of each pixel's strongest) is searched; candidates are sorted into
     # (camera row, projector column) cells, and its search reads the cells of its column
@@ -487,7 +525,8 @@ def _glow(u, amp, span_u, tol_u, ratio, reach_px, out):
     perm = np.empty(offset[-1], place)
     cmax = np.empty(h * nu, np.float32)
     _row_pack(u, amp, u0, cw, nu, offset, start, perm, cmax)
-    _glow_search(u, amp, near, offset, start, perm, cmax,
+    _glow_search(u, amp, z, near, offset, start, perm, cmax,
                  np.arange(w * k, dtype=place) // k, u0, cw, nu, int(math.ceil(tol_u / cw)),
-                 reach, _at_most(tol_u), _floor(float(reach_px) ** 2), float(ratio), out)
+                 reach, _at_most(tol_u), _floor(search_px ** 2), float(ratio), r2, inv_f,
+                 out)
     return out

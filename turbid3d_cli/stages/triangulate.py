@@ -196,7 +196,8 @@ def run(rig_path, peaks_path, calibration_path, output, *, ply=None,
                         u, out["projector_row"], amplitude, tol_u=tol_u, tol_v=tol_v,
                         min_px=tri.indirect_min_px, ratio=tri.indirect_ratio,
                         projector_size=(cal.projector.width, cal.projector.height),
-                        glow_px=glow_px(cal[cam], tri.indirect_glow_mrad))
+                        glow_px=glow_px(cal[cam], tri.indirect_glow_mrad),
+                        z=out["points"][..., 2], focal_px=float(cal[cam].K[0, 0]))
                 t3 = time.perf_counter()
                 _write_camera(w, cam, out, pk, carried)
                 counts = np.bincount(out["status"].ravel(), minlength=len(STATUS_NAMES))
