@@ -201,3 +201,26 @@ def test_sigma_calibration_is_the_scatter_of_errors_over_their_predicted_sigma()
         assert out["ratio"] == pytest.approx(scale, rel=0.06)
     few = sigma_calibration(pts, true, sigma, np.zeros((h, w), bool), tol_mm=50.0)
     assert few["points"] == 0 and np.isnan(few["ratio"])
+
+
+def test_a_slope_is_no_boundary_where_surface_ids_say_where_surfaces_meet():
+    """A seabed sloping 3 mm a pixel (45 deg at 1 m on a 330 px lens) with a box in front
+    of it and open water above: with the ids, the boundary is the 3 x 3 band around the
+    box and the seabed's top edge only; by depth alone (a 5 mm jump) the whole slope is."""
+    from turbid3d_cli.core.metrics import boundary_pixels
+
+    h, w = 40, 50
+    m = np.arange(h)[:, None] + np.zeros((1, w))
+    depth = 900.0 + 3.0 * m
+    sees = m >= 5  # open water above row 5
+    ids = np.zeros((h, w), np.int32)
+    ids[20:30, 20:30] = 1  # the box, 300 mm nearer
+    depth[20:30, 20:30] = 700.0
+    by_id = boundary_pixels(sees, depth, jump_mm=5.0, surface_id=ids)
+    expect = np.zeros((h, w), bool)
+    expect[4:6, :] = True  # open water / seabed
+    expect[19:31, 19:31] = True
+    expect[21:29, 21:29] = False  # inside the box
+    assert np.array_equal(by_id, expect)
+    by_depth = boundary_pixels(sees, depth, jump_mm=5.0)
+    assert by_depth[6:39][ids[6:39] == 0].all()  # every pixel of the slope

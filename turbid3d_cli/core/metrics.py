@@ -20,11 +20,28 @@ POSITIVE, NEGATIVE, EXCLUDED = 1, 0, 2
 # --------------------------------------------------------------------------- labels
 
 
-def boundary_pixels(sees_surface, depth_mm, *, jump_mm):
+def boundary_pixels(sees_surface, depth_mm, *, jump_mm, surface_id=None):
     """Pixels on a silhouette: their 3 x 3 neighbourhood holds both a surface and open
-    water, or depths more than `jump_mm` apart. Their truth is that of the centre ray,
-    but their signal mixes both sides."""
+    water, or (with the simulator's `surface_id`) two surfaces, or (without) depths more
+    than `jump_mm` apart. Their truth is that of the centre ray, but their signal mixes
+    both sides.
+
+    The simulator's objects are convex (planes, boxes, spheres, cylinders), so one object
+    has no depth discontinuity of its own, and its ids say exactly where one surface
+    meets another. Depths alone cannot: a slope changes depth from pixel to pixel as an
+    edge does, and a 45 deg seabed at 1 m (2.5 mm a pixel on a 400 px lens) was all
+    'boundary' at a 5 mm jump, 22,277 pixels of a 320 x 240 image left out of the rates
+    with their errors (2,286 with the ids)."""
     sees = np.asarray(sees_surface).astype(bool)
+    if surface_id is not None:
+        ids = np.where(sees, np.asarray(surface_id, np.int64), -1)  # -1: open water
+        h, w = ids.shape
+        pad = np.pad(ids, 1, mode="edge")
+        out = np.zeros((h, w), bool)
+        for dm in range(3):
+            for dn in range(3):
+                out |= pad[dm:dm + h, dn:dn + w] != ids
+        return out
     z = np.where(sees, np.asarray(depth_mm, np.float64), np.nan)
     h, w = sees.shape
     ps = np.pad(sees, 1, mode="edge")

@@ -473,7 +473,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
                           "scene processed the same way")
         if truth is not None:
             edge = boundary_pixels(truth["sees_surface"], truth["point_cam1"][..., 2],
-                                   jump_mm=tol)
+                                   jump_mm=tol, surface_id=truth["surface_id"])
             measurable = _in_gate(truth, rig)
             label_sets["truth"] = labels_from_truth(truth["sees_surface"], measurable,
                                                     truth["seen_by_other"], boundary=edge)
