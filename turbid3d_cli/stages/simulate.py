@@ -247,7 +247,7 @@ def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, corner_poses,
         found += _corner_poses(r, board, cc, found, corner_poses,
                                np.random.default_rng([seed, 0xC0C0]))
         if len(found) - whole < corner_poses:
-            reporter.info(f"{len(found) - whole} of the {corner_poses} corner poses asked "
+            reporter.warn(f"{len(found) - whole} of the {corner_poses} corner poses asked "
                           f"for: no other candidate adds an image cell")
     _warn_small_squares(r, board, found, cc, reporter)
     made = []
