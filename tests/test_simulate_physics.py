@@ -531,3 +531,22 @@ def test_simulating_another_rig_into_a_folder_is_warned_about(tmp_path):
     assert "another rig" not in first.stderr + again.stderr
     (line,) = [x for x in other.stderr.splitlines() if "another rig" in x]
     assert "rig_paper.yaml" in line and "empty folder" in line
+
+
+def test_an_object_no_camera_sees_is_warned_about(tmp_path):
+    """A sphere given behind the rig (z < 0: a sign slipped) is in no image: simulate says
+    so by name, and not of the objects the cameras see."""
+    import io
+
+    from turbid3d_cli.stages.common import Reporter
+
+    objects = PLANE_SCENE + [{"name": "lost", "type": "sphere",
+                              "center_mm": [0.0, 0.0, -500.0], "radius_mm": 40.0,
+                              "albedo": 0.5}]
+    scene = write_scene(tmp_path / "scene.yaml", objects)
+    rep = Reporter(quiet=True, stream=io.StringIO())
+    simulate.run(DEMO_RIG, scene, tmp_path / "sim",
+                 simulate.SimulateOptions(poses=0, ntu=[0.0], jobs=1), reporter=rep)
+    said = rep.stream.getvalue()
+    assert "object 'lost' is in neither camera's image" in said, said
+    assert "'target'" not in said and "'ball'" not in said

@@ -429,8 +429,23 @@ def _scan_captures(r: _Rig, scene: SceneConfig, out, ntus, seed, jobs, options, 
                                 supersample=scene.acquisition.supersample,
                                 stack_format=options.stack_format)
         _write_truth(r, objects, views, folder / "truth.h5", prov, seq)
+        if not made:  # (the views are the same at every turbidity)
+            for name in unseen_objects([o.name for o in scene.objects],
+                                       [views[cam].obj for cam in CAMERAS]):
+                reporter.warn(f"{scene.source}: object {name!r} is in neither camera's "
+                              f"image (behind the rig, outside both views, or hidden "
+                              f"behind other objects): check its center_mm")
         made.append(str(folder.relative_to(out)))
     return made
+
+
+def unseen_objects(names, object_maps) -> list:
+    """The names of the objects that no pixel of any of `object_maps` (per camera, (H, W)
+    index into `names`, -1: open water) sees."""
+    seen = set()
+    for obj in object_maps:
+        seen |= {int(i) for i in np.unique(obj) if i >= 0}
+    return [n for i, n in enumerate(names) if i not in seen]
 
 
 def _render_capture(r: _Rig, scene, objects, iop, seq, folder, seed, capture_id, jobs,
