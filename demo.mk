@@ -19,9 +19,11 @@ TRUTHS  := $(foreach n,$(ALL_NTU),$(SIM)/scan_ntu$(n)/truth.h5)
 # Every file of the chain is named here, so none is an intermediate that make would take
 # for up to date while it is missing (a deleted peaks.h5, or a whole capture folder, is
 # made again with what depends on it) or delete after the run.
-CHAIN   := $(foreach n,$(ALL_NTU),$(foreach f,peaks.h5 points.h5 crosscheck.h5,\
+XFILES  := crosscheck.h5 crosscheck_trusted.ply crosscheck_classes.ply crosscheck_classes.png
+EVFILES := table.txt metrics.json metrics.csv evaluation.h5
+CHAIN   := $(foreach n,$(ALL_NTU),$(foreach f,peaks.h5 points.h5 $(XFILES),\
              $(OUT)/res/ntu$(n)/$(f)) $(foreach f,capture.yaml cam1.tif cam2.tif truth.h5,\
-             $(SIM)/scan_ntu$(n)/$(f)))
+             $(SIM)/scan_ntu$(n)/$(f))) $(foreach f,$(EVFILES),$(OUT)/eval/$(f))
 
 .PHONY: all
 
@@ -53,10 +55,15 @@ $(OUT)/res/ntu%/peaks.h5: $(SIM)/scan_ntu%/capture.yaml $(SIM)/scan_ntu%/cam1.ti
 $(OUT)/res/ntu%/points.h5: $(OUT)/res/ntu%/peaks.h5 $(CAL)
 	$(T3D) -q triangulate $(RIG) $< $(CAL) -o $@
 
-$(OUT)/res/ntu%/crosscheck.h5: $(OUT)/res/ntu%/points.h5 $(CAL)
-	$(T3D) -q crosscheck $(RIG) $< $(CAL) -o $@ --fuse
+# (one recipe makes the four files of a cross-check)
+$(foreach f,$(XFILES),$(OUT)/res/ntu%/$(f)): $(OUT)/res/ntu%/points.h5 $(CAL)
+	$(T3D) -q crosscheck $(RIG) $< $(CAL) -o $(OUT)/res/ntu$*/crosscheck.h5 --fuse
 
 # ---- evaluate against the simulator's truth and the clear-water reference
-$(OUT)/eval/table.txt: $(XCHECKS) $(OUT)/res/ntu$(REF_NTU)/crosscheck.h5 $(TRUTHS)
+# (a pattern rule, % = eval: one recipe makes all its files, in any version of make)
+# It follows every file of the cross-checks (made together: a missing cloud is made
+# again with its crosscheck.h5, which evaluate reads).
+$(foreach f,$(EVFILES),$(OUT)/%/$(f)): $(foreach n,$(ALL_NTU),$(foreach f,$(XFILES),\
+                                        $(OUT)/res/ntu$(n)/$(f))) $(TRUTHS)
 	$(T3D) -q evaluate $(RIG) $(XCHECKS) --reference $(OUT)/res/ntu$(REF_NTU)/crosscheck.h5 \
 		-o $(OUT)/eval

@@ -10,6 +10,7 @@ from __future__ import annotations
 import cv2
 
 
+import re
 import shutil
 from pathlib import Path
 
@@ -358,27 +359,30 @@ def test_bad_pose_is_dropped_with_a_reason_and_unreadable_pose_is_a_warning(sim_
     assert e["cam2"]["t_mm"] < CLEAR["t_mm"] and e["cam2"]["focal"] < 0.004
 
 
-def test_a_pose_with_its_gray_code_out_of_order_does_not_spoil_the_projector(sim_clear,
-                                                                            tmp_path):
+@pytest.mark.parametrize("bad_poses", [(4,), (1, 4, 6, 9, 11, 13)])
+def test_a_pose_with_its_gray_code_out_of_order_does_not_spoil_the_projector(
+        sim_clear, tmp_path, bad_poses):
     """The projector corners of a pose whose two highest column bits were captured the
     other way round are some 30 px off. Chosen with that pose in, the projector's model
     was 'no distortion', kept once the pose was dropped (POOR, the board's tilt blamed);
-    the good poses it spoiled were dropped as outliers too. Only the bad pose is dropped
-    now, and the projector's model is chosen without it."""
+    the good poses it spoiled were dropped as outliers too. Only the bad poses are dropped
+    now, one at a time, the model chosen again without each: six of twenty as well (a cap
+    of one in four kept the sixth, silently, and the calibration went 4 % off)."""
     import tifffile
 
     poses = _copy_poses(sim_clear, tmp_path / "poses")
-    bad = sorted(poses.iterdir())[4]
-    for cam in ("cam1", "cam2"):
-        src = (bad / f"{cam}.tif").resolve()
-        frames = tifffile.imread(src)
-        order = list(range(len(frames)))
-        order[0:2], order[2:4] = order[2:4], order[0:2]  # (pattern, inverse) of bits 7, 6
-        (bad / f"{cam}.tif").unlink()
-        tifffile.imwrite(bad / f"{cam}.tif", frames[order])
+    bad = [sorted(poses.iterdir())[i] for i in bad_poses]
+    for pose in bad:
+        for cam in ("cam1", "cam2"):
+            frames = tifffile.imread((pose / f"{cam}.tif").resolve())
+            order = list(range(len(frames)))
+            order[0:2], order[2:4] = order[2:4], order[0:2]  # (pattern, inverse), bits 7, 6
+            (pose / f"{cam}.tif").unlink()
+            tifffile.imwrite(pose / f"{cam}.tif", frames[order])
     res, est = _calibrate(poses, tmp_path / "c", leave_one_out=True)
     q = res["quality"]
-    assert [(d["pose"], d["device"]) for d in q["dropped_views"]] == [(bad.name, "projector")]
+    assert sorted((d["pose"], d["device"]) for d in q["dropped_views"]) == sorted(
+        (pose.name, "projector") for pose in bad)
     assert q["verdict"] == "good", q["problems"]
     truth = read_calibration(sim_clear / "calibration_true.yaml")
     e = errors(truth, est)
@@ -597,7 +601,9 @@ def test_focal_lengths_far_from_the_rigs_are_a_problem_named_as_such(sim_clear, 
         focal = [p for p in res["quality"]["problems"] if "focal length fx" in p]
         if far:
             assert res["quality"]["verdict"] == "poor"
-            assert len(focal) == 2 and all("+33 %" in p and "in air" in p for p in focal)
+            assert len(focal) == 2 and all("in air" in p for p in focal)
+            shares = [float(re.search(r"\(([+-][0-9.]+) %\)", p).group(1)) for p in focal]
+            assert all(abs(x - 33.0) < 0.5 for x in shares), focal
             assert not any(p.startswith("projector") for p in focal)
         else:
             assert not focal and res["quality"]["verdict"] == "good"

@@ -28,9 +28,11 @@ def tree(tmp_path):
     for n in ALL:
         files += [out / f"sim/scan_ntu{n}/{f}" for f in ("capture.yaml", "cam1.tif",
                                                           "cam2.tif", "truth.h5")]
-    for stage in ("peaks", "points", "crosscheck"):
-        files += [out / f"res/ntu{n}/{stage}.h5" for n in ALL]
-    files.append(out / "eval/table.txt")
+    for stage in ("peaks.h5", "points.h5", "crosscheck.h5", "crosscheck_trusted.ply",
+                  "crosscheck_classes.ply", "crosscheck_classes.png"):
+        files += [out / f"res/ntu{n}/{stage}" for n in ALL]
+    files += [out / f"eval/{f}" for f in ("table.txt", "metrics.json", "metrics.csv",
+                                          "evaluation.h5")]
     for i, f in enumerate(files):
         f.parent.mkdir(parents=True, exist_ok=True)
         f.write_bytes(b"")
@@ -72,6 +74,23 @@ def test_a_finished_demo_is_up_to_date(tree):
 def test_a_deleted_artifact_is_made_again_with_what_follows_it(tree, name, first):
     (tree / "out/res/ntu3.3" / name).unlink()
     assert _plan(tree) == _chain("3.3", first)
+
+
+def test_a_deleted_cloud_or_metrics_file_is_made_again(tree):
+    (tree / "out/res/ntu1.4/crosscheck_trusted.ply").unlink()
+    assert _plan(tree) == _chain("1.4", "crosscheck")
+    for f in ("metrics.json", "metrics.csv", "evaluation.h5"):
+        (tree / "out/eval" / f).unlink()
+    assert _plan(tree) == _chain("1.4", "crosscheck")  # evaluate once, whatever is gone
+
+
+def test_a_cross_check_writes_its_artifact_whichever_of_its_files_is_missing(tree):
+    (tree / "out/res/ntu6/crosscheck_classes.png").unlink()
+    r = subprocess.run(["make", "-n", "--no-print-directory", "-f", str(ROOT / "demo.mk"),
+                        "T3D=t3d", f"OUT={tree / 'out'}", f"RIG={tree / 'rig.yaml'}",
+                        f"SCENE={tree / 'scene.yaml'}"], capture_output=True, text=True)
+    (line,) = [x for x in r.stdout.splitlines() if " crosscheck " in x]
+    assert line.split(" -o ")[1].split()[0] == str(tree / "out/res/ntu6/crosscheck.h5")
 
 
 def test_a_deleted_capture_is_simulated_again(tree):

@@ -472,7 +472,8 @@ def glow_of(u, amplitude, *, tol_u, ratio, reach_px, out, z=None, focal_px=None)
     one footprint per pixel away; what this also takes is the dark side (>= `ratio`
     contrast) of an edge along the line, within the reach.
 
-    With the candidates' depths `z` (mm, (H, W, K); NaN: none) and the camera's
+    With the candidates' depths `z` (mm, (H, W, K); NaN: none; z in camera 1's frame, as
+    triangulate's points are, for either camera: near enough its own) and the camera's
     `focal_px`, the glow's tail is searched too, out to GLOW_TAIL reaches: a candidate d
     px away (d > the reach) is glow of one ratio x (d / reach)^2 times stronger in the
     same column whose point lies at its depth, within its lateral offset d x z / f. A
@@ -500,7 +501,8 @@ def _glow(u, amp, span_u, tol_u, ratio, reach_px, out, *, z=None, focal_px=None)
     h, w, k = u.shape
     if not u.size:
         return out
-    tail = z is not None and focal_px is not None and focal_px > 0
+    # (a reach under a pixel takes no neighbour, and its tail none either)
+    tail = (z is not None and focal_px is not None and focal_px > 0 and reach_px >= 1.0)
     r2 = float(reach_px) ** 2  # beyond it, the tail
     if tail:
         z = np.ascontiguousarray(z, np.float32)

@@ -41,8 +41,6 @@ from .common import (BASELINE_REL_TOLERANCE, CHECKSUM, FOCAL_REL_TOLERANCE, QUIE
 from .decode_graycode import decode_capture, open_capture, read_decoded
 
 PROJECTOR = "projector"
-#: at most one view in this many is dropped as an outlier before the joint fit, per device
-MAX_OUTLIER_SHARE = 4
 
 
 @dataclass
@@ -366,7 +364,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
                                reference=reference, leave_one_out=options.leave_one_out)
 
     # 1-2. Zhang with model selection, and outlier views, per device.
-    dev_models, selection, dropped, zhang_fit = {}, {}, [], {}
+    dev_models, selection, dropped, zhang_fit, kept_outliers = {}, {}, [], {}, []
     for dev in devices_seen:
         obs_d = [o for o in all_obs if o.device == dev]
         if len(obs_d) < options.min_views:
@@ -379,8 +377,8 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         # order: 30 px) took every model's error to 7 px and the choice to no
         # distortion; the views it spoiled passed for outliers too, and the choice
         # stayed after they were dropped.
-        max_rounds = max(1, len(obs_d) // MAX_OUTLIER_SHARE)
-        for rounds in range(max_rounds + 1):
+        rounds = 0
+        while True:
             reporter.info(f"{dev}: choosing the distortion model over {len(obs_d)} poses"
                           + (f" ({rounds} dropped)" if rounds else ""))
             chosen, fits, notes = calib.select_model(obs_d, objp, sizes[dev], copts)
@@ -389,8 +387,15 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
             fit = fits[chosen]
             per_view = {o.view: e for o, e in zip(obs_d, fit["per_view"])}
             bad = calib.outlier_views(per_view, copts)
-            if not bad or len(obs_d) <= options.min_views or rounds == max_rounds:
+            if bad and len(obs_d) <= options.min_views:  # kept: say so, in the verdict too
+                for v, why in bad.items():
+                    kept_outliers.append(f"{pose_names[v]}: {dev}: {why}")
+                    warnings.append(f"{pose_names[v]}: {dev}: kept though an outlier "
+                                    f"({why}): only {len(obs_d)} poses are left")
+                    reporter.warn(warnings[-1])
+            if not bad or len(obs_d) <= options.min_views:
                 break
+            rounds += 1
             v = max(bad, key=per_view.get)
             dropped.append({"pose": pose_names[v], "device": dev, "reason": bad[v]})
             warnings.append(f"{pose_names[v]}: {dev}: dropped: {bad[v]}")
@@ -485,6 +490,11 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         quality["problems"].append(f"{d} is not calibrated: it was searched in {looked[d]} "
                                    f"poses and gave no usable corners in any{why}; the "
                                    f"calibration holds no {d}")
+        quality["verdict"] = "poor"
+    for kept in kept_outliers:  # too few poses were left to drop them
+        quality["problems"].append(f"an outlier pose is in the calibration ({kept}): too "
+                                   f"few good poses were left to drop it; add poses or "
+                                   f"remove the bad ones")
         quality["verdict"] = "poor"
     if "cam1" in sol.devices and "cam2" in sol.devices:
         quality["rectification"] = {"cam1_cam2": {
@@ -693,7 +703,7 @@ def _verdict(per_dev, loop, loo, options):
                                s.get("nominal_focal_px", ())):
             if abs(f - f0) > FOCAL_REL_TOLERANCE * f0:
                 problems.append(f"{d}'s focal length {axis} is {f:.0f} px, but the rig's is "
-                                f"{f0:.0f} px ({100 * (f / f0 - 1):+.0f} %): poses of another "
+                                f"{f0:.0f} px ({100 * (f / f0 - 1):+.1f} %): poses of another "
                                 f"rig or lens (or of two mixed), or a calibration in air for "
                                 f"a rig in water (a flat port scales it by ~1.33); check the "
                                 f"poses and --rig")
