@@ -359,6 +359,35 @@ def test_bad_pose_is_dropped_with_a_reason_and_unreadable_pose_is_a_warning(sim_
     assert e["cam2"]["t_mm"] < CLEAR["t_mm"] and e["cam2"]["focal"] < 0.004
 
 
+def _swap_top_gray_bits(pose):
+    """Rewrite a pose's stacks with the (pattern, inverse) frames of its two highest column
+    bits the other way round: its projector corners come out some 30 px off."""
+    import tifffile
+
+    for cam in ("cam1", "cam2"):
+        frames = tifffile.imread((pose / f"{cam}.tif").resolve())
+        order = list(range(len(frames)))
+        order[0:2], order[2:4] = order[2:4], order[0:2]
+        (pose / f"{cam}.tif").unlink()
+        tifffile.imwrite(pose / f"{cam}.tif", frames[order])
+
+
+def test_a_fit_that_fails_says_so_not_that_its_calibration_cannot_be_written(sim_clear,
+                                                                             tmp_path):
+    """Four poses, two of them with their Gray code out of order: the projector's fit has
+    a focal length near 0. That was 'calibration.yaml: focal lengths must be positive'."""
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    for i, src in enumerate(sorted((sim_clear / "calibration").iterdir())[:4]):
+        shutil.copytree(src, poses / src.name, symlinks=True)
+        if i in (1, 3):
+            _swap_top_gray_bits(poses / src.name)
+    with pytest.raises(InputError, match=r"projector: the fit failed \(focal length .* px\) "
+                                         r"over 4 poses: .*; add good poses"):
+        _calibrate(poses, tmp_path / "c", leave_one_out=False)
+    assert not (tmp_path / "c" / "calibration.yaml").exists()
+
+
 @pytest.mark.parametrize("bad_poses", [(4,), (1, 4, 6, 9, 11, 13)])
 def test_a_pose_with_its_gray_code_out_of_order_does_not_spoil_the_projector(
         sim_clear, tmp_path, bad_poses):
@@ -368,17 +397,10 @@ def test_a_pose_with_its_gray_code_out_of_order_does_not_spoil_the_projector(
     the good poses it spoiled were dropped as outliers too. Only the bad poses are dropped
     now, one at a time, the model chosen again without each: six of twenty as well (a cap
     of one in four kept the sixth, silently, and the calibration went 4 % off)."""
-    import tifffile
-
     poses = _copy_poses(sim_clear, tmp_path / "poses")
     bad = [sorted(poses.iterdir())[i] for i in bad_poses]
     for pose in bad:
-        for cam in ("cam1", "cam2"):
-            frames = tifffile.imread((pose / f"{cam}.tif").resolve())
-            order = list(range(len(frames)))
-            order[0:2], order[2:4] = order[2:4], order[0:2]  # (pattern, inverse), bits 7, 6
-            (pose / f"{cam}.tif").unlink()
-            tifffile.imwrite(pose / f"{cam}.tif", frames[order])
+        _swap_top_gray_bits(pose)
     res, est = _calibrate(poses, tmp_path / "c", leave_one_out=True)
     q = res["quality"]
     assert sorted((d["pose"], d["device"]) for d in q["dropped_views"]) == sorted(

@@ -469,6 +469,17 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         reporter.info("leave-one-pose-out validation")
         loo, loo_overall, loo_focal = calib.leave_one_pose_out(sol, all_obs, objp, copts)
 
+    # A fit that went astray (a focal length not positive) is said as such, not as a
+    # calibration.yaml that cannot be written: too few poses, or outliers left among them.
+    for d, m in sol.devices.items():
+        f = (float(m.K[0, 0]), float(m.K[1, 1]))
+        if not all(np.isfinite(v) and v > 0 for v in f):
+            kept = [k for k in kept_outliers if f": {d}: " in k]
+            why = (f"the outlier poses kept for want of others ({'; '.join(kept)})" if kept
+                   else "the poses are too few or disagree")
+            raise InputError(f"{d}: the fit failed (focal length {f[0]:.3g} x {f[1]:.3g} "
+                             f"px) over {len({o.view for o in all_obs if o.device == d})} "
+                             f"poses: {why}; add good poses (10-20, varied)")
     # Assemble the calibration (cam1 frame).
     T_ref_dev = {d: calib.inv_T(sol.T_dev_ref[d]) for d in names}
     devices = {}
