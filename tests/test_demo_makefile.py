@@ -107,3 +107,15 @@ def test_a_changed_stack_is_scanned_again(tree):
 def test_a_changed_truth_is_evaluated_again(tree):
     os.utime(tree / "out/sim/scan_ntu8/truth.h5", (2e9, 2e9))
     assert _plan(tree) == {("evaluate", "")}
+
+
+@pytest.mark.parametrize("jobs, expect", [([], "-j2"), (["-j1"], None), (["-j", "3"], None)])
+def test_make_demo_runs_two_jobs_unless_given_a_j(tmp_path, jobs, expect):
+    """`make demo` passes -j2 to demo.mk; a -j of the user's (`make -j1 demo` to run one
+    job at a time) is left to govern instead."""
+    r = subprocess.run(["make", "-n", "--no-print-directory", *jobs, "demo",
+                        f"VENV={tmp_path / 'venv'}", f"DEMO_OUT={tmp_path / 'out'}"],
+                       capture_output=True, text=True, cwd=ROOT)
+    (line,) = [x for x in r.stdout.splitlines() if "-f demo.mk" in x]
+    flags = line.split("-f demo.mk")[0].split()
+    assert ("-j2" in flags) == (expect == "-j2"), line
