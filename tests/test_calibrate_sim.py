@@ -10,6 +10,7 @@ from __future__ import annotations
 import cv2
 
 
+import io
 import re
 import shutil
 from pathlib import Path
@@ -30,6 +31,7 @@ from turbid3d_cli.errors import InputError
 from turbid3d_cli.io.calibration import read_calibration
 from turbid3d_cli.io.capture import read_capture
 from turbid3d_cli.stages import calibrate, simulate
+from turbid3d_cli.stages.common import Reporter
 from turbid3d_cli.stages.decode_graycode import decode_capture
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -385,6 +387,27 @@ def test_a_fit_that_fails_says_so_not_that_its_calibration_cannot_be_written(sim
     with pytest.raises(InputError, match=r"projector: the fit failed \(focal length .* px\) "
                                          r"over 4 poses: .*; add good poses"):
         _calibrate(poses, tmp_path / "c", leave_one_out=False)
+    assert not (tmp_path / "c" / "calibration.yaml").exists()
+
+
+def test_an_outlier_kept_for_want_of_poses_is_said_so(sim_clear, tmp_path):
+    """Three poses, one bad: it cannot be dropped before the joint fit (three are the
+    least), so a warning says it was kept; the joint fit drops it, and the run is refused
+    for too few poses, not written with it."""
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    for i, src in enumerate(sorted((sim_clear / "calibration").iterdir())[:3]):
+        shutil.copytree(src, poses / src.name, symlinks=True)
+        if i == 1:
+            _swap_top_gray_bits(poses / src.name)
+    rep = Reporter(quiet=True, stream=io.StringIO())
+    board = calibrate.board_from_options(RIG)
+    with pytest.raises(InputError, match="too few good poses for projector after dropping"):
+        calibrate.run([poses], tmp_path / "c", board=board, reporter=rep,
+                      options=calibrate.CalibrateOptions(leave_one_out=False))
+    said = rep.stream.getvalue()
+    assert re.search(r"pose_01: projector: kept though an outlier \(reprojection RMS .*\): "
+                     r"only 3 poses are left", said), said
     assert not (tmp_path / "c" / "calibration.yaml").exists()
 
 

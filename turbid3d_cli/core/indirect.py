@@ -491,8 +491,8 @@ def glow_of(u, amplitude, *, tol_u, ratio, reach_px, out, z=None, focal_px=None)
                  reach_px, out, z=z, focal_px=focal_px)
 
 
-#: how far the glow's tail is searched, in reaches (`glow_of`): the ratio asked there is
-#: 16 x the reach's (a 16-bit source 320 x 20 above a threshold glow)
+#: how far the glow's tail is searched, in reaches (`glow_of`): at its end a source must
+#: be 16 x the reach's ratio (320 x for 20) stronger than the candidate
 GLOW_TAIL = 4.0
 
 

@@ -389,7 +389,7 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
             bad = calib.outlier_views(per_view, copts)
             if bad and len(obs_d) <= options.min_views:  # kept: say so, in the verdict too
                 for v, why in bad.items():
-                    kept_outliers.append(f"{pose_names[v]}: {dev}: {why}")
+                    kept_outliers.append((v, dev, f"{pose_names[v]}: {dev}: {why}"))
                     warnings.append(f"{pose_names[v]}: {dev}: kept though an outlier "
                                     f"({why}): only {len(obs_d)} poses are left")
                     reporter.warn(warnings[-1])
@@ -469,8 +469,11 @@ def run(inputs, output, *, board: BoardConfig, options: CalibrateOptions = Calib
         reporter.info("leave-one-pose-out validation")
         loo, loo_overall, loo_focal = calib.leave_one_pose_out(sol, all_obs, objp, copts)
 
-    # A fit that went astray (a focal length not positive) is said as such, not as a
+    # Outliers kept for want of poses that the joint fit did not drop either are problems;
+    # a fit that went astray (a focal length not positive) is said as such, not as a
     # calibration.yaml that cannot be written: too few poses, or outliers left among them.
+    used = {(o.view, o.device) for o in all_obs}
+    kept_outliers = [text for v, d, text in kept_outliers if (v, d) in used]
     for d, m in sol.devices.items():
         f = (float(m.K[0, 0]), float(m.K[1, 1]))
         if not all(np.isfinite(v) and v > 0 for v in f):
