@@ -83,7 +83,8 @@ processing:
                                     # projector pixel of one 20x brighter is glow; 0 turns it off
     indirect_min_px: 3.0            # camera px: nearer candidates of one projector pixel are one spot
     indirect_glow_mrad: 15.0        # glow around a bright object: a 20x stronger candidate of the
-                                    # same projector column this near (any row) explains it; 0 off
+                                    # same projector column this near (any row) explains it; 0 off;
+                                    # out to 4x as far, one 20 (d/reach)^2 x stronger at its depth
   crosscheck:
     t_mm: auto                      # Close/Far threshold (mm), or auto: from the calibration
                                     # (scaled: 11.9 mm at the working distance here; fixed: t_sigma

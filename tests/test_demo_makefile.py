@@ -54,8 +54,7 @@ def _plan(tree):
             continue
         stage = words[2]
         args = " ".join(words[3:])
-        ntu = next((n for n in ALL if f"ntu{n}/" in args or f"ntu{n} " in args + " "
-                    or args.endswith(f"--ntu {n} -j 1")), "")
+        ntu = next((n for n in ALL if f"ntu{n}/" in args or f"ntu{n} " in args + " "), "")
         plan.add((stage, ntu if stage != "evaluate" else ""))
     return plan
 

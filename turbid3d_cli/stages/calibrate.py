@@ -36,8 +36,8 @@ from ..io.capture import CAPTURE_FILE
 from ..io.images import encode_png
 from ..io.yamlio import dump_yaml
 from ..models import Calibration, Device
-from .common import (BASELINE_REL_TOLERANCE, CHECKSUM, FOCAL_REL_TOLERANCE, QUIET, Reporter,
-                     describe_inputs)
+from .common import (BASELINE_REL_TOLERANCE, CHECKSUM, QUIET, Reporter, describe_inputs,
+                     focal_mismatch)
 from .decode_graycode import decode_capture, open_capture, read_decoded
 
 PROJECTOR = "projector"
@@ -713,15 +713,11 @@ def _verdict(per_dev, loop, loo, options):
                             f"wrong square size or corner count of the board scales every "
                             f"length and depth; check --square-mm / --inner-corners (or the "
                             f"rig's board and geometry)")
-        for axis, f, f0 in zip(("fx", "fy"), s.get("focal_px", ()),
-                               s.get("nominal_focal_px", ())):
-            if abs(f - f0) > FOCAL_REL_TOLERANCE * f0:
-                problems.append(f"{d}'s focal length {axis} is {f:.0f} px, but the rig's is "
-                                f"{f0:.0f} px ({100 * (f / f0 - 1):+.1f} %): poses of another "
-                                f"rig or lens (or of two mixed), or a calibration in air for "
-                                f"a rig in water (a flat port scales it by ~1.33); check the "
-                                f"poses and --rig")
-                break  # one line a device: fy follows fx in most such mistakes
+        far = ("focal_px" in s and focal_mismatch(d, s["focal_px"], s["nominal_focal_px"]))
+        if far:
+            problems.append(f"{far}: poses of another rig or lens (or of two mixed), or a "
+                            f"calibration in air for a rig in water (a flat port scales it "
+                            f"by ~1.33); check the poses and --rig")
     if loop is not None and loop[0] > 1.0:
         problems.append(f"loop closure {loop[0]:.2f} mm: the pairwise calibrations disagree")
     used = min((s["poses"] for s in per_dev.values()), default=0)  # in the joint fit

@@ -338,6 +338,17 @@ BASELINE_REL_TOLERANCE = 0.1
 FOCAL_REL_TOLERANCE = 0.15
 
 
+def focal_mismatch(name, focal, nominal) -> str | None:
+    """Where a focal length (fx or fy, px) is more than FOCAL_REL_TOLERANCE from the rig's
+    nominal one, a line that says so (the first axis only: fy follows fx in most such
+    mistakes); else None."""
+    for axis, f, f0 in zip(("fx", "fy"), map(float, focal), map(float, nominal)):
+        if abs(f - f0) > FOCAL_REL_TOLERANCE * f0:
+            return (f"{name}'s focal length {axis} is {f:.0f} px, the rig's {f0:.0f} px "
+                    f"({100 * (f / f0 - 1):+.0f} %)")
+    return None
+
+
 def calibration_rig_mismatch(rig, cal) -> list:
     """Where a calibration is far from the rig config's nominal devices: a baseline (its
     distance from camera 1) off by more than BASELINE_REL_TOLERANCE, or a focal length
@@ -349,12 +360,9 @@ def calibration_rig_mismatch(rig, cal) -> list:
         if name not in nominal.devices:
             continue
         nom = nominal[name]
-        for axis, i in (("fx", 0), ("fy", 1)):
-            f, f0 = float(dev.K[i, i]), float(nom.K[i, i])
-            if abs(f - f0) > FOCAL_REL_TOLERANCE * f0:
-                out.append(f"{name}'s focal length {axis} is {f:.0f} px, the rig's {f0:.0f} "
-                           f"px ({100 * (f / f0 - 1):+.0f} %)")
-                break  # one line a device: fy follows fx in most such mistakes
+        far = focal_mismatch(name, (dev.K[0, 0], dev.K[1, 1]), (nom.K[0, 0], nom.K[1, 1]))
+        if far:
+            out.append(far)
         if name == "cam1" or "cam1" not in cal.devices:
             continue
         b = float(np.linalg.norm(dev.centre_cam1 - cal["cam1"].centre_cam1))

@@ -443,6 +443,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
     ref_water, ref_truth, truth_files = {}, None, []
     if ref is not None:
         ref_truth, ref_water = _truth(ref, reporter)
+        truth_files += [ref_truth["file"]] if ref_truth is not None else []
     cal = None
     _assign_labels(runs, labels or (), reporter)
     groups = _group_by_label(runs)
@@ -456,7 +457,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
         ntu = first["label_ntu"]
         title = _title(label, ntu)
         truth, water = _truth(first, reporter)
-        truth_files += [t["file"] for t in (truth, ref_truth) if t is not None]
+        truth_files += [truth["file"]] if truth is not None else []
         if cal is None:
             cal = _calibration_of(first)
             problem = sweep_geometry_problem(cal) if cal is not None and cal.projector \
