@@ -4,7 +4,9 @@
 
 Both cameras see a plane at 1 m (candidate 0) plus a scatter candidate 50 mm in front
 (candidate 1; 80 mm behind in camera 2); one direction (camera 1 -> camera 2) and both,
-with the trust table.
+with the trust table. Then the surface check after them (`core.surface.surface_test`)
+with every point's sigma at the detection limit (a quarter column: every Trusted1 point is
+asked, the worst case) and at the column floor (a bright scene: none is).
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ import numpy as np
 from turbid3d_cli.config import load_rig
 from turbid3d_cli.core.crosscheck import TRUST_NAMES, crosscheck_camera
 from turbid3d_cli.core.rig import nominal_calibration
-from turbid3d_cli.core.triangulation import camera_rays
+from turbid3d_cli.core.surface import surface_test
+from turbid3d_cli.core.triangulation import camera_rays, column_baseline_mm
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,7 +55,8 @@ def main():
         r1 = crosscheck_camera(pts["cam1"], pts["cam2"], cal["cam2"], cal.T("cam2", "cam1"),
                                **kw)
         t1 = time.perf_counter()
-        crosscheck_camera(pts["cam2"], pts["cam1"], cal["cam1"], cal.T("cam1", "cam1"), **kw)
+        r2 = crosscheck_camera(pts["cam2"], pts["cam1"], cal["cam1"], cal.T("cam1", "cam1"),
+                               **kw)
         t2 = time.perf_counter()
         best1, best2 = min(best1, t1 - t0), min(best2, t2 - t0)
     counts = np.bincount(r1["trust"].ravel(), minlength=5)
@@ -61,6 +65,25 @@ def main():
           f"{best1:.3f} s, both directions {best2:.3f} s")
     print("  classes (camera 1): " + ", ".join(f"{n} {c}" for n, c in zip(TRUST_NAMES,
                                                                         counts)))
+    focal = float(cal.projector.K[0, 0])
+    for label, share in (("at the detection limit (all asked)", 0.25),
+                         ("at the column floor (none asked)", 0.05)):
+        cams = {}
+        for cam, r in (("cam1", r1), ("cam2", r2)):
+            col = 1000.0 ** 2 / (focal * column_baseline_mm(cal, cam))  # one column at 1 m
+            cams[cam] = {"trust": r["trust"], "chosen": r["chosen"], "points": pts[cam],
+                         "sigma": np.full(pts[cam].shape[:3], share * col, np.float32),
+                         "t_mm": r["t_mm"], "other_index": r["other_index"],
+                         "T_cam1": cal[cam].T_dev_cam1,
+                         "baseline_mm": column_baseline_mm(cal, cam)}
+        surface_test(cams, focal_px=focal)  # (compiled or loaded once)
+        best = np.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            out = surface_test(cams, focal_px=focal)
+            best = min(best, time.perf_counter() - t0)
+        print(f"  surface check, sigma {label}: {best:.3f} s "
+              f"({int(out['cam1']['off'].sum())} demoted in camera 1)")
 
 
 if __name__ == "__main__":

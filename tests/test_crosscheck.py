@@ -5,7 +5,8 @@ import itertools
 import numpy as np
 import pytest
 
-from turbid3d_cli.core.crosscheck import (ABSENT, CLOSE, FAR, INDIRECT, NONE, TRUSTED0,
+from turbid3d_cli.core.crosscheck import (ABSENT, CLOSE, FAR, INDIRECT, NONE, OFF_SURFACE,
+                                          TRUSTED0,
                                           TRUSTED1, UNTRUSTED1, UNTRUSTED2, UNTRUSTED3,
                                           auto_threshold_mm, choose, chosen_values,
                                           convergence_depth_mm,
@@ -30,6 +31,14 @@ DESIGN_TABLE = {
 @pytest.mark.parametrize("cells,expected", sorted(DESIGN_TABLE.items()))
 def test_every_cell_of_the_design_table(cells, expected):
     assert trust_from_matches(np.array([cells], np.uint8))[0] == expected
+
+
+@pytest.mark.parametrize("cells", [c for c in DESIGN_TABLE if F in c])
+def test_an_off_surface_candidate_counts_as_far(cells):
+    # the surface check turns a Trusted1 pixel's Close into Off-surface: its cell is then
+    # the one with Far in its place (Close + Off-surface is Trusted1, alone Untrusted3)
+    off = tuple(OFF_SURFACE if c == F else c for c in cells)
+    assert trust_from_matches(np.array([off], np.uint8))[0] == DESIGN_TABLE[cells]
 
 
 def _rule_k(classes):

@@ -251,11 +251,11 @@ def test_evaluate_checks_the_predicted_sigma_against_truth(demo):
     truth at NTU 1.4: the depth errors scatter as predicted within a factor 2 (robust,
     the wrong depths left out; the fused points' come out at ~0.6, as the 0.05-column
     floor in each camera's sigma is larger than the errors of bright peaks with the true
-    calibration); the table says so in one line."""
+    calibration); the table says so in one line. The default run has the sigmas too: its
+    surface check needs them."""
     cal = _entry(demo, "1.4")["sigma_calibration"]
-    for m in ("cross-check t(Z)", "cross-check t(Z) fused"):
+    for m in ("cross-check", "cross-check t(Z)", "cross-check t(Z) fused"):
         assert cal[m]["points"] > 1000 and 0.5 < cal[m]["ratio"] < 2.0, (m, cal[m])
-    assert "cross-check" not in cal  # the default run has no sigma (no --fuse, not t(Z))
     assert "NTU 1.4 depth error over predicted sigma against truth" in demo["table"]
 
 

@@ -1,5 +1,5 @@
-"""The pipeline at the low and high ends of the paper's range (NTU 0.3 and 3.3), against
-simulator truth. Slow (~1 min): deselect with -m "not slow"."""
+"""The pipeline at NTU 0.3, 3.3 and 6 of the paper's range, against simulator truth.
+Slow (~1.5 min): deselect with -m "not slow"."""
 
 import json
 
@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 from conftest import DEFAULT_SCENE, DEMO_RIG, run_cli, simulate_in_subprocess
 
+from turbid3d_cli.core.crosscheck import OFF_SURFACE, TRUSTED1, UNTRUSTED3
+
 
 pytestmark = pytest.mark.slow
-NTUS = ("0", "0.3", "3.3")
+NTUS = ("0", "0.3", "3.3", "6")
 
 
 run = run_cli
@@ -85,6 +87,50 @@ def test_candidates_explained_as_indirect_light_are_false(turbid_run):
     assert (explained & true_point).sum() <= 0.02 * explained.sum()
     void_glow = explained & ~sees[..., None]
     assert void_glow.sum() > 0.05 * explained.sum()
+
+
+def test_surface_check_cuts_the_coincident_wrong_depths_at_ntu_6(metrics):
+    """At NTU 6 peaks are at the detection limit: a camera-1 point a column off finds a
+    camera-2 candidate off the same way among the ~18 it is compared with, and the trust
+    table alone reports it (here 1.99 % of the Trusted1 positives). The surface check
+    (core.surface) demotes those (0.13 % left); it costs few true points there and none
+    in clear water."""
+    m6 = metrics[6]["truth"]["methods"]
+    plain, table = m6["cross-check"], m6["cross-check table only"]
+    assert table["wrong_depth_rate"] > 0.005  # the effect is there to be cut
+    assert plain["wrong_depth_rate"] <= 0.25 * table["wrong_depth_rate"]
+    assert plain["FNR"] - table["FNR"] < 0.01  # under 1 % of the positives lost
+    for ntu, lost in ((0.3, 1e-4), (3.3, 1e-3)):  # (measured: 0 and 0.01 %)
+        m = metrics[ntu]["truth"]["methods"]
+        assert m["cross-check"]["FNR"] - m["cross-check table only"]["FNR"] < lost
+
+
+def test_surface_check_only_demotes_and_says_why(turbid_run):
+    """Round trip against the trust table alone (--no-surface-check on the same points):
+    the check turns some Trusted1 pixels into Untrusted3 and nothing else; each demoted
+    pixel's chosen candidate is Off-surface, with a residual (its own or its partner's)
+    of at least the threshold it was judged with."""
+    d = turbid_run[0] / "ntu6"
+    out = run("crosscheck", DEMO_RIG, d / "points.h5", d.parent / "sim" /
+              "calibration_true.yaml", "-o", d / "cc_table.h5", "--no-surface-check")
+    assert "off their surface" not in out
+    with h5py.File(d / "cc_scaled.h5") as a, h5py.File(d / "cc_table.h5") as b:
+        assert a.attrs["surface_check"] and not b.attrs["surface_check"]
+        assert "cam1/surface_residual_mm" not in b
+        for cam in ("cam1", "cam2"):
+            ta, tb = a[f"{cam}/trust"][()], b[f"{cam}/trust"][()]
+            demoted = ta != tb
+            assert demoted.sum() == json.loads(a.attrs["off_surface"])[cam] > 10
+            assert (tb[demoted] == TRUSTED1).all() and (ta[demoted] == UNTRUSTED3).all()
+            match, chosen = a[f"{cam}/match"][()], a[f"{cam}/chosen"][()]
+            picked = np.take_along_axis(match, chosen[..., None].astype(np.int64), 2)[..., 0]
+            np.testing.assert_array_equal(picked == OFF_SURFACE, demoted)
+            np.testing.assert_array_equal(match[~demoted], b[f"{cam}/match"][()][~demoted])
+            res = np.fmax(np.abs(a[f"{cam}/surface_residual_mm"][()]),
+                          np.abs(a[f"{cam}/partner_surface_residual_mm"][()]))
+            t = np.take_along_axis(a[f"{cam}/t_mm"][()], chosen[..., None].astype(np.int64),
+                                   2)[..., 0]
+            assert (res[demoted] > t[demoted]).all()
 
 
 @pytest.mark.parametrize("method", ["cross-check", "cross-check t(Z)"])

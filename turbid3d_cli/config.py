@@ -339,6 +339,7 @@ class CrosscheckConfig:
     t_mode: str  # "fixed" | "scaled" | "depth"
     t_sigma: float  # with "depth": multiples of the predicted depth uncertainty
     neighbourhood_px: int
+    surface_check: bool = True  # demote Trusted1 points a column off their own surface
 
 
 @dataclass(frozen=True)
@@ -502,7 +503,7 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
     if tri.depth_max_mm <= tri.depth_min_mm:
         r.fail("processing.triangulate.depth_max_mm", "must be greater than depth_min_mm")
     cc = r.section(p.get("crosscheck"), "processing.crosscheck",
-                   {"t_mm", "t_mode", "t_sigma", "neighbourhood_px"})
+                   {"t_mm", "t_mode", "t_sigma", "neighbourhood_px", "surface_check"})
     t_mm = r.number_or_auto(cc, "t_mm", "processing.crosscheck", "mm", hi=1000)
     cross = CrosscheckConfig(
         t_mm=t_mm,
@@ -511,6 +512,7 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
         t_sigma=r.number(cc, "t_sigma", "processing.crosscheck", 6.0, lo=0.5, hi=100),
         neighbourhood_px=r.number(cc, "neighbourhood_px", "processing.crosscheck", 1, lo=0,
                                   hi=3, integer=True),
+        surface_check=r.flag(cc, "surface_check", "processing.crosscheck", True),
     )
     r.finish()
     return RigConfig(name=name, cameras=tuple(cams), projector=proj, sensor=sensor,

@@ -6,7 +6,7 @@ from .options import FiniteRange, reporter, rig_argument
 
 
 def crosscheck_options(f):
-    """--t-mode, --t-mm, --radius, --fuse (shared with `process`)."""
+    """--t-mode, --t-mm, --radius, --fuse, --surface-check (shared with `process`)."""
     for option in reversed([
         click.option("--t-mode", type=click.Choice(["fixed", "scaled", "depth"]),
                      default=None,
@@ -27,15 +27,22 @@ def crosscheck_options(f):
                           "other camera, weighted by their predicted depth variances "
                           "(fused_point, fused_sigma_mm; the trusted PLY then holds "
                           "the fused points and their sigma_mm)."),
+        click.option("--surface-check/--no-surface-check", default=None,
+                     help="Demote a Trusted1 point that lies a projector column or more off "
+                          "the robust local surface of its camera's Trusted1 neighbours "
+                          "(or whose match does, in the other camera) to Untrusted3 "
+                          "(default: the rig's surface_check, on; off: the paper's table "
+                          "alone)."),
     ]):
         f = option(f)
     return f
 
 
-def options_of(t_mode, t_mm, radius, fuse):
+def options_of(t_mode, t_mm, radius, fuse, surface_check):
     from ..stages import crosscheck
 
-    return crosscheck.CrosscheckOptions(t_mode=t_mode, t_mm=t_mm, radius_px=radius, fuse=fuse)
+    return crosscheck.CrosscheckOptions(t_mode=t_mode, t_mm=t_mm, radius_px=radius, fuse=fuse,
+                                        surface_check=surface_check)
 
 
 @click.command("crosscheck")
@@ -47,12 +54,14 @@ def options_of(t_mode, t_mm, radius, fuse):
                    "beside it (<stem>_trusted.ply, <stem>_classes.ply, <stem>_classes.png).")
 @crosscheck_options
 @click.pass_context
-def command(ctx, rig, points, calibration, output, t_mode, t_mm, radius, fuse):
+def command(ctx, rig, points, calibration, output, t_mode, t_mm, radius, fuse,
+            surface_check):
     """Verify every candidate point of each camera in the other camera and give every
     pixel a trust class (Trusted1, Trusted0, Untrusted1/2/3)."""
     from ..stages import crosscheck
 
-    s = crosscheck.run(rig, points, calibration, output, options_of(t_mode, t_mm, radius, fuse),
+    s = crosscheck.run(rig, points, calibration, output, options_of(t_mode, t_mm, radius, fuse,
+                                                                  surface_check),
                        reporter=reporter(ctx))
     echo_summary(s)
 
@@ -64,6 +73,9 @@ def echo_summary(s):
         click.echo("t = t(Z) per candidate pair (t_mode depth)")
     for cam, counts in s["counts"].items():
         click.echo(f"{cam}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    if s.get("off_surface"):  # (None: the surface check was off)
+        click.echo("off their surface (Trusted1 -> Untrusted3): " + ", ".join(
+            f"{cam} {n}" for cam, n in s["off_surface"].items()))
     for key, c in s["agreement"].items():
         tot = sum(c.values())
         agree = c.get("Trusted1", 0)

@@ -27,7 +27,7 @@ from .options import echo_error, output_dir_option, reporter, rig_argument
 @crosscheck_cli.crosscheck_options
 @click.pass_context
 def command(ctx, rig, captures, calibration, output, each, resume, t_mode, t_mm, radius,
-            fuse):
+            fuse, surface_check):
     """scan -> triangulate -> crosscheck of line-sweep captures in one process: the same
     artifacts as the three commands (peaks.h5, points.h5, crosscheck.h5 and the
     crosscheck's PLYs and class map, each with its own provenance), without starting
@@ -46,7 +46,7 @@ def command(ctx, rig, captures, calibration, output, each, resume, t_mode, t_mm,
         what = (f"{calibration} is a folder (a capture?), and no CALIBRATION file follows"
                 if Path(calibration).is_dir() else "no CAPTURE folder given")
         raise click.UsageError(f"{what}: give RIG CAPTURE... CALIBRATION", ctx)
-    options = crosscheck_cli.options_of(t_mode, t_mm, radius, fuse)
+    options = crosscheck_cli.options_of(t_mode, t_mm, radius, fuse, surface_check)
     if len(captures) == 1 and not each:  # its error is the command's, as for every command
         if resume and process.up_to_date(rig, captures[0], calibration, output, options):
             click.echo(f"{captures[0]} -> {output}: up to date")

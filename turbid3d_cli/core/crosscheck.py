@@ -42,6 +42,12 @@ Far+None -> Untrusted3, None+None -> Untrusted1); the tests enumerate all of the
 The chosen point of a pixel is the candidate that minimises the (normalised) distance; if
 no candidate found a match (all None) it is the strongest one. Nothing is deleted:
 filtering is a view of the classes.
+
+**Off-surface** (`core.surface`, after both directions): a Close candidate of a Trusted1
+pixel that lies a projector column or more off the surface of its camera's Trusted1
+neighbours, or whose partner in the other camera does, in the other camera's image. It
+counts as Far: the measurements disagree (here with their own surfaces), so the pixel is
+Untrusted3 unless another candidate is Close.
 """
 
 from __future__ import annotations
@@ -55,8 +61,8 @@ from ..models import Device
 from .triangulation import column_baseline_mm
 
 # match classes of one candidate (uint8)
-ABSENT, CLOSE, FAR, NONE, INDIRECT = 0, 1, 2, 3, 4
-MATCH_NAMES = ("absent", "Close", "Far", "None", "Indirect")
+ABSENT, CLOSE, FAR, NONE, INDIRECT, OFF_SURFACE = 0, 1, 2, 3, 4, 5
+MATCH_NAMES = ("absent", "Close", "Far", "None", "Indirect", "Off-surface")
 
 # trust classes of a pixel (uint8)
 TRUSTED0, TRUSTED1, UNTRUSTED1, UNTRUSTED2, UNTRUSTED3 = 0, 1, 2, 3, 4
@@ -79,7 +85,7 @@ def _trust_of(match, m, n):
             n_present += 1
         if c == CLOSE:
             n_close += 1
-        elif c == FAR:
+        elif c == FAR or c == OFF_SURFACE:
             n_far += 1
     if n_present == 0:
         return TRUSTED0

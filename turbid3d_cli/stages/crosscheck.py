@@ -1,6 +1,9 @@
 """`crosscheck`: candidate points of both cameras -> trust class per pixel (kind 'crosscheck').
 
-Runs `core.crosscheck` from camera 1's side (the reference) and from camera 2's side, and
+Runs `core.crosscheck` from camera 1's side (the reference) and from camera 2's side, then
+the surface check (`core.surface`: a Trusted1 point a projector column off the robust
+local surface of its camera's other Trusted1 points, or whose match is in the other
+camera, becomes Untrusted3; `surface_check` in the rig, `--no-surface-check`), and
 reports whether the two directions agree. Writes, next to the HDF5 output:
 
     <stem>_trusted.ply   camera 1's Trusted1 points (green), chosen candidate (fused with
@@ -40,13 +43,15 @@ from pathlib import Path
 import numpy as np
 
 from ..config import load_rig
-from ..core.crosscheck import (FOOTPRINT_SIGMA_PX, MATCH_NAMES, TRUST_COLOURS, TRUST_NAMES,
-                               TRUSTED1, auto_threshold_mm, chosen_values, class_colours,
-                               convergence_depth_mm, crosscheck_camera,
+from ..core.crosscheck import (FOOTPRINT_SIGMA_PX, MATCH_NAMES, OFF_SURFACE, TRUST_COLOURS,
+                               TRUST_NAMES, TRUSTED1, auto_threshold_mm, chosen_values,
+                               class_colours, convergence_depth_mm, crosscheck_camera,
                                direction_agreement, fuse_points, law_threshold_mm,
-                               scaled_threshold_law, working_distance_mm)
+                               scaled_threshold_law, trust_from_matches,
+                               working_distance_mm)
 from ..core.figures import class_map_image
 from ..core.peaks import position_sigma_frames
+from ..core.surface import surface_test
 from ..core.triangulation import column_baseline_mm, depth_sigma_mm
 from ..errors import InputError
 from ..io.calibration import read_calibration
@@ -71,6 +76,7 @@ class CrosscheckOptions:
     t_sigma: float | None = None
     radius_px: int | None = None
     fuse: bool = False
+    surface_check: bool | None = None
 
 
 def candidate_sigma_mm(points, position, amplitude, width, *, cal, camera, noise_dn,
@@ -85,18 +91,23 @@ def candidate_sigma_mm(points, position, amplitude, width, *, cal, camera, noise
     dev = cal[camera]
     proj = cal.projector
     T = dev.T_dev_cam1
-    z = np.asarray(points, np.float32) @ T[2, :3].astype(np.float32) + np.float32(T[2, 3])
+    points = np.asarray(points, np.float32)
+    out = np.full(points.shape[:-1], np.nan, np.float32)
+    valid = np.isfinite(points[..., 2])  # only where there is a point: most slots are empty
+    z = points[valid] @ T[2, :3].astype(np.float32) + np.float32(T[2, 3])
     baseline = column_baseline_mm(cal, camera)
     extra = 0.0
     if pedestal is not None and np.isfinite(noise_level_dn):
-        extra = np.asarray(pedestal, np.float32) - np.float32(noise_level_dn)
-    frames = position_sigma_frames(position, amplitude, width, noise_dn=noise_dn,
+        extra = np.asarray(pedestal, np.float32)[valid] - np.float32(noise_level_dn)
+    frames = position_sigma_frames(np.asarray(position)[valid], np.asarray(amplitude)[valid],
+                                   np.asarray(width)[valid], noise_dn=noise_dn,
                                    gain_dn_per_e=gain_dn_per_e, interpolator=interpolator,
                                    pedestal_dn=extra)
     sigma_u = np.sqrt((step_px * np.nan_to_num(frames, nan=0.0)) ** 2
                       + COLUMN_SIGMA_FLOOR_PX ** 2)
-    return depth_sigma_mm(z, focal_px=proj.K[0, 0], baseline_mm=baseline,
-                          column_sigma_px=sigma_u).astype(np.float32)
+    out[valid] = depth_sigma_mm(z, focal_px=proj.K[0, 0], baseline_mm=baseline,
+                                column_sigma_px=sigma_u)
+    return out
 
 
 def run(rig_path, points_path, calibration_path, output,
@@ -138,7 +149,7 @@ def run(rig_path, points_path, calibration_path, output,
             # older artifacts have no pedestals: sigma from the capture's noise alone
             data[cam]["noise_level_dn"] = float(pts.file[cam].attrs.get("noise_level_dn",
                                                                         np.nan))
-            needs_sigma = t_mode == "depth" or options.fuse  # (read only for the sigmas)
+            needs_sigma = t_mode == "depth" or options.fuse or params["surface_check"]
             data[cam]["pedestal"] = (pts[f"{cam}/pedestal"] if needs_sigma
                                      and f"{cam}/pedestal" in pts.file else None)
         if _made_with_another(pattrs, cal, calibration_path):
@@ -147,7 +158,13 @@ def run(rig_path, points_path, calibration_path, output,
                           f"cross-check then compares points made with one with cameras "
                           f"placed by the other, and true points may fail it; triangulate "
                           f"again with this calibration")
-    if t_mode == "depth" or options.fuse:  # t(Z) and the fusion's weights
+    surface_check = params["surface_check"]
+    if surface_check and not all(np.isfinite(data[c]["noise_dn"]) for c in data):
+        surface_check = False  # (no sigmas to judge the points by)
+        reporter.warn(f"{points_path}: no measured noise (scanned with a fixed threshold on "
+                      f"a sweep too short to measure it): the surface check, which needs "
+                      f"each point's predicted sigma, is left out (the trust table alone)")
+    if t_mode == "depth" or options.fuse or surface_check:  # t(Z), weights, the surface
         for cam in data:
             d = data[cam]
             if not np.isfinite(d["noise_dn"]):
@@ -169,6 +186,8 @@ def run(rig_path, points_path, calibration_path, output,
                                      cal.T(other, "cam1"), radius_px=radius,
                                      indirect=data[cam]["indirect"],
                                      other_indirect=data[other]["indirect"], **kw)
+    off_surface = _surface_check(res, data, cal) if surface_check else None
+    for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         if options.fuse:
             res[cam]["fused_point"], res[cam]["fused_sigma"] = fuse_points(
                 res[cam]["chosen_point"], data[other]["point"], res[cam]["pixel"],
@@ -193,7 +212,8 @@ def run(rig_path, points_path, calibration_path, output,
                  t_mm=t_mm, t_rule=t_rule, t_sigma=t_sigma, neighbourhood_px=radius,
                  t_ref_mm=float("nan") if params["t_ref_mm"] is None else params["t_ref_mm"],
                  agreement=json.dumps(agreement), class_counts=json.dumps(counts),
-                 cameras=json.dumps(["cam1", "cam2"]))
+                 cameras=json.dumps(["cam1", "cam2"]), surface_check=surface_check,
+                 off_surface=json.dumps(off_surface))
     files = output_files(output)
     # the PLYs and the class map (numpy and encoding, one core) are made on a thread while
     # the HDF5 is deflated and written; all four are renamed into place only once every
@@ -212,7 +232,31 @@ def run(rig_path, points_path, calibration_path, output,
     if not np.isfinite(data["cam1"]["point"][..., 0]).any():
         reporter.warn(f"{files['classes_ply']}: no valid candidates; {EMPTY_CLOUD_NOTE}")
     return {"counts": counts, "agreement": agreement, "t_mode": t_mode, "t_mm": t_mm,
-            "t_rule": t_rule, "files": [str(f) for f in files.values()]}
+            "t_rule": t_rule, "off_surface": off_surface,
+            "files": [str(f) for f in files.values()]}
+
+
+def _surface_check(res, data, cal) -> dict:
+    """`core.surface.surface_test` on both cameras' results: a Trusted1 point off its
+    surface (or whose partner is off the other camera's) gets the match class
+    Off-surface, and its pixel becomes Untrusted3. Keeps the residual maps in `res` and
+    returns {camera: points demoted}."""
+    cams = {cam: {"trust": r["trust"], "chosen": r["chosen"], "points": data[cam]["point"],
+                  "sigma": data[cam]["sigma"], "t_mm": r["t_mm"],
+                  "other_index": r["other_index"], "T_cam1": cal[cam].T_dev_cam1,
+                  "baseline_mm": column_baseline_mm(cal, cam)}
+            for cam, r in res.items()}
+    tested = surface_test(cams, focal_px=float(cal.projector.K[0, 0]))
+    demoted = {}
+    for cam, r in res.items():
+        t = tested[cam]
+        m, n = np.nonzero(t["off"])
+        r["match"][m, n, r["chosen"][m, n]] = OFF_SURFACE
+        r["trust"] = trust_from_matches(r["match"])
+        r["surface_residual"] = t["residual_mm"]
+        r["partner_surface_residual"] = t["partner_residual_mm"]
+        demoted[cam] = int(m.size)
+    return demoted
 
 
 def _made_with_another(pattrs, cal, calibration_path) -> bool:
@@ -245,6 +289,8 @@ def parameters(rig, cal, calibration_path, options: CrosscheckOptions) -> dict:
     return {"t_mode": t_mode, "t_mm": t_mm, "t_rule": t_rule, "t_ref_mm": t_ref,
             "t_law": laws, "t_sigma": t_sigma,
             "neighbourhood_px": radius, "fuse": options.fuse,
+            "surface_check": (cc.surface_check if options.surface_check is None
+                              else options.surface_check),
             "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
             "calibration": os.path.abspath(calibration_path), "rig": rig.name}
 
@@ -368,6 +414,14 @@ def _write_camera(w, cam, r, d):
         w.put(g + "fused_sigma_mm", r["fused_sigma"], units="mm",
               doc="predicted depth uncertainty of fused_point (s1 s2 / sqrt(s1^2 + s2^2) "
                   "where fused, the chosen candidate's own where not)")
+    if "surface_residual" in r:
+        w.put(g + "surface_residual_mm", r["surface_residual"], units="mm",
+              doc="Trusted1 (before the surface check): depth of the chosen point less "
+                  "that of the robust local surface of this camera's Trusted1 neighbours "
+                  "(core.surface; NaN: not tested)")
+        w.put(g + "partner_surface_residual_mm", r["partner_surface_residual"], units="mm",
+              doc="the same for the other camera's candidate it matched, in the other "
+                  "camera's image (NaN: not tested)")
     w.put(g + "point", d["point"], units="mm", doc="all candidates (camera 1's frame)")
     w.put(g + "amplitude", d["amplitude"], units="DN", doc="candidate peak amplitude")
     if "sigma" in d:

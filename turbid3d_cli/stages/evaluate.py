@@ -57,7 +57,7 @@ import numpy as np
 from ..config import load_rig
 from ..core import figures
 from ..core.geometry import depth_map_from_points, device_rays, project, transform
-from ..core.crosscheck import TRUSTED1, chosen_values
+from ..core.crosscheck import OFF_SURFACE, TRUSTED1, chosen_values
 from ..core.metrics import (EXCLUDED, POSITIVE, at_particles, boundary_pixels,
                             labels_from_reference, labels_from_truth,
                             plane_precision, planar_surfaces, rates, roc_curve,
@@ -86,6 +86,11 @@ METHOD_OF_T_MODE = {"scaled": "cross-check", "fixed": "cross-check fixed t",
                     "depth": "cross-check t(Z)"}
 
 
+#: the name suffix of a cross-check's trust table alone (the paper's rule): its Trusted1
+#: and the pixels the surface check demoted
+TABLE_ONLY = " table only"
+
+
 def _main_cross_check(methods):
     """The name of the cross-check the FPR gain and the figures use, or None."""
     return next((n for n in METHOD_OF_T_MODE.values() if n in methods), None)
@@ -105,6 +110,9 @@ def _load(path):
                 d[cam]["sigma"] = chosen_values(a[f"{cam}/sigma_mm"], a[f"{cam}/chosen"])
             if f"{cam}/fused_sigma_mm" in a:
                 d[cam]["fused_sigma"] = a[f"{cam}/fused_sigma_mm"]
+            if at.get("surface_check"):  # the pixels it demoted (Trusted1 by the table)
+                d[cam]["off_surface"] = chosen_values(a[f"{cam}/match"],
+                                                      a[f"{cam}/chosen"]) == OFF_SURFACE
     d["threshold_dn"], d["noise_dn"] = _scan_levels(at)
     return d
 
@@ -522,6 +530,11 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
                      and not m.endswith(" fused")]:
             rep, pts = methods[name]  # both filters in sequence
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
+        for r in group:  # the trust table alone, without the surface check
+            if "off_surface" in r["cam1"]:
+                name = METHOD_OF_T_MODE.get(r["t_mode"], "cross-check t(Z)")
+                rep, pts = methods[name]
+                methods[name + TABLE_ONLY] = (rep | r["cam1"]["off_surface"], pts)
         for name, path in others.get(label, ()):  # (names of evaluate's own: refused)
             methods[name] = _depth_map_points(path, first, cal, reporter,
                                               gate=rig.processing.triangulate.depth_range_mm)
