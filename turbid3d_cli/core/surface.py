@@ -47,7 +47,7 @@ MIN_NEIGHBOURS = 4
 TUKEY_C = 4.685
 TUKEY_STEPS = 6  # reweighting passes at most (the weights settle in 3-4)
 TUKEY_SETTLED = 0.01  # no weight changed more than this in a pass: settled
-FIT_CHUNKS = 64  # work items of the parallel loop (each with its own scratch)
+FIT_CHUNKS = 64  # work items of the parallel loop over queries (each with its own scratch)
 DEGENERATE = 1e-9  # det of the normal equations under this share of their diagonal's: collinear
 #: a fit is tested where its sigma at the query is at most this share of one column: the
 #: decision point (one column less two fit sigmas) then stays two fit sigmas from 0
@@ -80,8 +80,8 @@ def surface_residuals(trusted, points, sigma, query_pixels, query_points, reach_
         collinear, a point without depth)
     """
     trusted = np.ascontiguousarray(trusted, np.bool_)
-    points = np.ascontiguousarray(points, np.float32)  # (float64 inside)
-    sigma = np.ascontiguousarray(sigma, np.float32)
+    points = np.asarray(points, np.float32)
+    sigma = np.asarray(sigma, np.float32)
     qp = np.ascontiguousarray(query_pixels, np.int64).reshape(-1, 2)
     qx = np.ascontiguousarray(query_points, np.float64).reshape(-1, 3)
     if points.shape != trusted.shape + (3,) or sigma.shape != trusted.shape:
@@ -92,10 +92,14 @@ def surface_residuals(trusted, points, sigma, query_pixels, query_points, reach_
                                                  (len(qp),)))
     if radius_px < 1 or min_neighbours < 3:
         raise ValueError("`radius_px` must be >= 1 and `min_neighbours` >= 3")
+    # the surface as one camera's candidates: K = 1, each pixel's own, in its own frame
+    surf = _Surface(trusted.astype(np.uint8) * TRUSTED1, np.zeros(trusted.shape, np.int8),
+                    np.ascontiguousarray(points[:, :, None, :]),
+                    np.ascontiguousarray(sigma[:, :, None]), np.eye(4), 1.0)
     residual = np.empty(len(qp), np.float32)
     fit_sigma = np.empty(len(qp), np.float32)
-    _fit(trusted, points, sigma, qp, qx, reach, int(radius_px), int(min_neighbours),
-         residual, fit_sigma)
+    _fit_queries(*surf.arrays(), qp, qx, reach, int(radius_px), int(min_neighbours),
+                 residual, fit_sigma)
     return residual, fit_sigma
 
 
@@ -110,12 +114,117 @@ def off_surface(residual_mm, fit_sigma_mm, t_mm, column_mm):
     that a point a column off is caught ~98 % of the time. Tested only where the fit
     resolves a column (fit sigma <= RESOLVE_SHARE x column, so the decision point is two
     fit sigmas or more from a true point's residual of 0); NaN residuals are not off."""
-    r = np.abs(np.asarray(residual_mm, np.float64))
-    s = np.asarray(fit_sigma_mm, np.float64)
-    col = np.asarray(column_mm, np.float64)
-    with np.errstate(invalid="ignore"):
-        resolved = s <= RESOLVE_SHARE * col
-        return resolved & (r > np.maximum(np.asarray(t_mm, np.float64), col - 2.0 * s))
+    r, s, t, c = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in
+                                       (residual_mm, fit_sigma_mm, t_mm, column_mm)))
+    out = np.empty(r.shape, np.bool_)
+    _off_all(r.ravel(), s.ravel(), t.ravel(), c.ravel(), out.reshape(-1))
+    return out
+
+
+class _Surface:
+    """One camera's Trusted1 points as the cross-check left them: its trust (H, W), chosen
+    (H, W), candidates' points (H, W, K, 3) in camera 1's frame and sigmas (H, W, K), and
+    the transform into its own frame (`T_cam1`); `per_z2` = f_p B (one column in depth at
+    z is z^2 / per_z2)."""
+
+    def __init__(self, trust, chosen, points, sigma, T_cam1, per_z2):
+        T = np.asarray(T_cam1, np.float64)
+        self.trust = np.ascontiguousarray(trust, np.uint8)
+        self.chosen = np.ascontiguousarray(chosen, np.int8)
+        self.points = np.ascontiguousarray(points, np.float32)
+        self.sigma = np.ascontiguousarray(sigma, np.float32)
+        self.R = np.ascontiguousarray(T[:3, :3])
+        self.tv = np.ascontiguousarray(T[:3, 3])
+        self.per_z2 = float(per_z2)
+        if self.points.shape[:3] != self.sigma.shape or self.trust.shape != \
+                self.points.shape[:2] or self.chosen.shape != self.trust.shape:
+            raise ValueError("a camera's trust, chosen, points and sigma must agree in "
+                             "(H, W[, K])")
+
+    def arrays(self):
+        return self.trust, self.chosen, self.points, self.sigma, self.R, self.tv
+
+
+def surface_test(cams: dict, *, focal_px) -> dict:
+    """The surface test of both cameras' Trusted1 points, each in its own camera and, for
+    its partner (the other camera's candidate its Close match was), in the other's.
+
+    `cams` holds, for each of the two cameras (by name), the cross-check's per-pixel
+    results and its candidates: ``trust`` (H, W), ``chosen`` (H, W), ``points`` (H, W, K,
+    3) in camera 1's frame, ``sigma`` (H, W, K) predicted depth sigma (mm), ``t_mm`` (H, W,
+    K) the threshold each candidate's match was judged with, ``other_index`` (H, W, K)
+    the flat index (m2 * W2 + n2) * K2 + k2 of its match in the other camera, and the
+    camera's ``T_cam1`` (4 x 4, camera 1's frame -> its own) and ``baseline_mm`` (its
+    `core.triangulation.column_baseline_mm`); `focal_px` is the projector's focal length
+    in columns. One column in depth at z is then ``z^2 / (focal_px * baseline_mm)``.
+
+    Every test uses the Trusted1 points as the cross-check left them (the order of the
+    cameras does not matter), each judged with its own match's t. A point is tested only
+    where one column is a plausible error for it (its sigma above PLAUSIBLE_SHARE of a
+    column); neighbours count within three times max(t, one column) of its depth. A
+    partner that is its own pixel's Trusted1 point (most are) has that pixel's result;
+    the others are tested in the other camera's image. Compiled passes over the images;
+    nothing of image size is made but the returned maps.
+
+    Returns {camera: {"off": (H, W) bool, the Trusted1 pixels off their surface in either
+    camera; "residual_mm", "partner_residual_mm": (H, W) float32, the residual of the
+    pixel's chosen point in its own camera and of its partner in the other (NaN where not
+    tested)}}.
+    """
+    names = list(cams)
+    if len(names) != 2:
+        raise ValueError(f"`cams` must hold two cameras, got {names}")
+    surf, own = {}, {}
+    for c in names:
+        d = cams[c]
+        surf[c] = _Surface(d["trust"], d["chosen"], d["points"], d["sigma"], d["T_cam1"],
+                           focal_px * d["baseline_mm"])
+        t = np.ascontiguousarray(d["t_mm"], np.float32)
+        if t.shape != surf[c].sigma.shape:
+            raise ValueError(f"{c}: `t_mm` must be (H, W, K) as the candidates")
+        shape = surf[c].trust.shape
+        own[c] = (np.empty(shape, np.float32), np.empty(shape, np.bool_), t)
+        _own_pass(*surf[c].arrays(), t, surf[c].per_z2, SURFACE_RADIUS_PX, MIN_NEIGHBOURS,
+                  own[c][0], own[c][1])
+    out = {}
+    for c, o in (names, names[::-1]):
+        idx = np.ascontiguousarray(cams[c]["other_index"], np.int64)
+        if idx.shape != surf[c].sigma.shape:
+            raise ValueError(f"{c}: `other_index` must be (H, W, K) as the candidates")
+        residual, off, t = own[c]
+        p_res = np.empty(off.shape, np.float32)
+        p_off = np.empty(off.shape, np.bool_)
+        _partner_pass(surf[c].trust, surf[c].chosen, idx, t, *surf[o].arrays(),
+                      surf[o].per_z2, own[o][0], own[o][1], SURFACE_RADIUS_PX,
+                      MIN_NEIGHBOURS, p_res, p_off)
+        out[c] = {"off": off | p_off, "residual_mm": residual, "partner_residual_mm": p_res}
+    return out
+
+
+# --------------------------------------------------------------------------- kernels
+
+@nb.njit(cache=True, inline="always")
+def _is_off(r, s, t, col):
+    """`off_surface` of one point (see there)."""
+    if not (s <= RESOLVE_SHARE * col):  # NaN included: not tested
+        return False
+    return abs(r) > max(t, col - 2.0 * s)
+
+
+@nb.njit(cache=True)
+def _off_all(r, s, t, col, out):
+    for i in range(r.shape[0]):
+        out[i] = _is_off(r[i], s[i], t[i], col[i])
+
+
+@nb.njit(cache=True, inline="always")
+def _in_frame(points, m, n, k, R, tv, out):
+    """Candidate (m, n, k) (camera 1's frame) into a camera's frame: out = (x, y, z)."""
+    X = np.float64(points[m, n, k, 0])
+    Y = np.float64(points[m, n, k, 1])
+    Z = np.float64(points[m, n, k, 2])
+    for i in range(3):
+        out[i] = R[i, 0] * X + R[i, 1] * Y + R[i, 2] * Z + tv[i]
 
 
 @nb.njit(cache=True, inline="always")
@@ -152,47 +261,42 @@ def _solve(xs, ys, vs, ws, rw, cnt, out):
     return True
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def _fit(trusted, points, sigma, qp, qx, reach, r, min_n, residual, fit_sigma):
-    h, w = trusted.shape
-    nmax = (2 * r + 1) ** 2
-    nq = qp.shape[0]
-    step = max(1, -(-nq // FIT_CHUNKS))
-    for chunk in nb.prange(-(-nq // step)):  # scratch once per chunk, not per query
-        xs = np.empty(nmax)
-        ys = np.empty(nmax)
-        vs = np.empty(nmax)
-        ws = np.empty(nmax)
-        rw = np.empty(nmax)
-        fit = np.empty(4)
-        for q in range(chunk * step, min(nq, (chunk + 1) * step)):
-            _fit_one(trusted, points, sigma, qp, qx, reach, r, min_n, residual, fit_sigma,
-                     q, h, w, xs, ys, vs, ws, rw, fit)
+@nb.njit(cache=True)
+def _scratch(r):
+    """Work arrays of one fit: x, y, 1/z, weight, Tukey weight per neighbour (5 rows),
+    the fit (4), a neighbour's point (3); and of a test: the query's point (3) and the
+    fit's result (2)."""
+    return (np.empty((5, (2 * r + 1) ** 2)), np.empty(4), np.empty(3), np.empty(3),
+            np.empty(2))
 
 
-@nb.njit(cache=True, inline="always")
-def _fit_one(trusted, points, sigma, qp, qx, reach, r, min_n, residual, fit_sigma, q, h, w,
-             xs, ys, vs, ws, rw, fit):
-    """Query q (its residual and fit sigma stay NaN where it cannot be tested)."""
-    residual[q] = np.nan
-    fit_sigma[q] = np.nan
-    m, n = qp[q, 0], qp[q, 1]
-    z0 = qx[q, 2]
-    if not z0 > 0.0:
+@nb.njit(cache=True)
+def _fit_one(trust, chosen, points, sigma, R, tv, m, n, qx, qy, qz, reach, r, min_n,
+             work, fit, p, out):
+    """The query (pixel m, n; point qx, qy, qz in this camera's frame) against the surface
+    of this camera's Trusted1 points around it: out = (residual, fit sigma), NaN where
+    it cannot be tested."""
+    out[0] = np.nan
+    out[1] = np.nan
+    if not qz > 0.0:
         return
-    x0, y0 = qx[q, 0] / z0, qx[q, 1] / z0
+    h, w = trust.shape
+    xs, ys, vs, ws, rw = work[0], work[1], work[2], work[3], work[4]
+    x0, y0 = qx / qz, qy / qz
     cnt = 0
     above = below = left = right = False
     for mm in range(max(0, m - r), min(h, m + r + 1)):
         for nn in range(max(0, n - r), min(w, n + r + 1)):
-            if (mm == m and nn == n) or not trusted[mm, nn]:
+            if (mm == m and nn == n) or trust[mm, nn] != TRUSTED1:
                 continue
-            z = np.float64(points[mm, nn, 2])
-            s = np.float64(sigma[mm, nn])
-            if not (z > 0.0 and abs(z - z0) <= reach[q] and s > 0.0):
+            k = chosen[mm, nn]
+            s = np.float64(sigma[mm, nn, k])
+            _in_frame(points, mm, nn, k, R, tv, p)
+            z = p[2]
+            if not (z > 0.0 and abs(z - qz) <= reach and s > 0.0):
                 continue
-            xs[cnt] = np.float64(points[mm, nn, 0]) / z - x0
-            ys[cnt] = np.float64(points[mm, nn, 1]) / z - y0
+            xs[cnt] = p[0] / z - x0
+            ys[cnt] = p[1] / z - y0
             vs[cnt] = 1.0 / z
             sv = s / (z * z)  # the sigma of 1/z
             ws[cnt] = 1.0 / (sv * sv)
@@ -222,112 +326,85 @@ def _fit_one(trusted, points, sigma, qp, qx, reach, r, min_n, residual, fit_sigm
     if not _solve(xs, ys, vs, ws, rw, cnt, fit) or not fit[0] > 0.0:
         return
     zf = 1.0 / fit[0]
-    residual[q] = z0 - zf
-    fit_sigma[q] = math.sqrt(fit[3]) * zf * zf
+    out[0] = qz - zf
+    out[1] = math.sqrt(fit[3]) * zf * zf
 
 
-def surface_test(cams: dict, *, focal_px) -> dict:
-    """The surface test of both cameras' Trusted1 points, each in its own camera and, for
-    its partner (the other camera's candidate its Close match was), in the other's.
-
-    `cams` holds, for each of the two cameras (by name), the cross-check's per-pixel
-    results and its candidates: ``trust`` (H, W), ``chosen`` (H, W), ``points`` (H, W, K,
-    3) in camera 1's frame, ``sigma`` (H, W, K) predicted depth sigma (mm), ``t_mm`` (H, W,
-    K) the threshold each candidate's match was judged with, ``other_index`` (H, W, K)
-    the flat index (m2 * W2 + n2) * K2 + k2 of its match in the other camera, and the
-    camera's ``T_cam1`` (4 x 4, camera 1's frame -> its own) and ``baseline_mm`` (its
-    `core.triangulation.column_baseline_mm`); `focal_px` is the projector's focal length
-    in columns. One column in depth at z is then ``z^2 / (focal_px * baseline_mm)``.
-
-    Every test uses the Trusted1 points as the cross-check left them (the order of the
-    cameras does not matter), each judged with its own match's t. A point is tested only
-    where one column is a plausible error for it (its sigma above PLAUSIBLE_SHARE of a
-    column); neighbours count within three times max(t, one column) of its depth. A
-    partner that is its own pixel's Trusted1 point (most are) has that pixel's result;
-    the others are tested in the other camera's image.
-
-    Returns {camera: {"off": (H, W) bool, the Trusted1 pixels off their surface in either
-    camera; "residual_mm", "partner_residual_mm": (H, W) float32, the residual of the
-    pixel's chosen point in its own camera and of its partner in the other (NaN where not
-    tested)}}.
-    """
-    names = list(cams)
-    if len(names) != 2:
-        raise ValueError(f"`cams` must hold two cameras, got {names}")
-    own = {}
-    for c in names:  # each camera's surface and its own points' test (flat indices)
-        d = cams[c]
-        h, w, k = np.shape(d["points"])[:3]
-        trusted = np.asarray(d["trust"]) == TRUSTED1
-        px = np.flatnonzero(trusted)
-        cand = px * k + np.asarray(d["chosen"]).reshape(-1)[px]
-        q_pts = _to_frame(np.asarray(d["points"]).reshape(-1, 3)[cand], d["T_cam1"])
-        q_sig = np.asarray(d["sigma"]).reshape(-1)[cand]
-        surface = {"trusted": trusted,
-                   "points": _on_map((h * w, 3), px, q_pts.astype(np.float32), np.nan),
-                   "sigma": _on_map(h * w, px, q_sig, np.nan),
-                   "per_z2": focal_px * d["baseline_mm"]}
-        surface["points"] = surface["points"].reshape(h, w, 3)
-        surface["sigma"] = surface["sigma"].reshape(h, w)
-        t = np.asarray(d["t_mm"]).reshape(-1)[cand].astype(np.float64)
-        pixels = np.stack([px // w, px % w], 1)
-        residual, off = _test(surface, pixels, q_pts, q_sig, t)
-        own[c] = dict(surface, px=px, t=t, cand=_on_map(h * w, px, cand, -1),
-                      index=np.asarray(d["other_index"]).reshape(-1)[cand].astype(np.int64),
-                      residual=_on_map(h * w, px, residual, np.nan),
-                      off=_on_map(h * w, px, off, False))
-    out = {}
-    for c, o in (names, names[::-1]):
-        mine, theirs = own[c], own[o]
-        px, idx = mine["px"], mine["index"]
-        k2 = np.shape(cams[o]["points"])[2]
-        w2 = np.shape(cams[o]["points"])[1]
-        p2 = np.maximum(idx, 0) // k2  # the partner's pixel (flat)
-        own_point = (idx >= 0) & (theirs["cand"][p2] == idx)  # its pixel's Trusted1 point
-        p_res = np.where(own_point, theirs["residual"][p2], np.nan).astype(np.float32)
-        p_off = own_point & theirs["off"][p2]
-        rest = np.flatnonzero((idx >= 0) & ~own_point)  # a partner not its pixel's point
-        if rest.size:
-            pts = _to_frame(np.asarray(cams[o]["points"]).reshape(-1, 3)[idx[rest]],
-                            cams[o]["T_cam1"])
-            sig = np.asarray(cams[o]["sigma"]).reshape(-1)[idx[rest]]
-            pixels = np.stack([p2[rest] // w2, p2[rest] % w2], 1)
-            p_res[rest], p_off[rest] = _test(theirs, pixels, pts, sig, mine["t"][rest])
-        shape = mine["trusted"].shape
-        out[c] = {"off": (mine["off"] | _on_map(mine["off"].size, px, p_off, False))
-                  .reshape(shape),
-                  "residual_mm": mine["residual"].reshape(shape),
-                  "partner_residual_mm": _on_map(mine["off"].size, px, p_res,
-                                                 np.nan).reshape(shape)}
-    return out
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _fit_queries(trust, chosen, points, sigma, R, tv, qp, qx, reach, r, min_n, residual,
+                 fit_sigma):
+    nq = qp.shape[0]
+    step = max(1, -(-nq // FIT_CHUNKS))
+    for chunk in nb.prange(-(-nq // step)):  # scratch once per chunk, not per query
+        work, fit, p, _, res = _scratch(r)
+        for q in range(chunk * step, min(nq, (chunk + 1) * step)):
+            _fit_one(trust, chosen, points, sigma, R, tv, qp[q, 0], qp[q, 1], qx[q, 0],
+                     qx[q, 1], qx[q, 2], reach[q], r, min_n, work, fit, p, res)
+            residual[q] = res[0]
+            fit_sigma[q] = res[1]
 
 
-def _on_map(shape, index, values, fill):
-    """An array of `shape` holding `values` at `index` (flat, along axis 0), else fill."""
-    out = np.full(shape, fill, np.asarray(values).dtype)
-    out[index] = values
-    return out
+@nb.njit(cache=True, inline="always")
+def _test_point(trust, chosen, points, sigma, R, tv, per_z2, m, n, q, s, t, r, min_n,
+                work, fit, p, res):
+    """Test a point (q: its point in this camera's frame, s its sigma, t its match's t)
+    at pixel (m, n) where a column is a plausible error for it: (residual, off)."""
+    col = q[2] * q[2] / per_z2
+    if not (s > PLAUSIBLE_SHARE * col):  # NaN included
+        return np.float32(np.nan), False
+    reach = 3.0 * max(t, col)
+    _fit_one(trust, chosen, points, sigma, R, tv, m, n, q[0], q[1], q[2], reach, r, min_n,
+             work, fit, p, res)
+    return np.float32(res[0]), _is_off(res[0], res[1], t, col)
 
 
-def _to_frame(points, T):
-    """(N, 3) points into a frame (T 4 x 4), float64; elementwise, not BLAS (whose first
-    call in a process starts its threads: 60 ms)."""
-    T = np.asarray(T, np.float64)
-    p = np.asarray(points, np.float64)
-    return (p[:, 0:1] * T[:3, 0] + p[:, 1:2] * T[:3, 1] + p[:, 2:3] * T[:3, 2]) + T[:3, 3]
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _own_pass(trust, chosen, points, sigma, R, tv, t_mm, per_z2, r, min_n, residual, off):
+    """Each Trusted1 pixel's chosen point against its own camera's surface."""
+    h, w = trust.shape
+    for m in nb.prange(h):
+        work, fit, p, q, res = _scratch(r)
+        for n in range(w):
+            residual[m, n] = np.nan
+            off[m, n] = False
+            if trust[m, n] != TRUSTED1:
+                continue
+            k = chosen[m, n]
+            _in_frame(points, m, n, k, R, tv, q)
+            residual[m, n], off[m, n] = _test_point(
+                trust, chosen, points, sigma, R, tv, per_z2, m, n, q,
+                np.float64(sigma[m, n, k]), np.float64(t_mm[m, n, k]), r, min_n, work, fit,
+                p, res)
 
 
-def _test(surface, pixels, points, sigma, t):
-    """(residuals float32, off bool) of queries against one camera's surface, tested
-    where plausible."""
-    z = np.asarray(points, np.float64)[:, 2]
-    column = z * z / surface["per_z2"]
-    residual = np.full(len(z), np.nan, np.float32)
-    fit_sigma = np.full(len(z), np.nan, np.float32)
-    with np.errstate(invalid="ignore"):
-        ask = np.flatnonzero(np.asarray(sigma) > PLAUSIBLE_SHARE * column)
-    if ask.size:
-        residual[ask], fit_sigma[ask] = surface_residuals(
-            surface["trusted"], surface["points"], surface["sigma"], pixels[ask],
-            points[ask], 3.0 * np.maximum(t[ask], column[ask]))
-    return residual, off_surface(residual, fit_sigma, t, column)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def _partner_pass(trust, chosen, other_index, t_mm, trust2, chosen2, points2, sigma2, R2,
+                  tv2, per_z2, residual2, off2, r, min_n, p_residual, p_off):
+    """Each Trusted1 pixel's partner (its chosen candidate's match in the other camera)
+    against the other camera's surface: the partner pixel's own result where the partner
+    is that pixel's Trusted1 point, else a test of the partner there."""
+    h, w = trust.shape
+    h2, w2, k2n = sigma2.shape
+    for m in nb.prange(h):
+        work, fit, p, q, res = _scratch(r)
+        for n in range(w):
+            p_residual[m, n] = np.nan
+            p_off[m, n] = False
+            if trust[m, n] != TRUSTED1:
+                continue
+            k = chosen[m, n]
+            j = other_index[m, n, k]
+            if j < 0:
+                continue
+            k2 = j % k2n
+            m2 = (j // k2n) // w2
+            n2 = (j // k2n) % w2
+            if trust2[m2, n2] == TRUSTED1 and chosen2[m2, n2] == k2:
+                p_residual[m, n] = residual2[m2, n2]
+                p_off[m, n] = off2[m2, n2]
+                continue
+            _in_frame(points2, m2, n2, k2, R2, tv2, q)
+            p_residual[m, n], p_off[m, n] = _test_point(
+                trust2, chosen2, points2, sigma2, R2, tv2, per_z2, m2, n2, q,
+                np.float64(sigma2[m2, n2, k2]), np.float64(t_mm[m, n, k]), r, min_n, work,
+                fit, p, res)
