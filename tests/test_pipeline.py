@@ -763,6 +763,43 @@ def test_process_resume_skips_only_what_was_made_from_the_same_inputs(demo, tmp_
     assert process.up_to_date(rig, cap, cal, run_dir) is not None
 
 
+def test_resume_into_a_read_only_folder_tells_without_writing(demo, tmp_path, monkeypatch):
+    """--resume of a batch into a folder that cannot be written (a read-only mount of a
+    night's results; as root, permissions alone do not make one, so os.access says so):
+    every capture up to date -> exit 0 and each says so, with nothing written (no lock,
+    no summary); one not up to date -> one line naming it, exit 2 (bad input)."""
+    import os
+    import shutil
+
+    from turbid3d_cli.stages import process
+
+    a, b, out = tmp_path / "scan_a", tmp_path / "scan_b", tmp_path / "dive"
+    _write_desc(a, _linked_capture(demo, a, ntu="1.4"))
+    _write_desc(b, _linked_capture(demo, b, ntu="0"))
+    args = ["-q", "process", str(DEMO_RIG), str(a), str(b), str(demo["cal"]), "-o", str(out)]
+    first = CliRunner().invoke(cli, args, prog_name="turbid3d")
+    assert first.exit_code == 0, first.output
+    summary = (out / process.SUMMARY).read_bytes()
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode, *k, **kw: False if (
+        Path(p) == out and mode & os.W_OK) else real_access(p, mode, *k, **kw))
+
+    def no_writes(*_a, **_k):
+        raise AssertionError("wrote into the read-only folder")
+
+    monkeypatch.setattr(process, "exclusive", no_writes)
+    monkeypatch.setattr(process, "write_text", no_writes)
+    again = CliRunner().invoke(cli, args + ["--resume"], prog_name="turbid3d")
+    assert again.exit_code == 0 and again.stdout.count(": up to date") == 2, again.output
+    assert (out / process.SUMMARY).read_bytes() == summary
+    shutil.rmtree(out / b.name)  # one capture's outputs gone
+    stale = CliRunner().invoke(cli, args + ["--resume"], prog_name="turbid3d")
+    assert stale.exit_code == 2 and "Traceback" not in stale.output
+    err = stale.stderr.strip().splitlines()
+    assert len(err) == 1 and "cannot be written" in err[0] and str(b) in err[0], err
+    assert str(a) not in err[0].split("there:")[1]
+
+
 def test_resume_tells_frames_renamed_into_another_order(demo, tmp_path):
     """A capture of PNG folders: two frames' names swapped is another sweep (the same
     files' checksums in another order), so `process` must run it again; a note added

@@ -290,16 +290,40 @@ def run_batch(rig_path, capture_paths, calibration_path, outdir,
     counts, how many of its Trusted1 camera 2 confirms, seconds), rewritten after each, so
     an interrupted batch still has one. `on_done(capture, outdir, summary or None, error
     or None)` is called after each. With `resume`, a capture whose outputs are `up_to_date` is not
-    processed again (its row says so). Returns the list of (capture, error) that
-    failed."""
+    processed again (its row says so); into a folder that cannot be written, `resume`
+    only tells whether every capture is up to date (`_check_read_only`). Returns the list
+    of (capture, error) that failed."""
     outs = output_dirs(capture_paths, outdir, each=each)
     check_calibration(rig_path, calibration_path, options)  # shared: fail once, up front
+    if resume and Path(outdir).is_dir() and not os.access(outdir, os.W_OK):
+        return _check_read_only(rig_path, capture_paths, calibration_path, outdir, outs,
+                                options, on_done)
     Path(outdir).mkdir(parents=True, exist_ok=True)
     # the batch's folder (its summary) is this batch's; `run` holds each capture's own
     whole = contextlib.nullcontext() if Path(outdir) in outs else exclusive(outdir)
     with whole:
         return _batch(rig_path, capture_paths, calibration_path, outdir, outs, options,
                       reporter, on_done, resume)
+
+
+def _check_read_only(rig_path, capture_paths, calibration_path, outdir, outs, options,
+                     on_done):
+    """--resume into a folder this process cannot write (a read-only mount of a night's
+    results): nothing can be processed or written there (no lock, no summary), but whether
+    every capture is up to date can be told. Each that is goes to `on_done` as up to
+    date; InputError naming those that are not."""
+    stale = []
+    for cap, out in zip(capture_paths, outs):
+        done = up_to_date(rig_path, cap, calibration_path, out, options)
+        if done is None:
+            stale.append(str(cap))
+        elif on_done is not None:
+            on_done(cap, out, done, None)
+    if stale:
+        raise InputError(f"{outdir}: cannot be written (read-only or not yours), and "
+                         f"{len(stale)} of {len(outs)} captures are not up to date there: "
+                         f"{', '.join(stale)}; process them into a folder you can write (-o)")
+    return []
 
 
 def _batch(rig_path, capture_paths, calibration_path, outdir, outs, options, reporter,
