@@ -70,18 +70,22 @@ def test_the_fit_resists_wrong_neighbours():
     ("left half", True),         # above and below it (to its left): both sides in rows
     ("top half", True),          # left and right of it (above it): both sides in columns
     ("top-left quadrant", False),  # neither
-    ("own row", True),           # left and right on its own line: interpolated along it
-    ("row above", False),        # left and right, but on one line beside it: no plane
+    ("own row", False),          # left and right, but on one line (through it): no plane
+    ("own column", False),       # the same, above and below
+    ("row above", False),        # left and right, on one line beside it
     ("three", False),            # too few
 ])
-def test_tested_only_where_the_fit_has_support(keep, tested):
-    pts = plane_points(TILTED, 800.0)
+@pytest.mark.parametrize("plane", [TILTED, (0.0, 0.0, 1.0), (0.0, 0.5, 0.866)])
+def test_tested_only_where_the_fit_has_support(keep, tested, plane):
+    # the same on a frontal plane and tilted about either axis: a line of pixels is
+    # told by the pixels' layout, not by the float rounding of their coordinates
+    pts = plane_points(plane, 800.0)
     sigma = np.full((H, W), 2.0)
     q = (12, 16)
     m, n = np.mgrid[0:H, 0:W]
     trusted = {"left half": n < q[1], "top half": m < q[0],
                "top-left quadrant": (m < q[0]) & (n < q[1]), "own row": m == q[0],
-               "row above": m == q[0] - 1,
+               "own column": n == q[1], "row above": m == q[0] - 1,
                "three": np.isin(m * W + n, [11 * W + 15, 13 * W + 17, 11 * W + 17])}[keep]
     r, s = fit(pts, trusted, sigma, q, pts[q])
     assert np.isfinite(r) == tested and np.isfinite(s) == tested
@@ -197,3 +201,63 @@ def test_only_trusted1_points_are_tested_and_are_the_surface():
     cams["cam1"]["trust"][q] = UNTRUSTED3  # not Trusted1: not tested at all
     out = surface_test(cams, focal_px=FOCAL)
     assert not out["cam1"]["off"].any()
+
+
+def test_cameras_of_other_sizes_candidates_and_frames():
+    """Camera 2 of another size and K, placed 150 mm to the right (its frame is not
+    camera 1's), with its own baseline: each camera 1 pixel is demoted exactly where the
+    construction put its partner off camera 2's surface (a second or third candidate a
+    column off, or camera 2's own point that is), and camera 2 exactly where its own
+    point is off."""
+    h1, w1, h2, w2 = 17, 23, 13, 29
+
+    def plane(h, w, z):  # each pixel's point on the plane z (own frame), its own centre
+        m, n = np.mgrid[0:h, 0:w].astype(np.float64)
+        r = np.stack([(n - (w - 1) / 2) / F, (m - (h - 1) / 2) / F, np.ones_like(m)], -1)
+        return r * z
+
+    T21 = np.eye(4)
+    T21[0, 3] = -150.0  # camera 1's frame -> camera 2's: its centre at x = +150 mm
+    base1, base2 = 100.0, 120.0
+    col2 = 800.0 ** 2 / (FOCAL * base2)
+    p1 = np.full((h1, w1, 2, 3), np.nan)
+    p1[:, :, 0] = plane(h1, w1, 800.0)
+    own2 = plane(h2, w2, 800.0)  # camera 2's frame
+    p2 = np.full((h2, w2, 3, 3), np.nan)
+    p2[:, :, 0] = own2 - T21[:3, 3]  # stored in camera 1's frame
+    q2 = (6, 14)  # camera 2's own point there a column behind
+    p2[q2][0] = along_ray(own2[q2], col2) - T21[:3, 3]
+    rest = {(5, 6): ((6, 10, 1), col2), (10, 15): ((4, 20, 2), col2),
+            (8, 8): ((7, 7, 2), 0.0)}  # camera 1 pixel: (its partner, how far off)
+    idx1 = np.full((h1, w1, 2), -1, np.int64)
+    m1, n1 = np.mgrid[0:h1, 0:w1]
+    idx1[:, :, 0] = ((m1 % h2) * w2 + (n1 % w2)) * 3  # camera 2's pixel, candidate 0
+    want1 = np.zeros((h1, w1), bool)
+    want1[((m1 % h2) == q2[0]) & ((n1 % w2) == q2[1])] = True  # matched to q2's own point
+    for px1, ((m2, n2, k2), off) in rest.items():
+        p2[m2, n2, k2] = along_ray(own2[m2, n2], off) - T21[:3, 3]
+        idx1[px1][0] = (m2 * w2 + n2) * 3 + k2
+        want1[px1] = off > 0
+    idx2 = np.full((h2, w2, 3), -1, np.int64)
+    m2g, n2g = np.mgrid[0:h2, 0:w2]
+    idx2[:, :, 0] = ((m2g % h1) * w1 + (n2g % w1)) * 2
+    sigma = 2.0  # mm: a third of a column, at the detection limit
+    cams = {"cam1": {"trust": np.full((h1, w1), TRUSTED1, np.uint8),
+                     "chosen": np.zeros((h1, w1), np.int8), "points": p1,
+                     "sigma": np.where(np.isnan(p1[..., 0]), np.nan, sigma),
+                     "t_mm": np.full((h1, w1, 2), 3.0), "other_index": idx1,
+                     "T_cam1": np.eye(4), "baseline_mm": base1},
+            "cam2": {"trust": np.full((h2, w2), TRUSTED1, np.uint8),
+                     "chosen": np.zeros((h2, w2), np.int8), "points": p2,
+                     "sigma": np.where(np.isnan(p2[..., 0]), np.nan, sigma),
+                     "t_mm": np.full((h2, w2, 3), 3.0), "other_index": idx2,
+                     "T_cam1": T21, "baseline_mm": base2}}
+    out = surface_test(cams, focal_px=FOCAL)
+    np.testing.assert_array_equal(out["cam1"]["off"], want1)
+    want2 = np.zeros((h2, w2), bool)
+    want2[q2] = True
+    np.testing.assert_array_equal(out["cam2"]["off"], want2)
+    assert out["cam2"]["residual_mm"][q2] == pytest.approx(col2, abs=1e-3)
+    for px1, ((m2, n2, k2), off) in rest.items():  # tested in camera 2's image
+        assert out["cam1"]["partner_residual_mm"][px1] == pytest.approx(off, abs=0.05)
+        assert abs(out["cam1"]["residual_mm"][px1]) < 0.1  # camera 1's own point is right

@@ -23,7 +23,9 @@ is ``z_q - 1 / a`` and the fit's own sigma at the query comes from the covarianc
 
 A query is tested only where the fit has support on both sides: at least MIN_NEIGHBOURS
 neighbours (three parameters and one more), some on both sides of the pixel in rows or
-in columns, not all on one line. (Asking for the pixel to lie inside their convex hull
+in columns, not all on one line of pixels (decided on their integer offsets, so that
+float rounding does not: a row through the pixel fixes no plane either, whatever the
+surface's tilt). (Asking for the pixel to lie inside their convex hull
 spares the rim of a face, whose last pixel may see the next face a column or two behind:
 3 of 37,283 Trusted1 points at NTU 0.3 on the demo, none of them a positive; but it
 leaves 4 of the 30 caught at NTU 6 untested there, at the rods' edges.) `off_surface` then demotes a point whose residual exceeds what a
@@ -58,6 +60,16 @@ RESOLVE_SHARE = 0.25
 #: paper rig at NTU 1.6: 9-11 % of its Trusted1 points are asked; 1/8 gave the same result on
 #: the demo and asked 17-18 %)
 PLAUSIBLE_SHARE = 1 / 6
+#: neighbours count within this many of max(t, one column) of the query's depth: a point a
+#: column off keeps its surface's points, another surface (a step) is left out
+REACH_COLUMNS = 3.0
+
+
+def surface_rule() -> dict:
+    """The test's constants, as an artifact's provenance records them."""
+    return {"radius_px": SURFACE_RADIUS_PX, "min_neighbours": MIN_NEIGHBOURS,
+            "tukey_c": TUKEY_C, "resolve_share": RESOLVE_SHARE,
+            "plausible_share": PLAUSIBLE_SHARE, "reach_columns": REACH_COLUMNS}
 
 
 def surface_residuals(trusted, points, sigma, query_pixels, query_points, reach_mm, *,
@@ -111,7 +123,8 @@ def off_surface(residual_mm, fit_sigma_mm, t_mm, column_mm):
     point differ by less; a floor that leaves true points in clear water alone), and one
     projector column in depth at the point (`column_mm`, the step of the wrong depths
     this test is for, which `evaluate` counts as wrong) less two sigmas of the fit, so
-    that a point a column off is caught ~98 % of the time. Tested only where the fit
+    that a point a column off is caught ~98 % of the time (on the fit's noise; the
+    point's own lowers it). Tested only where the fit
     resolves a column (fit sigma <= RESOLVE_SHARE x column, so the decision point is two
     fit sigmas or more from a true point's residual of 0); NaN residuals are not off."""
     r, s, t, c = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in
@@ -285,6 +298,9 @@ def _fit_one(trust, chosen, points, sigma, R, tv, m, n, qx, qy, qz, reach, r, mi
     x0, y0 = qx / qz, qy / qz
     cnt = 0
     above = below = left = right = False
+    am = an = 0  # the first neighbour's offset; `spread`: some neighbour off its line
+    bm = bn = 0  # through the second (exact integer test: no float rounding decides it)
+    spread = False
     for mm in range(max(0, m - r), min(h, m + r + 1)):
         for nn in range(max(0, n - r), min(w, n + r + 1)):
             if (mm == m and nn == n) or trust[mm, nn] != TRUSTED1:
@@ -301,12 +317,18 @@ def _fit_one(trust, chosen, points, sigma, R, tv, m, n, qx, qy, qz, reach, r, mi
             sv = s / (z * z)  # the sigma of 1/z
             ws[cnt] = 1.0 / (sv * sv)
             rw[cnt] = 1.0
+            if cnt == 0:
+                am, an = mm - m, nn - n
+            elif cnt == 1:
+                bm, bn = mm - m - am, nn - n - an
+            elif not spread:
+                spread = bm * (nn - n - an) != bn * (mm - m - am)
             cnt += 1
             above |= mm < m
             below |= mm > m
             left |= nn < n
             right |= nn > n
-    if cnt < min_n or not ((above and below) or (left and right)):
+    if cnt < min_n or not spread or not ((above and below) or (left and right)):
         return
     for _ in range(TUKEY_STEPS):
         if not _solve(xs, ys, vs, ws, rw, cnt, fit):
@@ -352,7 +374,7 @@ def _test_point(trust, chosen, points, sigma, R, tv, per_z2, m, n, q, s, t, r, m
     col = q[2] * q[2] / per_z2
     if not (s > PLAUSIBLE_SHARE * col):  # NaN included
         return np.float32(np.nan), False
-    reach = 3.0 * max(t, col)
+    reach = REACH_COLUMNS * max(t, col)
     _fit_one(trust, chosen, points, sigma, R, tv, m, n, q[0], q[1], q[2], reach, r, min_n,
              work, fit, p, res)
     return np.float32(res[0]), _is_off(res[0], res[1], t, col)

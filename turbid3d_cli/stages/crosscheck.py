@@ -28,8 +28,10 @@ optics and baselines only, not on where the cameras are aimed (until session 13 
 length (columns), B the camera-projector baseline, and sigma_u its column uncertainty,
 ``sqrt((step_px x sigma_d)^2 + FLOOR^2)``: sigma_d the position noise of its peak
 (`core.peaks.position_sigma_frames`: the capture's noise, the shot noise of the
-pedestal under the peak and the peak's own), plus a floor for interpolation bias and calibration. ``--fuse`` keeps the fused point's
-sigma too (`fused_sigma_mm`, and `sigma_mm` in the trusted PLY).
+pedestal under the peak and the peak's own), plus a floor for interpolation bias and calibration. The sigmas are
+computed for t(Z), --fuse and the surface check (so on every run with the rig's default)
+and kept as `sigma_mm` (per candidate; the trusted PLY's `sigma_mm` per point, the fused
+point's with --fuse, whose `fused_sigma_mm` the HDF5 keeps too).
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ from ..core.crosscheck import (FOOTPRINT_SIGMA_PX, MATCH_NAMES, OFF_SURFACE, TRU
                                working_distance_mm)
 from ..core.figures import class_map_image
 from ..core.peaks import position_sigma_frames
-from ..core.surface import surface_test
+from ..core.surface import surface_rule, surface_test
 from ..core.triangulation import column_baseline_mm, depth_sigma_mm
 from ..errors import InputError
 from ..io.calibration import read_calibration
@@ -159,7 +161,8 @@ def run(rig_path, points_path, calibration_path, output,
                           f"placed by the other, and true points may fail it; triangulate "
                           f"again with this calibration")
     surface_check = params["surface_check"]
-    if surface_check and not all(np.isfinite(data[c]["noise_dn"]) for c in data):
+    if (surface_check and not all(np.isfinite(data[c]["noise_dn"]) for c in data)
+            and not (t_mode == "depth" or options.fuse)):  # (those refuse it, below)
         surface_check = False  # (no sigmas to judge the points by)
         reporter.warn(f"{points_path}: no measured noise (scanned with a fixed threshold on "
                       f"a sweep too short to measure it): the surface check, which needs "
@@ -291,6 +294,7 @@ def parameters(rig, cal, calibration_path, options: CrosscheckOptions) -> dict:
             "neighbourhood_px": radius, "fuse": options.fuse,
             "surface_check": (cc.surface_check if options.surface_check is None
                               else options.surface_check),
+            "surface_rule": surface_rule(),
             "column_sigma_floor_px": COLUMN_SIGMA_FLOOR_PX,
             "calibration": os.path.abspath(calibration_path), "rig": rig.name}
 
