@@ -25,11 +25,11 @@ A query is tested only where the fit has support on both sides: at least MIN_NEI
 neighbours (three parameters and one more), some on both sides of the pixel in rows or
 in columns, not all on one line of pixels (decided on their integer offsets, so that
 float rounding does not: a row through the pixel fixes no plane either, whatever the
-surface's tilt). (Asking for the pixel to lie inside their convex hull
-spares the rim of a face, whose last pixel may see the next face a column or two behind:
-3 of 37,283 Trusted1 points at NTU 0.3 on the demo, none of them a positive; but it
-leaves 4 of the 30 caught at NTU 6 untested there, at the rods' edges.) `off_surface` then demotes a point whose residual exceeds what a
-true point can show (see there).
+surface's tilt). Asking for the pixel to lie inside their convex hull would spare the
+rim of a face, whose last pixel may see the next face a column or two behind (3 of
+37,283 Trusted1 points at NTU 0.3 on the demo, none of them a positive), but it leaves 4
+of the 30 caught at NTU 6 untested there, at the rods' edges. `off_surface` then demotes
+a point whose residual exceeds what a true point can show (see there).
 """
 
 from __future__ import annotations
@@ -124,9 +124,9 @@ def off_surface(residual_mm, fit_sigma_mm, t_mm, column_mm):
     projector column in depth at the point (`column_mm`, the step of the wrong depths
     this test is for, which `evaluate` counts as wrong) less two sigmas of the fit, so
     that a point a column off is caught ~98 % of the time (on the fit's noise; the
-    point's own lowers it). Tested only where the fit
-    resolves a column (fit sigma <= RESOLVE_SHARE x column, so the decision point is two
-    fit sigmas or more from a true point's residual of 0); NaN residuals are not off."""
+    point's own lowers it). Tested only where the fit resolves a column (fit sigma <=
+    RESOLVE_SHARE x column, so the decision point is two fit sigmas or more from a true
+    point's residual of 0); NaN residuals are not off."""
     r, s, t, c = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in
                                        (residual_mm, fit_sigma_mm, t_mm, column_mm)))
     out = np.empty(r.shape, np.bool_)
