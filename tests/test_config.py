@@ -125,6 +125,9 @@ def test_defaults_fill_omitted_sections():
     assert rig.sensor.bit_depth == 12
     assert rig.processing.scan.peaks == 2
     assert rig.graycode.columns and rig.graycode.rows
+    assert rig.processing.crosscheck.surface_check  # on for rig files without the key
+    off = set_key(demo_rig_data(), "processing.crosscheck.surface_check", False)
+    assert not parse_rig(off).processing.crosscheck.surface_check
 
 
 # --------------------------------------------------------------------------- broken rig
@@ -221,6 +224,8 @@ def test_missing_required_blocks():
         ("board.kind", "charuco", "board.kind", "marked_checkerboard"),
         ("board.marker_square", [12, 2], "board.marker_square", "outside the board"),
         ("sequences.graycode.columns", "yes", "sequences.graycode.columns", "true or false"),
+        ("processing.crosscheck.surface_check", 1, "processing.crosscheck.surface_check",
+         "true or false"),
         ("sequences.line_sweep.width_px", 0.1, "sequences.line_sweep.width_px", ">= 0.5"),
         ("sequences.line_sweep.stop_px", 0.0, "sequences.line_sweep.stop_px",
          "greater than start_px"),
