@@ -406,7 +406,7 @@ def _partner_pass(trust, chosen, other_index, t_mm, trust2, chosen2, points2, si
     against the other camera's surface: the partner pixel's own result where the partner
     is that pixel's Trusted1 point, else a test of the partner there."""
     h, w = trust.shape
-    h2, w2, k2n = sigma2.shape
+    _, w2, k2n = sigma2.shape
     for m in nb.prange(h):
         work, fit, p, q, res = _scratch(r)
         for n in range(w):

@@ -517,9 +517,13 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
         sor_rep = statistical_outlier_filter(base_pts, base_rep)
         methods = {"baseline": (base_rep, base_pts), "baseline+SOR": (sor_rep, base_pts)}
         sigmas = {}  # a method's predicted depth sigma per pixel, where it has one
+        table_only = {}  # the trust table alone: Trusted1 and what the surface check demoted
         for r in group:
             name = METHOD_OF_T_MODE.get(r["t_mode"], "cross-check t(Z)")
             methods[name] = (r["cam1"]["trust"] == TRUSTED1, r["cam1"]["chosen_point"])
+            if "off_surface" in r["cam1"]:
+                table_only[name + TABLE_ONLY] = (methods[name][0] | r["cam1"]["off_surface"],
+                                                 methods[name][1])
             if "sigma" in r["cam1"]:
                 sigmas[name] = r["cam1"]["sigma"]
             if "fused_point" in r["cam1"]:  # the same points, fused with camera 2's
@@ -530,11 +534,7 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
                      and not m.endswith(" fused")]:
             rep, pts = methods[name]  # both filters in sequence
             methods[name + "+SOR"] = (statistical_outlier_filter(pts, rep), pts)
-        for r in group:  # the trust table alone, without the surface check
-            if "off_surface" in r["cam1"]:
-                name = METHOD_OF_T_MODE.get(r["t_mode"], "cross-check t(Z)")
-                rep, pts = methods[name]
-                methods[name + TABLE_ONLY] = (rep | r["cam1"]["off_surface"], pts)
+        methods.update(table_only)  # (after the SOR variants: none of them)
         for name, path in others.get(label, ()):  # (names of evaluate's own: refused)
             methods[name] = _depth_map_points(path, first, cal, reporter,
                                               gate=rig.processing.triangulate.depth_range_mm)
