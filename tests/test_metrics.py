@@ -201,6 +201,50 @@ def test_sigma_calibration_is_the_scatter_of_errors_over_their_predicted_sigma()
         assert out["ratio"] == pytest.approx(scale, rel=0.06)
     few = sigma_calibration(pts, true, sigma, np.zeros((h, w), bool), tol_mm=50.0)
     assert few["points"] == 0 and np.isnan(few["ratio"])
+    assert few["wrong"] == 0 and few["expected_wrong"] == 0.0
+
+
+def test_sigma_calibration_tells_the_noise_tail_from_wrong_peaks():
+    """200,000 points with Gaussian depth errors of sigma 1 mm against a 3 mm tolerance:
+    the expected count beyond it is 200,000 x erfc(3 / sqrt 2) = 540 (the two-sided 3-sigma
+    tail, 0.27 %), and that many are there (Poisson: within 4 sqrt(540)). Errors drawn at
+    twice the predicted sigma against 6 mm give a ratio of 2, and the count expected at
+    that ratio (the 540 again) is what is observed, not the ~0 of the prediction (6
+    sigmas); 300 wrong peaks added on top stand out above the tail."""
+    import math
+    rng = np.random.default_rng(11)
+    n = 200_000
+    true = np.zeros((1, n, 3))
+    true[..., 2] = 1000.0
+    sigma = np.ones((1, n))
+    rep = np.ones((1, n), bool)
+    tail = n * math.erfc(3.0 / math.sqrt(2.0))
+    pts = true.copy()
+    pts[..., 2] += rng.normal(size=(1, n))
+    out = sigma_calibration(pts, true, sigma, rep, tol_mm=3.0)
+    assert out["expected_wrong"] == pytest.approx(tail, rel=1e-9)
+    assert abs(out["wrong"] - tail) < 4 * math.sqrt(tail)
+    assert out["expected_wrong_at_ratio"] == pytest.approx(tail, rel=0.1)  # ratio ~1
+    wide = true.copy()  # against 6 mm, so that the ratio's sample is hardly truncated
+    wide[..., 2] += 2.0 * rng.normal(size=(1, n))
+    out2 = sigma_calibration(wide, true, sigma, rep, tol_mm=6.0)
+    assert out2["ratio"] == pytest.approx(2.0, rel=0.02)
+    assert out2["expected_wrong"] == pytest.approx(n * math.erfc(6.0 / math.sqrt(2.0)))
+    assert out2["expected_wrong"] < 0.01  # the prediction: none beyond 6 sigma
+    assert out2["expected_wrong_at_ratio"] == pytest.approx(tail, rel=0.1)
+    assert abs(out2["wrong"] - tail) < 4 * math.sqrt(tail)
+    pts[0, :300, 2] += 40.0  # wrong peaks: far above the tail of either
+    out3 = sigma_calibration(pts, true, sigma, rep, tol_mm=3.0)
+    assert out3["wrong"] > out3["expected_wrong_at_ratio"] + 250
+    # a per-pixel tolerance and NaN sigmas: each pixel's own term, the NaN ones left out
+    tol = np.full((1, n), 3.0)
+    tol[0, n // 2:] = 2.0
+    sig = sigma.copy()
+    sig[0, :1000] = np.nan
+    out4 = sigma_calibration(pts, true, sig, rep, tol_mm=tol)
+    want = ((n // 2 - 1000) * math.erfc(3.0 / math.sqrt(2.0))
+            + (n - n // 2) * math.erfc(2.0 / math.sqrt(2.0)))
+    assert out4["expected_wrong"] == pytest.approx(want, rel=1e-9)
 
 
 def test_a_slope_is_no_boundary_where_surface_ids_say_where_surfaces_meet():

@@ -2,6 +2,7 @@
 Slow (~1.5 min): deselect with -m "not slow"."""
 
 import json
+import math
 
 import h5py
 import numpy as np
@@ -107,6 +108,19 @@ def test_surface_check_cuts_the_coincident_wrong_depths_at_ntu_6(metrics):
     for ntu, lost in ((0.3, 1e-4), (3.3, 1e-3)):  # (measured: 0 and 0.01 %)
         m = metrics[ntu]["truth"]["methods"]
         assert m["cross-check"]["FNR"] - m["cross-check table only"]["FNR"] < lost
+
+
+def test_the_wrong_depths_left_at_ntu_6_are_the_tail_of_their_noise(turbid_run):
+    """What the surface check leaves at NTU 6 is precision, not wrong peaks: no more points
+    beyond the tolerance than Gaussian errors of the points' own sigmas (scaled by the
+    errors' measured size over them) put there, while the trust table alone has several
+    times that many (measured on the demo: 2 against 5.5 expected, and 32 against 10)."""
+    m = json.loads((turbid_run[0] / "eval" / "metrics.json").read_text())
+    cal = next(e for e in m["ntu"] if e["ntu"] == 6)["sigma_calibration"]
+    left, table = cal["cross-check"], cal["cross-check table only"]
+    assert table["wrong"] > 2 * table["expected_wrong_at_ratio"]
+    tail = left["expected_wrong_at_ratio"]
+    assert left["wrong"] <= tail + 3 * math.sqrt(tail)
 
 
 def test_surface_check_only_demotes_and_says_why(turbid_run):

@@ -12,6 +12,8 @@ wrong depth on a real surface).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 POSITIVE, NEGATIVE, EXCLUDED = 1, 0, 2
@@ -288,20 +290,46 @@ def sigma_calibration(points, true_points, sigma, reported, *, tol_mm):
     depth errors against truth: the robust standard deviation (1.4826 MAD) of
     (z - z_true) / sigma over the `reported` pixels with a finite sigma that are not at a
     wrong depth (|point - truth| <= `tol_mm`, scalar or (H, W): a wrong peak is no sample
-    of the noise). 1: as predicted; 2: the errors are twice the prediction. Returns
-    {"points": n, "ratio": float} (NaN from fewer than SIGMA_MIN_POINTS)."""
+    of the noise). 1: as predicted; 2: the errors are twice the prediction.
+
+    And whether the points at a wrong depth are the tail of that noise or wrong peaks:
+    over all `reported` pixels with a finite sigma, `wrong` counts those beyond the
+    tolerance; `expected_wrong` is how many Gaussian depth errors of each point's own
+    sigma would put there, the sum of P(|e| > tol) = erfc(tol / (sqrt(2) sigma)), and
+    `expected_wrong_at_ratio` the same with every sigma times the ratio (the errors'
+    measured size). A count far above both is wrong peaks; one within them, precision.
+
+    Returns {"points": n, "ratio": float, "wrong": int, "expected_wrong": float,
+    "expected_wrong_at_ratio": float} (ratio and expected_wrong_at_ratio NaN from fewer
+    than SIGMA_MIN_POINTS points)."""
     P = np.asarray(points, np.float64)
     T = np.asarray(true_points, np.float64)
     s = np.asarray(sigma, np.float64)
     tol = np.broadcast_to(np.asarray(tol_mm, np.float64), s.shape)
     with np.errstate(invalid="ignore"):
-        sel = (np.asarray(reported, bool) & np.isfinite(s) & (s > 0)
-               & (np.linalg.norm(P - T, axis=-1) <= tol))
+        asked = np.asarray(reported, bool) & np.isfinite(s) & (s > 0) & np.isfinite(tol)
+        err = np.linalg.norm(P - T, axis=-1)
+        sel = asked & (err <= tol)
+    wrong = int((asked & ~(err <= tol)).sum())  # (NaN: wrong, as in `rates`)
+    t_over_s = tol[asked] / s[asked]
+    expected = float(_erfc(t_over_s / np.sqrt(2.0)).sum())
     n = int(sel.sum())
+    out = {"points": n, "ratio": float("nan"), "wrong": wrong, "expected_wrong": expected,
+           "expected_wrong_at_ratio": float("nan")}
     if n < SIGMA_MIN_POINTS:
-        return {"points": n, "ratio": float("nan")}
+        return out
     z = (P[..., 2][sel] - T[..., 2][sel]) / s[sel]
-    return {"points": n, "ratio": float(1.4826 * np.median(np.abs(z - np.median(z))))}
+    ratio = float(1.4826 * np.median(np.abs(z - np.median(z))))
+    out.update(ratio=ratio, expected_wrong_at_ratio=float(
+        _erfc(t_over_s / (np.sqrt(2.0) * max(ratio, 1e-12))).sum()))
+    return out
+
+
+def _erfc(x):
+    """The complementary error function of an array (math.erfc element by element: numpy
+    has none, and the arrays here are the reported points of one image)."""
+    x = np.asarray(x, np.float64)
+    return np.fromiter((math.erfc(v) for v in x.ravel()), np.float64, x.size).reshape(x.shape)
 
 
 def plane_precision(points, reported, surface_id, sid, *, true_points=None, min_points=30):

@@ -106,7 +106,8 @@ def _load(path):
                                                     "amplitude")}
             if f"{cam}/fused_point" in a:  # crosscheck --fuse
                 d[cam]["fused_point"] = a[f"{cam}/fused_point"]
-            if f"{cam}/sigma_mm" in a:  # --fuse or t(Z): the chosen candidate's sigma
+            if f"{cam}/sigma_mm" in a:  # the chosen candidate's sigma (not in artifacts
+                # of --no-surface-check without --fuse or t(Z), nor of versions < 0.3)
                 d[cam]["sigma"] = chosen_values(a[f"{cam}/sigma_mm"], a[f"{cam}/chosen"])
             if f"{cam}/fused_sigma_mm" in a:
                 d[cam]["fused_sigma"] = a[f"{cam}/fused_sigma_mm"]
@@ -526,6 +527,8 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
                                                  methods[name][1])
             if "sigma" in r["cam1"]:
                 sigmas[name] = r["cam1"]["sigma"]
+                if name + TABLE_ONLY in table_only:  # (the same chosen points)
+                    sigmas[name + TABLE_ONLY] = r["cam1"]["sigma"]
             if "fused_point" in r["cam1"]:  # the same points, fused with camera 2's
                 methods[name + " fused"] = (methods[name][0], r["cam1"]["fused_point"])
                 if "fused_sigma" in r["cam1"]:
@@ -802,6 +805,15 @@ def format_table(metrics):
         if s:
             buf.write(f"{_title(e['label'], e['ntu'])} depth error over predicted sigma "
                       f"against truth (robust std; 1: as predicted; points): {s}\n")
+    for e in metrics["ntu"]:  # are the wrong depths wrong peaks, or the noise's tail?
+        s = ", ".join(f"{m} {v['wrong']} / {v['expected_wrong']:.1f} / "
+                      f"{v['expected_wrong_at_ratio']:.1f}"
+                      for m, v in e.get("sigma_calibration", {}).items()
+                      if v.get("wrong") and math.isfinite(v["expected_wrong_at_ratio"]))
+        if s:
+            buf.write(f"{_title(e['label'], e['ntu'])} points at a wrong depth against the "
+                      f"Gaussian tail of their sigmas (observed / expected from the "
+                      f"predicted sigma / from it times the ratio above): {s}\n")
     for e in metrics["ntu"]:  # marine snow: real returns, left out of the rates above
         per = next(iter(e["labels"].values()), {}).get("methods", {})
         s = ", ".join(f"{m} {v['particle_points']}" for m, v in per.items()
