@@ -7,6 +7,8 @@ of numbered PNG/TIFF images) in projection order, and capture.yaml:
     schema_version: 1
     sequence: {kind: line_sweep | graycode, projector: [w, h], ...}   # models.Sequence
     cameras: {cam1: {stack: cam1.tif, bit_depth: 12}, cam2: {...}}   # bit_depth optional
+    # a camera that dropped frames: cam1: {stack: ..., missing_frames: [417]}, the indices
+    # in the sequence of the frames its stack lacks (a folder whose numbers jump says so)
     water: {ntu: 1.4, ...}            # what is known of the water (optional)
     truth: truth.h5                   # simulator ground truth (optional)
 """
@@ -23,7 +25,7 @@ from .. import __version__
 from ..config import _Reader, load_yaml, refuse_other_kind
 from ..errors import InputError
 from ..models import Sequence
-from .stacks import StackReader
+from .stacks import GappedReader, StackReader, missing_from_numbering
 from .yamlio import write_yaml
 
 KIND = "turbid3d-capture"
@@ -41,6 +43,8 @@ class Capture:
     truth: Path | None = None
     extra: dict = field(default_factory=dict)
     serials: dict = field(default_factory=dict)  # camera name -> serial number, where given
+    #: camera name -> the sequence's frames its stack lacks (capture.yaml's missing_frames)
+    missing: dict = field(default_factory=dict)
 
     @property
     def cameras(self):
@@ -52,24 +56,55 @@ class Capture:
         return replace(self, bit_depth={c: self.bit_depth.get(c) or bits.get(c)
                                         for c in self.stacks})
 
-    def open(self, camera) -> StackReader:
-        """Open one camera's stack, refusing a frame count that does not match the sequence."""
+    def open(self, camera, *, fill_missing=False):
+        """Open one camera's stack, refusing a frame count that does not match the sequence.
+
+        With `fill_missing` (a line sweep's scan), a stack the camera dropped frames from
+        opens as the sweep that was projected (`io.stacks.GappedReader`, its `missing`
+        frames filled in from their neighbours), where capture.yaml's `missing_frames`
+        says which frames those are, or the numbers of a folder stack jump by exactly as
+        many frames as it lacks (`missing_from_numbering`)."""
         if camera not in self.stacks:
             raise InputError(f"{self.folder}: capture has no camera {camera!r} "
                              f"(has {', '.join(self.stacks)})")
         bits = self.bit_depth.get(camera)
         reader = StackReader(self.stacks[camera],
                              max_value=(1 << int(bits)) - 1 if bits else None)
-        if len(reader) != len(self.sequence):
-            reader.close()
-            hint = (" (a stack cut short, e.g. by an interrupted copy?)"
-                    if len(reader) < len(self.sequence) else "")
-            if reader.numbering:  # a folder whose numbers jump: a frame was dropped there?
-                hint += f"; {reader.numbering}"
-            raise InputError(f"{self.stacks[camera]}: {len(reader)} frames, but the "
-                             f"{self.sequence.kind} sequence in {self.folder / CAPTURE_FILE} "
-                             f"has {len(self.sequence)}{hint}")
-        return reader
+        n, want = len(reader), len(self.sequence)
+        declared = self.missing.get(camera)
+        where = f"{self.folder / CAPTURE_FILE}: cameras.{camera}.missing_frames"
+        if declared is not None:
+            problem = None
+            if n + len(declared) != want:
+                problem = (f"lists {len(declared)} frame(s), but {self.stacks[camera].name} "
+                           f"holds {n} of the sequence's {want}")
+            elif declared and declared[-1] >= want:
+                problem = f"frame {declared[-1]} is beyond the sequence's {want} (0-{want - 1})"
+            elif declared and not fill_missing:
+                problem = (f"a {self.sequence.kind} sequence cannot do without a frame; "
+                           f"capture it again")
+            if problem:
+                reader.close()
+                raise InputError(f"{where}: {problem}")
+            return (GappedReader(reader, declared, told_by="capture.yaml lists them")
+                    if declared else reader)
+        if n == want:
+            return reader
+        found = (missing_from_numbering(reader.numbers) if reader.numbers and n < want
+                 else None)
+        if fill_missing and found is not None and n + len(found) == want:
+            return GappedReader(reader, found, told_by="the folder's frame numbers jump "
+                                                         "there")
+        reader.close()
+        hint = (" (a stack cut short, e.g. by an interrupted copy?)" if n < want else "")
+        if reader.numbering:  # a folder whose numbers jump: a frame was dropped there?
+            hint += f"; {reader.numbering}"
+        if n < want and fill_missing:
+            hint += (f"; if the camera dropped frames, list them in capture.yaml "
+                     f"(cameras.{camera}.missing_frames: their indices in the sequence)")
+        raise InputError(f"{self.stacks[camera]}: {n} frames, but the "
+                         f"{self.sequence.kind} sequence in {self.folder / CAPTURE_FILE} "
+                         f"has {want}{hint}")
 
 
 def _as_on_disk(folder, stack):
@@ -164,9 +199,10 @@ def read_capture(folder) -> Capture:
                                f"{seq.projector_width - 1}): its start_px, step_px or count "
                                f"does not describe this capture")
     cams = r.section(top.get("cameras"), "cameras", {"cam1", "cam2", "cam"})
-    stacks, bits, serials = {}, {}, {}
+    stacks, bits, serials, missing = {}, {}, {}, {}
     for name, block in cams.items():
-        b = r.section(block, f"cameras.{name}", {"stack", "bit_depth", "serial"})
+        b = r.section(block, f"cameras.{name}", {"stack", "bit_depth", "serial",
+                                                 "missing_frames"})
         if (serial := r.serial(b, "serial", f"cameras.{name}")) is not None:
             serials[name] = serial
         stack = r.text(b, "stack", f"cameras.{name}", default=None)
@@ -181,6 +217,9 @@ def read_capture(folder) -> Capture:
         stacks[name] = _as_on_disk(folder, stack)
         bits[name] = r.number(b, "bit_depth", f"cameras.{name}", None, lo=1, hi=16,
                               integer=True)
+        if "missing_frames" in b:
+            missing[name] = _frame_list(r, b["missing_frames"],
+                                        f"cameras.{name}.missing_frames")
     if not stacks and not cams:
         r.fail("cameras", "at least one camera is required")
     same = {}
@@ -203,4 +242,18 @@ def read_capture(folder) -> Capture:
     truth = top.get("truth")
     return Capture(folder=folder, sequence=seq, stacks=stacks, bit_depth=bits,
                    water=water, truth=(folder / truth) if truth else None,
-                   extra=top.get("extra") or {}, serials=serials)
+                   extra=top.get("extra") or {}, serials=serials, missing=missing)
+
+
+def _frame_list(r, value, where) -> tuple:
+    """capture.yaml's list of missing frames: whole numbers >= 0, none twice (sorted)."""
+    if value is None:
+        return ()
+    if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, int)
+                                          or v < 0 for v in value):
+        r.fail(where, f"expected a list of frame indices (whole numbers from 0: [417, 418]), "
+                      f"got {value!r}")
+        return ()
+    if len(set(value)) != len(value):
+        r.fail(where, f"lists a frame twice ({value})")
+    return tuple(sorted(set(value)))

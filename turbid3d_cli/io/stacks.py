@@ -354,6 +354,131 @@ def _numbering_note(nums):
             f"taken in number order, so a dropped frame shifts every later one")
 
 
+#: a clock's jump counts as k frames when it is within this many median steps of k
+CLOCK_SLACK = 0.25
+
+
+def missing_from_numbering(nums):
+    """The frames a camera dropped, from its folder's sorted frame numbers: their indices in
+    the sweep as it was meant to be (files and missing frames in order), or None where the
+    numbers do not say (they step evenly, or a jump is no whole number of steps).
+
+    A counter (a typical step below CLOCK_STEP) misses k - 1 frames where it steps k times
+    its usual step; a clock where it steps k medians (within CLOCK_SLACK; its jitter below
+    1.5 medians and the roll-over of a digit, 100 or more, miss none)."""
+    steps = np.diff(np.asarray(nums, np.int64))
+    if steps.size == 0 or (steps == steps[0]).all() or (steps <= 0).any():
+        return None
+    if float(np.median(steps)) >= CLOCK_STEP:
+        unit = float(np.median(steps))
+        ratio = steps / unit
+        odd = (ratio > 1.5) & (ratio < 100)
+        k = np.where(odd, np.rint(ratio), 1).astype(np.int64)
+        if (odd & (np.abs(ratio - k) > CLOCK_SLACK)).any():
+            return None
+    else:
+        values, counts = np.unique(steps, return_counts=True)
+        unit = int(values[np.argmax(counts)])
+        if unit <= 0 or (steps % unit).any():
+            return None
+        k = steps // unit
+    if (k <= 1).all():
+        return None
+    out, index = [], 0
+    for i, gap in enumerate(k):
+        index += 1  # file i + 1's place, after the frames missing before it
+        for _ in range(int(gap) - 1):
+            out.append(index)
+            index += 1
+    return out
+
+
+class _Frames:
+    """What a stack reader with `frame(i)`, `batch(start, stop)`, `__len__` and `close`
+    also offers: batches, iteration and use as a context manager."""
+
+    def batches(self, size=32):
+        for start in range(0, len(self), size):
+            yield start, self.batch(start, min(start + size, len(self)))
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self.frame(i)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class GappedReader(_Frames):
+    """A stack the camera dropped frames from, read as the sweep that was projected: the
+    frames at `missing` (sorted indices of the sweep, none repeated) are there, and the
+    others are the stack's in order. A missing frame is the darker, pixel by pixel, of the
+    nearest frames the stack holds before and after it (the one there is, at its ends):
+    the pixel's background, which is what the high-pass filter's ring takes from it, as
+    long as its line is not in both (its peak within a frame of the missing one: `scan`
+    drops those peaks). An average of the two would carry a line from either into the ring
+    of the frames around it (0.1-0.2 frames on a sharp peak two frames away). Never memory-mapped (`batch` copies); the rest is `reader`'s.
+    `told_by` says where the missing frames were learnt (for messages)."""
+
+    memory_mapped = False
+
+    def __init__(self, reader, missing, *, told_by=""):
+        self._reader = reader
+        self.told_by = told_by
+        self.missing = tuple(int(i) for i in missing)
+        n = len(reader) + len(self.missing)
+        if (sorted(set(self.missing)) != list(self.missing) or not self.missing
+                or self.missing[0] < 0 or self.missing[-1] >= n or len(reader) == 0):
+            raise ValueError(f"missing frames {list(self.missing)} do not fit a stack of "
+                             f"{len(reader)}")
+        self._real = np.full(n, -1, np.int64)  # each frame's index in the stack, or -1
+        self._real[np.setdiff1d(np.arange(n), self.missing)] = np.arange(len(reader))
+        self.shape = (n,) + tuple(reader.frame_shape)
+
+    def __getattr__(self, name):  # path, dtype, max_value, numbering, identity_text, ...
+        return getattr(self._reader, name)
+
+    def __len__(self):
+        return self.shape[0]
+
+    @property
+    def frame_shape(self):
+        return self.shape[1:]
+
+    def frame(self, i) -> np.ndarray:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return self.batch(i, i + 1)[0]
+
+    def batch(self, start, stop, *, populate=False) -> np.ndarray:
+        """Frames [start, stop) as one (n, H, W) array (a copy)."""
+        real = self._real[start:stop]
+        out = np.empty((len(real),) + self.frame_shape, self.dtype)
+        here = np.flatnonzero(real >= 0)
+        if here.size:  # the stack's frames in runs of consecutive ones
+            cuts = np.flatnonzero((np.diff(here) != 1) | (np.diff(real[here]) != 1)) + 1
+            for run in np.split(here, cuts):
+                out[run[0]:run[-1] + 1] = self._reader.batch(int(real[run[0]]),
+                                                             int(real[run[-1]]) + 1)
+        for j in np.flatnonzero(real < 0):
+            out[j] = self._filled(start + int(j))
+        return out
+
+    def _filled(self, i):
+        held = np.flatnonzero(self._real >= 0)
+        before, after = held[held < i], held[held > i]
+        ends = [int(self._real[j[k]]) for j, k in ((before, -1), (after, 0)) if j.size]
+        if len(ends) == 1:
+            return self._reader.frame(ends[0])
+        return np.minimum(self._reader.frame(ends[0]), self._reader.frame(ends[1]))
+
+    def close(self):
+        self._reader.close()
+
+
 #: how much of a TIFF tag's text `identity_text` looks at (an OME description holds an XML
 #: document of ~1 KB a plane: 4 MB covers a few thousand frames)
 TAG_TEXT_CHARS = 1 << 22
@@ -434,7 +559,7 @@ def _constant_part(first, last) -> str:
     return _DIGITS.sub(lambda m: next(keep), first)
 
 
-class StackReader:
+class StackReader(_Frames):
     """Random and sequential access to the frames of one camera's stack.
 
     `path` is a multi-page TIFF or a folder of numbered PNG/TIFF files (in frame-number
@@ -459,6 +584,8 @@ class StackReader:
         self._files = None
         #: None, or what is irregular in a folder's frame numbers (for a warning)
         self.numbering = None
+        #: a folder's frame numbers (sorted), None for a TIFF stack
+        self.numbers = None
         #: a folder's numbered images that are not its frames (named otherwise)
         self.strays = []
         if self.path.is_dir():
@@ -468,6 +595,7 @@ class StackReader:
             nums = [n for n, _ in numbered]
             self._files = [p for _, p in numbered]
             self.numbering = _numbering_note(nums)
+            self.numbers = nums
             self.strays = stray_images(self.path, numbered)
             first = read_frame_file(self._files[0])
             self.shape = (len(self._files),) + first.shape[:2]
@@ -608,22 +736,9 @@ class StackReader:
             return view
         return np.stack([self.frame(i) for i in range(start, stop)])
 
-    def batches(self, size=32):
-        for start in range(0, len(self), size):
-            yield start, self.batch(start, min(start + size, len(self)))
-
-    def __iter__(self):
-        for i in range(len(self)):
-            yield self.frame(i)
-
     def close(self):
         self._mm = self._raw = self._pages = self._series = None
         if self._tif is not None:
             self._tif.close()
             self._tif = None
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()

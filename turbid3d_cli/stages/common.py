@@ -493,7 +493,14 @@ def warn_numbering(reader, reporter):
     """Warn about a folder stack whose frame numbers jump (`StackReader.numbering`), and
     about numbered images in it that are not its frames (`StackReader.strays`)."""
     note = getattr(reader, "numbering", None)
-    if note:
+    missing = getattr(reader, "missing", ())
+    if missing:
+        shown = ", ".join(str(i) for i in missing[:5]) + (", ..." if len(missing) > 5 else "")
+        reporter.warn(f"{reader.path}: {len(missing)} frame(s) of the sweep missing (frame "
+                      f"{shown}: {reader.told_by}): each is "
+                      f"filled in from its neighbours and the peaks within a frame of it "
+                      f"are dropped, so the cloud lacks the column(s) lit then")
+    elif note:
         reporter.warn(f"{reader.path}: {note}; check the folder for a missing frame")
     strays = getattr(reader, "strays", [])
     if strays:

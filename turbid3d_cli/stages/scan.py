@@ -220,6 +220,10 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     info["saturated"] = _saturated(pk, reader, design, nframes, cyclic, level=level,
                                    clip_map=clip, gaussian_widths=interpolator == "gaussian",
                                    noise_dn=noise, flat=info["flat_top"])
+    missing = getattr(reader, "missing", ())
+    info["missing_frames"] = list(missing)
+    info["dropped_at_missing"] = _drop_at_missing(pk, missing, nframes, cyclic,
+                                                  info["saturated"])
     info["saturated_peaks"] = (int(info["saturated"].sum()) if info["saturated"] is not None
                                else None)
     return pk, info
@@ -306,15 +310,37 @@ def _saturated(pk, reader, design, nframes, cyclic, *, level=None, clip_map=None
     dup[1:] = (key[1:] == key[:-1]).all(axis=1)
     drop = order[dup]
     if drop.size:
-        d = (kk[drop], ys[drop], xs[drop])
-        pk.position[d] = pk.amplitude[d] = pk.width[d] = np.nan
-        pk.samples[d] = np.nan
-        if pk.pedestal is not None:
-            pk.pedestal[d] = np.nan
-        pk.frame[d] = -1
-        out[d] = False
-        _compact(pk, out)
+        _drop(pk, (kk[drop], ys[drop], xs[drop]), out)
     return out
+
+
+def _drop(pk, where, flag=None):
+    """Take the candidates at `where` (an index into (K, H, W)) out of `pk`, the others
+    moved up in their place (`_compact`); `flag` (K, H, W) bool or None goes with them."""
+    pk.position[where] = pk.amplitude[where] = pk.width[where] = np.nan
+    pk.samples[where] = np.nan
+    if pk.pedestal is not None:
+        pk.pedestal[where] = np.nan
+    pk.frame[where] = -1
+    if flag is not None:
+        flag[where] = False
+    _compact(pk, flag)
+
+
+def _drop_at_missing(pk, missing, nframes, cyclic, flag):
+    """Drop the peaks whose three samples (frame - 1, frame, frame + 1) include a frame the
+    camera dropped (filled in from its neighbours by `io.stacks.GappedReader`: its line is
+    not in it, so such a peak is placed up to a frame off). Returns how many."""
+    f = pk.frame
+    near = np.zeros(f.shape, bool)
+    for m in missing:
+        d = np.abs(f - int(m))
+        if cyclic:  # (the sweep's first and last frames are neighbours)
+            d = np.minimum(d, nframes - d)
+        near |= (f >= 0) & (d <= 1)
+    if near.any():
+        _drop(pk, np.nonzero(near), flag)
+    return int(near.sum())
 
 
 def _decoded_batch(reader):
@@ -379,7 +405,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     readers = {}
     try:  # before the stacks are hashed for provenance (seconds)
         for cam in cameras:
-            readers[cam] = capture.open(cam)
+            readers[cam] = capture.open(cam, fill_missing=True)
             require_camera_counts(capture.stacks[cam], readers[cam].dtype)
         check_stack_identity(capture, readers, known)
     finally:
@@ -412,7 +438,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                 attrs[CALIBRATION_ATTR] = checksum_file(calibration)
             inputs.append(calibration)  # (read for the cameras' serials, gate or none)
         for cam in cameras:  # (single-core work, while the stacks are hashed)
-            with capture.open(cam) as reader:
+            with capture.open(cam, fill_missing=True) as reader:
                 noises[cam] = _noise(reader, camera_design(rig, cam, seq), len(seq),
                                      seq.cyclic, threshold)
         described = hashing.result() + describe_inputs(inputs[len(ahead):])  # (calibration)
@@ -424,7 +450,7 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
     with ArtifactWriter(output, "peaks", prov, attrs=attrs, shuffle=False, keep=keep) as w:
         for cam in cameras:
             design = camera_design(rig, cam, seq)
-            with capture.open(cam) as reader:
+            with capture.open(cam, fill_missing=True) as reader:
                 _check_rig_size(rig, rig_path, cam, capture.stacks[cam], reader.frame_shape,
                                 reporter)
                 holds = reader.container_bits
@@ -537,7 +563,7 @@ def _gate_windows(rig, capture, cameras, calibration_path, cal, reporter, memo=N
         if cam not in cal.devices:
             raise InputError(f"{calibration_path}: has no {cam}, which {capture.folder} "
                              f"holds; use the calibration of the rig that captured it")
-        with capture.open(cam) as reader:
+        with capture.open(cam, fill_missing=True) as reader:
             check_image_size(capture.folder, cam, "frames", reader.frame_shape, cal,
                              calibration_path)
         key = ("gate", cal_sum, cam, json.dumps(seq.to_dict()), tri.depth_min_mm,
@@ -590,4 +616,7 @@ def _write_camera(w: ArtifactWriter, cam, pk, seq, info):
         w.set_attr("clip_level_dn", info["clip_level_dn"], group=cam)
     for key in ("noise_dn", "noise_level_dn", "threshold_dn", "threshold_rule"):
         w.set_attr(key, info[key], group=cam)
+    if info.get("missing_frames"):  # the camera dropped them; filled in, peaks at them gone
+        w.set_attr("missing_frames", json.dumps(info["missing_frames"]), group=cam)
+        w.set_attr("dropped_at_missing", info["dropped_at_missing"], group=cam)
     w.set_attr("highpass", info["highpass"], group=cam)
