@@ -200,6 +200,23 @@ def test_an_output_folder_that_is_no_folder_is_named_as_such(tmp_path, output, s
     assert says in line and "check the output path (-o)" in line and "File exists" not in line
 
 
+def test_evaluate_into_a_device_is_refused_before_the_work(tmp_path, monkeypatch):
+    """`evaluate -o /dev/null`: refused in one line before any input is read (it ran the
+    whole evaluation first, a helper found)."""
+    from turbid3d_cli.stages import evaluate
+
+    def no_work(path):
+        raise AssertionError(f"{path} was read")
+
+    monkeypatch.setattr(evaluate, "_load", no_work)
+    (tmp_path / "crosscheck.h5").write_bytes(b"")  # (there: click checks that it is)
+    result = run("-q", "evaluate", str(DEMO_RIG), str(tmp_path / "crosscheck.h5"), "-o",
+                 "/dev/null")
+    assert result.exit_code == 2 and result.stdout == "", result.output
+    (line,) = result.stderr.splitlines()
+    assert "/dev/null: is not a folder" in line
+
+
 def test_a_bug_is_one_line_with_exit_code_1_unless_verbose(tmp_path, monkeypatch):
     from turbid3d_cli.stages import patterns
 

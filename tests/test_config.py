@@ -229,6 +229,11 @@ def test_missing_required_blocks():
         ("sequences.line_sweep.width_px", 0.1, "sequences.line_sweep.width_px", ">= 0.5"),
         ("sequences.line_sweep.stop_px", 0.0, "sequences.line_sweep.stop_px",
          "greater than start_px"),
+        # the demo projector is 256 columns wide (0-255): a sweep beyond it lights nothing
+        ("sequences.line_sweep.start_px", 300, "sequences.line_sweep.start_px",
+         "beyond the projector's last column (255"),
+        ("sequences.line_sweep.stop_px", 400, "sequences.line_sweep.stop_px",
+         "beyond the projector's last column (255"),
         ("cameras.cam1.resolution", [4, 240], "cameras.cam1.resolution[0]", ">= 8"),
         ("cameras.cam1.resolution", [320.5, 240], "cameras.cam1.resolution[0]", "whole number"),
         ("cameras.cam1.resolution", 320, "cameras.cam1.resolution", "list of 2"),

@@ -257,3 +257,23 @@ def test_a_ply_that_cannot_be_read_says_why(tmp_path, elements, body, says):
     path.write_bytes(_header("binary_little_endian", elements) + body)
     with pytest.raises(ValueError, match=says):
         read_ply(path)
+
+
+def test_a_ply_cut_short_is_told_from_a_whole_one(tmp_path):
+    """`ply_is_whole`: every byte its header promises (binary), whatever it holds; a byte
+    short or long, or no PLY at all, is not; an ascii PLY is taken as it is."""
+    from turbid3d_cli.io.ply import ply_is_whole
+
+    xyz = np.arange(30, dtype=np.float32).reshape(10, 3)
+    path = tmp_path / "a.ply"
+    write_ply(path, xyz, rgb=np.zeros((10, 3), np.uint8),
+              scalars={"trust": np.ones(10, np.uint8), "sigma_mm": np.ones(10)})
+    assert ply_is_whole(path)
+    whole = path.read_bytes()
+    for broken in (whole[:-1], whole + b"\0", whole[:40], b"not a ply"):
+        path.write_bytes(broken)
+        assert not ply_is_whole(path)
+    path.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n"
+                     b"end_header\n1.0\n")
+    assert ply_is_whole(path)
+    assert not ply_is_whole(tmp_path / "none.ply")

@@ -559,15 +559,21 @@ def test_a_truncated_compressed_stack_is_called_damaged(tmp_path):
 def test_an_uncompressed_imagej_stack_cut_short_says_so_not_one_frame(tmp_path):
     """An interrupted copy of an uncompressed ImageJ stack: tifffile falls back to the one
     page it can still read, and the stack was "1 frames, but the sequence has 256". Its
-    header's frame count says what happened."""
+    header's frame count says what happened, and the file's size how many frames are left
+    (it said "only 1 can be read", the pages tifffile could list)."""
     frames = make_frames(np.uint16, bit_depth=12)
     path = tmp_path / "cam1.tif"
     tifffile.imwrite(path, frames, imagej=True)
     data = path.read_bytes()
-    path.write_bytes(data[:len(data) - 5000])
-    with pytest.raises(InputError, match=rf"ImageJ header says {len(frames)} frames, but only "
-                                         r"\d+ can be read: the file is cut short"):
-        StackReader(path)
+    frame_bytes = frames[0].nbytes
+    with tifffile.TiffFile(path) as tif:  # the pixels run from here, contiguous
+        start = int(tif.series[0].pages[0].dataoffsets[0])
+    for keep in (len(frames) - 3, 5):  # how many whole frames the cut copy still holds
+        path.write_bytes(data[:start + keep * frame_bytes + frame_bytes // 2])
+        with pytest.raises(InputError, match=rf"ImageJ header says {len(frames)} frames, but "
+                                             rf"the file holds only {keep} whole: it is cut "
+                                             r"short"):
+            StackReader(path)
     path.write_bytes(data)
     with StackReader(path) as r:
         assert len(r) == len(frames)

@@ -259,6 +259,32 @@ def test_evaluate_checks_the_predicted_sigma_against_truth(demo):
     assert "NTU 1.4 depth error over predicted sigma against truth" in demo["table"]
 
 
+def test_a_scene_outside_the_depth_gate_is_named_as_a_cause_of_few_peaks(demo, tmp_path):
+    """`scan -c` searches only the frames that triangulate inside the rig's gate: a gate at
+    5-9 m, behind the demo's scene, leaves almost no pixel with a peak, and the warning
+    names the gate beside the water and the light (it named only those). The whole sweep
+    searched (no calibration), the scene is found, and nothing is warned of."""
+    from turbid3d_cli.stages import scan
+    from turbid3d_cli.stages.common import Reporter
+
+    far = yaml.safe_load(DEMO_RIG.read_text())
+    far["processing"]["triangulate"].update(depth_min_mm=5000, depth_max_mm=9000)
+    rig = tmp_path / "far.yaml"
+    rig.write_text(yaml.safe_dump(far))
+    cap = demo["files"]["0"]["capture"]
+    opts = scan.ScanOptions(threshold=200.0)  # (above the glow of the gated frames)
+    for cal, named in ((demo["cal"], True), (None, False)):
+        rep = Reporter(quiet=True, stream=io.StringIO())
+        scan.run(rig, cap, tmp_path / "p.h5", opts, reporter=rep, calibration=cal)
+        said = [x for x in rep.stream.getvalue().splitlines() if "hold a peak" in x]
+        if named:
+            assert len(said) in (1, 2)  # (a line per camera)
+            for line in said:
+                assert "or the scene is outside the depth gate searched (5000-9000 mm" in line
+        else:  # the whole sweep searched: the scene is there
+            assert said == []
+
+
 def test_wrong_artifact_kind_is_one_line_exit_2(demo):
     d = demo["files"]["0"]["dir"]
     res = CliRunner().invoke(cli, ["triangulate", str(DEMO_RIG), str(d / "points.h5"),
@@ -439,6 +465,19 @@ def test_auto_t_without_converging_cameras(demo, tmp_path):
                    tmp_path / "ok.h5", *extra)
         assert "Trusted1" in text
     assert "t = 7.50 mm (given in mm" in text and "not scaled (t_mode fixed)" in text
+
+
+def test_a_t_in_mm_with_t_mode_depth_is_refused_not_dropped(demo, tmp_path):
+    """t(Z) takes no t in mm: `--t-mode depth --t-mm 3` was run as if --t-mm were not
+    there (a helper found); now one line, exit 2, nothing written."""
+    f = demo["files"]["1.4"]
+    res = CliRunner().invoke(cli, ["-q", "crosscheck", str(DEMO_RIG), str(f["dir"] / "points.h5"),
+                                   str(demo["cal"]), "-o", str(tmp_path / "cc.h5"),
+                                   "--t-mode", "depth", "--t-mm", "3"], prog_name="turbid3d")
+    assert res.exit_code == 2 and _no_exception(res), res.output
+    (line,) = res.output.strip().splitlines()
+    assert "--t-mm 3: t_mode depth takes no t in mm" in line
+    assert not (tmp_path / "cc.h5").exists()
 
 
 def test_scaled_t_follows_its_law_of_each_pairs_depth(demo, tmp_path):
@@ -748,6 +787,12 @@ def test_process_resume_skips_only_what_was_made_from_the_same_inputs(demo, tmp_
     rig2 = tmp_path / "rig2.yaml"
     rig2.write_text(yaml.safe_dump(edited))
     assert process.up_to_date(rig2, cap, cal, run_dir) is None
+    b_dir = out / "scan_b"  # the clouds and the class map cut short (a copy broken off):
+    for name in ("crosscheck_trusted.ply", "crosscheck_classes.ply", "crosscheck_classes.png"):
+        whole = (b_dir / name).read_bytes()  # made again, though their names are there
+        (b_dir / name).write_bytes(whole[:-1])
+        assert process.up_to_date(rig, tmp_path / "scan_b", cal, b_dir) is None, name
+        (b_dir / name).write_bytes(whole)
     (run_dir / "crosscheck_classes.png").unlink()
     assert process.up_to_date(rig, cap, cal, run_dir) is None
     assert process.up_to_date(rig, tmp_path / "scan_b", cal, out / "scan_b") is not None

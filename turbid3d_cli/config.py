@@ -473,6 +473,12 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
                "least 4 x width_px so that the lines stay apart")
     if line.stop_px is not None and line.stop_px <= line.start_px:
         r.fail(f"{ls_where}.stop_px", "must be greater than start_px")
+    last = getattr(proj, "width", 0) - 1  # (0: the projector's own problem is reported)
+    for key in ("start_px", "stop_px"):
+        v = getattr(line, key)
+        if last > 0 and isinstance(v, (int, float)) and v > last:
+            r.fail(f"{ls_where}.{key}", f"{v:g} is beyond the projector's last column "
+                                        f"({last}: projector.resolution is {last + 1} wide)")
 
     p = r.section(top.get("processing"), "processing", {"scan", "triangulate", "crosscheck"})
     sc = r.section(p.get("scan"), "processing.scan", {"peaks", "threshold", "threshold_sigma",

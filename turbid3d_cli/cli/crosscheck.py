@@ -17,8 +17,8 @@ def crosscheck_options(f):
                           "uncertainty (default: the rig's)."),
         click.option("--t-mm", type=FiniteRange(0, 1000, min_open=True), default=None,
                      help="Threshold t (mm; with t-mode scaled, at the working distance; "
-                          "default: the rig's t_mm, which 'auto' derives from the "
-                          "calibration)."),
+                          "not with t-mode depth, which takes none; default: the rig's "
+                          "t_mm, which 'auto' derives from the calibration)."),
         click.option("--radius", type=click.IntRange(0, 3), default=None,
                      help="Search radius in camera 2 (px; default: the rig's "
                           "neighbourhood_px)."),

@@ -25,6 +25,25 @@ def encode_png(image, *, where="image") -> bytes:
     return buf.tobytes()
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"\x00\x00\x00\x00IEND\xaeB`\x82"  # the empty IEND chunk every PNG ends with
+
+
+def png_is_whole(path) -> bool:
+    """Whether a file begins as a PNG and ends with its closing IEND chunk (a copy cut
+    short does not); no pixel is decoded."""
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(len(_PNG_SIGNATURE))
+            fh.seek(0, 2)
+            if fh.tell() < len(_PNG_SIGNATURE) + len(_PNG_END):
+                return False
+            fh.seek(-len(_PNG_END), 2)
+            return head == _PNG_SIGNATURE and fh.read() == _PNG_END
+    except OSError:
+        return False
+
+
 def read_depth_map(path):
     """A depth map as float64 (rows, cols): a .npy array, a TIFF (any numeric type, one
     page) or another image OpenCV reads unchanged (a 16-bit PNG in mm, as depth cameras

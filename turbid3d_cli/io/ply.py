@@ -17,6 +17,8 @@ What the viewers users open these in take from such a file (checked with each, 2
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from .atomic import write_bytes
@@ -103,6 +105,64 @@ def _one_line(text):
 _FORMATS = {"binary_little_endian": "<", "binary_big_endian": ">", "ascii": None}
 
 
+def _header(fh, path):
+    """(format, [(element name, count, [(type or 'list', property name)])]) of the PLY
+    file open as `fh`, left at the first byte after its header. ValueError if it is no
+    PLY file this can read."""
+    if fh.read(3) != b"ply":
+        raise ValueError(f"{path}: not a PLY file (it does not begin with 'ply')")
+    fh.seek(0)
+    lines = []
+    while True:
+        raw = fh.readline()
+        if not raw or len(lines) > 10000:
+            raise ValueError(f"{path}: not a PLY file (no end_header)")
+        line = raw.decode("ascii", errors="replace").strip()
+        lines.append(line)
+        if line == "end_header":
+            break
+    fmt, elements = None, []  # [(name, count, [(type or ('list', ...), name)])]
+    for line in lines[1:]:
+        parts = line.split()
+        if not parts or parts[0] in ("comment", "obj_info", "end_header"):
+            continue
+        if parts[0] == "format" and len(parts) >= 2:
+            if parts[1] not in _FORMATS:
+                raise ValueError(f"{path}: PLY format {parts[1]!r} is not one of "
+                                 f"{', '.join(_FORMATS)}")
+            fmt = parts[1]
+        elif parts[0] == "element" and len(parts) == 3:
+            elements.append((parts[1], int(parts[2]), []))
+        elif parts[0] == "property" and elements:
+            kind = parts[1].lower() if len(parts) > 1 else ""
+            if kind == "list":
+                elements[-1][2].append(("list", parts[-1]))
+            elif len(parts) == 3 and kind in _PLY_TYPES:
+                elements[-1][2].append((kind, parts[2]))
+            else:
+                raise ValueError(f"{path}: PLY property line {line!r} is not understood")
+    if fmt is None:
+        raise ValueError(f"{path}: the PLY header has no format line")
+    return fmt, elements
+
+
+def ply_is_whole(path) -> bool:
+    """Whether a binary PLY file holds every byte its header promises (a copy cut short
+    does not); an ascii one, or one with list properties, is taken as whole. False for
+    what is not a PLY file."""
+    try:
+        with open(path, "rb") as fh:
+            fmt, elements = _header(fh, path)
+            start = fh.tell()
+    except (OSError, ValueError):
+        return False
+    if _FORMATS[fmt] is None or any(t == "list" for _, _, props in elements for t, _ in props):
+        return True
+    need = sum(count * sum(np.dtype(_PLY_TYPES[t]).itemsize for t, _ in props)
+               for _, count, props in elements)
+    return os.path.getsize(path) == start + need
+
+
 def read_ply(path):
     """The vertex element of a PLY file (ascii, binary little- or big-endian; what other
     software writes as well as `write_ply`) -> {property name: array}. Elements before
@@ -110,40 +170,7 @@ def read_ply(path):
     with fixed-size properties); those after are not read. ValueError where the file is
     not one this can read, saying why."""
     with open(path, "rb") as fh:
-        if fh.read(3) != b"ply":
-            raise ValueError(f"{path}: not a PLY file (it does not begin with 'ply')")
-        fh.seek(0)
-        lines = []
-        while True:
-            raw = fh.readline()
-            if not raw or len(lines) > 10000:
-                raise ValueError(f"{path}: not a PLY file (no end_header)")
-            line = raw.decode("ascii", errors="replace").strip()
-            lines.append(line)
-            if line == "end_header":
-                break
-        fmt, elements = None, []  # [(name, count, [(type or ('list', ...), name)])]
-        for line in lines[1:]:
-            parts = line.split()
-            if not parts or parts[0] in ("comment", "obj_info", "end_header"):
-                continue
-            if parts[0] == "format" and len(parts) >= 2:
-                if parts[1] not in _FORMATS:
-                    raise ValueError(f"{path}: PLY format {parts[1]!r} is not one of "
-                                     f"{', '.join(_FORMATS)}")
-                fmt = parts[1]
-            elif parts[0] == "element" and len(parts) == 3:
-                elements.append((parts[1], int(parts[2]), []))
-            elif parts[0] == "property" and elements:
-                kind = parts[1].lower() if len(parts) > 1 else ""
-                if kind == "list":
-                    elements[-1][2].append(("list", parts[-1]))
-                elif len(parts) == 3 and kind in _PLY_TYPES:
-                    elements[-1][2].append((kind, parts[2]))
-                else:
-                    raise ValueError(f"{path}: PLY property line {line!r} is not understood")
-        if fmt is None:
-            raise ValueError(f"{path}: the PLY header has no format line")
+        fmt, elements = _header(fh, path)
         names = [e[0] for e in elements]
         if "vertex" not in names:
             raise ValueError(f"{path}: the PLY file has no vertex element")

@@ -393,6 +393,20 @@ def missing_from_numbering(nums):
     return out
 
 
+def _whole_frames_held(tif, series, frame_shape, pages):
+    """How many whole frames a cut-short ImageJ stack holds: ImageJ writes one directory
+    and the frames after it, contiguous, so what the file's size holds past the first
+    frame's offset (at least the `pages` tifffile could read; those where that is not
+    known)."""
+    try:
+        offset = int(series[0].pages[0].dataoffsets[0])
+        frame_bytes = int(np.prod(frame_shape)) * np.dtype(series[0].dtype).itemsize
+        size = os.fstat(tif.filehandle.fileno()).st_size
+        return max(pages, (size - offset) // max(frame_bytes, 1))
+    except Exception:  # (tifffile's layout not as expected: what it read)
+        return pages
+
+
 class _Frames:
     """What a stack reader with `frame(i)`, `batch(start, stop)`, `__len__` and `close`
     also offers: batches, iteration and use as a context manager."""
@@ -627,10 +641,13 @@ class StackReader(_Frames):
             frames = sum(_grey_frames(s) for s in picked)
             declared = _imagej_images(self._tif)
             if declared is not None and declared > frames:  # tifffile fell back to the pages
+                held = _whole_frames_held(self._tif, picked, frame_shape, frames)
                 self._tif.close()  # it could read: a file cut short at its end
+                what = (f"the file holds only {held} whole" if held < declared else
+                        f"only {frames} can be read")
                 raise InputError(f"{self.path}: its ImageJ header says {declared} frames, but "
-                                 f"only {frames} can be read: the file is cut short (an "
-                                 f"interrupted copy?); copy it again from the camera's disk")
+                                 f"{what}: it is cut short (an interrupted copy?); copy it "
+                                 f"again from the camera's disk")
             self.shape = (frames,) + frame_shape
             self.dtype = np.dtype(picked[0].dtype).newbyteorder("=")
             self._series = picked  # (their pages are listed only if decoded: a page each

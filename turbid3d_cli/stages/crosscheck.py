@@ -287,6 +287,11 @@ def parameters(rig, cal, calibration_path, options: CrosscheckOptions) -> dict:
         t_mm, t_rule = threshold_mm(rig, cal, calibration_path, t_mm=options.t_mm,
                                     t_sigma=t_sigma)
     else:  # t(Z) per pair: no single t
+        if options.t_mm is not None:  # (a given t would be dropped in silence)
+            raise InputError(f"--t-mm {options.t_mm:g}: t_mode depth takes no t in mm (each "
+                             f"pair's t(Z) is t_sigma = {t_sigma:g} x its predicted depth "
+                             f"uncertainty); leave --t-mm out, or give --t-mode fixed or "
+                             f"scaled with it")
         t_mm, t_rule = None, "unused (t_mode depth: t(Z) per candidate pair)"
     radius = cc.neighbourhood_px if options.radius_px is None else options.radius_px
     return {"t_mode": t_mode, "t_mm": t_mm, "t_rule": t_rule, "t_ref_mm": t_ref,

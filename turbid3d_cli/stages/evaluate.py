@@ -73,7 +73,10 @@ from ..io.hdf5 import ArtifactWriter, read_artifact
 from ..io.images import encode_png, read_depth_map
 from ..io.ply import read_ply
 from . import crosscheck
-from .common import QUIET, Reporter, provenance
+from .common import QUIET, Reporter, check_outputs, provenance
+
+#: the files evaluate writes into its output folder (and figures/)
+OUTPUT_FILES = ("evaluation.h5", "metrics.json", "metrics.csv", "table.txt")
 
 ROC_POINTS = 40
 #: a label that is a plain decimal number is a turbidity in NTU
@@ -427,6 +430,11 @@ def run(rig_path, crosscheck_paths, output, *, reference=None, labels=(), other_
     """
     rig = load_rig(rig_path)
     out = Path(output)
+    if out.exists() and not out.is_dir():  # (a file, a device: said now, not after the work)
+        raise InputError(f"{out}: is not a folder; evaluate writes a folder of results "
+                         f"(table, metrics, figures): give -o a folder's path")
+    check_outputs([out / name for name in OUTPUT_FILES],
+                  [rig_path, *crosscheck_paths, reference, *(m[2] for m in other_methods)])
     runs = [_load(p) for p in crosscheck_paths]
     if not runs:
         raise InputError("evaluate needs at least one crosscheck artifact")

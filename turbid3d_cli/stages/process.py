@@ -30,6 +30,8 @@ from ..io.calibration import read_calibration
 from ..io.atomic import exclusive, signals_held, write_text
 from ..io.capture import read_capture
 from ..io.hdf5 import Kept, read_artifact
+from ..io.images import png_is_whole
+from ..io.ply import ply_is_whole
 from . import crosscheck, scan, triangulate
 from .common import (CHECKSUM, CALIBRATION_ATTR, QUIET, Memo, Reporter,
                      check_sweep_geometry, checksum_file, describe_inputs,
@@ -125,6 +127,10 @@ def up_to_date(rig_path, capture_path, calibration_path, outdir,
     out = Path(outdir)
     if not all((out / name).is_file() for name in OUTPUTS):
         return None
+    for name in OUTPUTS:  # the clouds and the class map have no provenance of their own
+        if ((name.endswith(".ply") and not ply_is_whole(out / name))  # (a copy cut short)
+                or (name.endswith(".png") and not png_is_whole(out / name))):
+            return None
     try:
         capture = read_capture(capture_path)
         rig = load_rig(rig_path)

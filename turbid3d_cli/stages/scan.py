@@ -504,7 +504,10 @@ def run(rig_path, capture_path, output, options: ScanOptions = ScanOptions(),
                               f"threshold ({info['threshold_dn']:.1f} DN); if the scene "
                               f"fills more of the view, its light did not come back above "
                               f"the noise: the water too turbid, the scene too far or too "
-                              f"dark, or the exposure too low")
+                              f"dark, or the exposure too low"
+                              + (f"; or the scene is outside the depth gate searched "
+                                 f"({gate_text(rig)}: processing.triangulate "
+                                 f"depth_min_mm, depth_max_mm)" if cam in windows else ""))
             summary[cam] = info
             reporter.info(f"{cam}: noise {info['noise_dn']:.2f} DN, threshold "
                           f"{info['threshold_dn']:.1f} DN, {info['peaks_found']} peaks, "
@@ -570,6 +573,12 @@ def _gate_windows(rig, capture, cameras, calibration_path, cal, reporter, memo=N
                tri.depth_max_mm)
         out[cam] = memo_get(memo, key, lambda: gate_windows(cal, cam, seq, tri))
     return out
+
+
+def gate_text(rig):
+    """The rig's depth gate as text: "300-2000 mm"."""
+    lo, hi = rig.processing.triangulate.depth_range_mm
+    return f"{lo:g}-{hi:g} mm"
 
 
 def gate_windows(cal, cam, seq, tri, *, margin=WINDOW_MARGIN):
