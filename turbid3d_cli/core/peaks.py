@@ -637,8 +637,8 @@ def _ring_before(buf, buf_start, p, nframes, guard, half, rows_half, r0, r1, n0,
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
 def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half, cols_guard,
-                cols_half, threshold, twin, swin, dwin, acc_all, uring, umax, yring, ystamp,
-                pend_f, pend_s, top_f, top_s):
+                cols_half, threshold, twin, swin, dwin, acc_all, uring, umax, urng, yring,
+                ystamp,                pend_f, pend_s, top_f, top_s):
     """Filter frames [p_begin, p_end) and collect their peaks (one pass over the data).
 
     `buf` holds frames [buf_start, buf_start + len(buf)), which must include every frame
@@ -720,6 +720,7 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                 # plain indexing throughout: an array view costs two atomic refcounts; the
                 # ring sum is cast back to int32 (numba widens int32 arithmetic to int64,
                 # which halves the vector lanes: the cast lets LLVM keep it in int32)
+                c_lo, c_hi = nch, 0  # the row's chunks with a u above the threshold
                 if interior:
                     for c in range(nch):
                         if c < a_lo or c >= a_hi or p < twin[band, c, 0] or p >= twin[band, c, 1]:
@@ -749,6 +750,11 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                                 uring[sl, m, n] = v
                                 k |= np.int32(v > threshold)
                         umax[sl, m, c] = k
+                        if k != 0:
+                            c_lo = min(c_lo, c)
+                            c_hi = c + 1
+                    urng[sl, m, 0] = c_lo
+                    urng[sl, m, 1] = c_hi
                     continue
                 for c in range(nch):  # the sweep's ends, rows averaged along the line
                     if c < a_lo or c >= a_hi or p < twin[band, c, 0] or p >= twin[band, c, 1]:
@@ -769,6 +775,11 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                             acc_all[m, n] += d
                     k = _u_chunk(buf, ix, m, n0, n1, acc_all, inv, threshold, uring, sl)
                     umax[sl, m, c] = k
+                    if k != 0:
+                        c_lo = min(c_lo, c)
+                        c_hi = c + 1
+                urng[sl, m, 0] = c_lo
+                urng[sl, m, 1] = c_hi
             if s_hi <= s_lo:  # (p < 2 included)
                 continue
             # local maxima at frame q = p - 1: y[q-1] < y[q] >= y[q+1], y[q] > thr (a
@@ -778,8 +789,14 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
             t1 = q % 3
             t0 = p % 3
             for m in range(r0, r1):
-                for c in range(nch):
-                    if c < s_lo or c >= s_hi or q < swin[band, c, 0] or q >= swin[band, c, 1]:
+                # only the chunks from the row's first to its last with a u above the
+                # threshold at q (the temporal pass kept them): a test of every chunk, a
+                # row and frame, cost 15-25 % of the scan where nothing was there (the
+                # 0 tells LLVM that the column index is not negative: vectorised loops)
+                c_lo = max(0, s_lo, urng[t1, m, 0])
+                c_hi = min(s_hi, urng[t1, m, 1])
+                for c in range(c_lo, c_hi):
+                    if q < swin[band, c, 0] or q >= swin[band, c, 1]:
                         continue  # outside the frames this tile's peaks are merged in
                     if umax[t1, m, c] == 0:
                         continue
@@ -1003,9 +1020,11 @@ class PeakScanner:
         self._filt = _carve([((h, w), np.int32),  # running temporal ring sum
                              ((3, h, w), np.float32),  # u of the last three frames
                              ((3, h, nch), np.int32),  # any u > threshold, per chunk
+                             ((3, h, 2), np.int32),  # per row: [first, last + 1) such chunk
                              ((3, h, w), np.float32),  # y, evaluated lazily per chunk
                              ((3, h, nch), np.int32)])  # frame of each y chunk
-        self._filt[4][...] = -1
+        self._filt[3][...] = 0  # (no chunk: an empty range)
+        self._filt[5][...] = -1
         self._pend = _carve([((h, w), np.int32), ((h, w, SLOTS), np.float32)])
         self._pend[0][...] = -1
         self._top = _carve([((k, h, w), np.int32), ((k, h, w, SLOTS), np.float32)])
