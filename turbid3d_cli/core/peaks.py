@@ -548,60 +548,24 @@ def _candidate(m, n, f, guard, a, b, c, e, pend_f, pend_s, top_f, top_s, keep_lo
 
 
 @nb.njit(cache=True, inline="always")
-def _row_ring_chunk(uring, yring, sl, m, n0, n1, w, g, half, pos, s2, s4, s8):
-    """yring[sl, m, n] = uring[sl, m, n] - mean(max(u[n'], 0) : g < |n' - n| <= half,
-    inside the row) for n in [n0, n1). `pos`, `s2`, `s4`, `s8`: scratch of CHUNK + 2 * half
-    values each (separate arrays, so that the loops vectorise).
-    (Plain indexing, no array views: a view costs two atomic reference counts.)"""
+def _y_at(uring, sl, m, n, w, g, half):
+    """The row ring's output at column n of row m in slot sl: u there less the mean of the
+    positive u at the columns g < |n' - n| <= half inside the row (as
+    `core.highpass.highpass_reference`), for one pixel: the local-maximum pass asks for it
+    only where u is above the threshold, a few columns of the line a row and frame."""
+    u = uring[sl, m, n]
     if half == 0:
-        for n in range(n0, n1):
-            yring[sl, m, n] = uring[sl, m, n]
-        return
-    if n1 - n0 == CHUNK and n0 >= half and n1 <= w - half:
-        # an interior chunk: fixed trip counts, separate scratch arrays (vectorised)
-        base = n0 - half
-        span = CHUNK + 2 * half
-        for i in range(span):
-            pos[i] = max(uring[sl, m, base + i], np.float32(0))
-        inv = np.float32(1.0 / (2 * (half - g)))
-        if half - g == 8:  # the designed ring: 8-sample runs by three doublings
-            for i in range(span - 1):
-                s2[i] = pos[i] + pos[i + 1]
-            for i in range(span - 3):
-                s4[i] = s2[i] + s2[i + 2]
-            for i in range(span - 7):
-                s8[i] = s4[i] + s4[i + 4]
-            off = half + g + 1
-            for j in range(CHUNK):
-                yring[sl, m, n0 + j] = uring[sl, m, n0 + j] - (s8[j] + s8[j + off]) * inv
-        else:
-            for j in range(CHUNK):
-                s8[j] = np.float32(0)
-            for k in range(g + 1, half + 1):
-                for j in range(CHUNK):
-                    s8[j] += pos[half + j - k] + pos[half + j + k]
-            for j in range(CHUNK):
-                yring[sl, m, n0 + j] = uring[sl, m, n0 + j] - s8[j] * inv
-        return
-    for n in range(n0, n1):  # near the border: average what exists
-        acc = np.float32(0)
-        cnt = 0
-        for k in range(max(0, n - half), min(w, n + half + 1)):
-            if abs(k - n) > g:
-                acc += max(uring[sl, m, k], np.float32(0))
-                cnt += 1
-        yring[sl, m, n] = uring[sl, m, n] - (acc / np.float32(cnt) if cnt > 0
-                                             else np.float32(0))
-
-
-@nb.njit(cache=True, inline="always")
-def _ensure_y(uring, yring, ystamp, q, m, c, w, g, half, pos, s2, s4, s8):
-    s = q % 3
-    if ystamp[s, m, c] != q:
-        n0 = c * CHUNK
-        _row_ring_chunk(uring, yring, s, m, n0, min(w, n0 + CHUNK), w, g, half, pos, s2, s4,
-                        s8)
-        ystamp[s, m, c] = q
+        return u
+    acc = np.float32(0)
+    cnt = 0
+    for k in range(g + 1, half + 1):
+        if n - k >= 0:
+            acc += max(uring[sl, m, n - k], np.float32(0))
+            cnt += 1
+        if n + k < w:
+            acc += max(uring[sl, m, n + k], np.float32(0))
+            cnt += 1
+    return u - (acc / np.float32(cnt) if cnt > 0 else np.float32(0))
 
 
 @nb.njit(cache=True, inline="always")
@@ -637,8 +601,8 @@ def _ring_before(buf, buf_start, p, nframes, guard, half, rows_half, r0, r1, n0,
 
 @nb.njit(cache=True, parallel=True, fastmath=True)
 def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half, cols_guard,
-                cols_half, threshold, twin, swin, dwin, acc_all, uring, umax, urng, yring,
-                ystamp,                pend_f, pend_s, top_f, top_s):
+                cols_half, threshold, twin, swin, dwin, acc_all, uring, umax, urng, pend_f,
+                pend_s, top_f, top_s):
     """Filter frames [p_begin, p_end) and collect their peaks (one pass over the data).
 
     `buf` holds frames [buf_start, buf_start + len(buf)), which must include every frame
@@ -657,9 +621,11 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
 
     The row ring can only lower a value (it subtracts a mean of positive parts), so a
     pixel can only hold a peak above the threshold at frame p where u[p] is above it. The
-    row-ring output y is therefore evaluated lazily, per chunk of CHUNK columns, only for
-    the frames p - 1, p, p + 1 around a chunk whose u exceeds the threshold at p
-    (`yring`, `ystamp` cache it); every other sample costs only the temporal update.
+    row-ring output y is therefore evaluated lazily, per pixel (`_y_at`), at p - 1, p and
+    p + 1 only where u[p] exceeds the threshold, found through the chunks of CHUNK columns
+    whose u does (`umax`) between each row's first and last such (`urng`); every other
+    sample costs only the temporal update. (A cache of y per chunk, evaluated for whole
+    chunks, took 30 % of an ungated scan's time on a line sweep.)
     Bands of BAND rows run in parallel; within a band the frames run in order and each
     frame's BAND rows one after the other, so every read of the capture is a contiguous
     run of BAND rows (hardware prefetch) and the band's ring of frames and state stay in
@@ -674,10 +640,6 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
     for band in nb.prange(nbands):
         r0 = band * BAND
         r1 = min(h, r0 + BAND)
-        pos = np.empty(CHUNK + 2 * cols_half + 8, np.float32)  # row-ring scratch
-        s2 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
-        s4 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
-        s8 = np.empty(CHUNK + 2 * cols_half + 8, np.float32)
         # the span of chunks this frame filters and searches, found once for the band's
         # rows: a frame with none is skipped, and the rows skip the chunks outside it with
         # a test of the chunk index (loops over range(a_lo, a_hi) were not vectorised:
@@ -800,26 +762,18 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                         continue  # outside the frames this tile's peaks are merged in
                     if umax[t1, m, c] == 0:
                         continue
-                    for f in range(q - 1, p + 1):
-                        _ensure_y(uring, yring, ystamp, f, m, c, w, cols_guard, cols_half,
-                                  pos, s2, s4, s8)
                     n0 = c * CHUNK
-                    n1 = min(w, n0 + CHUNK)
-                    k = np.int32(0)
-                    if n1 - n0 == CHUNK:
-                        for j in range(CHUNK):
-                            b = yring[t1, m, n0 + j]
-                            k |= np.int32((b > threshold) & (b > yring[t2, m, n0 + j])
-                                          & (b >= yring[t0, m, n0 + j]))
-                    else:
-                        k = np.int32(1)
-                    if k == 0:
-                        continue
-                    for n in range(n0, n1):
-                        b = yring[t1, m, n]
-                        a = yring[t2, m, n]
-                        cc = yring[t0, m, n]
-                        if b > threshold and b > a and b >= cc:
+                    for n in range(n0, min(w, n0 + CHUNK)):
+                        if not uring[t1, m, n] > threshold:
+                            continue  # (y <= u: no peak above the threshold here)
+                        b = _y_at(uring, t1, m, n, w, cols_guard, cols_half)
+                        if not b > threshold:
+                            continue
+                        a = _y_at(uring, t2, m, n, w, cols_guard, cols_half)
+                        if not b > a:
+                            continue
+                        cc = _y_at(uring, t0, m, n, w, cols_guard, cols_half)
+                        if b >= cc:
                             e = np.float32(buf[ix - 1, m, n]) - b  # the pedestal at q
                             _candidate(m, n, q, guard, a, b, cc, e, pend_f, pend_s, top_f,
                                        top_s, dwin[band, c, 0], dwin[band, c, 1])
@@ -1020,11 +974,8 @@ class PeakScanner:
         self._filt = _carve([((h, w), np.int32),  # running temporal ring sum
                              ((3, h, w), np.float32),  # u of the last three frames
                              ((3, h, nch), np.int32),  # any u > threshold, per chunk
-                             ((3, h, 2), np.int32),  # per row: [first, last + 1) such chunk
-                             ((3, h, w), np.float32),  # y, evaluated lazily per chunk
-                             ((3, h, nch), np.int32)])  # frame of each y chunk
+                             ((3, h, 2), np.int32)])  # per row: [first, last + 1) such chunk
         self._filt[3][...] = 0  # (no chunk: an empty range)
-        self._filt[5][...] = -1
         self._pend = _carve([((h, w), np.int32), ((h, w, SLOTS), np.float32)])
         self._pend[0][...] = -1
         self._top = _carve([((k, h, w), np.int32), ((k, h, w, SLOTS), np.float32)])
