@@ -2,7 +2,8 @@
 
 import pytest
 
-from turbid3d_cli.io.atomic import atomic_files, atomic_path, signals_held
+from turbid3d_cli.errors import InputError
+from turbid3d_cli.io.atomic import atomic_files, atomic_path, current_umask, signals_held
 
 
 def test_a_failed_file_leaves_no_trace_and_no_folder_made_for_it(tmp_path):
@@ -258,3 +259,33 @@ def test_an_output_path_that_is_a_link_is_written_through_it(tmp_path):
     with atomic_path(dangling) as tmp:
         tmp.write_text("made")
     assert dangling.is_symlink() and (tmp_path / "runs" / "next_peaks.h5").read_text() == "made"
+
+
+def test_an_atomic_folder_appears_whole_or_not_at_all(tmp_path):
+    """`atomic_folder`: filled beside its path, it takes the place of an earlier folder of
+    that name whole (nothing of the earlier one left); a failure half-way leaves the
+    earlier one as it was and no temporary folder; a file at the path is refused."""
+    from turbid3d_cli.io.atomic import atomic_folder
+
+    final = tmp_path / "scan_ntu1"
+    final.mkdir()
+    (final / "old.tif").write_text("old")
+    with pytest.raises(RuntimeError):
+        with atomic_folder(final) as d:
+            (d / "cam1.tif").write_text("new")
+            raise RuntimeError("stopped")
+    assert sorted(p.name for p in final.iterdir()) == ["old.tif"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scan_ntu1"]
+    with atomic_folder(final) as d:
+        assert d != final and d.parent == final.parent and not any(d.iterdir())
+        (d / "cam1.tif").write_text("new")
+        (d / "capture.yaml").write_text("kind: x")
+    assert sorted(p.name for p in final.iterdir()) == ["cam1.tif", "capture.yaml"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scan_ntu1"]
+    assert oct(final.stat().st_mode & 0o777) == oct(0o777 & ~current_umask())
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(InputError, match="is not a folder"):
+        with atomic_folder(tmp_path / "afile") as d:
+            (d / "a").write_text("a")
+    assert (tmp_path / "afile").read_text() == "x"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "scan_ntu1"]

@@ -550,3 +550,31 @@ def test_an_object_no_camera_sees_is_warned_about(tmp_path):
     said = rep.stream.getvalue()
     assert "object 'lost' is in neither camera's image" in said, said
     assert "'target'" not in said and "'ball'" not in said
+
+
+def test_a_stopped_simulation_leaves_no_capture_half_made(tmp_path, monkeypatch):
+    """A capture folder appears whole or not at all (`io.atomic.atomic_folder`): stopped
+    while the second of two turbidities is written (after its camera stacks, before its
+    truth), the first capture is there with every file, the second is not there at all
+    (it was a folder with cam1.tif and no capture.yaml), and nothing hidden is left."""
+    rig = write_rig(tmp_path / "rig.yaml", scale=0.25)
+    scene = write_scene(tmp_path / "scene.yaml", PLANE_SCENE)
+    out = tmp_path / "out"
+    real = simulate._write_truth
+    calls = []
+
+    def stop_at_the_second(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(simulate, "_write_truth", stop_at_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        simulate.run(rig, scene, out, simulate.SimulateOptions(ntu=(0.5, 3.0), poses=0,
+                                                               jobs=1))
+    first = out / simulate.scan_folder_name(0.5)
+    assert {"cam1.tif", "cam2.tif", "capture.yaml", "truth.h5"} <= {
+        p.name for p in first.iterdir()}
+    assert not (out / simulate.scan_folder_name(3.0)).exists()
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import shutil
 import signal
 import stat
 import tempfile
@@ -233,3 +234,39 @@ def exclusive(folder):
             path.unlink(missing_ok=True)  # (before the lock goes: no one else holds it)
     finally:
         fh.close()
+
+
+@contextlib.contextmanager
+def atomic_folder(final):
+    """Yield a new empty folder beside `final` to fill; on success it takes `final`'s
+    place whole (a folder there before is replaced, its contents gone), on any exception
+    it is removed and `final` is left as it was: a stopped run leaves no folder with
+    some of its files (a capture with one camera's stack and no capture.yaml)."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial",
+                                dir=final.parent))
+    try:
+        os.chmod(tmp, 0o777 & ~current_umask())  # (mkdtemp makes it 0700)
+        yield tmp
+        with signals_held():  # the swap is not cut half-way by Ctrl-C
+            old = None
+            if final.is_symlink() or final.exists():
+                if not final.is_dir() or final.is_symlink():
+                    raise InputError(f"{final}: is not a folder, and the output would "
+                                     f"replace it; give another output path")
+                old = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".old",
+                                            dir=final.parent))
+                os.rename(final, old / final.name)
+            try:
+                os.rename(tmp, final)
+            except BaseException:
+                if old is not None:  # the earlier folder back in its place
+                    os.rename(old / final.name, final)
+                    shutil.rmtree(old, ignore_errors=True)
+                raise
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

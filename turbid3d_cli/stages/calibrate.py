@@ -140,6 +140,13 @@ def board_from_options(rig=None, *, kind=None, inner=None, square_mm=None,
     return BoardConfig(**kw)
 
 
+def _captures_in(folder) -> list:
+    """The capture folders in `folder`, by name; hidden ones (a run stopped with SIGKILL
+    leaves `simulate`'s `.pose_03.*.partial`) are none."""
+    return sorted(q for q in Path(folder).iterdir()
+                  if not q.name.startswith(".") and (q / CAPTURE_FILE).is_file())
+
+
 def expand_inputs(paths) -> list:
     """Pose inputs in a stable order: capture folders, pose_* folders, decoded.h5, plain."""
     out = []
@@ -149,10 +156,9 @@ def expand_inputs(paths) -> list:
         elif (p / CAPTURE_FILE).is_file():
             out.append(p)
         elif p.is_dir():
-            subs = sorted(q for q in p.iterdir() if (q / CAPTURE_FILE).is_file())
+            subs = _captures_in(p)
             if not subs and (p / "calibration").is_dir():
-                subs = sorted(q for q in (p / "calibration").iterdir()
-                              if (q / CAPTURE_FILE).is_file())
+                subs = _captures_in(p / "calibration")
             out.extend(subs if subs else [p])
         else:
             raise InputError(f"{p}: no such capture folder or decoded file")

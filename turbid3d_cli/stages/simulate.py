@@ -39,6 +39,7 @@ from ..core.sensor import Sensor
 from ..core.snow import sample_particles, snow_view
 from ..core.water import iop_from_ntu
 from ..errors import InputError, Turbid3dError
+from ..io.atomic import atomic_folder
 from ..io.calibration import as_stored, read_calibration, write_calibration
 from ..io.capture import write_capture
 from ..io.hdf5 import ArtifactWriter
@@ -252,15 +253,17 @@ def _calibration_captures(r: _Rig, scene: SceneConfig, out, poses, corner_poses,
     _warn_small_squares(r, board, found, cc, reporter)
     made = []
     for k, T_rig_board in enumerate(found):
-        folder = out / "calibration" / f"pose_{k:02d}"
+        final = out / "calibration" / f"pose_{k:02d}"
         objects = [BoardPrimitive(board, T_rig_board)]
-        views = _render_capture(r, scene, objects, iop, seq, folder, seed, 100000 + k, jobs,
-                                options.components, prov, reporter, label=f"pose {k:02d}",
-                                supersample=max(4, scene.acquisition.supersample),
-                                stack_format=options.stack_format)
-        _write_board_truth(r, board, T_rig_board, folder)
-        _write_truth(r, objects, views, folder / "truth.h5", prov)
-        made.append(str(folder.relative_to(out)))
+        with atomic_folder(final) as folder:  # a stopped run leaves no pose half-made
+            views = _render_capture(r, scene, objects, iop, seq, folder, seed, 100000 + k,
+                                    jobs, options.components, prov, reporter,
+                                    label=f"pose {k:02d}",
+                                    supersample=max(4, scene.acquisition.supersample),
+                                    stack_format=options.stack_format)
+            _write_board_truth(r, board, T_rig_board, folder)
+            _write_truth(r, objects, views, folder / "truth.h5", prov)
+        made.append(str(final.relative_to(out)))
     # poses an earlier run made beyond these would be calibrated with them (calibrate
     # takes every capture in the folder): the simulator's own (with a board truth) go
     stale = sorted(p for p in (out / "calibration").glob("pose_*")
@@ -421,21 +424,22 @@ def _scan_captures(r: _Rig, scene: SceneConfig, out, ntus, seed, jobs, options, 
     views = {}
     for ntu in ntus:
         iop = iop_from_ntu(ntu, scene.water)
-        folder = out / scan_folder_name(ntu)
+        final = out / scan_folder_name(ntu)
         capture_id = zlib.crc32(f"scan{ntu:.6g}".encode())
-        views = _render_capture(r, scene, objects, iop, seq, folder, seed, capture_id, jobs,
-                                options.components, prov, reporter,
-                                label=f"NTU {ntu_label(ntu):>4}", views=views,
-                                supersample=scene.acquisition.supersample,
-                                stack_format=options.stack_format)
-        _write_truth(r, objects, views, folder / "truth.h5", prov, seq)
+        with atomic_folder(final) as folder:  # a stopped run leaves no capture half-made
+            views = _render_capture(r, scene, objects, iop, seq, folder, seed, capture_id,
+                                    jobs, options.components, prov, reporter,
+                                    label=f"NTU {ntu_label(ntu):>4}", views=views,
+                                    supersample=scene.acquisition.supersample,
+                                    stack_format=options.stack_format)
+            _write_truth(r, objects, views, folder / "truth.h5", prov, seq)
         if not made:  # (the views are the same at every turbidity)
             for name in unseen_objects([o.name for o in scene.objects],
                                        [views[cam].obj for cam in CAMERAS]):
                 reporter.warn(f"{scene.source}: object {name!r} is in neither camera's "
                               f"image (behind the rig, outside both views, or hidden "
                               f"behind other objects): check its center_mm")
-        made.append(str(folder.relative_to(out)))
+        made.append(str(final.relative_to(out)))
     return made
 
 
