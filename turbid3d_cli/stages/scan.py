@@ -541,8 +541,8 @@ def _warn_whole_frames(capture, cam, pk, info, seq, reporter):
 
 def compiling(info) -> str:
     """The note for a scan whose speed includes compiling the kernels."""
-    return (", compiling the scanner's kernels (once after installation)"
-            if info.get("compiled") else "")
+    return (", compiling the scanner's kernels (once after installation, and once for "
+            "each new kind of stack: 8-bit, multi-line)" if info.get("compiled") else "")
 
 
 def _gate_windows(rig, capture, cameras, calibration_path, cal, reporter, memo=None):
