@@ -3,6 +3,7 @@
 lists them or a folder's frame numbers jump by exactly as many frames as it lacks."""
 
 import io
+import json
 import re
 
 import numpy as np
@@ -32,6 +33,7 @@ N, H, W, GONE = 90, 40, 100, 40
     ([1, 2, 3, 5, 6, 7, 9, 10, 13], [3, 7, 10, 11]),
     ([1, 3, 4, 5], [1]),
     ([0, 33, 66, 133, 166], [3]),  # a clock in ms: a step of two medians
+    ([0, 33, 66, 131, 164], [3]),  # ... a little under two: still two
     ([0, 33, 66, 99, 40000], None),  # a digit of the clock rolling over
     ([0, 33, 67, 99, 131], None),  # its jitter
     ([0, 33, 66, 120, 150], None),  # 1.6 medians: no whole number of frames, not said
@@ -41,31 +43,31 @@ def test_the_frames_missing_where_a_folders_numbers_jump(nums, missing):
     assert missing_from_numbering(nums) == missing
 
 
-def _cube():
+def _cube(height=400.0):
     """A vertical line crossing the columns at 0.7 frames a column (every phase between
-    frames, rows offset), sigma 0.7 frames, on 100 DN with 2 DN of noise: the true
-    position of each pixel's peak is `mu`."""
+    frames, rows offset), sigma 0.7 frames, `height` DN on 100 DN with 2 DN of noise,
+    clipped at 12 bits: the true position of each pixel's peak is `mu`."""
     rng = np.random.default_rng(3)
     mu = 10.0 + 0.7 * np.arange(W)[None, :] + 0.0371 * np.arange(H)[:, None]
     cube = 100.0 + rng.normal(0.0, 2.0, (N, H, W))
-    cube += 400.0 * np.exp(-0.5 * ((np.arange(N)[:, None, None] - mu) / 0.7) ** 2)
-    return np.rint(cube).astype(np.uint16), mu
+    cube += height * np.exp(-0.5 * ((np.arange(N)[:, None, None] - mu) / 0.7) ** 2)
+    return np.rint(np.minimum(cube, 4095)).astype(np.uint16), mu
 
 
-def _write(folder, cube, *, as_folder, missing_frames=None):
+def _write(folder, cube, *, as_folder, missing_frames=None, gone=(GONE,), frames_said=N):
     folder.mkdir()
-    frames = [f for i, f in enumerate(cube) if i != GONE]
+    frames = [f for i, f in enumerate(cube) if i not in gone]
     if as_folder:  # numbered by the camera's frame counter: GONE's number is not there
         (folder / "cam1").mkdir()
         for i, f in enumerate(cube):
-            if i != GONE:
+            if i not in gone:
                 tifffile.imwrite(folder / "cam1" / f"img_{i + 1:05d}.tif", f)
         stack = "cam1"
     else:
         write_stack(folder / "cam1.tif", iter(frames), count=len(frames), height=H, width=W,
                     bit_depth=12)
         stack = "cam1.tif"
-    write_capture(folder, line_sweep_sequence(N, 16), {"cam1": stack}, {"cam1": 12})
+    write_capture(folder, line_sweep_sequence(frames_said, 16), {"cam1": stack}, {"cam1": 12})
     if missing_frames is not None:
         path = folder / "capture.yaml"
         data = yaml.safe_load(path.read_text())
@@ -180,3 +182,53 @@ def test_a_missing_frame_is_the_darker_of_its_neighbours(tmp_path):
         assert not r.memory_mapped
     with StackReader(tmp_path / "s.tif") as sr, pytest.raises(ValueError):
         GappedReader(sr, [3, 3])
+
+
+def test_frames_missing_at_the_ends_and_in_a_row_cost_only_their_peaks(tmp_path):
+    """The first frame, three in a row and the last, listed in capture.yaml: scanned, no
+    peak within a frame of any of them, and the pixels whose line passed far from them
+    found where the full stack finds them."""
+    cube, mu = _cube()
+    gone = (0, 40, 41, 42, N - 1)
+    _write(tmp_path / "full", cube, as_folder=False, gone=())
+    _write(tmp_path / "gap", cube, as_folder=False, gone=gone, missing_frames=list(gone))
+    fpos, fframe, _, _ = _scan(tmp_path / "full")
+    gpos, gframe, attrs, said = _scan(tmp_path / "gap")
+    assert json.loads(attrs["missing_frames"]) == list(gone)
+    for m in gone:
+        assert not ((np.abs(gframe - m) <= 1) & (gframe >= 0)).any(), m
+    far = (np.min([np.abs(mu - m) for m in gone], axis=0) > 12) & (fframe[..., 0] >= 0)
+    assert far.sum() > 1000
+    assert (gframe[..., 0][far] == fframe[..., 0][far]).all()
+    assert np.abs(gpos[..., 0][far] - fpos[..., 0][far]).max() < 1e-3
+    assert "5 frame(s) of the sweep missing (frame 0, 40, 41, 42, 89: capture.yaml" in said
+
+
+def test_a_clipped_peak_is_dropped_where_a_missing_frame_is_among_its_shoulders(tmp_path):
+    """A line 50 times the clipping level's height clips for 2-3 frames: such a peak is
+    placed from the shoulders beyond its plateau, and a shoulder that is a filled-in frame
+    placed it 0.25-0.56 frames off (a review). Those are dropped; the clipped peaks far
+    from the missing frame are placed as from the full stack."""
+    cube, mu = _cube(height=20000.0)
+    _write(tmp_path / "full", cube, as_folder=False, gone=())
+    _write(tmp_path / "gap", cube, as_folder=True)
+    fpos, fframe, _, _ = _scan(tmp_path / "full")
+    gpos, gframe, attrs, _ = _scan(tmp_path / "gap")
+    with read_artifact(tmp_path / "gap" / "peaks.h5", "peaks") as p:
+        sat = p["cam1/saturated"][()].astype(bool)
+    assert sat.sum() > 1000  # (the effect is there to be tested)
+    from turbid3d_cli.core.peaks import SATURATION_REACH
+    assert not (sat & (np.abs(gframe - GONE) <= SATURATION_REACH)).any()
+    ok = (gframe[..., 0] >= 0) & sat[..., 0]
+    err_gap = np.abs(gpos[..., 0][ok] - mu[ok])
+    assert np.percentile(err_gap, 99) < 0.1  # (0.56 at the worst before)
+
+
+def test_numbers_that_jump_by_other_than_the_frames_lacking_are_refused(tmp_path):
+    """A folder lacking frame 40 (its numbers jump there) under a capture.yaml that says
+    91 frames: the jump accounts for one of the two it lacks, so nothing says where the
+    other went: refused, as before."""
+    cube, _ = _cube()
+    _write(tmp_path / "c", cube, as_folder=True, frames_said=N + 1)
+    with pytest.raises(InputError, match="89 frames, but the line_sweep sequence"):
+        scan.run(DEMO_RIG, tmp_path / "c", tmp_path / "c" / "peaks.h5")

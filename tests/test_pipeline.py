@@ -467,7 +467,7 @@ def test_auto_t_without_converging_cameras(demo, tmp_path):
     assert "t = 7.50 mm (given in mm" in text and "not scaled (t_mode fixed)" in text
 
 
-def test_a_t_in_mm_with_t_mode_depth_is_refused_not_dropped(demo, tmp_path):
+def test_a_t_in_mm_with_t_mode_depth_is_refused_not_dropped(demo, tmp_path, monkeypatch):
     """t(Z) takes no t in mm: `--t-mode depth --t-mm 3` was run as if --t-mm were not
     there (a helper found); now one line, exit 2, nothing written."""
     f = demo["files"]["1.4"]
@@ -478,6 +478,19 @@ def test_a_t_in_mm_with_t_mode_depth_is_refused_not_dropped(demo, tmp_path):
     (line,) = res.output.strip().splitlines()
     assert "--t-mm 3: t_mode depth takes no t in mm" in line
     assert not (tmp_path / "cc.h5").exists()
+    # process says so before it scans (it scanned and triangulated first, a review found)
+    from turbid3d_cli.stages import scan
+
+    def no_scan(*args, **kwargs):
+        raise AssertionError("scanned")
+
+    monkeypatch.setattr(scan, "run", no_scan)
+    res = CliRunner().invoke(cli, ["-q", "process", str(DEMO_RIG), str(f["capture"]),
+                                   str(demo["cal"]), "-o", str(tmp_path / "proc"),
+                                   "--t-mode", "depth", "--t-mm", "3"], prog_name="turbid3d")
+    assert res.exit_code == 2 and _no_exception(res), res.output
+    assert "t_mode depth takes no t in mm" in res.output
+    assert not (tmp_path / "proc").exists()
 
 
 def test_scaled_t_follows_its_law_of_each_pairs_depth(demo, tmp_path):

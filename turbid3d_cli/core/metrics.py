@@ -326,10 +326,14 @@ def sigma_calibration(points, true_points, sigma, reported, *, tol_mm):
 
 
 def _erfc(x):
-    """The complementary error function of an array (math.erfc element by element: numpy
-    has none, and the arrays here are the reported points of one image)."""
+    """The complementary error function of an array (numpy has none): math.erfc where it
+    is above 1e-20 (x < 6.5; a point whose tolerance is many sigmas adds nothing), 0
+    beyond, so that a megapixel cloud of precise points costs no Python loop over it."""
     x = np.asarray(x, np.float64)
-    return np.fromiter((math.erfc(v) for v in x.ravel()), np.float64, x.size).reshape(x.shape)
+    out = np.zeros(x.shape)
+    near = ~(x >= 6.5)  # (NaN: erfc gives NaN, as it should)
+    out[near] = np.fromiter((math.erfc(v) for v in x[near]), np.float64, int(near.sum()))
+    return out
 
 
 def plane_precision(points, reported, surface_id, sid, *, true_points=None, min_points=30):

@@ -239,11 +239,14 @@ def exclusive(folder):
 @contextlib.contextmanager
 def atomic_folder(final):
     """Yield a new empty folder beside `final` to fill; on success it takes `final`'s
-    place whole (a folder there before is replaced, its contents gone), on any exception
-    it is removed and `final` is left as it was: a stopped run leaves no folder with
-    some of its files (a capture with one camera's stack and no capture.yaml)."""
+    place whole (a folder there before is replaced, its contents gone, files of other
+    programs in it too), on any exception it is removed and `final` is left as it was: a
+    stopped run leaves no folder with some of its files (a capture with one camera's
+    stack and no capture.yaml). What a killed run left beside it is removed first."""
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
+    for stale in final.parent.glob(f".{final.name}.*.partial"):  # of a run killed (SIGKILL)
+        shutil.rmtree(stale, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial",
                                 dir=final.parent))
     try:
@@ -252,8 +255,9 @@ def atomic_folder(final):
         with signals_held():  # the swap is not cut half-way by Ctrl-C
             old = None
             if final.is_symlink() or final.exists():
-                if not final.is_dir() or final.is_symlink():
-                    raise InputError(f"{final}: is not a folder, and the output would "
+                if final.is_symlink() or not final.is_dir():
+                    what = "a symbolic link" if final.is_symlink() else "not a folder"
+                    raise InputError(f"{final}: is {what}, and the output folder would "
                                      f"replace it; give another output path")
                 old = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".old",
                                             dir=final.parent))

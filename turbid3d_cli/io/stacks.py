@@ -453,6 +453,8 @@ class GappedReader(_Frames):
         self.shape = (n,) + tuple(reader.frame_shape)
 
     def __getattr__(self, name):  # path, dtype, max_value, numbering, identity_text, ...
+        if name == "_reader":  # (not set yet: a copy being made)
+            raise AttributeError(name)
         return getattr(self._reader, name)
 
     def __len__(self):

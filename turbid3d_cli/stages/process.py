@@ -255,8 +255,7 @@ def check_calibration(rig_path, calibration_path, options):
                          f"{', '.join(sorted(cal.devices))}")
     rig = load_rig(rig_path)
     check_sweep_geometry(rig, cal, calibration_path)
-    if (options.t_mode or rig.processing.crosscheck.t_mode) != "depth":  # t_mm auto: now
-        crosscheck.parameters(rig, cal, calibration_path, options)
+    crosscheck.parameters(rig, cal, calibration_path, options)  # t_mm auto, or refused
 
 
 def _folder_name(capture):

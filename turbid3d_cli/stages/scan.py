@@ -328,16 +328,21 @@ def _drop(pk, where, flag=None):
 
 
 def _drop_at_missing(pk, missing, nframes, cyclic, flag):
-    """Drop the peaks whose three samples (frame - 1, frame, frame + 1) include a frame the
-    camera dropped (filled in from its neighbours by `io.stacks.GappedReader`: its line is
-    not in it, so such a peak is placed up to a frame off). Returns how many."""
+    """Drop the peaks whose samples include a frame the camera dropped (filled in from its
+    neighbours by `io.stacks.GappedReader`: its line is not in it): the three of the fit
+    (frame - 1, frame, frame + 1), and for a clipped peak (`flag`) the SATURATION_REACH
+    either side its plateau's shoulders and background are taken from (a shoulder filled
+    in placed such peaks 0.25-0.56 frames off, a review found). Returns how many."""
     f = pk.frame
+    reach = np.ones(f.shape, np.int64)
+    if flag is not None:
+        reach[flag] = SATURATION_REACH
     near = np.zeros(f.shape, bool)
     for m in missing:
         d = np.abs(f - int(m))
         if cyclic:  # (the sweep's first and last frames are neighbours)
             d = np.minimum(d, nframes - d)
-        near |= (f >= 0) & (d <= 1)
+        near |= (f >= 0) & (d <= reach)
     if near.any():
         _drop(pk, np.nonzero(near), flag)
     return int(near.sum())
