@@ -19,6 +19,7 @@ import numpy as np
 
 from .. import __version__
 from ..config import to_plain
+from ..core.peaks import SATURATION_REACH
 from ..core.rig import nominal_calibration
 from ..core.triangulation import sweep_geometry_problem
 from ..errors import InputError
@@ -497,9 +498,10 @@ def warn_numbering(reader, reporter):
     if missing:
         shown = ", ".join(str(i) for i in missing[:5]) + (", ..." if len(missing) > 5 else "")
         reporter.warn(f"{reader.path}: {len(missing)} frame(s) of the sweep missing (frame "
-                      f"{shown}: {reader.told_by}): each is "
-                      f"filled in from its neighbours and the peaks within a frame of it "
-                      f"are dropped, so the cloud lacks the column(s) lit then")
+                      f"{shown}: {reader.told_by}): each is filled in from its "
+                      f"neighbours and the peaks within a frame of it (a clipped peak: "
+                      f"within {SATURATION_REACH}) are dropped, so the cloud lacks the "
+                      f"column(s) lit then")
     elif note:
         reporter.warn(f"{reader.path}: {note}; check the folder for a missing frame")
     strays = getattr(reader, "strays", [])
