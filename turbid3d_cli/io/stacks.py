@@ -434,8 +434,9 @@ class GappedReader(_Frames):
     the pixel's background, which is what the high-pass filter's ring takes from it, as
     long as its line is not in both (its peak within a frame of the missing one: `scan`
     drops those peaks). An average of the two would carry a line from either into the ring
-    of the frames around it (0.1-0.2 frames on a sharp peak two frames away). Never memory-mapped (`batch` copies); the rest is `reader`'s.
-    `told_by` says where the missing frames were learnt (for messages)."""
+    of the frames around it (0.1-0.2 frames on a sharp peak two frames away). Never
+    memory-mapped (`batch` copies); the rest is `reader`'s. `told_by` says where the
+    missing frames were learnt (for messages)."""
 
     memory_mapped = False
 

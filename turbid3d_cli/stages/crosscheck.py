@@ -28,8 +28,9 @@ optics and baselines only, not on where the cameras are aimed (until session 13 
 length (columns), B the camera-projector baseline, and sigma_u its column uncertainty,
 ``sqrt((step_px x sigma_d)^2 + FLOOR^2)``: sigma_d the position noise of its peak
 (`core.peaks.position_sigma_frames`: the capture's noise, the shot noise of the
-pedestal under the peak and the peak's own), plus a floor for interpolation bias and calibration. The sigmas are
-computed for t(Z), --fuse and the surface check (so on every run with the rig's default)
+pedestal under the peak and the peak's own), plus a floor for interpolation bias and
+calibration. The sigmas are computed for t(Z), --fuse and the surface check (so on every
+run with the rig's default)
 and kept as `sigma_mm` (per candidate; the trusted PLY's `sigma_mm` per point, the fused
 point's with --fuse, whose `fused_sigma_mm` the HDF5 keeps too).
 """
