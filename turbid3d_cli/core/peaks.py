@@ -624,8 +624,9 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
     row-ring output y is therefore evaluated lazily, per pixel (`_y_at`), at p - 1, p and
     p + 1 only where u[p] exceeds the threshold, found through the chunks of CHUNK columns
     whose u does (`umax`) between each row's first and last such (`urng`); every other
-    sample costs only the temporal update. (A cache of y per chunk, evaluated for whole
-    chunks, took 30 % of an ungated scan's time on a line sweep.)
+    sample costs only the temporal update. (The search is ~30 % of an ungated scan of a
+    line sweep; y for whole chunks, through a cache of three frames' stamps, cost ~5 %
+    more, measured in session 21.)
     Bands of BAND rows run in parallel; within a band the frames run in order and each
     frame's BAND rows one after the other, so every read of the capture is a contiguous
     run of BAND rows (hardware prefetch) and the band's ring of frames and state stay in
