@@ -234,6 +234,8 @@ def test_missing_required_blocks():
          "beyond the projector's last column (255"),
         ("sequences.line_sweep.stop_px", 400, "sequences.line_sweep.stop_px",
          "beyond the projector's last column (255"),
+        ("sequences.line_sweep.start_px", 254.5, "sequences.line_sweep",
+         "sweeps 1 frame(s) (start_px 254.5 to 255 by step_px 1); a peak needs"),
         ("cameras.cam1.resolution", [4, 240], "cameras.cam1.resolution[0]", ">= 8"),
         ("cameras.cam1.resolution", [320.5, 240], "cameras.cam1.resolution[0]", "whole number"),
         ("cameras.cam1.resolution", 320, "cameras.cam1.resolution", "list of 2"),

@@ -479,6 +479,14 @@ def parse_rig(data, path="rig.yaml") -> RigConfig:
         if last > 0 and isinstance(v, (int, float)) and v > last:
             r.fail(f"{ls_where}.{key}", f"{v:g} is beyond the projector's last column "
                                         f"({last}: projector.resolution is {last + 1} wide)")
+    end = line.stop_px if line.stop_px is not None else last
+    if (line.lines_per_frame == 1 and last > 0 and line.step_px > 0
+            and line.start_px <= end <= last):  # (the frames `patterns` will make)
+        frames = int(math.floor((end - line.start_px) / line.step_px + 1e-9)) + 1
+        if frames < 3:
+            r.fail(ls_where, f"sweeps {frames} frame(s) (start_px {line.start_px:g} to "
+                             f"{end:g} by step_px {line.step_px:g}); a peak needs a frame "
+                             f"on either side, so scan needs at least 3")
 
     p = r.section(top.get("processing"), "processing", {"scan", "triangulate", "crosscheck"})
     sc = r.section(p.get("scan"), "processing.scan", {"peaks", "threshold", "threshold_sigma",
