@@ -19,7 +19,6 @@ import numpy as np
 
 from .. import __version__
 from ..config import to_plain
-from ..core.peaks import SATURATION_REACH
 from ..core.rig import nominal_calibration
 from ..core.triangulation import sweep_geometry_problem
 from ..errors import InputError
@@ -494,15 +493,7 @@ def warn_numbering(reader, reporter):
     """Warn about a folder stack whose frame numbers jump (`StackReader.numbering`), and
     about numbered images in it that are not its frames (`StackReader.strays`)."""
     note = getattr(reader, "numbering", None)
-    missing = getattr(reader, "missing", ())
-    if missing:
-        shown = ", ".join(str(i) for i in missing[:5]) + (", ..." if len(missing) > 5 else "")
-        reporter.warn(f"{reader.path}: {len(missing)} frame(s) of the sweep missing (frame "
-                      f"{shown}: {reader.told_by}): each is filled in from its "
-                      f"neighbours and the peaks within a frame of it (a clipped peak: "
-                      f"within {SATURATION_REACH}) are dropped, so the cloud lacks the "
-                      f"column(s) lit then")
-    elif note:
+    if note and not getattr(reader, "missing", ()):  # (a gap filled in: `scan` says so)
         reporter.warn(f"{reader.path}: {note}; check the folder for a missing frame")
     strays = getattr(reader, "strays", [])
     if strays:

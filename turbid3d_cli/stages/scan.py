@@ -174,6 +174,13 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     frames: in [-0.5, nframes - 0.5). `noise`: `_noise`'s (noise, low bits, level) of this
     stack, if it was measured already."""
     warn_numbering(reader, reporter)
+    if missing := getattr(reader, "missing", ()):  # (`io.stacks.GappedReader`)
+        shown = ", ".join(str(i) for i in missing[:5]) + (", ..." if len(missing) > 5 else "")
+        reporter.warn(f"{reader.path}: {len(missing)} frame(s) of the sweep missing (frame "
+                      f"{shown}: {reader.told_by}): each is filled in from its "
+                      f"neighbours and the peaks within a frame of it (a clipped peak: "
+                      f"within {SATURATION_REACH}) are dropped, so the cloud lacks the "
+                      f"column(s) lit then")
     noise, low_bits, noise_level = (_noise(reader, design, nframes, cyclic, threshold)
                                     if noise is None else noise)
     level = clip_level(getattr(reader, "max_value", None), low_bits)
@@ -220,7 +227,6 @@ def scan_camera(reader, design, *, nframes, peaks, threshold, threshold_sigma, i
     info["saturated"] = _saturated(pk, reader, design, nframes, cyclic, level=level,
                                    clip_map=clip, gaussian_widths=interpolator == "gaussian",
                                    noise_dn=noise, flat=info["flat_top"])
-    missing = getattr(reader, "missing", ())
     info["missing_frames"] = list(missing)
     info["dropped_at_missing"] = _drop_at_missing(pk, missing, nframes, cyclic,
                                                   info["saturated"])
@@ -333,6 +339,8 @@ def _drop_at_missing(pk, missing, nframes, cyclic, flag):
     (frame - 1, frame, frame + 1), and for a clipped peak (`flag`) the SATURATION_REACH
     either side its plateau's shoulders and background are taken from (a shoulder filled
     in placed such peaks 0.25-0.56 frames off, a review found). Returns how many."""
+    if not missing:  # (every scan of a whole stack: no work on the (K, H, W) arrays)
+        return 0
     f = pk.frame
     reach = np.ones(f.shape, np.int64)
     if flag is not None:
