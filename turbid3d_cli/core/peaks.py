@@ -576,7 +576,7 @@ def _u_chunk(buf, ix, m, n0, n1, acc_all, inv, threshold, uring, sl):
     for n in range(n0, n1):
         v = np.float32(buf[ix, m, n]) - np.float32(acc_all[m, n]) * inv
         uring[sl, m, n] = v
-        k |= np.int32(v > threshold)
+        k = np.int32(k | np.int32(v > threshold))
     return k
 
 
@@ -681,8 +681,9 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                 m1 = min(h - 1, m + rows_half)
                 inv = np.float32(1.0 / (cnt * (m1 - m0 + 1))) if cnt > 0 else np.float32(0)
                 # plain indexing throughout: an array view costs two atomic refcounts; the
-                # ring sum is cast back to int32 (numba widens int32 arithmetic to int64,
-                # which halves the vector lanes: the cast lets LLVM keep it in int32)
+                # ring sum and the chunk's flag are cast back to int32 (numba widens int32
+                # arithmetic, `|` included, to int64, which halves the vector lanes: with
+                # the flag in int64 the loop ran 4 lanes wide, xmm, ~7 % slower)
                 c_lo, c_hi = nch, 0  # the row's chunks with a u above the threshold
                 if interior:
                     for c in range(nch):
@@ -702,7 +703,7 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                                 acc_all[m, n] = s
                                 v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
                                 uring[sl, m, n] = v
-                                k |= np.int32(v > threshold)
+                                k = np.int32(k | np.int32(v > threshold))
                         else:
                             for n in range(n0, w):
                                 s = np.int32(acc_all[m, n] + (
@@ -711,7 +712,7 @@ def _scan_block(buf, buf_start, p_begin, p_end, nframes, guard, half, rows_half,
                                 acc_all[m, n] = s
                                 v = np.float32(buf[ix, m, n]) - np.float32(s) * inv
                                 uring[sl, m, n] = v
-                                k |= np.int32(v > threshold)
+                                k = np.int32(k | np.int32(v > threshold))
                         umax[sl, m, c] = k
                         if k != 0:
                             c_lo = min(c_lo, c)
