@@ -485,3 +485,61 @@ def test_chosen_values_picks_each_pixels_chosen_candidate():
     expected = np.array([[vals[m, n, max(pick[m, n], 0)] for n in range(6)] for m in range(5)])
     np.testing.assert_array_equal(chosen_values(vals, pick), expected)
     np.testing.assert_array_equal(chosen_values(vals[..., 0], pick), expected[..., 0])
+
+
+def test_fuse_falls_back_on_the_window_around_the_projected_pixel():
+    """Where the projected pixel holds no Close candidate, the partner is the mean of every
+    Close candidate of the pixels within the radius (inverse-variance weighted, at their
+    harmonic-mean variance); the projected pixel's own partner still comes first."""
+    p1 = np.array([[[0, 0, 100.0]]], np.float32)
+    one = np.array([[0]], np.int8)
+    pixel = np.full((1, 1, 1, 2), 1, np.int16)  # projects to (1, 1) of a 3 x 3 camera
+    other = np.full((3, 3, 2, 3), np.nan, np.float32)
+    other[0, 1, 0] = (0, 0, 102.0)  # Close, sigma 1
+    other[2, 2, 1] = (0, 0, 104.0)  # Close, sigma 2
+    other[1, 0, 0] = (0, 0, 130.0)  # Far: not a partner
+    s2 = np.full((3, 3, 2), 1.0)
+    s2[2, 2, 1] = 2.0
+    s1 = np.full((1, 1, 1), 1.0)
+    # radius 0 (the former rule): nothing at (1, 1), camera 1 alone
+    f = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2)
+    assert f[0, 0, 2] == pytest.approx(100.0)
+    # the partners' weighted mean: (102 / 1 + 104 / 4) / (1 + 1 / 4) = 102.4, variance
+    # 2 / (1 + 1 / 4) = 1.6; fused with camera 1 (variance 1): (100 x 1.6 + 102.4) / 2.6
+    f, sig = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2, radius_px=1,
+                         with_sigma=True)
+    assert f[0, 0, 2] == pytest.approx((100.0 * 1.6 + 102.4) / 2.6, rel=1e-6)
+    assert sig[0, 0] == pytest.approx(np.sqrt(1.6 / 2.6), rel=1e-6)
+    # without sigmas: the plain mean of the partners (103), then equal weights
+    f = fuse_points(p1, other, pixel, one, 5.0, radius_px=1)
+    assert f[0, 0, 2] == pytest.approx(101.5)
+    # a partner of unknown variance weighs nothing (the other one alone); none known:
+    # camera 1 alone
+    s2u = s2.copy()
+    s2u[2, 2, 1] = np.inf
+    f = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2u, radius_px=1)
+    assert f[0, 0, 2] == pytest.approx(101.0)
+    s2u[0, 1, 0] = np.nan
+    f = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2u, radius_px=1)
+    assert f[0, 0, 2] == pytest.approx(100.0)
+    # an indirect candidate is no partner; outside the radius none is either
+    f = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2, radius_px=1,
+                    other_indirect=np.zeros((3, 3, 2), bool) | (np.arange(2) == 0))
+    assert f[0, 0, 2] == pytest.approx((100.0 * 4 + 104.0) / 5)  # (2, 2) alone, sigma 2
+    far = np.full((5, 5, 2, 3), np.nan, np.float32)
+    far[0, 0, 0] = (0, 0, 101.0)  # two pixels from (2, 2)
+    f = fuse_points(p1, far, np.full((1, 1, 1, 2), 2, np.int16), one, 5.0, radius_px=1)
+    assert f[0, 0, 2] == pytest.approx(100.0)
+    # a Close candidate at the projected pixel is the partner, the window is not asked
+    other[1, 1, 0] = (0, 0, 101.0)
+    f = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2, radius_px=1)
+    assert f[0, 0, 2] == pytest.approx(100.5)
+    # with t(Z) the pair's own t: t_sigma 1 gives sqrt(1 + 1) = 1.41 < 2 mm for (0, 1)
+    # and sqrt(1 + 4) = 2.24 < 4 mm for (2, 2): none Close, camera 1 alone
+    other[1, 1, 0] = np.nan
+    f = fuse_points(p1, other, pixel, one, 0.0, sigma=s1, other_sigma=s2, radius_px=1,
+                    t_sigma=1.0)
+    assert f[0, 0, 2] == pytest.approx(100.0)
+    f = fuse_points(p1, other, pixel, one, 0.0, sigma=s1, other_sigma=s2, radius_px=1,
+                    t_sigma=1.5)  # 2.12 > 2: (0, 1) is Close, 3.35 < 4: (2, 2) is not
+    assert f[0, 0, 2] == pytest.approx(101.0)

@@ -473,18 +473,26 @@ def crosscheck_camera(points, other_points, other: Device, T_other_cam1, **kw):
 
 def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
                 other_sigma=None, t_sigma=None, trusted=None, other_indirect=None,
-                t_law=None, with_sigma=False):
+                t_law=None, with_sigma=False, radius_px=0):
     """Trusted1 points fused with the other camera's measurement of the same spot.
 
     The partner is the other camera's candidate *at the pixel the chosen point projects
     to* (`pixel` (H, W, K, 2) from `match_candidates`) that is closest to it, if it is
     Close: within `t_mm` (a scalar; or, with `t_law`, the scaled law's t of the pair's
     depth, as in `match_candidates`), or with `t_sigma` within
-    ``t_sigma * sqrt(s1^2 + s2^2)`` of that pair (t(Z)). Else the point stays camera 1's
-    alone. Not the closest in the whole search window: picking the nearest of nine
-    pixels would pick the one whose error best matches this one's, and the average would
-    gain little (on the paper rig's grey plane at NTU 1.6: 0.32 mm instead of 0.26 mm).
-    The partner lies on the surface within half a pixel's footprint of the chosen point.
+    ``t_sigma * sqrt(s1^2 + s2^2)`` of that pair (t(Z)). Not the closest in the whole
+    search window: picking the nearest of nine pixels would pick the one whose error best
+    matches this one's, and the average would gain little (on the paper rig's grey plane
+    at NTU 1.6: 0.32 mm instead of 0.26 mm). That partner lies on the surface within half
+    a pixel's footprint of the chosen point.
+    Where that pixel holds no Close candidate, and `radius_px` > 0, the partner is the
+    mean of *every* Close candidate of the other pixels within `radius_px` of it (with
+    `sigma`: by inverse variance, over those of a known, finite variance, and given their
+    harmonic mean variance, N / sum(1 / s2^2): no gain is claimed for the averaging,
+    since the Close test ties their errors to camera 1's), a measurement of the surface
+    within `radius_px` + 1/2 pixels' footprint. Where the other camera's peaks are sparse
+    (at the detection limit) most Trusted1 points have none at the very pixel (58 % at
+    the demo's NTU 6). Else the point stays camera 1's alone.
     Candidates in `other_indirect` (H2, W2, K2) are never partners; only pixels in
     `trusted` (H, W; default all) are fused, the others keep their chosen point.
 
@@ -517,15 +525,37 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     _fuse(p1, p2, pix, np.ascontiguousarray(chosen, np.int8),
           float(t_mm) if t_sigma is None and t_law is None else 0.0,
           0.0 if t_sigma is None else float(t_sigma), float(law[0]), float(law[1]),
-          s1, s2, weighted, fuse, skip, out, out_sigma)
+          s1, s2, weighted, fuse, skip, int(radius_px), out, out_sigma)
     return (out, out_sigma) if with_sigma else out
+
+
+@nb.njit(cache=True, inline="always")
+def _distance(p2, m, n, j, x, y, z):
+    """Distance (mm) of the other camera's candidate j at pixel (m, n) from (x, y, z)."""
+    dx = p2[m, n, j, 0] - x
+    dy = p2[m, n, j, 1] - y
+    dz = p2[m, n, j, 2] - z
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@nb.njit(cache=True, inline="always")
+def _pair_t(t_fixed, t_sigma, law_a, law_b, a, b, z, z2):
+    """The Close threshold of one pair (as `_match`): t(Z) from the variances a, b, the
+    scaled law's t at the pair's mean depth, or the fixed t; NaN: no test possible."""
+    if t_sigma != 0.0:
+        if not a + b < np.inf:  # t(Z) of an unknown variance: no test, no fusion
+            return np.nan
+        return t_sigma * math.sqrt(a + b)
+    if law_a > 0.0 or law_b > 0.0:
+        return math.sqrt(_law_t2(0.5 * (z + z2), law_a, law_b))
+    return t_fixed
 
 
 @nb.njit(cache=True, parallel=True)
 def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted, fuse, skip,
-          out, out_sigma):
+          radius, out, out_sigma):
     h, w = chosen.shape
-    k2n = p2.shape[2]
+    h2, w2, k2n = p2.shape[0], p2.shape[1], p2.shape[2]
     for m in nb.prange(h):
         for n in range(w):
             c = chosen[m, n]
@@ -540,31 +570,59 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted,
             m2, n2 = pix[m, n, c, 0], pix[m, n, c, 1]
             if not fuse[m, n] or m2 < 0 or n2 < 0:
                 continue
+            a = s1[m, n, c] * s1[m, n, c]
+            # the partner: the closest candidate at the projected pixel, if Close
             best = np.inf
             bj = -1
             for j in range(k2n):
                 if skip[m2, n2, j]:
                     continue
-                dx = p2[m2, n2, j, 0] - x
-                dy = p2[m2, n2, j, 1] - y
-                dz = p2[m2, n2, j, 2] - z
-                d = math.sqrt(dx * dx + dy * dy + dz * dz)
+                d = _distance(p2, m2, n2, j, x, y, z)
                 if d < best:  # NaN never is
                     best = d
                     bj = j
-            if bj < 0:
-                continue
-            a = s1[m, n, c] * s1[m, n, c]
-            b = s2[m2, n2, bj] * s2[m2, n2, bj]
-            if t_sigma != 0.0:
-                if not a + b < np.inf:  # t(Z) of an unknown variance: no test, no fusion
-                    continue
-                t = t_sigma * math.sqrt(a + b)
-            elif law_a > 0.0 or law_b > 0.0:
-                t = math.sqrt(_law_t2(0.5 * (z + p2[m2, n2, bj, 2]), law_a, law_b))
-            else:
-                t = t_fixed
-            if not best < t:
+            qx = qy = qz = np.nan
+            b = np.nan
+            if bj >= 0:
+                b = s2[m2, n2, bj] * s2[m2, n2, bj]
+                if best < _pair_t(t_fixed, t_sigma, law_a, law_b, a, b, z, p2[m2, n2, bj, 2]):
+                    qx, qy, qz = p2[m2, n2, bj, 0], p2[m2, n2, bj, 1], p2[m2, n2, bj, 2]
+            if not qz == qz and radius > 0:
+                # none there: every Close candidate of the pixels around it, averaged (by
+                # inverse variance), not the closest of them (which would be the one whose
+                # error best matches camera 1's)
+                sx = sy = sz = 0.0
+                sw = 0.0
+                nw = 0
+                for mm in range(max(0, m2 - radius), min(h2, m2 + radius + 1)):
+                    for nn in range(max(0, n2 - radius), min(w2, n2 + radius + 1)):
+                        if mm == m2 and nn == n2:
+                            continue
+                        for j in range(k2n):
+                            if skip[mm, nn, j]:
+                                continue
+                            bb = s2[mm, nn, j] * s2[mm, nn, j]
+                            if not (_distance(p2, mm, nn, j, x, y, z)
+                                    < _pair_t(t_fixed, t_sigma, law_a, law_b, a, bb, z,
+                                              p2[mm, nn, j, 2])):
+                                continue  # (NaN: no point, or no test)
+                            if weighted:  # only partners of a known, finite variance
+                                if not 0.0 < bb < np.inf:
+                                    continue
+                                sx += p2[mm, nn, j, 0] / bb
+                                sy += p2[mm, nn, j, 1] / bb
+                                sz += p2[mm, nn, j, 2] / bb
+                                sw += 1.0 / bb
+                                nw += 1
+                            else:
+                                sx += p2[mm, nn, j, 0]
+                                sy += p2[mm, nn, j, 1]
+                                sz += p2[mm, nn, j, 2]
+                                sw += 1.0
+                if sw > 0.0:  # the weighted mean, at the partners' harmonic-mean variance
+                    qx, qy, qz = sx / sw, sy / sw, sz / sw
+                    b = nw / sw if weighted else np.nan
+            if not qz == qz:
                 continue
             wgt = 0.5
             if weighted:  # inverse-variance weights; an unknown variance weighs nothing
@@ -579,8 +637,9 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted,
                     out_sigma[m, n] = math.sqrt(a if known_a else b)
                 else:
                     out_sigma[m, n] = np.nan
-            for i in range(3):
-                out[m, n, i] = wgt * p1[m, n, i] + (1.0 - wgt) * p2[m2, n2, bj, i]
+            out[m, n, 0] = wgt * x + (1.0 - wgt) * qx
+            out[m, n, 1] = wgt * y + (1.0 - wgt) * qy
+            out[m, n, 2] = wgt * z + (1.0 - wgt) * qz
 
 
 def direction_agreement(trust, chosen_pixel, other_trust):

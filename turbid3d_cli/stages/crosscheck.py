@@ -199,7 +199,8 @@ def run(rig_path, points_path, calibration_path, output,
                 other_sigma=data[other]["sigma"],
                 t_sigma=t_sigma if t_mode == "depth" else None,
                 trusted=res[cam]["trust"] == TRUSTED1, other_indirect=data[other]["indirect"],
-                t_law=params["t_law"][other] if params["t_law"] else None, with_sigma=True)
+                t_law=params["t_law"][other] if params["t_law"] else None, with_sigma=True,
+                radius_px=radius)
     agreement = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         r = res[cam]
