@@ -543,3 +543,142 @@ def test_fuse_falls_back_on_the_window_around_the_projected_pixel():
     f = fuse_points(p1, other, pixel, one, 0.0, sigma=s1, other_sigma=s2, radius_px=1,
                     t_sigma=1.5)  # 2.12 > 2: (0, 1) is Close, 3.35 < 4: (2, 2) is not
     assert f[0, 0, 2] == pytest.approx(101.0)
+
+
+def _fuse_one(z=100.0, xy=(0.0, 0.0)):
+    return (np.array([[[xy[0], xy[1], z]]], np.float32), np.array([[0]], np.int8),
+            np.full((1, 1, 1), 1.0))
+
+
+def test_fuse_direct_partner_weights_in_float32_as_before():
+    """The direct partner's weight b / (a + b) is float32 arithmetic, as in 0.3.0: no
+    float64 promotion through the fallback's variance (bit-identical points)."""
+    rng = np.random.default_rng(3)
+    n = 4000
+    p1 = np.zeros((1, n, 3), np.float32)
+    p1[..., 0] = rng.normal(0, 1, n)
+    p1[..., 2] = 1000 + rng.normal(0, 1, n)
+    other = np.full((1, n, 1, 3), np.nan, np.float32)
+    other[0, :, 0] = p1[0] + rng.normal(0, 1, (n, 3)).astype(np.float32)
+    pixel = np.zeros((1, n, 1, 2), np.int16)
+    pixel[0, :, 0, 1] = np.arange(n)
+    s1 = rng.uniform(0.3, 3, (1, n, 1)).astype(np.float32)
+    s2 = rng.uniform(0.3, 3, (1, n, 1)).astype(np.float32)
+    f, s = fuse_points(p1, other, pixel, np.zeros((1, n), np.int8), 50.0, sigma=s1,
+                       other_sigma=s2, radius_px=1, with_sigma=True)
+    a, b = s1[0, :, 0] ** 2, s2[0, :, 0] ** 2  # float32
+    wgt = np.float64(b / (a + b))  # float32 division, as the 0.3.0 kernel
+    want = (wgt[:, None] * p1[0] + (1 - wgt[:, None]) * other[0, :, 0]).astype(np.float32)
+    np.testing.assert_array_equal(f[0], want)
+    np.testing.assert_array_equal(s[0], np.sqrt(a * b / (a + b)))
+
+
+def test_fuse_window_is_clipped_at_the_border():
+    """A projected pixel in the corner: the window is clipped, it does not wrap around."""
+    p1, one, s1 = _fuse_one()
+    other = np.full((3, 3, 1, 3), np.nan, np.float32)
+    other[2, 2, 0] = (0, 0, 101.0)  # Close, but two pixels away (or at -1, -1 if wrapped)
+    other[0, 2, 0] = (0, 0, 101.0)  # (0, -1) if wrapped
+    other[2, 0, 0] = (0, 0, 101.0)  # (-1, 0) if wrapped
+    f = fuse_points(p1, other, np.zeros((1, 1, 1, 2), np.int16), one, 5.0, radius_px=1)
+    assert f[0, 0, 2] == 100.0
+    other[1, 1, 0] = (0, 0, 102.0)  # a diagonal neighbour inside: the partner
+    f = fuse_points(p1, other, np.zeros((1, 1, 1, 2), np.int16), one, 5.0, radius_px=1)
+    assert f[0, 0, 2] == pytest.approx(101.0)
+    # the far corner, with a radius that overhangs both ends
+    other[2, 2, 0] = np.nan
+    f = fuse_points(p1, other, np.full((1, 1, 1, 2), 2, np.int16), one, 5.0, radius_px=3)
+    assert f[0, 0, 2] == pytest.approx((100 + (101 + 101 + 102) / 3) / 2)
+
+
+def test_fuse_window_all_three_coordinates_and_weights():
+    p1, one, s1 = _fuse_one(xy=(1.0, -2.0))
+    other = np.full((3, 3, 2, 3), np.nan, np.float32)
+    other[0, 1, 0] = (2.0, -1.0, 102.0)
+    other[2, 2, 1] = (0.0, -4.0, 104.0)
+    s2 = np.ones((3, 3, 2))
+    s2[2, 2, 1] = 2.0
+    f, s = fuse_points(p1, other, np.ones((1, 1, 1, 2), np.int16), one, 10.0, sigma=s1,
+                       other_sigma=s2, radius_px=1, with_sigma=True)
+    q = (np.array([2.0, -1, 102]) + np.array([0.0, -4, 104]) / 4) / 1.25
+    np.testing.assert_allclose(f[0, 0], (np.array([1.0, -2, 100]) * 1.6 + q) / 2.6,
+                               rtol=1e-6)
+
+
+def test_fuse_window_t_of_each_pair():
+    """t(Z) uses each window candidate's own variance; the scaled law each pair's depth."""
+    p1, one, s1 = _fuse_one()
+    pixel = np.ones((1, 1, 1, 2), np.int16)
+    other = np.full((3, 3, 2, 3), np.nan, np.float32)
+    other[0, 1, 0] = (0, 0, 102.0)  # sigma 1: t(Z) 2 sqrt 2 = 2.83 > 2, Close
+    other[2, 2, 1] = (0, 0, 104.0)  # sigma 2: t(Z) 2 sqrt 5 = 4.47 > 4, Close (not 2.83)
+    s2 = np.ones((3, 3, 2))
+    s2[2, 2, 1] = 2.0
+    f = fuse_points(p1, other, pixel, one, 0.0, sigma=s1, other_sigma=s2, radius_px=1,
+                    t_sigma=2.0)
+    assert f[0, 0, 2] == pytest.approx((100.0 * 1.6 + 102.4) / 2.6, rel=1e-6)
+    # scaled law t = b z at the pair's mean depth: (2, 2) at 102 mm: 4.03 > 4, Close;
+    # at camera 1's depth (100 mm) it would be 3.95 < 4
+    other[0, 1, 0] = np.nan
+    f = fuse_points(p1, other, pixel, one, 0.0, t_law=(0.0, 0.0395), radius_px=1)
+    assert f[0, 0, 2] == pytest.approx(102.0)
+    f = fuse_points(p1, other, pixel, one, 0.0, t_law=(0.0, 0.0390), radius_px=1)
+    assert f[0, 0, 2] == pytest.approx(100.0)  # 3.98 < 4
+
+
+def test_fuse_window_skips_nan_and_zero_variances():
+    p1, one, s1 = _fuse_one()
+    pixel = np.ones((1, 1, 1, 2), np.int16)
+    other = np.full((3, 3, 2, 3), np.nan, np.float32)
+    other[0, 1, 0] = (0, 0, 102.0)
+    other[2, 2, 1] = (0, 0, 104.0)
+    for bad in (np.nan, np.inf, 0.0):
+        s2 = np.ones((3, 3, 2))
+        s2[2, 2, 1] = bad
+        f, s = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2,
+                           radius_px=1, with_sigma=True)
+        assert f[0, 0, 2] == pytest.approx(101.0), bad  # (0, 1) alone
+        assert s[0, 0] == pytest.approx(np.sqrt(0.5)), bad
+    # a tiny but positive variance: finite, the partner's own value
+    s2 = np.ones((3, 3, 2))
+    s2[0, 1, 0] = 1e-19
+    s2[2, 2, 1] = np.nan
+    f = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2, radius_px=1)
+    assert np.isfinite(f).all() and f[0, 0, 2] == pytest.approx(102.0)
+
+
+def test_fuse_lone_window_partner_is_taken_at_its_value():
+    p1, one, _ = _fuse_one(z=1000.0)
+    s1 = np.full((1, 1, 1), np.inf)  # camera 1's variance unknown: the partner's point
+    other = np.full((3, 3, 1, 3), np.nan, np.float32)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        z = np.float32(1000 + rng.normal(0, 2))
+        other[0, 1, 0] = (0, 0, z)
+        s2 = np.ones((3, 3, 1))
+        s2[0, 1, 0] = rng.uniform(0.2, 5)
+        f = fuse_points(p1, other, np.ones((1, 1, 1, 2), np.int16), one, 50.0, sigma=s1,
+                        other_sigma=s2, radius_px=1)
+        assert f[0, 0, 2] == z
+
+
+def test_fuse_window_when_the_pixels_closest_candidate_is_not_close():
+    """t(Z): the nearest candidate at the projected pixel fails its t while a farther one
+    there would pass; the partner rule looks at the nearest only, so the window is asked,
+    and the projected pixel's own candidates are not among its members."""
+    p1, one, s1 = _fuse_one()
+    pixel = np.ones((1, 1, 1, 2), np.int16)
+    other = np.full((3, 3, 2, 3), np.nan, np.float32)
+    s2 = np.ones((3, 3, 2))
+    other[1, 1, 0] = (0, 0, 101.5)  # nearest; sigma 0.1: t = 1.005 < 1.5
+    s2[1, 1, 0] = 0.1
+    other[1, 1, 1] = (0, 0, 102.0)  # sigma 3: t = 3.16 > 2 (Close, but not the nearest)
+    s2[1, 1, 1] = 3.0
+    for r in (0, 1):
+        f = fuse_points(p1, other, pixel, one, 0.0, sigma=s1, other_sigma=s2, t_sigma=1.0,
+                        radius_px=r)
+        assert f[0, 0, 2] == 100.0
+    other[0, 1, 0] = (0, 0, 100.5)  # a Close window candidate: the partner alone
+    f = fuse_points(p1, other, pixel, one, 0.0, sigma=s1, other_sigma=s2, t_sigma=1.0,
+                    radius_px=1)
+    assert f[0, 0, 2] == pytest.approx(100.25)

@@ -21,7 +21,8 @@ def crosscheck_options(f):
                           "t_mm, which 'auto' derives from the calibration)."),
         click.option("--radius", type=click.IntRange(0, 3), default=None,
                      help="Search radius in camera 2 (px; default: the rig's "
-                          "neighbourhood_px)."),
+                          "neighbourhood_px); with --fuse also the window a partner is "
+                          "averaged from where the projected pixel has none."),
         click.option("--fuse", is_flag=True,
                      help="Also store each verified point fused with its match in the "
                           "other camera, weighted by their predicted depth variances "

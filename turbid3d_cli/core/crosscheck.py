@@ -485,12 +485,13 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     matches this one's, and the average would gain little (on the paper rig's grey plane
     at NTU 1.6: 0.32 mm instead of 0.26 mm). That partner lies on the surface within half
     a pixel's footprint of the chosen point.
-    Where that pixel holds no Close candidate, and `radius_px` > 0, the partner is the
-    mean of *every* Close candidate of the other pixels within `radius_px` of it (with
-    `sigma`: by inverse variance, over those of a known, finite variance, and given their
-    harmonic mean variance, N / sum(1 / s2^2): no gain is claimed for the averaging,
-    since the Close test ties their errors to camera 1's), a measurement of the surface
-    within `radius_px` + 1/2 pixels' footprint. Where the other camera's peaks are sparse
+    Where the closest candidate at that pixel is not Close (or there is none), and
+    `radius_px` > 0, the partner is the mean of *every* Close candidate of the other
+    pixels within `radius_px` of it (with `sigma`: by inverse variance, over those of a
+    positive, finite variance, and given their harmonic-mean variance, N / sum(1 / s2^2):
+    no gain is claimed for the averaging, since the Close test ties their errors to
+    camera 1's), a measurement of the surface within `radius_px` + 1/2 pixels' footprint
+    along a row or column (1.5 sqrt 2 on the diagonal). Where the other camera's peaks are sparse
     (at the detection limit) most Trusted1 points have none at the very pixel (58 % at
     the demo's NTU 6). Else the point stays camera 1's alone.
     Candidates in `other_indirect` (H2, W2, K2) are never partners; only pixels in
@@ -571,7 +572,7 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted,
             if not fuse[m, n] or m2 < 0 or n2 < 0:
                 continue
             a = s1[m, n, c] * s1[m, n, c]
-            # the partner: the closest candidate at the projected pixel, if Close
+            # the partner: the closest candidate at the projected pixel, if it is Close
             best = np.inf
             bj = -1
             for j in range(k2n):
@@ -582,15 +583,15 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted,
                     best = d
                     bj = j
             qx = qy = qz = np.nan
-            b = np.nan
+            b = np.float32(np.nan)  # (float32, as the variances: the weights as in 0.3.0)
             if bj >= 0:
                 b = s2[m2, n2, bj] * s2[m2, n2, bj]
                 if best < _pair_t(t_fixed, t_sigma, law_a, law_b, a, b, z, p2[m2, n2, bj, 2]):
                     qx, qy, qz = p2[m2, n2, bj, 0], p2[m2, n2, bj, 1], p2[m2, n2, bj, 2]
             if not qz == qz and radius > 0:
-                # none there: every Close candidate of the pixels around it, averaged (by
-                # inverse variance), not the closest of them (which would be the one whose
-                # error best matches camera 1's)
+                # not there: every Close candidate of the other pixels around it, averaged
+                # (by inverse variance), not the closest of them (which would be the one
+                # whose error best matches camera 1's)
                 sx = sy = sz = 0.0
                 sw = 0.0
                 nw = 0
@@ -606,13 +607,14 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted,
                                     < _pair_t(t_fixed, t_sigma, law_a, law_b, a, bb, z,
                                               p2[mm, nn, j, 2])):
                                 continue  # (NaN: no point, or no test)
-                            if weighted:  # only partners of a known, finite variance
+                            if weighted:  # only partners of a positive, finite variance
                                 if not 0.0 < bb < np.inf:
                                     continue
-                                sx += p2[mm, nn, j, 0] / bb
-                                sy += p2[mm, nn, j, 1] / bb
-                                sz += p2[mm, nn, j, 2] / bb
-                                sw += 1.0 / bb
+                                wj = 1.0 / np.float64(bb)  # (float64: no overflow)
+                                sx += p2[mm, nn, j, 0] * wj
+                                sy += p2[mm, nn, j, 1] * wj
+                                sz += p2[mm, nn, j, 2] * wj
+                                sw += wj
                                 nw += 1
                             else:
                                 sx += p2[mm, nn, j, 0]
@@ -621,7 +623,7 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted,
                                 sw += 1.0
                 if sw > 0.0:  # the weighted mean, at the partners' harmonic-mean variance
                     qx, qy, qz = sx / sw, sy / sw, sz / sw
-                    b = nw / sw if weighted else np.nan
+                    b = np.float32(nw / sw) if weighted else np.float32(np.nan)
             if not qz == qz:
                 continue
             wgt = 0.5
