@@ -6,7 +6,10 @@ Both cameras see a plane at 1 m (candidate 0) plus a scatter candidate 50 mm in 
 (candidate 1; 80 mm behind in camera 2); one direction (camera 1 -> camera 2) and both,
 with the trust table. Then the surface check after them (`core.surface.surface_test`)
 with every point's sigma at the detection limit (a quarter column: every Trusted1 point is
-asked, the worst case) and at the column floor (a bright scene: none is).
+asked, the worst case) and at the column floor (a bright scene: none is). Then `--fuse`'s
+fusion of camera 1's verified points (`core.crosscheck.fuse_points`): with a partner at
+every projected pixel, and with camera 2's candidates on a checkerboard (half the
+projected pixels empty: the partner is averaged from the search window).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from turbid3d_cli.config import load_rig
-from turbid3d_cli.core.crosscheck import TRUST_NAMES, crosscheck_camera
+from turbid3d_cli.core.crosscheck import TRUST_NAMES, crosscheck_camera, fuse_points
 from turbid3d_cli.core.rig import nominal_calibration
 from turbid3d_cli.core.surface import surface_test
 from turbid3d_cli.core.triangulation import camera_rays, column_baseline_mm
@@ -84,6 +87,25 @@ def main():
             best = min(best, time.perf_counter() - t0)
         print(f"  surface check, sigma {label}: {best:.3f} s "
               f"({int(out['cam1']['off'].sum())} demoted in camera 1)")
+    trusted = r1["trust"] == 1
+    sig1 = np.ones(pts["cam1"].shape[:3], np.float32)
+    sparse = pts["cam2"].copy()
+    yy, xx = np.indices(sparse.shape[:2])
+    sparse[(yy + xx) % 2 == 1] = np.nan
+    for label, other in (("a partner at every projected pixel", pts["cam2"]),
+                         ("half the projected pixels empty", sparse)):
+        args = (r1["chosen_point"], other, r1["pixel"], r1["chosen"], 2.0)
+        fkw = dict(sigma=sig1, other_sigma=np.ones(other.shape[:3], np.float32),
+                   trusted=trusted, radius_px=a.radius, with_sigma=True)
+        fuse_points(*args, **fkw)  # (compiled or loaded once)
+        best = np.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            fused, _ = fuse_points(*args, **fkw)
+            best = min(best, time.perf_counter() - t0)
+        moved = int((trusted & ~np.all(fused == r1["chosen_point"], axis=-1)).sum())
+        print(f"  fusion (--fuse), {label}: {best:.3f} s ({moved} of {int(trusted.sum())} "
+              f"Trusted1 points fused)")
 
 
 if __name__ == "__main__":
