@@ -491,9 +491,9 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     positive, finite variance, and given their harmonic-mean variance, N / sum(1 / s2^2):
     no gain is claimed for the averaging, since the Close test ties their errors to
     camera 1's), a measurement of the surface within `radius_px` + 1/2 pixels' footprint
-    along a row or column (1.5 sqrt 2 on the diagonal). Where the other camera's peaks are sparse
-    (at the detection limit) most Trusted1 points have none at the very pixel (58 % at
-    the demo's NTU 6). Else the point stays camera 1's alone.
+    along a row or column (1.5 sqrt 2 on the diagonal). Where the other camera's peaks
+    are sparse (at the detection limit) most Trusted1 points have none at the very pixel
+    (58 % at the demo's NTU 6). Else the point stays camera 1's alone.
     Candidates in `other_indirect` (H2, W2, K2) are never partners; only pixels in
     `trusted` (H, W; default all) are fused, the others keep their chosen point.
 
