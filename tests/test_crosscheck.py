@@ -490,7 +490,8 @@ def test_chosen_values_picks_each_pixels_chosen_candidate():
 def test_fuse_falls_back_on_the_window_around_the_projected_pixel():
     """Where the projected pixel holds no Close candidate, the partner is the mean of every
     Close candidate of the pixels within the radius (inverse-variance weighted, at their
-    harmonic-mean variance); the projected pixel's own partner still comes first."""
+    harmonic-mean variance); the fused point's sigma is camera 1's own (no gain claimed);
+    the projected pixel's own partner still comes first."""
     p1 = np.array([[[0, 0, 100.0]]], np.float32)
     one = np.array([[0]], np.int8)
     pixel = np.full((1, 1, 1, 2), 1, np.int16)  # projects to (1, 1) of a 3 x 3 camera
@@ -505,11 +506,12 @@ def test_fuse_falls_back_on_the_window_around_the_projected_pixel():
     f = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2)
     assert f[0, 0, 2] == pytest.approx(100.0)
     # the partners' weighted mean: (102 / 1 + 104 / 4) / (1 + 1 / 4) = 102.4, variance
-    # 2 / (1 + 1 / 4) = 1.6; fused with camera 1 (variance 1): (100 x 1.6 + 102.4) / 2.6
+    # 2 / (1 + 1 / 4) = 1.6; fused with camera 1 (variance 1): (100 x 1.6 + 102.4) / 2.6,
+    # its sigma camera 1's 1 (a direct partner of that variance would give 0.78)
     f, sig = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2, radius_px=1,
                          with_sigma=True)
     assert f[0, 0, 2] == pytest.approx((100.0 * 1.6 + 102.4) / 2.6, rel=1e-6)
-    assert sig[0, 0] == pytest.approx(np.sqrt(1.6 / 2.6), rel=1e-6)
+    assert sig[0, 0] == pytest.approx(1.0)
     # without sigmas: the plain mean of the partners (103), then equal weights
     f = fuse_points(p1, other, pixel, one, 5.0, radius_px=1)
     assert f[0, 0, 2] == pytest.approx(101.5)
@@ -601,8 +603,20 @@ def test_fuse_window_all_three_coordinates_and_weights():
     f, s = fuse_points(p1, other, np.ones((1, 1, 1, 2), np.int16), one, 10.0, sigma=s1,
                        other_sigma=s2, radius_px=1, with_sigma=True)
     q = (np.array([2.0, -1, 102]) + np.array([0.0, -4, 104]) / 4) / 1.25
-    np.testing.assert_allclose(f[0, 0], (np.array([1.0, -2, 100]) * 1.6 + q) / 2.6,
+    x1 = np.array([1.0, -2, 100])
+    u = x1 / np.linalg.norm(x1)  # camera 1's ray (its centre the origin)
+    q_ray = (q @ u) * u  # the partners' mean taken onto it
+    np.testing.assert_allclose(f[0, 0], (x1 * 1.6 + q_ray) / 2.6, rtol=1e-6)
+    assert np.linalg.norm(np.cross(f[0, 0], u)) < 1e-4  # on the ray
+    # another camera's points (camera 2's, in camera 1's frame) stay on its own ray: from
+    # its centre, `origin`
+    c = np.array([60.0, 0.0, 0.0])
+    f = fuse_points(p1, other, np.ones((1, 1, 1, 2), np.int16), one, 10.0, sigma=s1,
+                    other_sigma=s2, radius_px=1, origin=c)
+    u2 = (x1 - c) / np.linalg.norm(x1 - c)
+    np.testing.assert_allclose(f[0, 0], (x1 * 1.6 + c + ((q - c) @ u2) * u2) / 2.6,
                                rtol=1e-6)
+    assert np.linalg.norm(np.cross(f[0, 0] - c, u2)) < 1e-3
 
 
 def test_fuse_window_t_of_each_pair():
@@ -638,7 +652,7 @@ def test_fuse_window_skips_nan_and_zero_variances():
         f, s = fuse_points(p1, other, pixel, one, 5.0, sigma=s1, other_sigma=s2,
                            radius_px=1, with_sigma=True)
         assert f[0, 0, 2] == pytest.approx(101.0), bad  # (0, 1) alone
-        assert s[0, 0] == pytest.approx(np.sqrt(0.5)), bad
+        assert s[0, 0] == pytest.approx(1.0), bad  # camera 1's own: no gain claimed
     # a tiny but positive variance: finite, the partner's own value
     s2 = np.ones((3, 3, 2))
     s2[0, 1, 0] = 1e-19

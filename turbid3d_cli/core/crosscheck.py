@@ -473,7 +473,7 @@ def crosscheck_camera(points, other_points, other: Device, T_other_cam1, **kw):
 
 def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
                 other_sigma=None, t_sigma=None, trusted=None, other_indirect=None,
-                t_law=None, with_sigma=False, radius_px=0):
+                t_law=None, with_sigma=False, radius_px=0, origin=None):
     """Trusted1 points fused with the other camera's measurement of the same spot.
 
     The partner is the other camera's candidate *at the pixel the chosen point projects
@@ -488,12 +488,15 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     Where the closest candidate at that pixel is not Close (or there is none), and
     `radius_px` > 0, the partner is the mean of *every* Close candidate of the other
     pixels within `radius_px` of it (with `sigma`: by inverse variance, over those of a
-    positive, finite variance, and given their harmonic-mean variance, N / sum(1 / s2^2):
-    no gain is claimed for the averaging, since the Close test ties their errors to
-    camera 1's), a measurement of the surface within `radius_px` + 1/2 pixels' footprint
-    along a row or column (1.5 sqrt 2 on the diagonal). Where the other camera's peaks
-    are sparse (at the detection limit) most Trusted1 points have none at the very pixel
-    (58 % at the demo's NTU 6). Else the point stays camera 1's alone.
+    positive, finite variance, at their harmonic-mean variance N / sum(1 / s2^2)), a
+    measurement of the surface within `radius_px` + 1/2 pixels' footprint along a row or
+    column (1.5 sqrt 2 on the diagonal), taken onto the ray of this camera's pixel (from
+    `origin`, the camera's centre in the points' frame; default (0, 0, 0), camera 1's):
+    the fused point stays on the pixel's ray. Its sigma is this camera's own: the Close
+    test kept those partners for agreeing with this point, so their errors are not
+    independent of its and no gain is claimed. Where the other camera's peaks are sparse
+    (at the detection limit) most Trusted1 points have none at the very pixel (58 % at
+    the demo's NTU 6). Else the point stays camera 1's alone.
     Candidates in `other_indirect` (H2, W2, K2) are never partners; only pixels in
     `trusted` (H, W; default all) are fused, the others keep their chosen point.
 
@@ -502,8 +505,9 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     weighted mean (the minimum-variance combination of two independent measurements).
     Returns (H, W, 3) float32 (NaN where there is no chosen point); with `with_sigma`
     (which needs `sigma`) also (H, W) float32, the predicted depth uncertainty of each
-    returned point: ``s1 s2 / sqrt(s1^2 + s2^2)`` where fused, the chosen candidate's
-    own s1 where not, NaN where there is no chosen point. A partner's infinite or NaN
+    returned point: ``s1 s2 / sqrt(s1^2 + s2^2)`` where fused with the partner at the
+    projected pixel, the chosen candidate's own s1 where not (or fused with a window's),
+    NaN where there is no chosen point. A partner's infinite or NaN
     sigma gives it no weight (the point and sigma are the other's), both: the plain mean
     with a NaN sigma.
     """
@@ -523,10 +527,11 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     out = np.empty(p1.shape, np.float32)
     out_sigma = np.empty((h, w), np.float32)
     law = (0.0, 0.0) if t_law is None or t_sigma is not None else t_law
+    centre = (0.0, 0.0, 0.0) if origin is None else tuple(float(v) for v in origin)
     _fuse(p1, p2, pix, np.ascontiguousarray(chosen, np.int8),
           float(t_mm) if t_sigma is None and t_law is None else 0.0,
           0.0 if t_sigma is None else float(t_sigma), float(law[0]), float(law[1]),
-          s1, s2, weighted, fuse, skip, int(radius_px), out, out_sigma)
+          s1, s2, weighted, fuse, skip, int(radius_px), *centre, out, out_sigma)
     return (out, out_sigma) if with_sigma else out
 
 
@@ -554,7 +559,7 @@ def _pair_t(t_fixed, t_sigma, law_a, law_b, a, b, z, z2):
 
 @nb.njit(cache=True, parallel=True)
 def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted, fuse, skip,
-          radius, out, out_sigma):
+          radius, ox, oy, oz, out, out_sigma):
     h, w = chosen.shape
     h2, w2, k2n = p2.shape[0], p2.shape[1], p2.shape[2]
     for m in nb.prange(h):
@@ -584,6 +589,7 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted,
                     bj = j
             qx = qy = qz = np.nan
             b = np.float32(np.nan)  # (float32, as the variances: the weights as in 0.3.0)
+            window = False
             if bj >= 0:
                 b = s2[m2, n2, bj] * s2[m2, n2, bj]
                 if best < _pair_t(t_fixed, t_sigma, law_a, law_b, a, b, z, p2[m2, n2, bj, 2]):
@@ -621,9 +627,17 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted,
                                 sy += p2[mm, nn, j, 1]
                                 sz += p2[mm, nn, j, 2]
                                 sw += 1.0
-                if sw > 0.0:  # the weighted mean, at the partners' harmonic-mean variance
-                    qx, qy, qz = sx / sw, sy / sw, sz / sw
-                    b = np.float32(nw / sw) if weighted else np.float32(np.nan)
+                if sw > 0.0:  # the weighted mean, at the partners' harmonic-mean variance,
+                    # taken onto this camera's ray (its members see the surface up to a
+                    # pixel or two beside it: the depth is theirs, the place is this pixel's)
+                    ux, uy, uz = x - ox, y - oy, z - oz
+                    norm = math.sqrt(ux * ux + uy * uy + uz * uz)
+                    if norm > 0.0:
+                        along = ((sx / sw - ox) * ux + (sy / sw - oy) * uy
+                                 + (sz / sw - oz) * uz) / (norm * norm)
+                        qx, qy, qz = ox + along * ux, oy + along * uy, oz + along * uz
+                        b = np.float32(nw / sw) if weighted else np.float32(np.nan)
+                        window = True
             if not qz == qz:
                 continue
             wgt = 0.5
@@ -631,7 +645,9 @@ def _fuse(p1, p2, pix, chosen, t_fixed, t_sigma, law_a, law_b, s1, s2, weighted,
                 known_a, known_b = a < np.inf, b < np.inf  # (NaN is not)
                 if known_a and known_b and a + b > 0:
                     wgt = b / (a + b)  # camera 1's weight: the other's variance share
-                    out_sigma[m, n] = math.sqrt(a * b / (a + b))
+                    # a window's partners were kept for agreeing with this point (Close):
+                    # their errors are not independent of its, so no gain is claimed
+                    out_sigma[m, n] = math.sqrt(a) if window else math.sqrt(a * b / (a + b))
                 elif known_a and known_b:
                     out_sigma[m, n] = 0.0
                 elif known_a or known_b:

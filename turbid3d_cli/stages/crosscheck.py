@@ -200,7 +200,7 @@ def run(rig_path, points_path, calibration_path, output,
                 t_sigma=t_sigma if t_mode == "depth" else None,
                 trusted=res[cam]["trust"] == TRUSTED1, other_indirect=data[other]["indirect"],
                 t_law=params["t_law"][other] if params["t_law"] else None, with_sigma=True,
-                radius_px=radius)
+                radius_px=radius, origin=cal[cam].centre_cam1)
     agreement = {}
     for cam, other in (("cam1", "cam2"), ("cam2", "cam1")):
         r = res[cam]
