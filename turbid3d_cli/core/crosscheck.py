@@ -492,7 +492,9 @@ def fuse_points(chosen_point, other_points, pixel, chosen, t_mm, *, sigma=None,
     measurement of the surface within `radius_px` + 1/2 pixels' footprint along a row or
     column (1.5 sqrt 2 on the diagonal), taken onto the ray of this camera's pixel (from
     `origin`, the camera's centre in the points' frame; default (0, 0, 0), camera 1's):
-    the fused point stays on the pixel's ray. Its sigma is this camera's own: the Close
+    the fused point stays on the pixel's ray, but its depth is partly that of the surface
+    beside the pixel (on a steep or curved surface, members on one side bias it by the
+    slope times their offset). Its sigma is this camera's own: the Close
     test kept those partners for agreeing with this point, so their errors are not
     independent of its and no gain is claimed. Where the other camera's peaks are sparse
     (at the detection limit) most Trusted1 points have none at the very pixel (58 % at
