@@ -99,6 +99,7 @@ processing:
                                     # (a rig file without t_mode gets fixed)
     t_sigma: 6.0                    # multiples of the predicted uncertainty (depth; and auto t_mm)
     neighbourhood_px: 1             # search camera 2's pixel and its neighbours within this radius
+                                    # (with --fuse also the window a partner is averaged from where that pixel has none)
     surface_check: true             # demote a Trusted1 point a projector column or more off the
                                     # robust local surface of its camera's Trusted1 neighbours (or
                                     # whose match is, in the other camera) to Untrusted3: the
